@@ -1,0 +1,180 @@
+"""Benchmark: the plant's real-time factor, and the same model through scipy's solve_ivp.
+
+Runs ``--duration`` s (default 1 s) of single support with all twelve muscles
+active: every 500 us a simple bang-bang law (1 or all inlets / outlets, the
+multi-level scheme of paper §3.4) drives each muscle toward its own sinusoidal
+pressure target, so valves switch at control rate and every chamber sees flow.
+Only the plant's own calls are timed (not the bench's valve law). Then it
+integrates the first ``--scipy-duration`` s of the *same* right-hand side with
+``scipy.integrate.solve_ivp`` (RK45, rtol 1e-6, per-state atol), segment by
+segment with the same valve schedule, twice: once calling the plant's compiled
+kernel, once its plain-Python source (the same code with numba disabled, in a
+child process: the reference "a plain scipy integration" means). It prints the real-time factors (simulated s per
+wall s), the ratios and how far the solutions differ.
+
+    .venv/bin/python bench/bench_plant.py [--duration 1.0] [--scipy-duration 0.02]
+
+Last line: ``plant real-time factor: X; vs scipy reference: Y``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from plant.integrator import IX_P, STATE_SIZE, WORK_SIZE, _rhs_into
+from plant.params import PA_PER_BAR
+from plant.plant import LucyPlant
+
+PERIOD_NS = 500_000
+POSE_RAD = np.radians([3.0, 25.0, -12.0, -18.0, 30.0, 0.0])
+MBAR_PA = 100.0
+
+
+def valve_port(p_gauge_pa: np.ndarray, p_des_pa: np.ndarray) -> list[int]:
+    """Per joint 12-bit ports of a multi-level bang-bang (25 / 60 mbar levels)."""
+    ports = []
+    for k in range(6):
+        port = 0
+        for i in range(2):
+            e = p_des_pa[2 * k + i] - p_gauge_pa[2 * k + i]
+            if e > 60 * MBAR_PA:
+                bits = 0b000011
+            elif e > 25 * MBAR_PA:
+                bits = 0b000001
+            elif e < -60 * MBAR_PA:
+                bits = 0b111100
+            elif e < -25 * MBAR_PA:
+                bits = 0b000100
+            else:
+                bits = 0
+            port |= bits << (6 * i)
+        ports.append(port)
+    return ports
+
+
+def targets(t_s: float) -> np.ndarray:
+    phase = np.arange(12) * 0.5
+    return (2.0 + 0.6 * np.sin(2 * np.pi * 3.0 * t_s + phase)) * PA_PER_BAR
+
+
+def run_plant(duration_s: float) -> tuple[LucyPlant, float, list[tuple[np.ndarray, np.ndarray]]]:
+    plant = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
+    plant.advance_to(PERIOD_NS)  # compile outside the timed loop
+    plant = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
+    schedule = []
+    n = int(round(duration_s * 1e9 / PERIOD_NS))
+    wall = 0.0  # only the plant's own calls are timed, not the bench's valve law
+    for k in range(n):
+        t = k * PERIOD_NS
+        ports = valve_port(plant.x[IX_P], targets(t * 1e-9))
+        start = time.perf_counter()
+        for joint, port in enumerate(ports):
+            plant.command_valves(t, joint, port)
+        plant.advance_to(t + PERIOD_NS)
+        wall += time.perf_counter() - start
+        schedule.append(plant.valve_counts_open())
+    return plant, wall, schedule
+
+
+def run_scipy(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
+              ) -> tuple[np.ndarray, float]:
+    """The same model with solve_ivp; valve counts per 500 us segment from ``schedule``.
+
+    The delayed commands take effect on period boundaries here (they are issued
+    on them), so replaying the counts in force at each segment start is exact.
+    """
+    ref = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
+    x = ref.x.copy()
+    kernel = _rhs_into
+    work = np.empty(WORK_SIZE)
+    atol = np.concatenate([np.full(6, 1e-9), np.full(6, 1e-7), np.full(12, 1e-2),
+                           np.full(12, 1e-12), np.full(2, 1e-12)])
+    assert atol.size == STATE_SIZE
+    p_supply_abs = ref.supply_gauge_pa + ref.params.pneumatics.atmosphere_pa
+    n = int(round(duration_s * 1e9 / PERIOD_NS))
+    start = time.perf_counter()
+    for k in range(n):
+        n_in, n_out = schedule[k]
+
+        def f(_t: float, y: np.ndarray, n_in: np.ndarray = n_in,
+              n_out: np.ndarray = n_out) -> np.ndarray:
+            out, tau = np.zeros(STATE_SIZE), np.zeros(6)
+            kernel(y, *ref._mech_args, n_in, n_out, p_supply_abs, ref._flags, out, tau, work)
+            return out
+
+        sol = solve_ivp(f, (0.0, PERIOD_NS * 1e-9), x, method="RK45", rtol=1e-6, atol=atol)
+        x = sol.y[:, -1]
+    return x, time.perf_counter() - start
+
+
+def _plain_reference(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
+                     ) -> tuple[np.ndarray, float]:
+    """Run :func:`run_scipy` in a child process with numba disabled (plain Python)."""
+    payload = json.dumps({"duration": duration_s,
+                          "schedule": [[a.tolist(), b.tolist()] for a, b in schedule]})
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    res = subprocess.run([sys.executable, __file__, "--reference-child"], input=payload,
+                         capture_output=True, text=True, env=env, check=True)
+    out = json.loads(res.stdout)
+    return np.array(out["x"]), float(out["wall"])
+
+
+def _reference_child() -> None:
+    data = json.loads(sys.stdin.read())
+    schedule = [(np.array(a, dtype=np.int64), np.array(b, dtype=np.int64))
+                for a, b in data["schedule"]]
+    x, wall = run_scipy(data["duration"], schedule)
+    print(json.dumps({"x": x.tolist(), "wall": wall}))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration", type=float, default=1.0, help="plant run, s")
+    parser.add_argument("--scipy-duration", type=float, default=0.02, help="scipy runs, s")
+    parser.add_argument("--reference-child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.reference_child:
+        _reference_child()
+        return
+
+    plant, wall, schedule = run_plant(args.duration)
+    rtf = args.duration / wall
+    print(f"plant: {args.duration:.3f} s simulated in {wall:.3f} s wall "
+          f"({plant.steps} RK4 steps, {int(plant.valve_switches.sum())} valve switches, "
+          f"air drawn {plant.air_drawn_kg * 1e3:.2f} g)")
+
+    # The references replay the valve counts in force during each period (recorded above).
+    n_ref = int(round(args.scipy_duration * 1e9 / PERIOD_NS))
+    replay = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
+    for k in range(n_ref):
+        replay._n_in[:], replay._n_out[:] = schedule[k]
+        replay.advance_to((k + 1) * PERIOD_NS)
+    ratios = {}
+    for compiled in (True, False):
+        if compiled:
+            x_ref, wall_ref = run_scipy(args.scipy_duration, schedule)
+        else:
+            x_ref, wall_ref = _plain_reference(args.scipy_duration, schedule[:n_ref])
+        rtf_ref = args.scipy_duration / wall_ref
+        ratios[compiled] = rtf / rtf_ref
+        diff_deg = np.degrees(np.abs(replay.x[:6] - x_ref[:6]).max())
+        diff_bar = np.abs(replay.x[12:24] - x_ref[12:24]).max() / PA_PER_BAR
+        label = ("compiled (numba) RHS" if compiled
+                 else "plain-Python RHS (same source, NUMBA_DISABLE_JIT=1)")
+        print(f"scipy solve_ivp RK45 rtol 1e-6, {label}: {args.scipy_duration:.3f} s simulated "
+              f"in {wall_ref:.3f} s wall (real-time factor {rtf_ref:.3g}, plant is "
+              f"{ratios[compiled]:.1f}x faster); solutions differ by {diff_deg:.1e} deg, "
+              f"{diff_bar:.1e} bar")
+    print(f"plant real-time factor: {rtf:.1f}; vs scipy reference: {ratios[False]:.0f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,88 @@
+"""The ``lucy-hil`` command line.
+
+Sub-commands are registered in :data:`COMMANDS`; each gets a parser and a
+function returning the process exit code. A :class:`lucy_hil.errors.LucyHilError`
+raised by a command is a user mistake: it is printed as one clear line and the
+command exits with status 2, never with a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from lucy_hil import __version__
+from lucy_hil.errors import LucyHilError
+
+#: name -> (help, add-arguments, run); filled by :func:`command`.
+COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
+                          Callable[[argparse.Namespace], int]]] = {}
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+
+def command(name: str, help_text: str,
+            add_arguments: Callable[[argparse.ArgumentParser], None] = lambda p: None,
+            ) -> Callable[[Callable[[argparse.Namespace], int]], Callable[[argparse.Namespace], int]]:
+    """Register a sub-command (decorator)."""
+
+    def register(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+        COMMANDS[name] = (help_text, add_arguments, run)
+        return run
+
+    return register
+
+
+def _plant_demo_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--duration", type=float, default=0.5, metavar="S",
+                        help="simulated time in seconds (default 0.5)")
+    parser.add_argument("--pressure-bar", type=float, default=2.0, metavar="BAR",
+                        help="gauge pressure held in every muscle (default 2.0)")
+
+
+@command("plant-demo", "hold Lucy in its initial single-support pose with fixed muscle "
+         "pressures and print what happens", _plant_demo_arguments)
+def _plant_demo(args: argparse.Namespace) -> int:
+    from plant.demo import run_demo
+
+    return run_demo(duration_s=args.duration, pressure_bar=args.pressure_bar)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lucy-hil",
+        description="Firmware emulator and hardware-in-the-loop testbench for the "
+        "pneumatic biped Lucy.")
+    parser.add_argument("--version", action="version", version=f"lucy-hil {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (help_text, add_arguments, run) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        add_arguments(p)
+        p.set_defaults(run=run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    try:
+        return int(args.run(args))
+    except LucyHilError as exc:
+        print(f"lucy-hil {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BrokenPipeError:  # output piped into e.g. `head`
+        sys.stderr.close()
+        return EXIT_OK
+    except KeyboardInterrupt:
+        print(f"lucy-hil {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

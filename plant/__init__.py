@@ -1,0 +1,8 @@
+"""Lucy's physics: the hybrid pneumatic-mechanical model of paper §4.
+
+Parameters (:mod:`plant.params`), mechanics (:mod:`plant.mechanics`), the
+muscle (:mod:`plant.muscle`), antagonistic joints (:mod:`plant.joints`),
+pneumatics (:mod:`plant.pneumatics`), the RK4 kernel (:mod:`plant.integrator`)
+and the plant on the virtual clock (:class:`plant.plant.LucyPlant`). It
+imports numpy, numba and nothing of the project but the leaf ``lucy_hil``.
+"""

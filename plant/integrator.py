@@ -1,0 +1,246 @@
+"""The hybrid right-hand side and its fixed-step RK4 (paper §4.3, Fig. 8).
+
+State vector (SI, 38 entries):
+
+* ``x[0:6]``   q, absolute link angles, rad (eq. 9)
+* ``x[6:12]``  w = dq/dt, rad/s
+* ``x[12:24]`` p, muscle gauge pressures, Pa (eq. 12), muscle 2k+i = joint k, muscle i
+* ``x[24:36]`` m, muscle air masses, kg (eq. 16)
+* ``x[36]``    air mass drawn from the supply, kg (integral of the inlet flows)
+* ``x[37]``    air mass let out to the atmosphere, kg (integral of the outlet flows)
+
+The last two are integrated by the same RK4 as the chambers, so that the mass
+balance sum(m) - sum(m0) = x[36] - x[37] is a property of the flows, not of a
+separate book-keeping.
+
+Everything here is numba-compiled: the RK4 loop between two events runs in
+one call (see :func:`rk4_advance`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from plant.mechanics import bias_gravity_into, mass_matrix_into
+from plant.joints import G_COS1, G_COS2, G_D, G_R, G_ROD, G_SIN1, G_SIN2, contractions
+from plant.muscle import (
+    M_A,
+    M_B,
+    M_C,
+    M_EREF,
+    M_ELIN,
+    M_EZERO,
+    M_HYST_HALF,
+    M_HYST_RATE,
+    M_L,
+    M_V5,
+    f_scalar,
+    hysteresis_scalar,
+    w_scalar,
+)
+from plant.pneumatics import P_ATM, P_B, P_C, P_N, P_R, P_RHO0, P_TREF, P_TSUP, P_XLAM, chamber_flows
+
+N_Q = 6
+N_MUSCLES = 12
+IX_Q = slice(0, 6)
+IX_W = slice(6, 12)
+IX_P = slice(12, 24)
+IX_M = slice(24, 36)
+IX_SUPPLY = 36
+IX_EXHAUST = 37
+STATE_SIZE = 38
+
+WORK_SIZE = 66
+
+#: flags vector: [muscles attached (1/0), mechanism frozen (1/0)]
+F_ATTACHED, F_FROZEN = 0, 1
+
+
+@nb.njit(cache=True, inline="always")
+def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float,
+        B: np.ndarray, rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray, pv: np.ndarray,
+        n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float, flags: np.ndarray,
+        out: np.ndarray, tau: np.ndarray, work: np.ndarray) -> None:
+    """dx/dt of the whole hybrid model into ``out``; joint torques (N m) into ``tau``.
+
+    ``work`` is scratch space of :data:`WORK_SIZE` floats. Each joint angle is
+    q_a - q_b (+ offset) or q_a (+ offset) (rows of B with one or two entries
+    +/-1), so its cosine and sine come from products of e^{i q}, not new trig calls.
+    """
+    zr = work[0:6]
+    zi = work[6:12]
+    rhs_w = work[12:18]
+    bias = work[18:24]
+    grav = work[24:30]
+    D = work[30:66].reshape((N_Q, N_Q))
+    for j in range(N_Q):
+        zr[j] = math.cos(x[j])
+        zi[j] = math.sin(x[j])
+    # --- joints: angles, rates, muscles (eqs. 1, 4, 12, 15, 16) -------------------
+    l = mv[M_L]
+    l3 = l * l * l
+    fa, fb, fc, v5 = mv[M_A], mv[M_B], mv[M_C], mv[M_V5]
+    eref, elin, ezero = mv[M_EREF], mv[M_ELIN], mv[M_EZERO]
+    h_half, h_rate = mv[M_HYST_HALF], mv[M_HYST_RATE]
+    r_gas = pv[P_R]
+    n_poly = pv[P_N]
+    p_atm = pv[P_ATM]
+    t_sup = pv[P_TSUP]
+    cond, rho0, crit, x_lam, t_ref = pv[P_C], pv[P_RHO0], pv[P_B], pv[P_XLAM], pv[P_TREF]
+    attached = flags[F_ATTACHED]
+    frozen = flags[F_FROZEN] != 0.0
+    for k in range(N_Q):
+        # e^{i theta_k} = e^{i off_k} * prod_j (e^{i q_j})^{B_kj}, B_kj in {-1, 0, 1}
+        off = rel_off[k]
+        if off == 0.0:
+            ct = 1.0
+            st = 0.0
+        else:
+            ct = math.cos(off)
+            st = math.sin(off)
+        rate = 0.0
+        for j in range(N_Q):
+            b = B[k, j]
+            if b != 0.0:
+                sj = zi[j] if b > 0.0 else -zi[j]
+                ct, st = ct * zr[j] - st * sj, st * zr[j] + ct * sj
+                rate += b * x[6 + j]
+        if frozen:
+            rate = 0.0
+        e1, de1, e2, de2 = contractions(ct, st, geom[k, G_COS1], geom[k, G_SIN1],
+                                        geom[k, G_COS2], geom[k, G_SIN2], geom[k, G_D],
+                                        geom[k, G_R], geom[k, G_ROD], l)
+        torque = 0.0
+        for i in range(2):
+            mi = 2 * k + i
+            eps = e1 if i == 0 else e2
+            deps = de1 if i == 0 else de2
+            volume = v5 + l3 * w_scalar(eps, fa, fb, fc, eref, elin, ezero)
+            f = f_scalar(eps, fa, fb, fc, elin, ezero)
+            dv_dtheta = l3 * f * deps
+            vdot = dv_dtheta * rate
+            p = x[12 + mi]
+            m = x[24 + mi]
+            p_abs = p_atm + p
+            t_k = p_abs * volume / (m * r_gas)
+            m_in, m_ex, energy = chamber_flows(p_abs, t_k, n_in[mi], n_out[mi], p_supply_abs,
+                                               r_gas, t_sup, p_atm, cond, rho0, crit, x_lam, t_ref)
+            out[12 + mi] = n_poly / volume * (energy - p_abs * vdot)
+            out[24 + mi] = m_in - m_ex
+            out[IX_SUPPLY] += m_in
+            out[IX_EXHAUST] += m_ex
+            torque += p * dv_dtheta * hysteresis_scalar(deps * rate, h_half, h_rate)
+        tau[k] = attached * torque
+    # --- mechanics: D w_dot = B^T tau - C(q,w) w - G(q) (eqs. 10-11) ---------------
+    if frozen:
+        for j in range(N_Q):
+            out[j] = 0.0
+            out[6 + j] = 0.0
+        return
+    mass_matrix_into(M, inertia, zr, zi, D)
+    bias_gravity_into(M, Kg, g, zr, zi, x[6:12], bias, grav)
+    for j in range(N_Q):
+        s = -bias[j] - grav[j]
+        for k in range(N_Q):
+            s += B[k, j] * tau[k]
+        rhs_w[j] = s
+    # Cholesky solve (D symmetric positive definite)
+    for j in range(N_Q):
+        s = D[j, j]
+        for k in range(j):
+            s -= D[j, k] * D[j, k]
+        djj = math.sqrt(s)
+        D[j, j] = djj
+        for i in range(j + 1, N_Q):
+            s = D[i, j]
+            for k in range(j):
+                s -= D[i, k] * D[j, k]
+            D[i, j] = s / djj
+    for i in range(N_Q):
+        s = rhs_w[i]
+        for k in range(i):
+            s -= D[i, k] * rhs_w[k]
+        rhs_w[i] = s / D[i, i]
+    for i in range(N_Q - 1, -1, -1):
+        s = rhs_w[i]
+        for k in range(i + 1, N_Q):
+            s -= D[k, i] * rhs_w[k]
+        rhs_w[i] = s / D[i, i]
+    for j in range(N_Q):
+        out[j] = x[6 + j]
+        out[6 + j] = rhs_w[j]
+
+
+@nb.njit(cache=True)
+def _rhs_into(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float,
+              B: np.ndarray, rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray,
+              pv: np.ndarray, n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float,
+              flags: np.ndarray, out: np.ndarray, tau: np.ndarray, work: np.ndarray) -> None:
+    out[IX_SUPPLY] = 0.0
+    out[IX_EXHAUST] = 0.0
+    rhs(x, M, inertia, Kg, g, B, rel_off, geom, mv, pv, n_in, n_out, p_supply_abs, flags,
+        out, tau, work)
+
+
+#: RK4 stage weights: x_stage = x + _STAGE_H[s] * h * k[s - 1]; x += h * sum(_W[s] k[s]).
+_STAGE_H = (0.0, 0.5, 0.5, 1.0)
+_WEIGHT = (1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0)
+
+
+@nb.njit(cache=True)
+def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int, M: np.ndarray,
+                inertia: np.ndarray, Kg: np.ndarray, g: float, B: np.ndarray,
+                rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray, pv: np.ndarray,
+                n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float,
+                flags: np.ndarray) -> int:
+    """Integrate ``x`` in place from ``t_ns`` to ``t_end_ns`` with classic RK4.
+
+    Steps end on the absolute grid of ``step_ns`` (50 us) and at ``t_end_ns``,
+    so an off-grid start or end gives one shorter step. Inputs (valve counts,
+    supply pressure) are constant over the call. Returns the number of steps.
+    The right-hand side is inlined once (one call site for the four stages).
+    """
+    n = x.shape[0]
+    k = np.empty(n)
+    acc = np.empty(n)
+    xt = np.empty(n)
+    tau = np.empty(N_Q)
+    work = np.empty(WORK_SIZE)
+    steps = 0
+    t = t_ns
+    while t < t_end_ns:
+        t_next = (t // step_ns + 1) * step_ns
+        if t_next > t_end_ns:
+            t_next = t_end_ns
+        h = (t_next - t) * 1e-9
+        for i in range(n):
+            xt[i] = x[i]
+            acc[i] = 0.0
+        for stage in range(4):
+            if stage > 0:
+                c = _STAGE_H[stage] * h
+                for i in range(n):
+                    xt[i] = x[i] + c * k[i]
+            k[IX_SUPPLY] = 0.0
+            k[IX_EXHAUST] = 0.0
+            rhs(xt, M, inertia, Kg, g, B, rel_off, geom, mv, pv, n_in, n_out, p_supply_abs,
+                flags, k, tau, work)
+            wgt = _WEIGHT[stage]
+            for i in range(n):
+                acc[i] += wgt * k[i]
+        for i in range(n):
+            x[i] += h * acc[i]
+        t = t_next
+        steps += 1
+    return steps
+
+
+def evaluate(x: np.ndarray, *args: object) -> tuple[np.ndarray, np.ndarray]:
+    """dx/dt and joint torques at state ``x`` (Python entry, for outputs and tests)."""
+    out = np.zeros(STATE_SIZE)
+    tau = np.zeros(N_Q)
+    _rhs_into(x, *args, out, tau, np.empty(WORK_SIZE))  # type: ignore[call-arg]
+    return out, tau

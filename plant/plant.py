@@ -1,0 +1,292 @@
+"""LucyPlant: the hybrid pneumatic-mechanical model on the virtual clock (paper §4).
+
+The plant holds the 12 mechanical and 24 pneumatic states (plus two supply /
+exhaust mass integrals, see :mod:`plant.integrator`), the 72 valves with their
+command delay line, and the supply pressure. It advances in integer
+nanoseconds: :meth:`LucyPlant.advance_to` integrates with RK4 on the 50 us grid
+and splits exactly at every instant where a valve's delayed command takes
+effect or the supply changes.
+
+Valve commands use each joint unit's 12-bit port: bits 0-1 the inlets of
+muscle 1, bits 2-5 its outlets, bits 6-7 and 8-11 the same for muscle 2
+(the wiring of bus/regmap.py; a test checks the two agree).
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lucy_hil.errors import ParameterError
+from plant.integrator import (
+    F_ATTACHED,
+    F_FROZEN,
+    IX_EXHAUST,
+    IX_M,
+    IX_P,
+    IX_Q,
+    IX_SUPPLY,
+    IX_W,
+    N_MUSCLES,
+    STATE_SIZE,
+    evaluate,
+    rk4_advance,
+)
+from plant.joints import GEOMETRY_WIDTH, AntagonisticJoint, geometry_row
+from plant.mechanics import Configuration, Mechanics
+from plant.muscle import muscle_vector, volume_m3
+from plant.params import PlantParams
+from plant.pneumatics import pneumatic_vector
+
+VALVE_GROUP_BITS = 6
+PORT_MASK = 0xFFF
+_INLET_BITS = 0b000011
+_OUTLET_BITS = 0b111100
+
+
+def valve_counts(port: int) -> tuple[int, int, int, int]:
+    """(inlets open, outlets open) of muscle 1 then muscle 2, from a 12-bit port value."""
+    g1 = port & 0x3F
+    g2 = (port >> VALVE_GROUP_BITS) & 0x3F
+    return (bin(g1 & _INLET_BITS).count("1"), bin(g1 & _OUTLET_BITS).count("1"),
+            bin(g2 & _INLET_BITS).count("1"), bin(g2 & _OUTLET_BITS).count("1"))
+
+
+@dataclass(frozen=True)
+class PlantOutputs:
+    """What the sensors and a test bench read at one instant (SI units)."""
+
+    t_ns: int
+    joint_angles_rad: NDArray[np.float64]
+    joint_rates_rad_s: NDArray[np.float64]
+    gauge_pressures_pa: NDArray[np.float64]  # 12, muscle 2k+i
+    joint_torques_nm: NDArray[np.float64]
+    ground_force_n: tuple[float, float]  # (Fx, Fy) on the stance foot
+    cop_x_m: float  # centre of pressure = ZMP on flat ground (nan when suspended)
+    body_angle_rad: float  # absolute upper-body angle (theta_3)
+    air_drawn_kg: float
+
+
+class LucyPlant:
+    """Lucy's hybrid model: mechanics (eq. 11) + 12 muscle chambers (eqs. 12-16)."""
+
+    def __init__(self, params: PlantParams | None = None,
+                 configuration: Configuration = "single_support",
+                 joint_angles_rad: NDArray[np.float64] | None = None,
+                 gauge_pressures_pa: NDArray[np.float64] | float = 2.0e5,
+                 muscles_attached: bool = True, frozen: bool = False) -> None:
+        self.params = params or PlantParams.default()
+        p = self.params
+        self.mechanics = Mechanics(p, configuration)
+        self.configuration = configuration
+        self.joints = tuple(AntagonisticJoint(g, p.muscle) for g in p.joint_geometries())
+        self._geom = np.array([geometry_row(g, p.muscle) for g in p.joint_geometries()])
+        assert self._geom.shape == (6, GEOMETRY_WIDTH)
+        self._mv = muscle_vector(p.muscle)
+        self._pv = pneumatic_vector(p.pneumatics, p.valves)
+        self._flags = np.array([1.0 if muscles_attached else 0.0, 1.0 if frozen else 0.0])
+        self._step_ns = int(p.integrator.step_ns)
+        self._delay_ns = int(p.valves.delay_ns)
+        if self._step_ns <= 0 or self._delay_ns < 0:
+            raise ParameterError("integrator step must be > 0 ns and valve delay >= 0 ns")
+        m = self.mechanics
+        self._mech_args = (m.M, m.inertias_kgm2, m.Kg, float(m.gravity_mps2), m.rel_matrix,
+                           m.rel_offset, self._geom, self._mv, self._pv)
+        self.t_ns = 0
+        self.x = np.zeros(STATE_SIZE)
+        self._n_in = np.zeros(N_MUSCLES, dtype=np.int64)
+        self._n_out = np.zeros(N_MUSCLES, dtype=np.int64)
+        self._commanded = [0] * 6  # last commanded port per joint (before delay)
+        self._ports = [0] * 6  # port in effect per joint (after delay)
+        self._effective = [0] * 6  # after delay and faults
+        self._force_open = [0] * 6  # fault: valves stuck open (port bit masks)
+        self._force_closed = [0] * 6  # fault: valves stuck closed
+        self._pending: list[tuple[int, int, int, int]] = []  # (t_eff, seq, joint, port)
+        self._seq = 0
+        self._supply_gauge_pa = float(p.pneumatics.supply_gauge_pa)
+        self._supply_events: list[tuple[int, int, float]] = []
+        self.steps = 0
+        self.valve_switches = np.zeros(6, dtype=np.int64)  # individual valve toggles per joint
+        self.reset(joint_angles_rad, gauge_pressures_pa)
+
+    # --- state ----------------------------------------------------------------------------
+    def reset(self, joint_angles_rad: NDArray[np.float64] | None = None,
+              gauge_pressures_pa: NDArray[np.float64] | float = 2.0e5,
+              joint_rates_rad_s: NDArray[np.float64] | None = None) -> None:
+        """Put the robot at rest (or at the given rates) in a pose with given pressures.
+
+        Air masses follow from the perfect gas law (eq. 15) at the supply temperature.
+        """
+        if joint_angles_rad is None:
+            joint_angles_rad = np.array([g.theta_min_rad + g.theta_max_rad for g in
+                                         self.params.joint_geometries()]) / 2
+        joint = np.asarray(joint_angles_rad, float)
+        if joint.shape != (6,):
+            raise ParameterError(f"joint angles need shape (6,), got {joint.shape}")
+        pressures = np.broadcast_to(np.asarray(gauge_pressures_pa, float), (N_MUSCLES,)).copy()
+        pn = self.params.pneumatics
+        if np.any(pn.atmosphere_pa + pressures <= 0):
+            raise ParameterError("absolute muscle pressure must be > 0")
+        q = self.mechanics.absolute_from_joint_angles(joint)
+        self.x[:] = 0.0
+        self.x[IX_Q] = q
+        if joint_rates_rad_s is not None:
+            self.x[IX_W] = np.linalg.solve(self.mechanics.rel_matrix,
+                                           np.asarray(joint_rates_rad_s, float))
+        self.x[IX_P] = pressures
+        volumes = self.muscle_volumes_m3()
+        self.x[IX_M] = (pn.atmosphere_pa + pressures) * volumes / (
+            pn.gas_constant_j_per_kg_k * pn.supply_temperature_k)
+
+    def muscle_volumes_m3(self) -> NDArray[np.float64]:
+        """The twelve muscle volumes at the current joint angles, m^3."""
+        joint = self.mechanics.joint_angles(self.x[IX_Q])
+        out = np.empty(N_MUSCLES)
+        for k, jt in enumerate(self.joints):
+            e1, _, e2, _ = jt.contractions(float(joint[k]))
+            out[2 * k] = volume_m3(e1, self._mv)
+            out[2 * k + 1] = volume_m3(e2, self._mv)
+        return out
+
+    def temperatures_k(self) -> NDArray[np.float64]:
+        """Air temperature in each muscle (eq. 15), K."""
+        pn = self.params.pneumatics
+        return ((pn.atmosphere_pa + self.x[IX_P]) * self.muscle_volumes_m3()
+                / (self.x[IX_M] * pn.gas_constant_j_per_kg_k))
+
+    # --- inputs -----------------------------------------------------------------------------
+    def command_valves(self, t_ns: int, joint: int, port: int) -> None:
+        """Command joint ``joint``'s 12 valves at ``t_ns``; they follow 1 ms later.
+
+        ``t_ns`` must not lie before the plant's current time.
+        """
+        if not 0 <= joint < 6:
+            raise ParameterError(f"joint must be 0..5, got {joint}")
+        if t_ns < self.t_ns:
+            raise ParameterError(f"valve command at {t_ns} ns lies before plant time {self.t_ns} ns")
+        port &= PORT_MASK
+        if port == self._commanded[joint]:
+            return
+        self._commanded[joint] = port
+        heapq.heappush(self._pending, (t_ns + self._delay_ns, self._seq, joint, port))
+        self._seq += 1
+
+    def set_supply_pressure(self, t_ns: int, gauge_pa: float) -> None:
+        """Change the supply pressure (gauge, Pa) at ``t_ns`` (a step)."""
+        if t_ns < self.t_ns:
+            raise ParameterError(f"supply change at {t_ns} ns lies before plant time {self.t_ns} ns")
+        heapq.heappush(self._supply_events, (t_ns, self._seq, float(gauge_pa)))
+        self._seq += 1
+
+    def set_valve_faults(self, joint: int, stuck_open: int = 0, stuck_closed: int = 0) -> None:
+        """Fault injection: port bits of ``joint`` stuck open / closed, from now on."""
+        self._force_open[joint] = stuck_open & PORT_MASK
+        self._force_closed[joint] = stuck_closed & PORT_MASK
+        self._apply_port(joint, self._ports[joint])
+
+    def _apply_port(self, joint: int, port: int) -> None:
+        effective = (port | self._force_open[joint]) & ~self._force_closed[joint]
+        self.valve_switches[joint] += bin(effective ^ self._effective[joint]).count("1")
+        self._effective[joint] = effective
+        self._ports[joint] = port
+        i1, o1, i2, o2 = valve_counts(effective)
+        self._n_in[2 * joint], self._n_out[2 * joint] = i1, o1
+        self._n_in[2 * joint + 1], self._n_out[2 * joint + 1] = i2, o2
+
+    def valve_ports(self) -> list[int]:
+        """The ports in effect now (after the delay, before faults), one per joint."""
+        return list(self._ports)
+
+    def valve_counts_open(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """(inlets open, outlets open) per muscle now, after delay and faults."""
+        return self._n_in.copy(), self._n_out.copy()
+
+    # --- time -------------------------------------------------------------------------------
+    def advance_to(self, t_end_ns: int) -> None:
+        """Integrate to ``t_end_ns`` (integer ns), applying delayed valve commands and
+        supply changes exactly at their instants."""
+        if t_end_ns < self.t_ns:
+            raise ParameterError(f"cannot go back in time: {t_end_ns} < {self.t_ns} ns")
+        while True:
+            self._apply_due()
+            t_next = t_end_ns
+            if self._pending and self._pending[0][0] < t_next:
+                t_next = self._pending[0][0]
+            if self._supply_events and self._supply_events[0][0] < t_next:
+                t_next = self._supply_events[0][0]
+            if t_next > self.t_ns:
+                self.steps += rk4_advance(
+                    self.x, self.t_ns, t_next, self._step_ns, *self._mech_args, self._n_in,
+                    self._n_out, self._supply_gauge_pa + self.params.pneumatics.atmosphere_pa,
+                    self._flags)
+                self.t_ns = t_next
+            if t_next >= t_end_ns:
+                self._apply_due()
+                return
+
+    def _apply_due(self) -> None:
+        while self._pending and self._pending[0][0] <= self.t_ns:
+            _, _, joint, port = heapq.heappop(self._pending)
+            self._apply_port(joint, port)
+        while self._supply_events and self._supply_events[0][0] <= self.t_ns:
+            self._supply_gauge_pa = heapq.heappop(self._supply_events)[2]
+
+    # --- outputs ----------------------------------------------------------------------------
+    def derivatives(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(dx/dt, joint torques in N m) at the current state and inputs."""
+        return evaluate(self.x, *self._mech_args, self._n_in, self._n_out,
+                        self._supply_gauge_pa + self.params.pneumatics.atmosphere_pa, self._flags)
+
+    @property
+    def supply_gauge_pa(self) -> float:
+        """Supply pressure in force now, gauge Pa."""
+        return self._supply_gauge_pa
+
+    @property
+    def q(self) -> NDArray[np.float64]:
+        return self.x[IX_Q].copy()
+
+    @property
+    def w(self) -> NDArray[np.float64]:
+        return self.x[IX_W].copy()
+
+    def joint_angles_rad(self) -> NDArray[np.float64]:
+        return self.mechanics.joint_angles(self.x[IX_Q])
+
+    def joint_rates_rad_s(self) -> NDArray[np.float64]:
+        return self.mechanics.joint_rates(self.x[IX_W])
+
+    def gauge_pressures_pa(self) -> NDArray[np.float64]:
+        return self.x[IX_P].copy()
+
+    def air_masses_kg(self) -> NDArray[np.float64]:
+        return self.x[IX_M].copy()
+
+    @property
+    def air_drawn_kg(self) -> float:
+        """Air mass drawn from the supply since the start, kg."""
+        return float(self.x[IX_SUPPLY])
+
+    @property
+    def air_exhausted_kg(self) -> float:
+        """Air mass let out to the atmosphere since the start, kg."""
+        return float(self.x[IX_EXHAUST])
+
+    def outputs(self) -> PlantOutputs:
+        """Sensor values and bench figures now (one evaluation of the right-hand side)."""
+        dx, tau = self.derivatives()
+        q, w, wdot = self.x[IX_Q], self.x[IX_W], dx[IX_W]
+        fx, fy, cop = self.mechanics.ground_reaction(q, w, wdot)
+        body = (float(q[2]) if self.configuration == "single_support"
+                else self.params.body.suspended_body_angle_rad)
+        return PlantOutputs(self.t_ns, self.mechanics.joint_angles(q),
+                            self.mechanics.joint_rates(w), self.x[IX_P].copy(), tau,
+                            (fx, fy), cop, body, self.air_drawn_kg)
+
+    def mechanical_energy_j(self) -> float:
+        """Kinetic + gravitational potential energy of the moving links, J."""
+        q, w = self.x[IX_Q], self.x[IX_W]
+        return self.mechanics.kinetic_energy(q, w) + self.mechanics.potential_energy(q)
