@@ -9,8 +9,9 @@ integrates the first ``--scipy-duration`` s of the *same* right-hand side with
 ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-6, per-state atol), segment by
 segment with the same valve schedule, twice: once calling the plant's compiled
 kernel, once its plain-Python source (the same code with numba disabled, in a
-child process: the reference "a plain scipy integration" means). It prints the real-time factors (simulated s per
-wall s), the ratios and how far the solutions differ.
+child process: the reference "a plain scipy integration" means). It prints the
+real-time factors (simulated s per wall s), the ratios and how far the
+solutions differ.
 
     .venv/bin/python bench/bench_plant.py [--duration 1.0] [--scipy-duration 0.02]
 

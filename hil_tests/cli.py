@@ -24,9 +24,12 @@ EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 
 
+Runner = Callable[[argparse.Namespace], int]
+
+
 def command(name: str, help_text: str,
             add_arguments: Callable[[argparse.ArgumentParser], None] = lambda p: None,
-            ) -> Callable[[Callable[[argparse.Namespace], int]], Callable[[argparse.Namespace], int]]:
+            ) -> Callable[[Runner], Runner]:
     """Register a sub-command (decorator)."""
 
     def register(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
@@ -49,6 +52,45 @@ def _plant_demo(args: argparse.Namespace) -> int:
     from plant.demo import run_demo
 
     return run_demo(duration_s=args.duration, pressure_bar=args.pressure_bar)
+
+
+def _conformance_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--link", action="append", metavar="URL", dest="links",
+                        help="link URL to test (repeatable; default emu://), e.g. "
+                        "serial://pty, serial:///dev/ttyUSB0?baud=6000000, "
+                        "can://virtual/lucy?fd=1&rate_hz=1000")
+    parser.add_argument("--robot", choices=("auto", "emulated", "external"), default="auto",
+                        help="who answers behind the link: auto (emulated for emu://, "
+                        "serial://pty and can://virtual/*), emulated, or external")
+    parser.add_argument("-k", metavar="EXPR", dest="select",
+                        help="only run tests matching EXPR (pytest -k)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="less output")
+
+
+@command("conformance", "run the protocol conformance suite against a link (and the robot "
+         "behind it)", _conformance_arguments)
+def _conformance(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import pytest
+
+    from hil_tests.conformance.harness import check_robot_url
+
+    links = args.links or ["emu://"]
+    for url in links:  # a bad URL, parameter or bus load is a LinkError: exit 2
+        check_robot_url(url, args.robot)
+    argv = [str(Path(__file__).parent / "conformance"), "-p", "no:cacheprovider",
+            "--robot", args.robot, "-q" if args.quiet else "-v"]
+    for url in links:
+        argv += ["--link", url]
+    if args.select:
+        argv += ["-k", args.select]
+    code = pytest.main(argv)
+    if code == pytest.ExitCode.OK:
+        return EXIT_OK
+    if code == pytest.ExitCode.TESTS_FAILED:
+        return EXIT_FAILED
+    return EXIT_BAD_INPUT
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -24,14 +24,14 @@ import math
 import numba as nb
 import numpy as np
 
-from plant.mechanics import bias_gravity_into, mass_matrix_into
 from plant.joints import G_COS1, G_COS2, G_D, G_R, G_ROD, G_SIN1, G_SIN2, contractions
+from plant.mechanics import bias_gravity_into, mass_matrix_into
 from plant.muscle import (
     M_A,
     M_B,
     M_C,
-    M_EREF,
     M_ELIN,
+    M_EREF,
     M_EZERO,
     M_HYST_HALF,
     M_HYST_RATE,
@@ -41,7 +41,18 @@ from plant.muscle import (
     hysteresis_scalar,
     w_scalar,
 )
-from plant.pneumatics import P_ATM, P_B, P_C, P_N, P_R, P_RHO0, P_TREF, P_TSUP, P_XLAM, chamber_flows
+from plant.pneumatics import (
+    P_ATM,
+    P_B,
+    P_C,
+    P_N,
+    P_R,
+    P_RHO0,
+    P_TREF,
+    P_TSUP,
+    P_XLAM,
+    chamber_flows,
+)
 
 N_Q = 6
 N_MUSCLES = 12
@@ -80,8 +91,8 @@ def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: fl
         zr[j] = math.cos(x[j])
         zi[j] = math.sin(x[j])
     # --- joints: angles, rates, muscles (eqs. 1, 4, 12, 15, 16) -------------------
-    l = mv[M_L]
-    l3 = l * l * l
+    lm = mv[M_L]
+    l3 = lm * lm * lm
     fa, fb, fc, v5 = mv[M_A], mv[M_B], mv[M_C], mv[M_V5]
     eref, elin, ezero = mv[M_EREF], mv[M_ELIN], mv[M_EZERO]
     h_half, h_rate = mv[M_HYST_HALF], mv[M_HYST_RATE]
@@ -112,7 +123,7 @@ def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: fl
             rate = 0.0
         e1, de1, e2, de2 = contractions(ct, st, geom[k, G_COS1], geom[k, G_SIN1],
                                         geom[k, G_COS2], geom[k, G_SIN2], geom[k, G_D],
-                                        geom[k, G_R], geom[k, G_ROD], l)
+                                        geom[k, G_R], geom[k, G_ROD], lm)
         torque = 0.0
         for i in range(2):
             mi = 2 * k + i
@@ -123,16 +134,23 @@ def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: fl
             dv_dtheta = l3 * f * deps
             vdot = dv_dtheta * rate
             p = x[12 + mi]
-            m = x[24 + mi]
             p_abs = p_atm + p
-            t_k = p_abs * volume / (m * r_gas)
-            m_in, m_ex, energy = chamber_flows(p_abs, t_k, n_in[mi], n_out[mi], p_supply_abs,
-                                               r_gas, t_sup, p_atm, cond, rho0, crit, x_lam, t_ref)
-            out[12 + mi] = n_poly / volume * (energy - p_abs * vdot)
-            out[24 + mi] = m_in - m_ex
-            out[IX_SUPPLY] += m_in
-            out[IX_EXHAUST] += m_ex
-            torque += p * dv_dtheta * hysteresis_scalar(deps * rate, h_half, h_rate)
+            if n_in[mi] == 0 and n_out[mi] == 0:  # closed muscle: the common case
+                out[12 + mi] = -n_poly * p_abs * vdot / volume
+                out[24 + mi] = 0.0
+            else:
+                t_k = p_abs * volume / (x[24 + mi] * r_gas)
+                m_in, m_ex, energy = chamber_flows(p_abs, t_k, n_in[mi], n_out[mi],
+                                                   p_supply_abs, r_gas, t_sup, p_atm, cond,
+                                                   rho0, crit, x_lam, t_ref)
+                out[12 + mi] = n_poly / volume * (energy - p_abs * vdot)
+                out[24 + mi] = m_in - m_ex
+                out[IX_SUPPLY] += m_in
+                out[IX_EXHAUST] += m_ex
+            if h_half == 0.0:
+                torque += p * dv_dtheta
+            else:
+                torque += p * dv_dtheta * hysteresis_scalar(deps * rate, h_half, h_rate)
         tau[k] = attached * torque
     # --- mechanics: D w_dot = B^T tau - C(q,w) w - G(q) (eqs. 10-11) ---------------
     if frozen:

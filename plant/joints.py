@@ -43,7 +43,8 @@ def geometry_row(g: JointGeometry, muscle: MuscleParams) -> np.ndarray:
 
 @nb.njit(cache=True)
 def contractions(cos_t: float, sin_t: float, c1: float, s1: float, c2: float, s2: float,
-                 d: float, r: float, rod: float, l: float) -> tuple[float, float, float, float]:
+                 d: float, r: float, rod: float, length_m: float,
+                 ) -> tuple[float, float, float, float]:
     """(eps1, deps1/dtheta, eps2, deps2/dtheta) from the cosine and sine of the joint angle
     and a packed geometry row (c1, s1, c2, s2, d, r, rod; see :func:`geometry_row`)."""
     cp1 = c1 * cos_t + s1 * sin_t
@@ -53,9 +54,9 @@ def contractions(cos_t: float, sin_t: float, c1: float, s1: float, c2: float, s2
     dd = d * d + r * r
     span1 = math.sqrt(dd - 2.0 * d * r * cp1)
     span2 = math.sqrt(dd - 2.0 * d * r * cp2)
-    eps1 = 1.0 - (span1 - rod) / l
-    eps2 = 1.0 - (span2 - rod) / l
-    return eps1, d * r * sp1 / (span1 * l), eps2, -d * r * sp2 / (span2 * l)
+    eps1 = 1.0 - (span1 - rod) / length_m
+    eps2 = 1.0 - (span2 - rod) / length_m
+    return eps1, d * r * sp1 / (span1 * length_m), eps2, -d * r * sp2 / (span2 * length_m)
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,8 @@ def w_scalar(eps: float, a: float, b: float, c: float, eref: float, elin: float,
     if eps >= ezero:
         eps = ezero
     if eps < elin:
-        w_lin = a * math.log(elin / eref) + b * (elin - eref) + 0.5 * c * (elin * elin - eref * eref)
+        w_lin = (a * math.log(elin / eref) + b * (elin - eref)
+                 + 0.5 * c * (elin * elin - eref * eref))
         f_lin = a / elin + b + c * elin
         slope = c - a / (elin * elin)
         de = eps - elin
@@ -75,8 +76,8 @@ def force_function(eps: float, mv: np.ndarray) -> float:
 
 def volume_m3(eps: float, mv: np.ndarray) -> float:
     """Muscle volume V(eps), m^3."""
-    l = mv[M_L]
-    return float(mv[M_V5] + l * l * l * w_scalar(eps, mv[M_A], mv[M_B], mv[M_C], mv[M_EREF],
+    lm = mv[M_L]
+    return float(mv[M_V5] + lm * lm * lm * w_scalar(eps, mv[M_A], mv[M_B], mv[M_C], mv[M_EREF],
                                                  mv[M_ELIN], mv[M_EZERO]))
 
 

@@ -149,7 +149,8 @@ class JointGeometry:
     def rod_m(self, muscle_length_m: float) -> float:
         """Pull-rod length that puts a muscle at ``eps_at_end`` at the far end."""
         span = self.theta_max_rad - self.theta_min_rad
-        return self.span_distance_m(self.phi0_rad - span) - (1.0 - self.eps_at_end) * muscle_length_m
+        longest = self.span_distance_m(self.phi0_rad - span)
+        return longest - (1.0 - self.eps_at_end) * muscle_length_m
 
 
 _DEG = math.pi / 180.0
@@ -237,7 +238,8 @@ class PlantParams:
         """
         for name, value in (("mass", mass), ("com", com), ("inertia", inertia), ("force", force)):
             if not -0.5 < value < 0.5:
-                raise ParameterError(f"with_errors: {name} is a fraction in (-0.5, 0.5), got {value}")
+                raise ParameterError(
+                    f"with_errors: {name} is a fraction in (-0.5, 0.5), got {value}")
         links = tuple(LinkParams(link.length_m, link.com_m * (1 + com), link.mass_kg * (1 + mass),
                                  link.inertia_kgm2 * (1 + inertia)) for link in self.body.links)
         m = self.muscle

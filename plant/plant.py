@@ -22,8 +22,6 @@ from numpy.typing import NDArray
 
 from lucy_hil.errors import ParameterError
 from plant.integrator import (
-    F_ATTACHED,
-    F_FROZEN,
     IX_EXHAUST,
     IX_M,
     IX_P,
@@ -166,7 +164,8 @@ class LucyPlant:
         if not 0 <= joint < 6:
             raise ParameterError(f"joint must be 0..5, got {joint}")
         if t_ns < self.t_ns:
-            raise ParameterError(f"valve command at {t_ns} ns lies before plant time {self.t_ns} ns")
+            raise ParameterError(
+                f"valve command at {t_ns} ns lies before plant time {self.t_ns} ns")
         port &= PORT_MASK
         if port == self._commanded[joint]:
             return
@@ -177,7 +176,8 @@ class LucyPlant:
     def set_supply_pressure(self, t_ns: int, gauge_pa: float) -> None:
         """Change the supply pressure (gauge, Pa) at ``t_ns`` (a step)."""
         if t_ns < self.t_ns:
-            raise ParameterError(f"supply change at {t_ns} ns lies before plant time {self.t_ns} ns")
+            raise ParameterError(
+                f"supply change at {t_ns} ns lies before plant time {self.t_ns} ns")
         heapq.heappush(self._supply_events, (t_ns, self._seq, float(gauge_pa)))
         self._seq += 1
 

@@ -78,7 +78,8 @@ def table(joint: AntagonisticJoint, n: int = 6) -> str:
     g = joint.geometry
     names = ("front", "rear") if g.front_muscle == 0 else ("rear", "front")
     lines = [f"| {g.name} angle (deg) | eps1 | eps2 | "
-             + " | ".join(f"t{i + 1} {names[i]} @{p} bar (N m)" for i in range(2) for p in (1, 2, 3))
+             + " | ".join(f"t{i + 1} {names[i]} @{p} bar (N m)"
+                          for i in range(2) for p in (1, 2, 3))
              + " |", "|---" * 9 + "|"]
     for th in np.linspace(g.theta_min_rad, g.theta_max_rad, n):
         e1, _, e2, _ = joint.contractions(th)

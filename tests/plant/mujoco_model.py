@@ -53,8 +53,9 @@ def build(configuration: str, body: BodyParams | None = None) -> tuple[mujoco.Mj
                       _body("shank_r", -L[3].length_m, (0.0, -L[4].com_m), L[4],
                             foot("foot_r", -L[4].length_m)))
         tree = left + right
-        # q = [shank_l, thigh_l, foot_l, thigh_r, shank_r, foot_r]; h in MuJoCo's joint order
-        # [thigh_l, shank_l - thigh_l, foot_l - shank_l, thigh_r, shank_r - thigh_r, foot_r - shank_r]
+        # q = [shank_l, thigh_l, foot_l, thigh_r, shank_r, foot_r]; h in MuJoCo's joint
+        # order [thigh_l, shank_l - thigh_l, foot_l - shank_l, thigh_r, shank_r - thigh_r,
+        # foot_r - shank_r]
         T = np.array([[0, 1, 0, 0, 0, 0], [1, -1, 0, 0, 0, 0], [-1, 0, 1, 0, 0, 0],
                       [0, 0, 0, 1, 0, 0], [0, 0, 0, -1, 1, 0], [0, 0, 0, 0, -1, 1]], float)
     xml = (f'<mujoco><option gravity="0 0 {-b.gravity_mps2!r}"/>'

@@ -179,3 +179,17 @@ def test_no_valve_pattern_breaks_the_integrator(ports: list[list[int]], pressure
         assert np.all(atm + plant.gauge_pressures_pa() > 0)
         assert np.all(plant.air_masses_kg() > 0)
         assert np.all(plant.temperatures_k() > 0)
+
+
+def test_same_inputs_give_bit_identical_runs() -> None:
+    def run() -> bytes:
+        plant = LucyPlant(joint_angles_rad=POSE, gauge_pressures_pa=1.5e5)
+        rng = np.random.default_rng(11)
+        t = 0
+        for _ in range(50):
+            t += int(rng.integers(10_000, 900_000))
+            plant.command_valves(t, int(rng.integers(0, 6)), int(rng.integers(0, 1 << 12)))
+            plant.advance_to(t)
+        return plant.x.tobytes()
+
+    assert run() == run()

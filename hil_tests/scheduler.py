@@ -1,0 +1,124 @@
+"""The testbench's one virtual clock: a deterministic discrete-event scheduler.
+
+Time is an integer number of nanoseconds (``t_ns``); no float time accumulates
+anywhere. Events are ordered by (time, priority, insertion order), so two runs
+of the same scenario and seed execute the same callbacks in the same order.
+The continuous plant is advanced by the callbacks themselves (each component
+brings the plant up to its own event time before it samples or drives it).
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from lucy_hil.errors import ParameterError, SimTimeoutError
+
+#: Fixed priorities for events at the same instant (lower runs first).
+PRIO_FAULT = 0  # faults change the world before anyone samples it
+PRIO_PLANT = 10
+PRIO_UNIT_ISR = 20
+PRIO_BUS = 30  # FX2 microframes and gateway transfers
+PRIO_HOST = 40
+PRIO_PROBE = 90  # logging and assertions see the instant after everyone acted
+
+
+@dataclass(order=True)
+class _Event:
+    t_ns: int
+    priority: int
+    seq: int
+    callback: Callable[[int], None] = field(compare=False)
+    cancelled: bool = field(default=False, compare=False)
+
+
+class EventHandle:
+    """Returned by :meth:`Scheduler.at`; :meth:`cancel` removes the event."""
+
+    def __init__(self, event: _Event) -> None:
+        self._event = event
+
+    @property
+    def t_ns(self) -> int:
+        return self._event.t_ns
+
+    def cancel(self) -> None:
+        self._event.cancelled = True
+
+
+class Scheduler:
+    """Integer-ns events ordered by (time, priority, insertion)."""
+
+    def __init__(self) -> None:
+        self.now_ns = 0
+        self._queue: list[_Event] = []
+        self._seq = 0
+        self.events_run = 0
+
+    def at(self, t_ns: int, callback: Callable[[int], None], priority: int = PRIO_PROBE,
+           ) -> EventHandle:
+        """Run ``callback(t_ns)`` at virtual time ``t_ns`` (not before now)."""
+        if not isinstance(t_ns, int):
+            raise ParameterError(f"event time must be an integer number of ns, got {t_ns!r}")
+        if t_ns < self.now_ns:
+            raise ParameterError(f"event at {t_ns} ns lies in the past (now {self.now_ns} ns)")
+        event = _Event(t_ns, priority, self._seq, callback)
+        self._seq += 1
+        heapq.heappush(self._queue, event)
+        return EventHandle(event)
+
+    def after(self, delay_ns: int, callback: Callable[[int], None],
+              priority: int = PRIO_PROBE) -> EventHandle:
+        """Run ``callback`` ``delay_ns`` after now."""
+        return self.at(self.now_ns + delay_ns, callback, priority)
+
+    def every(self, first_ns: int, period_ns: int | Callable[[int], int],
+              callback: Callable[[int], None], priority: int = PRIO_PROBE) -> None:
+        """Run ``callback`` at ``first_ns`` and then periodically.
+
+        ``period_ns`` is a fixed period or a function giving the next event time
+        from the current one (e.g. a unit's crystal with a ppm error).
+        """
+        next_time = period_ns if callable(period_ns) else (lambda t: t + period_ns)
+
+        def tick(t: int) -> None:
+            callback(t)
+            self.at(next_time(t), tick, priority)
+
+        self.at(first_ns, tick, priority)
+
+    def run_until(self, t_end_ns: int) -> None:
+        """Run every event with time <= ``t_end_ns``; then the clock reads ``t_end_ns``."""
+        if t_end_ns < self.now_ns:
+            raise ParameterError(f"cannot run back to {t_end_ns} ns (now {self.now_ns} ns)")
+        queue = self._queue
+        while queue and queue[0].t_ns <= t_end_ns:
+            event = heapq.heappop(queue)
+            if event.cancelled:
+                continue
+            self.now_ns = event.t_ns
+            event.callback(event.t_ns)
+            self.events_run += 1
+        self.now_ns = t_end_ns
+
+    def run_for(self, duration_ns: int) -> None:
+        """Run for ``duration_ns`` of virtual time."""
+        self.run_until(self.now_ns + duration_ns)
+
+    def run_until_true(self, predicate: Callable[[], bool], timeout_ns: int,
+                       check_every_ns: int = 500_000) -> int:
+        """Run until ``predicate()`` holds (checked every ``check_every_ns``).
+
+        Returns the virtual time at which it first held; raises
+        :class:`SimTimeoutError` (a *virtual-time* timeout) after ``timeout_ns``.
+        """
+        deadline = self.now_ns + timeout_ns
+        while True:
+            if predicate():
+                return self.now_ns
+            if self.now_ns >= deadline:
+                raise SimTimeoutError(
+                    f"condition not met within {timeout_ns / 1e6:.3f} ms of virtual time "
+                    f"(now {self.now_ns / 1e6:.3f} ms)")
+            self.run_until(min(deadline, self.now_ns + check_every_ns))
