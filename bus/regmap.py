@@ -72,7 +72,7 @@ CFG_BB_CLOSE_MBAR = 0x13  #: bang-bang: |e| <= this closes the muscle (default 2
 CFG_BB_ONE_MBAR = 0x14  #: |e| > this opens one valve (default 25)
 CFG_BB_ALL_MBAR = 0x15  #: |e| > this opens 2 inlets / 4 outlets (default 60)
 CFG_SAFE_TIMEOUT_PERIODS = 0x16  #: stale periods before the safe state (default 20)
-CFG_ENC_OFFSET = 0x17  #: encoder offset register: counts at the joint's zero (signed)
+CFG_ENC_OFFSET = 0x17  #: encoder offset register: counts at the joint's zero (signed; 0 at reset)
 CFG_P_MAX_MBAR = 0x18  #: desired-pressure clamp, gauge mbar (default 3500)
 CFG_SEQ = 0x1F  #: written last
 

@@ -43,12 +43,12 @@ from bus import regmap
 from firmware_py.adc import PressureAdc, calibration_table
 from firmware_py.control import bang_bang, desired_pressures, pi_step
 from firmware_py.cpu import CpuClock, UnitStats
-from firmware_py.dpram import DPRAM, SEQ_FRESH, SEQ_TORN, read_seqlocked, write_identity
+from firmware_py.dpram import DPRAM, SEQ_FRESH, SEQ_SAME, SEQ_TORN, read_seqlocked, write_identity
 from firmware_py.faults import JointFaults
 from firmware_py.fixed import sat16, sat_u16
 from firmware_py.params import JointUnitParams
 from firmware_py.qdec import QuadratureDecoder, extend
-from firmware_py.valves import interlock, port_value
+from firmware_py.valves import SAFE_PORT_OF_ACTIONS
 from lucy_hil.errors import ParameterError
 
 # The block layouts this ISR relies on (address order = seqlock write order).
@@ -60,6 +60,8 @@ _TM_ORDER = (regmap.TM_SEQ_BEGIN, regmap.TM_ANGLE, regmap.TM_P1_CODE, regmap.TM_
              regmap.TM_P1_MBAR, regmap.TM_P2_MBAR, regmap.TM_P1_DES_MBAR, regmap.TM_P2_DES_MBAR,
              regmap.TM_VALVES, regmap.TM_STATUS, regmap.TM_ISR_CYCLES, regmap.TM_STALE_COUNT,
              regmap.TM_OVERRUN_COUNT, regmap.TM_SEQ_ECHO, regmap.TM_TICK, regmap.TM_SEQ)
+_N_SP = len(_SP_DATA)
+_N_CFG = len(_CFG_DATA)
 for _block in (_SP_DATA, _CFG_DATA, _TM_ORDER):
     if tuple(range(_block[0], _block[0] + len(_block))) != _block:
         raise ImportError("bus.regmap block layout changed: firmware_py.joint_unit needs update")
@@ -114,14 +116,16 @@ class JointUnit:
 
     __slots__ = (
         "_act1", "_act2", "_adc", "_adc_latency_cycles", "_bb_all", "_bb_close", "_bb_one",
-        "_budget", "_c", "_cy_adc", "_cy_entry", "_cy_exit", "_cy_pressure_bb", "_cy_qdec",
-        "_cy_tm", "_enc_max_step", "_enc_offset", "_i_limit_q12", "_integ", "_ki", "_kp",
+        "_convert", "_cy_adc", "_cy_cfg_read", "_cy_config_apply", "_cy_entry", "_cy_pack",
+        "_cy_pi", "_cy_port", "_cy_pressure_bb", "_cy_qdec", "_cy_seq_same",
+        "_cy_setpoint_unpack", "_cy_sp_read", "_cy_supervisor", "_cy_tm_exit",
+        "_enc_max_step", "_enc_offset", "_i_limit_q12", "_integ", "_ki", "_kp",
         "_last_cfg_seq", "_last_count", "_last_cycles", "_last_overrun", "_last_sp_seq",
-        "_latched", "_max_code", "_mbar_of_code", "_overrun_count", "_p_max", "_p_max_limit",
-        "_port", "_pos", "_qdec", "_rail1", "_rail2", "_rail_n", "_rd_ns", "_resets",
-        "_safe_entries", "_sp_dp", "_sp_flags", "_sp_pm", "_sp_theta", "_stale", "_stale_total",
-        "_status", "_tick", "_timeout", "_tm_seq", "_torn", "_wr_ns", "clock", "dpram",
-        "faults", "params", "port_t_ns", "unit", "valve_pins",
+        "_latched", "_max_code", "_mbar_of_code", "_nsq", "_overrun_count", "_p_max",
+        "_p_max_limit", "_port", "_pos", "_qdec", "_rail1", "_rail2", "_rail_n", "_rd_ns",
+        "_resets", "_safe_entries", "_sp_dp", "_sp_flags", "_sp_pm", "_sp_theta", "_stale",
+        "_stale_total", "_status", "_tick", "_timeout", "_tm_seq", "_torn", "_track", "_wr_ns",
+        "clock", "dpram", "faults", "params", "port_t_ns", "unit", "valve_pins",
     )
 
     def __init__(self, params: JointUnitParams, unit: int, rng: np.random.Generator, *,
@@ -145,19 +149,29 @@ class JointUnit:
         self._enc_max_step = params.encoder.max_step_counts
         self._i_limit_q12 = params.control.pi_i_limit_mbar << 12
         self._p_max_limit = params.control.p_max_limit_mbar
-        self._budget = self.clock.budget_cycles
         self._adc_latency_cycles = self.clock.cycles_for_ns(params.adc.latency_ns)
         c = params.cost
-        self._c = c
-        self._rd_ns = self.clock.ns(c.dpram_read)
-        self._wr_ns = self.clock.ns(c.dpram_write)
+        clock = self.clock
+        self._nsq = clock.ns_per_cycle_q32
+        self._rd_ns = clock.ns(c.dpram_read)
+        self._wr_ns = clock.ns(c.dpram_write)
+        self._convert = self._adc.convert
+        self._track = self._qdec.track
         # Cycle costs of the ISR's straight-line segments (see isr()).
         self._cy_entry = c.isr_entry + c.qspi_start
         self._cy_qdec = c.qdec_read + c.enc_check
+        self._cy_seq_same = c.dpram_read + c.seq_check  # SEQ read, nothing new
+        self._cy_cfg_read = (_N_CFG + 2) * c.dpram_read + 2 * c.seq_check  # SEQ, data, BEGIN
+        self._cy_sp_read = (_N_SP + 2) * c.dpram_read + 2 * c.seq_check
+        self._cy_config_apply = c.config_apply
+        self._cy_setpoint_unpack = c.setpoint_unpack
         self._cy_adc = 2 * (c.qspi_read + c.adc_scale)
+        self._cy_supervisor = c.supervisor
+        self._cy_pi = c.pi_step
         self._cy_pressure_bb = c.pressure_des + 2 * c.bang_bang + c.interlock
-        self._cy_tm = len(_TM_ORDER) * c.dpram_write
-        self._cy_exit = c.isr_exit
+        self._cy_port = c.port_write
+        self._cy_pack = c.telemetry_pack
+        self._cy_tm_exit = len(_TM_ORDER) * c.dpram_write + c.isr_exit
         # Emulator statistics (survive resets).
         self._stale_total = 0
         self._torn = 0
@@ -266,76 +280,79 @@ class JointUnit:
         the firmware's port OR'ed with stuck-open faults) and the virtual time
         the port was written.
         """
-        c = self._c
-        clock = self.clock
-        nsq = clock.ns_per_cycle_q32  # t = t_ns + (cyc * nsq >> 32)
+        # Hot path (12 000 calls per simulated second): constants come from the
+        # per-unit fields set in __init__, state lives in locals until stored back.
+        nsq = self._nsq  # t = t_ns + (cyc * nsq >> 32)
         dp = self.dpram
         faults = self.faults
-        rd_ns = self._rd_ns
-        rd_cy = c.dpram_read
 
         # 1. entry, QSPI start: sample-and-hold of both pressures now.
         cyc = self._cy_entry + faults.extra_isr_cycles
-        adc = self._adc
-        code1 = adc.convert(pins.p1_abs_pa)
-        code2 = adc.convert(pins.p2_abs_pa)
+        convert = self._convert
+        code1 = convert(pins.p1_abs_pa)
+        code2 = convert(pins.p2_abs_pa)
         adc_ready = cyc + self._adc_latency_cycles
 
         # 2. TPU decoder: poll, extend, plausibility.
-        qdec = self._qdec
-        count = qdec.track(pins.angle_rad)
+        count = self._track(pins.angle_rad)
         if faults.encoder_glitch_counts:
+            qdec = self._qdec
             qdec.glitch(faults.encoder_glitch_counts)
             faults.encoder_glitch_counts = 0
             count = qdec.count
         self._pos, step = extend(self._pos, self._last_count, count)
         self._last_count = count
-        new_faults = 0
-        if step > self._enc_max_step or step < -self._enc_max_step:
-            new_faults = regmap.ST_ENCODER_FAULT
+        max_step = self._enc_max_step
+        new_faults = regmap.ST_ENCODER_FAULT if step > max_step or step < -max_step else 0
         cyc += self._cy_qdec
 
         # 3. configuration block (seqlock: SEQ, data, SEQ_BEGIN).
-        outcome, seq, words, busy, n_read = read_seqlocked(
-            dp, regmap.CFG_SEQ, regmap.CFG_SEQ_BEGIN, _CFG_DATA[0], len(_CFG_DATA),
-            self._last_cfg_seq, t_ns + (cyc * nsq >> 32), rd_ns)
-        cyc += n_read * rd_cy + (c.seq_check if n_read == 1 else 2 * c.seq_check)
+        outcome, seq, words, busy, _ = read_seqlocked(
+            dp, regmap.CFG_SEQ, regmap.CFG_SEQ_BEGIN, _CFG_DATA[0], _N_CFG,
+            self._last_cfg_seq, t_ns + (cyc * nsq >> 32), self._rd_ns)
+        if outcome == SEQ_SAME:
+            cyc += self._cy_seq_same
+        else:
+            cyc += self._cy_cfg_read
         if busy:
-            cyc += clock.cycles_for_ns(busy)
+            cyc += self.clock.cycles_for_ns(busy)
         if outcome == SEQ_FRESH:
             self._last_cfg_seq = seq
-            cyc += c.config_apply
+            cyc += self._cy_config_apply
             if self._apply_config(words):
                 self._latched &= ~regmap.ST_CONFIG_BAD
             else:
                 new_faults |= regmap.ST_CONFIG_BAD
 
         # 4. setpoint block: fresh, or hold the last one (paper §3).
-        outcome, seq, words, busy, n_read = read_seqlocked(
-            dp, regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, _SP_DATA[0], len(_SP_DATA),
-            self._last_sp_seq, t_ns + (cyc * nsq >> 32), rd_ns)
-        cyc += n_read * rd_cy + (c.seq_check if n_read == 1 else 2 * c.seq_check)
+        outcome, seq, words, busy, _ = read_seqlocked(
+            dp, regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, _SP_DATA[0], _N_SP,
+            self._last_sp_seq, t_ns + (cyc * nsq >> 32), self._rd_ns)
+        if outcome == SEQ_SAME:
+            cyc += self._cy_seq_same
+        else:
+            cyc += self._cy_sp_read
         if busy:
-            cyc += clock.cycles_for_ns(busy)
+            cyc += self.clock.cycles_for_ns(busy)
         fresh = outcome == SEQ_FRESH
         if fresh:
             self._last_sp_seq = seq
-            self._sp_flags = words[0]
+            flags, theta, pm, dpm = words
+            self._sp_flags = flags
             # int16 words, sign-extended inline (regmap.to_int16 on the hot path).
-            w = words[1]
-            self._sp_theta = w - 0x10000 if w & 0x8000 else w
-            w = words[2]
-            self._sp_pm = w - 0x10000 if w & 0x8000 else w
-            w = words[3]
-            self._sp_dp = w - 0x10000 if w & 0x8000 else w
-            cyc += c.setpoint_unpack
-        elif outcome == SEQ_TORN:
-            self._torn += 1
-        if fresh:
-            self._stale = 0
+            self._sp_theta = sp_theta = theta - 0x10000 if theta & 0x8000 else theta
+            self._sp_pm = pm - 0x10000 if pm & 0x8000 else pm
+            self._sp_dp = dpm - 0x10000 if dpm & 0x8000 else dpm
+            cyc += self._cy_setpoint_unpack
+            self._stale = stale = 0
         else:
-            if self._stale < 0xFFFF:
-                self._stale += 1
+            if outcome == SEQ_TORN:
+                self._torn += 1
+            flags = self._sp_flags
+            sp_theta = self._sp_theta
+            stale = self._stale
+            if stale < 0xFFFF:
+                self._stale = stale = stale + 1
             self._stale_total += 1
 
         # 5. pressures: wait for the QSPI (busy-poll), read, calibrate, rail check.
@@ -348,27 +365,34 @@ class JointUnit:
         if stuck[1] is not None:
             code2 = stuck[1]
         max_code = self._max_code
-        self._rail1 = self._rail1 + 1 if code1 == 0 or code1 == max_code else 0
-        self._rail2 = self._rail2 + 1 if code2 == 0 or code2 == max_code else 0
-        if self._rail1 >= self._rail_n:
-            new_faults |= regmap.ST_SENSOR_FAULT_1
-        if self._rail2 >= self._rail_n:
-            new_faults |= regmap.ST_SENSOR_FAULT_2
-        p1 = self._mbar_of_code[code1]
-        p2 = self._mbar_of_code[code2]
+        rail_n = self._rail_n
+        if code1 == 0 or code1 == max_code:
+            self._rail1 = rail = self._rail1 + 1
+            if rail >= rail_n:
+                new_faults |= regmap.ST_SENSOR_FAULT_1
+        else:
+            self._rail1 = 0
+        if code2 == 0 or code2 == max_code:
+            self._rail2 = rail = self._rail2 + 1
+            if rail >= rail_n:
+                new_faults |= regmap.ST_SENSOR_FAULT_2
+        else:
+            self._rail2 = 0
+        mbar_of_code = self._mbar_of_code
+        p1 = mbar_of_code[code1]
+        p2 = mbar_of_code[code2]
 
         # 6. supervisor: reset request, latching, safe state.
         latched = self._latched
-        flags = self._sp_flags
         if fresh and flags & regmap.SPF_RESET_FAULTS:
             latched &= ~_CLEARED_BY_RESET
         latched |= new_faults
-        if (self._stale >= self._timeout or latched & _FAULTS_FORCING_SAFE) \
+        if (stale >= self._timeout or latched & _FAULTS_FORCING_SAFE) \
                 and not latched & regmap.ST_SAFE:
             latched |= regmap.ST_SAFE
             self._safe_entries += 1
         self._latched = latched
-        cyc += c.supervisor
+        cyc += self._cy_supervisor
         angle = sat16(self._pos - self._enc_offset)
 
         # 7. control: PI (eq. 8), eqs. 5-6, bang-bang (§3.4), interlock.
@@ -376,9 +400,9 @@ class JointUnit:
         if flags & regmap.SPF_ENABLE and not latched & _BLOCKING:
             status |= regmap.ST_ENABLED
             if flags & regmap.SPF_PI_ENABLE:
-                dp_pi, self._integ = pi_step(sat16(angle - self._sp_theta), self._integ,
+                dp_pi, self._integ = pi_step(sat16(angle - sp_theta), self._integ,
                                              self._kp, self._ki, self._i_limit_q12)
-                cyc += c.pi_step
+                cyc += self._cy_pi
             else:
                 dp_pi = 0
                 self._integ = 0
@@ -386,13 +410,12 @@ class JointUnit:
                                                         self._p_max)
             if clamped:
                 status |= regmap.ST_PRESSURE_CLAMPED
-            a1 = bang_bang(sat16(p1_des - p1), self._act1, self._bb_close, self._bb_one,
-                           self._bb_all)
-            a2 = bang_bang(sat16(p2_des - p2), self._act2, self._bb_close, self._bb_one,
-                           self._bb_all)
-            self._act1 = a1
-            self._act2 = a2
-            port = interlock(port_value(a1, a2))
+            close = self._bb_close
+            one = self._bb_one
+            all_ = self._bb_all
+            self._act1 = a1 = bang_bang(sat16(p1_des - p1), self._act1, close, one, all_)
+            self._act2 = a2 = bang_bang(sat16(p2_des - p2), self._act2, close, one, all_)
+            port = SAFE_PORT_OF_ACTIONS[5 * a1 + a2 + 12]
             cyc += self._cy_pressure_bb
         else:
             p1_des = p2_des = 0
@@ -406,30 +429,28 @@ class JointUnit:
         self._status = status
 
         # 8. valve port.
-        cyc += c.port_write
+        cyc += self._cy_port
         self._port = port
-        port_t = t_ns + (cyc * nsq >> 32)
-        valve_pins = port | faults.valve_stuck_open_mask
-        self.valve_pins = valve_pins
-        self.port_t_ns = port_t
+        self.port_t_ns = port_t = t_ns + (cyc * nsq >> 32)
+        self.valve_pins = valve_pins = port | faults.valve_stuck_open_mask
 
         # 9. telemetry (seqlock: SEQ_BEGIN first, data, SEQ last = address order).
-        cyc += c.telemetry_pack
-        tm_seq = (self._tm_seq + 1) & 0xFFFF
-        self._tm_seq = tm_seq
-        tick = (self._tick + 1) & 0xFFFF
-        self._tick = tick
+        cyc += self._cy_pack
+        self._tm_seq = tm_seq = (self._tm_seq + 1) & 0xFFFF
+        self._tick = tick = (self._tick + 1) & 0xFFFF
+        last_cycles = self._last_cycles
         busy = dp.unit_write_block(regmap.TM_SEQ_BEGIN, [
             tm_seq, angle & 0xFFFF, code1, code2, p1 & 0xFFFF, p2 & 0xFFFF,
-            p1_des, p2_des, port, status, sat_u16(self._last_cycles), self._stale,
-            self._overrun_count, self._last_sp_seq, tick, tm_seq,
+            p1_des, p2_des, port, status,
+            last_cycles if 0 <= last_cycles <= 0xFFFF else sat_u16(last_cycles),
+            stale, self._overrun_count, self._last_sp_seq, tick, tm_seq,
         ], t_ns + (cyc * nsq >> 32), self._wr_ns)
-        cyc += self._cy_tm + self._cy_exit
+        cyc += self._cy_tm_exit
         if busy:
-            cyc += clock.cycles_for_ns(busy)
+            cyc += self.clock.cycles_for_ns(busy)
 
         # Budget.
-        if clock.isr_done(t_ns, cyc):
+        if self.clock.isr_done(t_ns, cyc):
             self._overrun_count = sat_u16(self._overrun_count + 1)
             self._last_overrun = True
         else:

@@ -57,6 +57,11 @@ def interlock(port: int) -> int:
     return port
 
 
+#: ``interlock(port_value(a1, a2))`` for every pair of actions, indexed
+#: ``5 * (a1 + 2) + (a2 + 2)``: the ISR's port value by one lookup.
+SAFE_PORT_OF_ACTIONS = tuple(interlock(port_value(a1, a2)) for a1 in ACTIONS for a2 in ACTIONS)
+
+
 def violates_interlock(port: int) -> bool:
     """Whether any muscle has an inlet and an outlet open together."""
     return bool((port & _M1_IN and port & _M1_OUT) or (port & _M2_IN and port & _M2_OUT))

@@ -93,6 +93,54 @@ def _conformance(args: argparse.Namespace) -> int:
     return EXIT_BAD_INPUT
 
 
+def _run_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file "
+                        "(hil_tests/scenarios/*.toml)")
+    parser.add_argument("--link", metavar="URL", default=None,
+                        help="link URL (default: the scenario's, normally emu://)")
+    parser.add_argument("--seed", type=int, metavar="N", default=None,
+                        help="random seed (default: the scenario's)")
+    parser.add_argument("--duration", type=float, metavar="S", default=None,
+                        help="simulated seconds (default: the scenario's or the gait's)")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="output folder (default: out/<scenario name>)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+
+
+@command("run", "run a scenario: emulated robot + host stack, summary.json, MCAP log, "
+         "figures; exit 0 when every criterion passes, 1 when one fails, 2 on bad input",
+         _run_arguments)
+def _run(args: argparse.Namespace) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from hil_tests.runner import run_scenario
+    from hil_tests.scenario import load_scenario
+    from hil_tests.summary import format_summary
+
+    scenario = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration,
+                             link=args.link)
+    out = args.out or f"out/{scenario.name}"
+    bar = tqdm(total=None, unit="ms", desc=f"{scenario.name} (virtual time)", delay=2.0,
+               leave=False, file=sys.stderr, mininterval=0.5)
+
+    def progress(t_ns: int, end_ns: int) -> None:
+        bar.total = end_ns // 1_000_000
+        bar.update(t_ns // 1_000_000 - bar.n)
+
+    start = time.perf_counter()
+    try:
+        result = run_scenario(scenario, out, progress, plots=not args.no_plots)
+    finally:
+        bar.close()
+    print(format_summary(result.summary))
+    print(f"wrote {', '.join(str(f) for f in result.files[:2])} and "
+          f"{max(0, len(result.files) - 2)} figures to {out}/ "
+          f"({time.perf_counter() - start:.1f} s)")
+    return EXIT_OK if result.passed else EXIT_FAILED
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lucy-hil",

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import heapq
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 from lucy_hil.errors import ParameterError, SimTimeoutError
 
@@ -24,27 +23,26 @@ PRIO_HOST = 40
 PRIO_PROBE = 90  # logging and assertions see the instant after everyone acted
 
 
-@dataclass(order=True)
-class _Event:
-    t_ns: int
-    priority: int
-    seq: int
-    callback: Callable[[int], None] = field(compare=False)
-    cancelled: bool = field(default=False, compare=False)
+# An event is a list [t_ns, priority, seq, callback]: heap order is (t, priority,
+# seq) and seq is unique, so the callback is never compared; a cancelled event
+# has its callback replaced by None.
+_T, _PRIO, _SEQ, _CB = range(4)
 
 
 class EventHandle:
     """Returned by :meth:`Scheduler.at`; :meth:`cancel` removes the event."""
 
-    def __init__(self, event: _Event) -> None:
+    __slots__ = ("_event",)
+
+    def __init__(self, event: list) -> None:  # type: ignore[type-arg]
         self._event = event
 
     @property
     def t_ns(self) -> int:
-        return self._event.t_ns
+        return int(self._event[_T])
 
     def cancel(self) -> None:
-        self._event.cancelled = True
+        self._event[_CB] = None
 
 
 class Scheduler:
@@ -52,7 +50,7 @@ class Scheduler:
 
     def __init__(self) -> None:
         self.now_ns = 0
-        self._queue: list[_Event] = []
+        self._queue: list[list] = []  # type: ignore[type-arg]
         self._seq = 0
         self.events_run = 0
 
@@ -63,7 +61,7 @@ class Scheduler:
             raise ParameterError(f"event time must be an integer number of ns, got {t_ns!r}")
         if t_ns < self.now_ns:
             raise ParameterError(f"event at {t_ns} ns lies in the past (now {self.now_ns} ns)")
-        event = _Event(t_ns, priority, self._seq, callback)
+        event = [t_ns, priority, self._seq, callback]
         self._seq += 1
         heapq.heappush(self._queue, event)
         return EventHandle(event)
@@ -93,12 +91,13 @@ class Scheduler:
         if t_end_ns < self.now_ns:
             raise ParameterError(f"cannot run back to {t_end_ns} ns (now {self.now_ns} ns)")
         queue = self._queue
-        while queue and queue[0].t_ns <= t_end_ns:
-            event = heapq.heappop(queue)
-            if event.cancelled:
+        pop = heapq.heappop
+        while queue and queue[0][0] <= t_end_ns:
+            t, _prio, _seq, callback = pop(queue)
+            if callback is None:
                 continue
-            self.now_ns = event.t_ns
-            event.callback(event.t_ns)
+            self.now_ns = t
+            callback(t)
             self.events_run += 1
         self.now_ns = t_end_ns
 

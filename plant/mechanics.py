@@ -252,6 +252,15 @@ class Mechanics:
         moment += self.stance_foot_mass_kg * g * self.stance_foot_com[0]
         return fx, fy, float(moment / fy) if fy != 0.0 else float("nan")
 
+    def ground_reaction_fast(self, q: FloatArray, w: FloatArray, wdot: FloatArray,
+                             ) -> tuple[float, float, float]:
+        """:meth:`ground_reaction` in one compiled call (the sensor unit's 2 kHz path)."""
+        if self.configuration != "single_support":
+            return 0.0, 0.0, float("nan")
+        return _ground_reaction(self.K_com, self.masses_kg, self.inertias_kgm2, q, w, wdot,
+                                float(self.gravity_mps2), -float(self.body.ankle_height_m),
+                                float(self.stance_foot_mass_kg), float(self.stance_foot_com[0]))
+
     def zmp_x(self, q: FloatArray, w: FloatArray, wdot: FloatArray) -> float:
         """X of the zero-moment point on the ground (m), origin below the ankle."""
         return self.ground_reaction(q, w, wdot)[2]
@@ -301,3 +310,27 @@ def _mass_matrix(M: np.ndarray, inertia: np.ndarray, q: np.ndarray, out: np.ndar
 def _bias_gravity(M: np.ndarray, Kg: np.ndarray, g: float, q: np.ndarray, w: np.ndarray,
                   bias: np.ndarray, grav: np.ndarray) -> None:
     bias_gravity_into(M, Kg, g, np.cos(q), np.sin(q), w, bias, grav)
+
+
+@nb.njit(cache=True)
+def _ground_reaction(K: np.ndarray, m: np.ndarray, inertia: np.ndarray, q: np.ndarray,
+                     w: np.ndarray, wdot: np.ndarray, g: float, y0: float, m_foot: float,
+                     x_foot: float) -> tuple[float, float, float]:
+    """Fx, Fy and the ZMP x of :meth:`Mechanics.ground_reaction` (same equations)."""
+    n = q.shape[0]
+    e = np.exp(-1j * q)
+    acc_c = (-1j * wdot - w * w) * e
+    fx = 0.0
+    fy = m_foot * g
+    moment = m_foot * g * x_foot
+    for i in range(K.shape[0]):
+        p = 0j
+        a = 0j
+        for j in range(n):
+            p += K[i, j] * e[j]
+            a += K[i, j] * acc_c[j]
+        fx += m[i] * a.real
+        fy += m[i] * (a.imag + g)
+        moment += m[i] * ((a.imag + g) * p.real - a.real * (p.imag - y0))
+        moment -= inertia[i] * wdot[i]
+    return fx, fy, moment / fy if fy != 0.0 else np.nan

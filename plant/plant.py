@@ -93,6 +93,9 @@ class LucyPlant:
         m = self.mechanics
         self._mech_args = (m.M, m.inertias_kgm2, m.Kg, float(m.gravity_mps2), m.rel_matrix,
                            m.rel_offset, self._geom, self._mv, self._pv)
+        self._rel_rows = [[(j, float(b)) for j, b in enumerate(row) if b != 0.0]
+                          for row in m.rel_matrix]
+        self._rel_off = [float(v) for v in m.rel_offset]
         self.t_ns = 0
         self.x = np.zeros(STATE_SIZE)
         self._n_in = np.zeros(N_MUSCLES, dtype=np.int64)
@@ -256,6 +259,11 @@ class LucyPlant:
     def joint_angles_rad(self) -> NDArray[np.float64]:
         return self.mechanics.joint_angles(self.x[IX_Q])
 
+    def joint_angle_rad(self, joint: int) -> float:
+        """One joint's angle (rad), cheaply: what one unit's encoder sees at its ISR."""
+        x = self.x
+        return self._rel_off[joint] + sum(b * float(x[j]) for j, b in self._rel_rows[joint])
+
     def joint_rates_rad_s(self) -> NDArray[np.float64]:
         return self.mechanics.joint_rates(self.x[IX_W])
 
@@ -280,11 +288,25 @@ class LucyPlant:
         dx, tau = self.derivatives()
         q, w, wdot = self.x[IX_Q], self.x[IX_W], dx[IX_W]
         fx, fy, cop = self.mechanics.ground_reaction(q, w, wdot)
-        body = (float(q[2]) if self.configuration == "single_support"
-                else self.params.body.suspended_body_angle_rad)
         return PlantOutputs(self.t_ns, self.mechanics.joint_angles(q),
                             self.mechanics.joint_rates(w), self.x[IX_P].copy(), tau,
-                            (fx, fy), cop, body, self.air_drawn_kg)
+                            (fx, fy), cop, self.sensor_body_angle(), self.air_drawn_kg)
+
+    def sensor_values(self) -> tuple[float, float, float, float]:
+        """(Fx, Fy, centre of pressure x, body angle) now: what the sensor unit samples.
+
+        Same figures as :meth:`outputs`, computed with one compiled call.
+        """
+        dx, _ = self.derivatives()
+        q = self.x[IX_Q]
+        fx, fy, cop = self.mechanics.ground_reaction_fast(q, self.x[IX_W], dx[IX_W])
+        return fx, fy, cop, self.sensor_body_angle()
+
+    def sensor_body_angle(self) -> float:
+        """Absolute upper-body angle (theta_3; suspended: the fixed one), rad."""
+        if self.configuration == "single_support":
+            return float(self.x[2])
+        return self.params.body.suspended_body_angle_rad
 
     def mechanical_energy_j(self) -> float:
         """Kinetic + gravitational potential energy of the moving links, J."""

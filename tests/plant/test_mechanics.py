@@ -159,3 +159,17 @@ def test_integrator_right_hand_side_is_eq_11_with_muscle_torques(configuration: 
         for k, jt in enumerate(plant.joints):
             assert tau[k] == pytest.approx(jt.torque_nm(joints[k], p[2 * k], p[2 * k + 1]),
                                            rel=1e-10, abs=1e-9)
+
+
+def test_compiled_ground_reaction_equals_the_reference() -> None:
+    mech = Mechanics()
+    rng = np.random.default_rng(9)
+    for _ in range(20):
+        q, w, wd = rng.normal(0, 0.4, 6), rng.normal(0, 2, 6), rng.normal(0, 5, 6)
+        assert np.allclose(mech.ground_reaction_fast(q, w, wd), mech.ground_reaction(q, w, wd),
+                           rtol=1e-12, atol=1e-12)
+    plant = LucyPlant(joint_angles_rad=np.radians([3.0, 25.0, -12.0, -18.0, 30.0, 0.0]))
+    out = plant.outputs()
+    fx, fy, cop, body = plant.sensor_values()
+    assert (fx, fy) == pytest.approx(out.ground_force_n) and cop == pytest.approx(out.cop_x_m)
+    assert body == out.body_angle_rad

@@ -193,3 +193,11 @@ def test_same_inputs_give_bit_identical_runs() -> None:
         return plant.x.tobytes()
 
     assert run() == run()
+
+
+def test_single_joint_angle_matches_the_vector() -> None:
+    for configuration in ("single_support", "suspended"):
+        plant = LucyPlant(configuration=configuration, joint_angles_rad=POSE)
+        plant.advance_to(20_000_000)
+        angles = plant.joint_angles_rad()
+        assert [plant.joint_angle_rad(k) for k in range(6)] == pytest.approx(angles, abs=1e-15)

@@ -1,0 +1,285 @@
+"""Robot side: what a gateway does with a request, whatever link it came by.
+
+:class:`GatewayCore` turns one accepted request into parallel-bus word cycles
+and a reply: SETPOINTS blocks (the sensor unit's: SP_FLAGS only) and CONFIG
+blocks are written into each unit's DPRAM as seqlock writers do
+(``*_SEQ_BEGIN``, data, ``*_SEQ`` last, all with the request's sequence
+number, which the unit echoes in ``TM_SEQ_ECHO``), then every unit's
+telemetry block is read as seqlock readers do (``TM_SEQ``, data,
+``TM_SEQ_BEGIN``; retried once when they differ). IDENT_REQUEST reads the
+identity blocks. The FX2 gateway (:mod:`bus.fx2`) and the serial and CAN
+gateways below share it, so everything behind a gateway is the same.
+
+Reply block status per unit (``BS_*``): PRESENT when the window answers;
+FRESH when ``TM_SEQ`` moved since the previous read (else the unit did not
+write: stale); TORN when the seqlock never held (the last good copy is sent);
+BUS_ERROR; WRITTEN when this request's block reached the unit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+from bus import params, regmap
+from bus.endpoint import Endpoint, Framing
+from bus.messages import (
+    BS_BUS_ERROR,
+    BS_FRESH,
+    BS_PRESENT,
+    BS_TORN,
+    BS_WRITTEN,
+    CFG_REGS,
+    GW_BUS_ERROR,
+    GW_RX_ERROR,
+    GW_SEQ_GAP,
+    ID_REGS,
+    JOINT_TM_REGS,
+    SENSOR_TM_REGS,
+    SP_REGS,
+    Config,
+    Frame,
+    MsgType,
+    Setpoints,
+)
+from bus.parallel_bus import ParallelBus
+
+if TYPE_CHECKING:  # python-can is imported only by the CAN link and gateway
+    import can
+
+
+def _runs(regs: Sequence[int]) -> tuple[tuple[int, int], ...]:
+    """Contiguous ``(offset, count)`` runs of a register list (in order)."""
+    runs: list[list[int]] = []
+    for r in regs:
+        if runs and runs[-1][0] + runs[-1][1] == r:
+            runs[-1][1] += 1
+        else:
+            runs.append([r, 1])
+    return tuple((a, n) for a, n in runs)
+
+
+_SP_RUN = _runs(SP_REGS)
+_CFG_RUN = _runs(CFG_REGS)
+_ID_RUN = _runs(ID_REGS)
+assert len(_SP_RUN) == 1 and len(_CFG_RUN) == 1 and len(_ID_RUN) == 1
+_TM_RUNS = tuple(_runs(SENSOR_TM_REGS) if u == regmap.SENSOR_UNIT_INDEX else _runs(JOINT_TM_REGS)
+                 for u in range(regmap.N_UNITS))
+_TM_LEN = tuple(sum(n for _, n in r) for r in _TM_RUNS)
+_SP_BEGIN = regmap.SP_SEQ_BEGIN
+_SP_END = regmap.SP_SEQ
+assert _SP_RUN[0] == (_SP_BEGIN + 1, 4)  # the fast path writes SP_SEQ_BEGIN and data as one run
+
+
+class GatewayCore:
+    """Request -> word cycles -> reply image, timed on the parallel bus."""
+
+    def __init__(self, seqlock_retries: int = params.SEQLOCK_RETRIES) -> None:
+        self.seqlock_retries = seqlock_retries
+        self._tm_seq: list[int | None] = [None] * regmap.N_UNITS
+        # last good telemetry per unit, as [block head, words...]
+        self._tm_last: list[list[int]] = [[0] * (1 + n) for n in _TM_LEN]
+        self._seen_errors = 0
+        self._seen_gaps = 0
+        #: Duration of the newest transaction on the bus, ns.
+        self.last_bus_ns = 0
+        self.torn_reads = 0
+
+    def handle(self, frame: Frame, bus: ParallelBus, t_ns: int,
+               endpoint: Endpoint) -> tuple[MsgType, list[int], int]:
+        """Carry out one request at ``t_ns``: ``(reply type, reply image, t_end_ns)``.
+
+        Written for speed: it runs every period of the closed loop."""
+        msg = frame.msg
+        seq = frame.seq & 0xFFFF
+        errors0 = bus.stats.bus_errors
+        bus.begin(t_ns)
+        t = t_ns
+        status = [0] * regmap.N_UNITS
+        if type(msg) is Setpoints:
+            write_runs = bus.write_runs
+            for u, (f, th, pm, dp) in enumerate(msg.units):
+                # SP_SEQ_BEGIN and the data are adjacent: one run, then SP_SEQ last
+                ok, t = write_runs(u, ((_SP_BEGIN, (seq, f & 0xFFFF, th & 0xFFFF, pm & 0xFFFF,
+                                                    dp & 0xFFFF)), (_SP_END, (seq,))), t)
+                status[u] = BS_WRITTEN if ok else BS_BUS_ERROR
+            u = regmap.SENSOR_UNIT_INDEX  # the sensor unit takes its flags only
+            ok, t = write_runs(u, ((_SP_BEGIN, (seq, msg.sensor.flags & 0xFFFF)),
+                                   (_SP_END, (seq,))), t)
+            status[u] = BS_WRITTEN if ok else BS_BUS_ERROR
+            rtype = MsgType.TELEMETRY
+        elif type(msg) is Config:
+            t = self._write_blocks(bus, t, seq, msg.units, regmap.CFG_SEQ_BEGIN,
+                                   _CFG_RUN[0][0], regmap.CFG_SEQ, status)
+            rtype = MsgType.TELEMETRY
+        else:
+            rtype = MsgType.IDENTITY
+        image: list[int] = [seq, 0]
+        if rtype == MsgType.TELEMETRY:
+            read_runs = bus.read_runs
+            tm_seq = self._tm_seq
+            tm_last = self._tm_last
+            for u in range(regmap.N_UNITS):
+                values, t = read_runs(u, _TM_READ_RUNS[u], t)
+                if values is not None and values[0] == values[-1]:
+                    st = status[u] | (BS_PRESENT | BS_FRESH if values[0] != tm_seq[u]
+                                      else BS_PRESENT)
+                    tm_seq[u] = values[0]
+                    del values[-1]
+                    values[0] = u | st << 8  # the list is ours: its seq slot takes the head
+                    tm_last[u] = values
+                    image += values
+                else:
+                    words, t = self._read_telemetry_again(bus, u, t, status, values is None)
+                    image.append(u | status[u] << 8)
+                    image += words
+        else:
+            off, n = _ID_RUN[0]
+            for u in range(regmap.N_UNITS):
+                ident, t = bus.read_words(u, off, n, t)
+                if ident is None:
+                    status[u] |= BS_BUS_ERROR
+                    ident = [0] * n
+                else:
+                    status[u] |= BS_PRESENT
+                image.append(u | status[u] << 8)
+                image += ident
+        self.last_bus_ns = bus.end(t)
+        ep_stats = endpoint.stats
+        flags = 0
+        if ep_stats.decode_errors != self._seen_errors:
+            flags |= GW_RX_ERROR
+            self._seen_errors = ep_stats.decode_errors
+        if ep_stats.sequence_gaps != self._seen_gaps:
+            flags |= GW_SEQ_GAP
+            self._seen_gaps = ep_stats.sequence_gaps
+        if bus.stats.bus_errors != errors0:
+            flags |= GW_BUS_ERROR
+        image[1] = flags
+        return rtype, image, t
+
+    @staticmethod
+    def _write_blocks(bus: ParallelBus, t: int, seq: int, blocks: Sequence[Sequence[int]],
+                      seq_begin: int, data: int, seq_end: int, status: list[int]) -> int:
+        """Seqlock writer: ``seq_begin`` (with the data when they are adjacent, one
+        run), then ``seq_end`` last."""
+        adjacent = data == seq_begin + 1
+        for u, block in enumerate(blocks):
+            words = [v & 0xFFFF for v in block]
+            runs = (((seq_begin, [seq, *words]), (seq_end, (seq,))) if adjacent else
+                    ((seq_begin, (seq,)), (data, words), (seq_end, (seq,))))
+            ok, t = bus.write_runs(u, runs, t)
+            status[u] |= BS_WRITTEN if ok else BS_BUS_ERROR
+        return t
+
+    def _read_telemetry_again(self, bus: ParallelBus, u: int, t: int, status: list[int],
+                              bus_error: bool) -> tuple[list[int], int]:
+        """After a first seqlock pass that failed: a bus error (zeros), or a block
+        that changed under the read (read again; then the last good copy, torn)."""
+        if bus_error:
+            status[u] |= BS_BUS_ERROR
+            return [0] * _TM_LEN[u], t
+        for _attempt in range(self.seqlock_retries):
+            values, t = bus.read_runs(u, _TM_READ_RUNS[u], t)
+            if values is not None and values[0] == values[-1]:
+                status[u] |= BS_PRESENT | BS_FRESH if values[0] != self._tm_seq[u] \
+                    else BS_PRESENT
+                self._tm_seq[u] = values[0]
+                words = values[1:-1]
+                self._tm_last[u] = [0, *words]
+                return words, t
+        self.torn_reads += 1
+        status[u] |= BS_PRESENT | BS_TORN
+        return self._tm_last[u][1:], t
+
+
+#: Per unit, the read runs of one seqlocked telemetry pass: TM_SEQ, data, TM_SEQ_BEGIN.
+_TM_READ_RUNS = tuple(((regmap.TM_SEQ, 1), *runs, (regmap.TM_SEQ_BEGIN, 1)) for runs in _TM_RUNS)
+
+
+class RobotGateway:
+    """A gateway on a byte or frame transport: an :class:`Endpoint` (role robot)
+    and a :class:`GatewayCore`. Subclasses move units; :meth:`poll` serves every
+    request that has arrived."""
+
+    def __init__(self, framing: Framing, core: GatewayCore | None = None) -> None:
+        self.endpoint = Endpoint(framing, "robot")
+        self.core = core or GatewayCore()
+        self.requests_served = 0
+
+    @property
+    def stats(self) -> Any:
+        return self.endpoint.stats
+
+    def serve_unit(self, unit: Any, bus: ParallelBus, t_ns: int) -> list[Any]:
+        """Feed one received unit; return the units of the replies, in order."""
+        out: list[Any] = []
+        for frame in self.endpoint.feed(unit, t_ns):
+            rtype, image, _t_end = self.core.handle(frame, bus, t_ns, self.endpoint)
+            _, units = self.endpoint.encode_image(rtype, image)
+            out += units
+            self.requests_served += 1
+        return out
+
+    def poll(self, t_ns: int, bus: ParallelBus) -> int:
+        """Serve everything received so far; returns the number of requests served."""
+        served0 = self.requests_served
+        while True:
+            unit = self._read_unit()
+            if unit is None:
+                break
+            for reply in self.serve_unit(unit, bus, t_ns):
+                self._write_unit(reply)
+        return self.requests_served - served0
+
+    def _read_unit(self) -> Any:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _write_unit(self, unit: Any) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the transport (the gateway does not own a serial port or CAN bus
+        it was given)."""
+
+
+class SerialGateway(RobotGateway):
+    """Robot side of ``serial://``: COBS frames on a byte stream.
+
+    ``port`` is anything with pyserial's ``read(n)``, ``write(b)`` and
+    ``in_waiting`` (a :class:`serial.Serial`, or :class:`bus.link_serial.FdPort`
+    for the master side of a pty).
+    """
+
+    def __init__(self, port: Any, core: GatewayCore | None = None) -> None:
+        from bus.cobs_framing import CobsFraming
+
+        super().__init__(CobsFraming(), core)
+        self.port = port
+
+    def _read_unit(self) -> bytes | None:
+        n = self.port.in_waiting
+        if not n:
+            return None
+        data: bytes = self.port.read(n)
+        return data or None
+
+    def _write_unit(self, unit: bytes) -> None:
+        self.port.write(unit)
+
+
+class CanGateway(RobotGateway):
+    """Robot side of ``can://``: the CAN layout (classic or FD) on a python-can bus."""
+
+    def __init__(self, can_bus: can.BusABC, fd: bool, core: GatewayCore | None = None) -> None:
+        from bus.can_framing import CanFraming
+
+        super().__init__(CanFraming(fd=fd), core)
+        self.can_bus = can_bus
+
+    def _read_unit(self) -> can.Message | None:
+        msg = self.can_bus.recv(timeout=0)
+        return msg
+
+    def _write_unit(self, unit: can.Message) -> None:
+        self.can_bus.send(unit)

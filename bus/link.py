@@ -1,0 +1,399 @@
+"""Host-side links, addressed by URL.
+
+=============================================  ==========================================
+URL                                            link
+=============================================  ==========================================
+``emu://`` (default), ``emu://fx2``            the in-process emulated robot behind an
+                                               emulated FX2 (:mod:`bus.link_emu`)
+``serial://PATH?baud=N``                       COBS frames on a pyserial port; PATH may be
+                                               any pyserial URL (``serial://loop://``)
+``can://INTERFACE/CHANNEL?fd=1``               python-can, classic or FD CAN
+=============================================  ==========================================
+
+Every link takes ``rate_hz`` (the schedule it must carry, default 2000): a
+link refuses to open when its medium cannot carry that rate, saying the
+highest it can. An unknown scheme or parameter is a :class:`LinkError`
+listing the valid ones; nothing is silently ignored.
+
+:class:`Link` owns numbering, decoding, CRC and sequence checks, statistics and
+timeouts (through :class:`bus.endpoint.Endpoint`); a subclass only moves
+units (``_write_unit``, ``_read_unit``). A bad frame from the robot is counted
+and dropped, never raised. Back-ends are imported lazily from :data:`SCHEMES`,
+so a missing optional library breaks only its own link.
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+import time
+import weakref
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, ClassVar, Self
+from urllib.parse import parse_qsl
+
+from bus import params, regmap
+from bus.endpoint import Endpoint, Framing
+from bus.load import LoadReport
+from bus.messages import (
+    BS_PRESENT,
+    REPLY_OF,
+    Frame,
+    Identity,
+    IdentRequest,
+    Message,
+    spec_of,
+)
+from bus.stats import LinkStats
+from lucy_hil.errors import LinkError, LucyHilError, WallTimeoutError
+
+#: scheme -> (module, class); imported on first use.
+SCHEMES: dict[str, tuple[str, str]] = {
+    "emu": ("bus.link_emu", "EmuLink"),
+    "serial": ("bus.link_serial", "SerialLink"),
+    "can": ("bus.link_can", "CanLink"),
+}
+DEFAULT_URL = "emu://"
+
+_OPEN: weakref.WeakSet[Link] = weakref.WeakSet()
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    """A parsed link URL: ``scheme://target?params``."""
+
+    url: str
+    scheme: str
+    target: str
+    params: Mapping[str, str]
+
+
+def parse_url(url: str) -> LinkUrl:
+    """Split a link URL; raises :class:`LinkError` naming the valid schemes."""
+    scheme, sep, rest = url.partition("://")
+    valid = ", ".join(f"{s}://" for s in SCHEMES)
+    if not sep or scheme not in SCHEMES:
+        raise LinkError(f"{url!r}: unknown link scheme {scheme + '://' if sep else ''!r}; "
+                        f"valid schemes: {valid}")
+    target, _, query = rest.partition("?")
+    try:
+        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
+    except ValueError:
+        raise LinkError(f"{url!r}: malformed query {query!r}") from None
+    out: dict[str, str] = {}
+    for k, v in pairs:
+        if k in out:
+            raise LinkError(f"{url!r}: parameter {k!r} given twice")
+        out[k] = v
+    return LinkUrl(url, scheme, target, out)
+
+
+class UrlParams:
+    """Typed access to a URL's parameters; unknown names are refused up front."""
+
+    def __init__(self, u: LinkUrl, allowed: Mapping[str, str]) -> None:
+        self.u = u
+        unknown = sorted(set(u.params) - set(allowed))
+        if unknown:
+            valid = "; ".join(f"{k} ({h})" for k, h in allowed.items())
+            raise LinkError(f"{u.url!r}: unknown parameter{'s' if len(unknown) > 1 else ''} "
+                            f"{', '.join(unknown)}; valid for {u.scheme}://: {valid}")
+
+    def int(self, name: str, default: int, lo: int, hi: int) -> int:
+        raw = self.u.params.get(name)
+        if raw is None:
+            return default
+        try:
+            value = int(raw)
+        except ValueError:
+            raise LinkError(f"{self.u.url!r}: {name} must be an integer, got {raw!r}") from None
+        if not lo <= value <= hi:
+            raise LinkError(f"{self.u.url!r}: {name} must be {lo}..{hi}, got {value}")
+        return value
+
+    def flag(self, name: str, default: bool) -> bool:
+        raw = self.u.params.get(name)
+        if raw is None:
+            return default
+        if raw.lower() in ("1", "true", "yes", "on"):
+            return True
+        if raw.lower() in ("0", "false", "no", "off"):
+            return False
+        raise LinkError(f"{self.u.url!r}: {name} must be 0 or 1, got {raw!r}")
+
+
+#: Parameter every link takes.
+RATE_PARAM = {"rate_hz": f"schedule rate in Hz the link must carry (default {params.RATE_HZ})"}
+
+
+def rate_param(p: UrlParams) -> int:
+    return p.int("rate_hz", params.RATE_HZ, 1, 100_000)
+
+
+class Link(ABC):
+    """The host's end of a link to the robot.
+
+    ``send(msg)`` numbers and sends a request; ``recv(timeout_s)`` returns the
+    next accepted reply as a :class:`bus.messages.Frame` or None;
+    ``exchange(msg, timeout_s)`` sends and waits for the reply that answers it.
+    Counters are in :attr:`stats`. Use as a context manager or call
+    :meth:`close`.
+    """
+
+    scheme: ClassVar[str]
+    #: URL parameter name -> help, checked by :func:`open_link`.
+    URL_PARAMS: ClassVar[dict[str, str]] = {}
+    #: What the URL's target names (for error messages and docs).
+    TARGET_HELP: ClassVar[str] = ""
+
+    def __init__(self, url: str, framing: Framing, rate_hz: int = params.RATE_HZ) -> None:
+        self.url = url
+        self.rate_hz = rate_hz
+        self.endpoint = Endpoint(framing, "host")
+        self._ready: deque[Frame] = deque()
+        self._closed = False
+        _OPEN.add(self)
+
+    @classmethod
+    @abstractmethod
+    def from_url(cls, u: LinkUrl) -> Link:
+        """Open the link a parsed URL names (after :meth:`check`)."""
+
+    @classmethod
+    @abstractmethod
+    def check(cls, u: LinkUrl) -> LoadReport:
+        """Validate a parsed URL without opening anything: its target and
+        parameters, and the load of its schedule (refused above 100 %)."""
+
+    # --- what a back-end provides --------------------------------------------------------
+    @abstractmethod
+    def _write_unit(self, unit: Any) -> None:
+        """Put one unit (a transfer, a byte string, a CAN frame) on the medium."""
+
+    @abstractmethod
+    def _read_unit(self, timeout_ns: int) -> Any | None:
+        """One received unit, waiting at most ``timeout_ns``; None if none came."""
+
+    def _close(self) -> None:  # noqa: B027 - a medium with nothing to release keeps it
+        """Release the medium."""
+
+    def _now_ns(self) -> int:
+        """The clock timeouts are measured on (wall clock; ``emu://``: virtual)."""
+        return time.monotonic_ns()
+
+    def _timeout(self, what: str) -> LucyHilError:
+        return WallTimeoutError(what)
+
+    def _unit_t_ns(self) -> int:
+        """Arrival time stamped on frames from the unit just read."""
+        return self._now_ns()
+
+    #: False when waiting cannot make anything arrive (``emu://`` without a driver).
+    _can_wait = True
+    #: Called while ``recv`` waits (see :meth:`attach_driver`).
+    _driver: Callable[[], Any] | None = None
+    #: Longest single wait on the medium between two driver calls, ns.
+    DRIVER_SLICE_NS = 1_000_000
+
+    def attach_driver(self, step: Callable[[], Any] | None) -> None:
+        """Run ``step()`` whenever ``recv`` or ``exchange`` wait, so that a robot
+        served by the same thread (a gateway polled in-process) can answer.
+        ``None`` detaches it."""
+        self._driver = step
+
+    # --- public -------------------------------------------------------------------------------
+    @property
+    def stats(self) -> LinkStats:
+        return self.endpoint.stats
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def load(self) -> LoadReport | None:
+        """This link's bus-load budget at its ``rate_hz`` (None when not modelled)."""
+        return None
+
+    def send(self, msg: Message) -> int:
+        """Send a request; returns its sequence number."""
+        self._check_open()
+        spec = spec_of(msg)
+        if spec.reply:
+            raise TypeError(f"the host sends requests, not {spec.mtype.name}")
+        seq, units = self.endpoint.encode(msg)
+        for unit in units:
+            self._write_unit(unit)
+        return seq
+
+    def send_raw(self, unit: Any) -> None:
+        """Put an arbitrary unit on the medium (fault injection, conformance tests);
+        it is counted as a wire frame, not as a frame."""
+        self._check_open()
+        self.stats.wire_frames_sent += 1
+        self.stats.bytes_sent += self.endpoint.framing.unit_bytes(unit)
+        self._write_unit(unit)
+
+    def recv(self, timeout_s: float = 0.0) -> Frame | None:
+        """The next accepted reply, waiting at most ``timeout_s``; None if none."""
+        self._check_open()
+        if self._ready:
+            return self._ready.popleft()
+        deadline = self._now_ns() + int(timeout_s * 1e9)
+        while True:
+            remaining = deadline - self._now_ns()
+            if self._driver is not None and remaining > 0:
+                unit = self._read_unit(min(remaining, self.DRIVER_SLICE_NS))
+                if unit is None:
+                    self._driver()
+                    continue
+            else:
+                unit = self._read_unit(max(remaining, 0))
+            if unit is None:
+                if remaining <= 0 or not self._can_wait:
+                    if timeout_s > 0:
+                        self.stats.timeouts += 1
+                    return None
+                continue
+            self._ready.extend(self.endpoint.feed(unit, self._unit_t_ns()))
+            if self._ready:
+                return self._ready.popleft()
+
+    def recv_all(self) -> list[Frame]:
+        """Every reply already received, without waiting."""
+        out: list[Frame] = []
+        while (f := self.recv(0.0)) is not None:
+            out.append(f)
+        return out
+
+    def recv_latest(self) -> Frame | None:
+        """The newest reply already received (older ones are discarded)."""
+        frames = self.recv_all()
+        return frames[-1] if frames else None
+
+    def exchange(self, msg: Message, timeout_s: float = 0.05) -> Frame:
+        """Send ``msg`` and return the reply that answers it; older replies are
+        skipped. Raises :class:`WallTimeoutError` (``emu://``:
+        :class:`SimTimeoutError`, virtual time) when none comes in ``timeout_s``."""
+        seq = self.send(msg)
+        want = REPLY_OF[spec_of(msg).mtype]
+        modulus = self.endpoint.framing.seq_modulus
+        deadline = self._now_ns() + int(timeout_s * 1e9)
+        while True:
+            remaining = deadline - self._now_ns()
+            frame = self.recv(max(remaining, 0) / 1e9) if remaining > 0 else None
+            if frame is None:
+                raise self._timeout(f"{self.url}: no reply to {spec_of(msg).mtype.name} "
+                                    f"seq {seq} within {timeout_s * 1e3:g} ms")
+            if spec_of(frame.msg).mtype == want and \
+                    (frame.msg.ack - seq) % modulus == 0:  # type: ignore[union-attr]
+                return frame
+
+    def identify(self, timeout_s: float = 0.5) -> Identity:
+        """Ask every unit for its identity; raises :class:`LinkError` saying what is
+        missing or mismatched."""
+        frame = self.exchange(IdentRequest(), timeout_s)
+        assert isinstance(frame.msg, Identity)
+        problems = identity_problems(frame.msg)
+        if problems:
+            raise LinkError(f"{self.url}: the robot does not conform: " + "; ".join(problems))
+        return frame.msg
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        _OPEN.discard(self)
+        self._close()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise LinkError(f"{self.url}: link is closed")
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.url}{' closed' if self._closed else ''}>"
+
+
+def identity_problems(ident: Identity) -> list[str]:
+    """What is wrong with an IDENTITY reply: absent units, wrong magic, kind, unit
+    index or word-map major version."""
+    problems = []
+    for k, (status, unit) in enumerate(zip(ident.status, ident.units, strict=True)):
+        kind = regmap.KIND_SENSOR if k == regmap.SENSOR_UNIT_INDEX else regmap.KIND_JOINT
+        if not status & BS_PRESENT:
+            problems.append(f"unit {k} does not answer on the parallel bus")
+        elif unit.magic != regmap.MAGIC_VALUE:
+            problems.append(f"unit {k}: magic 0x{unit.magic:04X}, expected "
+                            f"0x{regmap.MAGIC_VALUE:04X}")
+        elif unit.kind != kind or unit.unit != k:
+            problems.append(f"unit {k} reports kind {unit.kind} unit {unit.unit}, expected "
+                            f"kind {kind} unit {k}")
+        elif unit.regmap_version >> 8 != regmap.REGMAP_VERSION >> 8:
+            problems.append(f"unit {k}: word map {unit.regmap_version >> 8}."
+                            f"{unit.regmap_version & 0xFF}, this host uses "
+                            f"{regmap.REGMAP_VERSION >> 8}.x")
+    return problems
+
+
+def link_class(scheme: str) -> type[Link]:
+    """The :class:`Link` subclass of a scheme (imported on demand)."""
+    try:
+        module, name = SCHEMES[scheme]
+    except KeyError:
+        raise LinkError(f"unknown link scheme {scheme!r}; valid: "
+                        + ", ".join(SCHEMES)) from None
+    try:
+        cls: type[Link] = getattr(importlib.import_module(module), name)
+    except ImportError as exc:
+        raise LinkError(f"{scheme}:// needs a library that is not installed: {exc}") from None
+    return cls
+
+
+def check_url(url: str) -> LoadReport:
+    """Validate a link URL and its bus load without opening it (:class:`LinkError`
+    if it is wrong or the medium cannot carry the schedule)."""
+    u = parse_url(url)
+    return link_class(u.scheme).check(u)
+
+
+def open_link(url: str = DEFAULT_URL) -> Link:
+    """Open the link ``url`` names (see the module docstring for the forms)."""
+    u = parse_url(url)
+    return link_class(u.scheme).from_url(u)
+
+
+def open_links() -> list[Link]:
+    """Links opened and not yet closed (the test fixtures check for leaks)."""
+    return [link for link in list(_OPEN) if not link.closed]
+
+
+@contextmanager
+def no_leaks(grace_s: float = 1.0) -> Iterator[None]:
+    """Fail (AssertionError) when the block leaves a link open or a thread running
+    (threads get ``grace_s`` to finish); leaked links are closed first. The test
+    fixtures of ``tests/bus`` and of the conformance suite use it."""
+    before_links = set(map(id, open_links()))
+    before_threads = set(threading.enumerate())
+    yield
+    leaked = [lk for lk in open_links() if id(lk) not in before_links]
+    for lk in leaked:
+        lk.close()
+    deadline = time.monotonic() + grace_s
+    while True:
+        threads = [t for t in threading.enumerate() if t not in before_threads and t.is_alive()]
+        if not threads or time.monotonic() > deadline:
+            break
+        time.sleep(0.01)
+    assert not leaked, f"left open: {leaked}"
+    assert not threads, f"left running: {threads}"

@@ -1,0 +1,200 @@
+"""PNG plots of a run, reproducing the paper's Figs. 9-16 from the recorder's arrays.
+
+Single support (paper §5):
+
+* Fig. 9 ``fig09_upper_leg.png``: stance upper-leg absolute angle theta_2 and rate;
+* Figs. 10, 11 ``fig10_knee_front_pressure.png``, ``fig11_knee_rear_pressure.png``:
+  the stance knee's front and rear muscle, desired and actual pressure, with
+  the valve actions drawn as in the paper: a horizontal line at the initial
+  pressure while the muscle is closed, a small peak up for one inlet open, a
+  larger one for two, a small peak down for one outlet, a larger one for four;
+* Fig. 12 ``fig12_knee_torque.png``: stance knee torque, pneumatic vs perfect tracking;
+* Fig. 13 ``fig13_upper_body.png``: upper-body absolute angle theta_3 and rate;
+* Fig. 14 ``fig14_ankle_torque.png``: stance ankle torque, pneumatic vs perfect tracking;
+* Fig. 15 ``fig15_zmp.png``: the ZMP, actual and (when recorded) for perfect tracking.
+
+Suspended (paper §6): Fig. 16 ``fig16_joint_tracking.png`` (desired and
+measured ankle, knee and hip of one leg) and Figs. 17, 18 (that knee's front
+and rear pressures, drawn like Figs. 10 and 11).
+
+Absolute angles come from the joint angles through the mechanics' own map
+(``joint = B q + offset``, :class:`plant.mechanics.Mechanics`): in single
+support theta_1 = ankle, theta_2 = theta_1 - knee, theta_3 = theta_2 - hip.
+Figures are drawn on :class:`matplotlib.figure.Figure` with the Agg canvas
+(no pyplot, no global backend), and written atomically.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+from hil_tests.recorder import MUSCLE_FRONT_REAR, TIME_COLUMN, check_arrays, column
+from hil_tests.runlog import atomic_output
+from lucy_hil.errors import ParameterError
+from plant.mechanics import CONFIGURATIONS, JOINT_NAMES, Mechanics
+from plant.params import PA_PER_BAR, PlantParams
+
+FloatArray = NDArray[np.float64]
+_DPI = 120
+_SIZE_IN = (6.4, 4.0)
+#: Height of one valve-action level, as a fraction of the pressure axis span.
+_VALVE_LEVEL_FRACTION = 0.04
+
+
+def _absolute(mech: Mechanics, joint: FloatArray) -> FloatArray:
+    """Absolute angles from joint angles, rows of 6 (``joint = B q + offset``)."""
+    return np.asarray(np.linalg.solve(mech.rel_matrix, (joint - mech.rel_offset).T).T, float)
+
+
+def _absolute_rates(mech: Mechanics, joint_rates: FloatArray) -> FloatArray:
+    """Absolute rates from joint rates (``w_joint = B w``)."""
+    return np.asarray(np.linalg.solve(mech.rel_matrix, joint_rates.T).T, float)
+
+
+def valve_levels(valves: NDArray[Any]) -> FloatArray:
+    """The paper's valve-action trace of one muscle: +1 / +2 for one / two inlets open,
+    -1 for one outlet, -2 for four (two and three outlets in between), 0 closed."""
+    v = np.asarray(valves, float)
+    return np.where(v >= 0, v, -(1.0 + (-v - 1.0) / 3.0))
+
+
+def _time_s(arrays: Mapping[str, NDArray[Any]]) -> FloatArray:
+    t = np.asarray(arrays[TIME_COLUMN], np.int64)
+    return (t - (t[0] if t.size else 0)) * 1e-9
+
+
+def _figure(title: str, rows: int = 1) -> tuple[Figure, list[Axes]]:
+    fig = Figure(figsize=(_SIZE_IN[0], _SIZE_IN[1] * (1 if rows == 1 else 0.75 * rows)),
+                 dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
+    fig.suptitle(title, fontsize=10)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("Time (s)")
+    return fig, axes
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=_DPI)
+    with atomic_output(path) as f:
+        f.write(buf.getvalue())
+    return path
+
+
+def _pair(ax: Axes, t: FloatArray, actual: FloatArray, desired: FloatArray, ylabel: str,
+          actual_label: str = "actual", desired_label: str = "desired") -> None:
+    ax.plot(t, actual, label=actual_label, color="C0", lw=1.2)
+    if np.isfinite(desired).any():
+        ax.plot(t, desired, label=desired_label, color="C1", lw=1.0, ls="--")
+    ax.set_ylabel(ylabel)
+    ax.legend(loc="best", fontsize=8)
+
+
+def _pressure_figure(arrays: Mapping[str, NDArray[Any]], t: FloatArray, joint: int,
+                     side: str, joint_name: str, title: str, path: Path) -> Path:
+    idx = MUSCLE_FRONT_REAR[joint][0 if side == "front" else 1]
+    p = column(arrays, "p_pa")[:, idx] / PA_PER_BAR
+    p_des = column(arrays, "p_des_pa")[:, idx] / PA_PER_BAR
+    fig, (ax,) = _figure(f"{title}: {side} muscle of the {joint_name.replace('_', ' ')}")
+    _pair(ax, t, p, p_des, f"Pressure {side} muscle (bar)")
+    finite = np.concatenate([p[np.isfinite(p)], p_des[np.isfinite(p_des)]])
+    if finite.size and t.size:
+        span = max(float(finite.max() - finite.min()), 0.5)
+        base = float(p[0]) if np.isfinite(p[0]) else float(finite[0])
+        trace = base + _VALVE_LEVEL_FRACTION * span * valve_levels(
+            np.asarray(arrays["valves"])[:, idx])
+        ax.plot(t, trace, color="0.45", lw=0.7, drawstyle="steps-post", label="valve actions")
+        ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_single_support(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
+                        title: str = "single support") -> list[Path]:
+    """Figs. 9-15 of a single-support run into ``out_dir``; the files written."""
+    check_arrays(arrays)
+    out = Path(out_dir)
+    joints = JOINT_NAMES["single_support"]
+    mech = Mechanics(PlantParams.default(), "single_support")
+    t = _time_s(arrays)
+    q = _absolute(mech, column(arrays, "q_rad"))
+    q_des = _absolute(mech, column(arrays, "q_des_rad"))
+    w = _absolute_rates(mech, column(arrays, "qd_rad_s"))
+    w_des = _absolute_rates(mech, column(arrays, "qd_des_rad_s"))
+    written = []
+    for number, k, name, what in ((9, 1, "upper_leg", "stance upper leg"),
+                                  (13, 2, "upper_body", "upper body")):
+        theta = rf"$\theta_{k + 1}$"
+        fig, (a1, a2) = _figure(f"{title}: {what}, absolute angle {theta}", rows=2)
+        _pair(a1, t, np.degrees(q[:, k]), np.degrees(q_des[:, k]), f"{theta} (deg)")
+        _pair(a2, t, np.degrees(w[:, k]), np.degrees(w_des[:, k]),
+              rf"$\dot\theta_{k + 1}$ (deg/s)")
+        written.append(_save(fig, out / f"fig{number:02d}_{name}.png"))
+    knee = joints.index("stance_knee")
+    for number, side in ((10, "front"), (11, "rear")):
+        written.append(_pressure_figure(arrays, t, knee, side, "stance_knee", title,
+                                        out / f"fig{number}_knee_{side}_pressure.png"))
+    tau = column(arrays, "tau_nm")
+    tau_ff = column(arrays, "tau_ff_nm")
+    for number, joint, name in ((12, "stance_knee", "knee"), (14, "stance_ankle", "ankle")):
+        k = joints.index(joint)
+        fig, (ax,) = _figure(f"{title}: torque in the {joint.replace('_', ' ')}")
+        _pair(ax, t, tau[:, k], tau_ff[:, k], "Joint torque (N m)",
+              "torque (pneumatic tracking)", "torque (perfect tracking)")
+        written.append(_save(fig, out / f"fig{number}_{name}_torque.png"))
+    fig, (ax,) = _figure(f"{title}: zero moment point")
+    _pair(ax, t, column(arrays, "zmp_x_m") * 100.0, column(arrays, "zmp_des_x_m") * 100.0,
+          "ZMP forward of the ankle (cm)", "ZMP (pneumatic tracking)", "ZMP (perfect tracking)")
+    written.append(_save(fig, out / "fig15_zmp.png"))
+    return written
+
+
+def plot_suspended(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
+                   title: str = "suspended", leg: str = "left") -> list[Path]:
+    """Fig. 16 (ankle, knee, hip of ``leg``: desired and measured) and Figs. 17, 18
+    (that knee's pressures) of a suspended run into ``out_dir``; the files written."""
+    if leg not in ("left", "right"):
+        raise ParameterError(f"leg must be 'left' or 'right', got {leg!r}")
+    check_arrays(arrays)
+    out = Path(out_dir)
+    joints = JOINT_NAMES["suspended"]
+    t = _time_s(arrays)
+    measured = column(arrays, "q_meas_rad")
+    if not np.isfinite(measured).any():
+        measured = column(arrays, "q_rad")
+    desired = column(arrays, "q_des_rad")
+    fig, axes = _figure(f"{title}: {leg} leg, desired and measured joint angles", rows=3)
+    for ax, part in zip(axes, ("ankle", "knee", "hip"), strict=True):
+        k = joints.index(f"{leg}_{part}")
+        _pair(ax, t, np.degrees(measured[:, k]), np.degrees(desired[:, k]),
+              f"{part} (deg)", "measured", "desired")
+    written = [_save(fig, out / "fig16_joint_tracking.png")]
+    knee = joints.index(f"{leg}_knee")
+    for number, side in ((17, "front"), (18, "rear")):
+        written.append(_pressure_figure(arrays, t, knee, side, f"{leg}_knee", title,
+                                        out / f"fig{number}_knee_{side}_pressure.png"))
+    return written
+
+
+def plot_run(arrays: Mapping[str, NDArray[Any]], configuration: str, out_dir: str | Path,
+             title: str | None = None) -> list[Path]:
+    """The paper's figures for a run of ``configuration``; the files written."""
+    if configuration not in CONFIGURATIONS:
+        raise ParameterError(f"unknown configuration {configuration!r}; valid: "
+                             f"{', '.join(CONFIGURATIONS)}")
+    if configuration == "single_support":
+        return plot_single_support(arrays, out_dir, title or "single support")
+    return plot_suspended(arrays, out_dir, title or "suspended")
+
+
+__all__: Sequence[str] = ("plot_run", "plot_single_support", "plot_suspended", "valve_levels")

@@ -1,0 +1,476 @@
+"""The run log: MCAP (Foxglove-openable) from the recorder, and candump CAN traces.
+
+MCAP layout (``json`` messages with ``jsonschema`` schemas, every message
+stamped with its virtual time in ns as both log and publish time):
+
+===================  =========================================================
+topic                content
+===================  =========================================================
+``/host``            the host's signals of :data:`~hil_tests.recorder.SIGNALS`
+``/plant``           the plant's signals
+``/units/<unit>``    one unit's slice of the ``units`` signals (7 channels)
+``/events``          :class:`~hil_tests.recorder.RunEvent`: faults injected,
+                     safe-state entries and exits (derived from ``safe``)
+``/log``             the same events as ``foxglove.Log`` (Foxglove's Log panel)
+any series topic     periodic statistics the wiring hands in (e.g. ``/link``)
+===================  =========================================================
+
+Per-joint values are objects keyed by joint name, per-muscle values objects
+``{"<joint>": {"front": .., "rear": ..}}`` (so a Foxglove plot path reads
+``/plant.p_pa.stance_knee.front``); NaN is written as null. One metadata
+record ``lucy_hil.run`` names the scenario, seed and joints.
+
+Determinism: nothing from the wall clock or the host enters the file (the
+MCAP library field is ``lucy-hil <version>``), so identical inputs give
+identical bytes. Files are written under a temporary name and renamed when
+complete (:class:`AtomicFile`): an interrupted run leaves no truncated log.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+import can
+import numpy as np
+from mcap.writer import CompressionType, Writer
+from numpy.typing import NDArray
+
+from hil_tests.recorder import (
+    FAULT_EVENT,
+    MUSCLE_FRONT_REAR,
+    SIGNALS,
+    TIME_COLUMN,
+    RunEvent,
+    Signal,
+    check_arrays,
+    safe_state_events,
+    unit_names,
+)
+from lucy_hil import __version__
+from lucy_hil.errors import ParameterError
+
+NS_PER_S = 1_000_000_000
+#: Schema name prefix of our channels.
+SCHEMA_PREFIX = "lucy_hil."
+_JSON_SEPARATORS = (",", ":")
+
+
+# --- atomic files ----------------------------------------------------------------------------
+class AtomicFile:
+    """A binary file written under ``.<name>.<pid>.part`` beside ``path`` and
+    renamed onto ``path`` by :meth:`commit` (after an fsync); :meth:`abort`
+    removes it. Readers never see a half-written file."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.part")
+        self.file: IO[bytes] = open(self.tmp_path, "wb")  # closed by commit/abort
+
+    def commit(self) -> str:
+        """Flush, fsync, rename onto the final name; return the file's sha256 (hex)."""
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        self.file.close()
+        os.replace(self.tmp_path, self.path)
+        return sha256_file(self.path)
+
+    def abort(self) -> None:
+        """Close and remove the temporary file (the final name is left untouched)."""
+        self.file.close()
+        self.tmp_path.unlink(missing_ok=True)
+
+
+@contextmanager
+def atomic_output(path: str | Path) -> Iterator[IO[bytes]]:
+    """``with atomic_output(p) as f: f.write(...)``: ``p`` appears only when the block ends
+    without an exception (KeyboardInterrupt included)."""
+    out = AtomicFile(path)
+    try:
+        yield out.file
+    except BaseException:
+        out.abort()
+        raise
+    out.commit()
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+# --- MCAP ------------------------------------------------------------------------------------
+def _element_schema(s: Signal) -> dict[str, Any]:
+    kind = s.json_type
+    out: dict[str, Any] = {"type": [kind, "null"] if kind == "number" else kind}
+    if s.unit:
+        out["description"] = s.unit
+    return out
+
+
+def _named(names: Sequence[str], element: dict[str, Any]) -> dict[str, Any]:
+    return {"type": "object", "properties": {n: element for n in names},
+            "required": list(names), "additionalProperties": False}
+
+
+_FRONT_REAR = ("front", "rear")
+
+
+def _signal_schema(s: Signal, joints: Sequence[str], units: Sequence[str],
+                   unit: int | None) -> dict[str, Any]:
+    """Schema of one signal's value on a group channel (``unit`` None) or a unit channel."""
+    element = _element_schema(s)
+    if s.shape == "scalar" or (unit is not None and s.shape in ("joint", "unit")):
+        schema = element
+    elif s.shape == "muscle":
+        pair = _named(_FRONT_REAR, element)
+        schema = pair if unit is not None else _named(joints, pair)
+    else:
+        schema = _named(joints if s.shape == "joint" else units, element)
+    return {**schema, "title": s.name, "description": f"{s.description} [{s.unit or '-'}]"}
+
+
+def _fits_unit(s: Signal, unit: int, n_joints: int) -> bool:
+    return s.shape in ("unit", "scalar") or unit < n_joints
+
+
+class _Channel:
+    """One topic: its schema and a row -> message function."""
+
+    def __init__(self, topic: str, schema_name: str, signals: Sequence[Signal],
+                 joints: Sequence[str], units: Sequence[str], unit: int | None) -> None:
+        self.topic = topic
+        self.schema_name = schema_name
+        self.signals = tuple(signals)
+        self.unit = unit
+        self.joints = tuple(joints)
+        self.units = tuple(units)
+        props = {s.name: _signal_schema(s, joints, units, unit) for s in self.signals}
+        self.schema: dict[str, Any] = {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": schema_name, "type": "object", "properties": props,
+            "required": list(props), "additionalProperties": False}
+
+    def message(self, cols: Mapping[str, list[Any]], r: int) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        u = self.unit
+        for s in self.signals:
+            row = cols[s.name][r]
+            if s.shape == "scalar":
+                out[s.name] = row
+            elif s.shape == "muscle":
+                if u is not None:
+                    f, b = MUSCLE_FRONT_REAR[u]
+                    out[s.name] = {"front": row[f], "rear": row[b]}
+                else:
+                    out[s.name] = {j: {"front": row[f], "rear": row[b]}
+                                   for j, (f, b) in zip(self.joints, MUSCLE_FRONT_REAR,
+                                                        strict=True)}
+            elif u is not None:
+                out[s.name] = row[u]
+            else:
+                names = self.joints if s.shape == "joint" else self.units
+                out[s.name] = dict(zip(names, row, strict=True))
+        return out
+
+
+_EVENT_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": SCHEMA_PREFIX + "Event", "type": "object",
+    "properties": {
+        "kind": {"type": "string", "description": "fault, safe_state_entry, safe_state_exit, ..."},
+        "source": {"type": "string", "description": "unit, joint or component ('' if global)"},
+        "detail": {"type": "object", "description": "what the event carries (JSON scalars)"},
+    },
+    "required": ["kind", "source", "detail"],
+}
+#: Foxglove's log message (https://docs.foxglove.dev/docs/visualization/message-schemas/log).
+_FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.Log", "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
+                                                       "nsec": {"type": "integer", "minimum": 0}}},
+        "level": {"type": "integer", "description": "1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+        "message": {"type": "string"}, "name": {"type": "string"},
+        "file": {"type": "string"}, "line": {"type": "integer", "minimum": 0},
+    },
+}
+_LEVEL_INFO, _LEVEL_WARNING = 2, 3
+_WARNING_KINDS = frozenset({FAULT_EVENT, "safe_state_entry"})
+
+
+def _py_columns(arrays: Mapping[str, NDArray[Any]], start: int, stop: int) -> dict[str, list[Any]]:
+    """Rows ``start:stop`` of each signal as Python lists, NaN and inf as None."""
+    cols: dict[str, list[Any]] = {}
+    for s in SIGNALS:
+        a = arrays.get(s.name)
+        if a is None:  # an optional signal not recorded
+            width = (s.width,) if s.width else ()
+            a = np.full((len(arrays[TIME_COLUMN]), *width), np.nan)
+        a = a[start:stop]
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            obj = a.astype(object)
+            obj[~np.isfinite(a)] = None
+            cols[s.name] = obj.tolist()
+        else:
+            cols[s.name] = a.tolist()
+    return cols
+
+
+class RunLogWriter:
+    """An MCAP run log written as the run goes (or all at once by :func:`write_run_log`).
+
+    ``joint_names``: the six joints in unit order. ``metadata``: strings for
+    the ``lucy_hil.run`` record (scenario, seed, ...). ``series_topics``: topics
+    of periodic statistics (:meth:`write_series`). Use as a context manager:
+    an exception (Ctrl-C included) aborts and leaves no file; :meth:`close`
+    commits and returns the sha256.
+    """
+
+    def __init__(self, path: str | Path, joint_names: Sequence[str], *,
+                 metadata: Mapping[str, str] | None = None,
+                 series_topics: Sequence[str] = ()) -> None:
+        self.joint_names = tuple(joint_names)
+        self.unit_names = unit_names(self.joint_names)
+        n_joints = len(self.joint_names)
+        self._file = AtomicFile(path)
+        try:
+            self._writer = Writer(self._file.file, compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library=f"lucy-hil {__version__}")
+            self._schemas: dict[str, int] = {}
+            self._channels: list[tuple[_Channel, int]] = []
+            by_group = {g: [s for s in SIGNALS if s.group == g] for g in ("host", "plant")}
+            for group, signals in by_group.items():
+                ch = _Channel(f"/{group}", SCHEMA_PREFIX + group.capitalize(), signals,
+                              self.joint_names, self.unit_names, None)
+                self._channels.append((ch, self._register(ch.topic, ch.schema_name, ch.schema)))
+            unit_signals = [s for s in SIGNALS if s.group == "units"]
+            for u, name in enumerate(self.unit_names):
+                kind = "JointUnit" if u < n_joints else "SensorUnit"
+                ch = _Channel(f"/units/{name}", SCHEMA_PREFIX + kind,
+                              [s for s in unit_signals if _fits_unit(s, u, n_joints)],
+                              self.joint_names, self.unit_names, u)
+                self._channels.append((ch, self._register(ch.topic, ch.schema_name, ch.schema)))
+            self._events_id = self._register("/events", SCHEMA_PREFIX + "Event", _EVENT_SCHEMA)
+            self._log_id = self._register("/log", "foxglove.Log", _FOXGLOVE_LOG_SCHEMA)
+            self._series: dict[str, int] = {}
+            self._series_topics = tuple(series_topics)
+            self._sequence: dict[int, int] = {}
+            self._prev_safe: list[bool] | None = None
+            if metadata:
+                self._writer.add_metadata(SCHEMA_PREFIX + "run",
+                                          {str(k): str(v) for k, v in metadata.items()})
+        except BaseException:
+            self._file.abort()
+            raise
+        self._closed = False
+
+    def _register(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
+        if schema_name not in self._schemas:
+            data = json.dumps(schema, separators=_JSON_SEPARATORS).encode()
+            self._schemas[schema_name] = self._writer.register_schema(
+                name=schema_name, encoding="jsonschema", data=data)
+        return self._writer.register_channel(topic=topic, message_encoding="json",
+                                             schema_id=self._schemas[schema_name])
+
+    def _add(self, channel_id: int, t_ns: int, payload: Mapping[str, Any]) -> None:
+        if t_ns < 0:
+            raise ParameterError(f"log time must be >= 0 ns, got {t_ns}")
+        seq = self._sequence.get(channel_id, 0)
+        self._sequence[channel_id] = seq + 1
+        data = json.dumps(payload, separators=_JSON_SEPARATORS, allow_nan=False).encode()
+        self._writer.add_message(channel_id=channel_id, log_time=t_ns, data=data,
+                                 publish_time=t_ns, sequence=seq)
+
+    def write_event(self, event: RunEvent) -> None:
+        """One event on /events and /log."""
+        self._add(self._events_id, event.t_ns, {"kind": event.kind, "source": event.source,
+                                                "detail": dict(event.detail)})
+        detail = ", ".join(f"{k}={v}" for k, v in event.detail.items())
+        text = event.kind + (f" {event.source}" if event.source else "") + (
+            f": {detail}" if detail else "")
+        self._add(self._log_id, event.t_ns, {
+            "timestamp": {"sec": event.t_ns // NS_PER_S, "nsec": event.t_ns % NS_PER_S},
+            "level": _LEVEL_WARNING if event.kind in _WARNING_KINDS else _LEVEL_INFO,
+            "message": text, "name": event.source or "lucy-hil", "file": "", "line": 0})
+
+    def write_series(self, topic: str, t_ns: int, values: Mapping[str, int | float]) -> None:
+        """One sample of periodic statistics on ``topic`` (declared in ``series_topics``);
+        its keys fix the topic's schema at the first sample."""
+        if topic not in self._series_topics:
+            raise ParameterError(f"series topic {topic!r} not declared; declared: "
+                                 f"{', '.join(self._series_topics) or 'none'}")
+        if topic not in self._series:
+            props = {k: {"type": ["number", "null"]} for k in values}
+            schema = {"$schema": "https://json-schema.org/draft/2020-12/schema",
+                      "title": SCHEMA_PREFIX + "Stats" + topic.replace("/", "."),
+                      "type": "object", "properties": props}
+            self._series[topic] = self._register(topic, str(schema["title"]), schema)
+        clean = {}
+        for k, v in values.items():
+            v = v.item() if isinstance(v, np.generic) else v
+            clean[k] = None if isinstance(v, float) and not np.isfinite(v) else v
+        self._add(self._series[topic], int(t_ns), clean)
+
+    def write_rows(self, arrays: Mapping[str, NDArray[Any]], start: int = 0,
+                   stop: int | None = None, events: Iterable[RunEvent] = ()) -> None:
+        """Rows ``start:stop`` of :meth:`Recorder.as_arrays` output, with ``events`` and the
+        safe-state changes of those rows merged in time order (an event goes before a row of
+        the same instant)."""
+        n = check_arrays(arrays)
+        stop = n if stop is None else stop
+        if not 0 <= start <= stop <= n:
+            raise ParameterError(f"rows {start}:{stop} outside 0:{n}")
+        t = np.asarray(arrays[TIME_COLUMN], np.int64)[start:stop].tolist()
+        cols = _py_columns(arrays, start, stop)
+        pending = sorted([*events, *self._safe_changes(arrays, start, stop)],
+                         key=lambda e: e.t_ns)
+        k = 0
+        for r, t_ns in enumerate(t):
+            while k < len(pending) and pending[k].t_ns <= t_ns:
+                self.write_event(pending[k])
+                k += 1
+            for ch, cid in self._channels:
+                self._add(cid, t_ns, ch.message(cols, r))
+        for ev in pending[k:]:
+            self.write_event(ev)
+
+    def _safe_changes(self, arrays: Mapping[str, NDArray[Any]], start: int,
+                      stop: int) -> list[RunEvent]:
+        if stop == start:
+            return []
+        window = {TIME_COLUMN: np.asarray(arrays[TIME_COLUMN])[start:stop],
+                  "safe": np.asarray(arrays["safe"], bool)[start:stop]}
+        if self._prev_safe is not None:  # continue from the previous chunk's last row
+            window = {TIME_COLUMN: np.concatenate([[-1], window[TIME_COLUMN]]),
+                      "safe": np.vstack([self._prev_safe, window["safe"]])}
+        events = [e for e in safe_state_events(window, self.unit_names) if e.t_ns >= 0]
+        self._prev_safe = window["safe"][-1].tolist()
+        return events
+
+    def close(self) -> str:
+        """Finish the MCAP (summary and index), rename it into place; its sha256."""
+        if self._closed:
+            raise ParameterError("run log already closed")
+        self._closed = True
+        try:
+            self._writer.finish()
+        except BaseException:
+            self._file.abort()
+            raise
+        return self._file.commit()
+
+    def abort(self) -> None:
+        """Drop the log: no file is left."""
+        if not self._closed:
+            self._closed = True
+            self._file.abort()
+
+    def __enter__(self) -> RunLogWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is not None:
+            self.abort()
+        elif not self._closed:
+            self.close()
+
+
+def write_run_log(path: str | Path, arrays: Mapping[str, NDArray[Any]],
+                  joint_names: Sequence[str], *, events: Iterable[RunEvent] = (),
+                  series: Mapping[str, Sequence[tuple[int, Mapping[str, int | float]]]]
+                  | None = None,
+                  metadata: Mapping[str, str] | None = None) -> str:
+    """Write a whole run's MCAP log at once; return its sha256 (hex).
+
+    ``arrays``: :meth:`Recorder.as_arrays`; ``events``: the recorder's events
+    (safe-state changes are added from the ``safe`` column); ``series``: topic
+    -> [(t_ns, {name: number})] of periodic statistics, e.g. ``{"/link": [...]}``.
+    """
+    series = series or {}
+    with RunLogWriter(path, joint_names, metadata=metadata, series_topics=list(series)) as log:
+        log.write_rows(arrays, events=events)
+        # Series after the rows: a reader orders by log time (make_reader(...,
+        # log_time_order=True), Foxglove always does); keeping them apart keeps
+        # each topic's messages contiguous in the chunks.
+        for topic, samples in series.items():
+            for t_ns, values in samples:
+                log.write_series(topic, t_ns, values)
+        return log.close()
+
+
+# --- candump ---------------------------------------------------------------------------------
+def format_candump(t_ns: int, msg: can.Message, interface: str = "can0") -> str:
+    """One candump log line, ``(seconds.micros) interface ID#DATA`` (``ID##F`` + data for
+    CAN FD, ``ID#R`` for a remote frame), the format ``can.CanutilsLogReader`` reads.
+    The timestamp is the virtual time, formatted from integer ns (no float)."""
+    if t_ns < 0:
+        raise ParameterError(f"CAN frame time must be >= 0 ns, got {t_ns}")
+    if not interface or any(c.isspace() for c in interface):
+        raise ParameterError(f"candump interface name {interface!r} must be one word")
+    sec, ns = divmod(int(t_ns), NS_PER_S)
+    ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+    if msg.is_remote_frame:
+        body = "R"
+    elif msg.is_fd:
+        flags = (0x01 if msg.bitrate_switch else 0) | (0x02 if msg.error_state_indicator else 0)
+        body = f"#{flags:X}{bytes(msg.data).hex().upper()}"
+    else:
+        body = bytes(msg.data).hex().upper()
+    return f"({sec}.{ns // 1000:06d}) {interface} {ident}#{body}"
+
+
+class CandumpWriter:
+    """A CAN trace in candump log format, written atomically (context manager)."""
+
+    def __init__(self, path: str | Path, interface: str = "can0") -> None:
+        format_candump(0, can.Message(), interface)  # validates the interface name
+        self.interface = interface
+        self._file = AtomicFile(path)
+        self._closed = False
+        self._last_t = 0
+
+    def write(self, t_ns: int, msg: can.Message) -> None:
+        """One frame at virtual time ``t_ns`` (non-decreasing)."""
+        if t_ns < self._last_t:
+            raise ParameterError(f"CAN frame at {t_ns} ns is before the previous one")
+        self._last_t = t_ns
+        self._file.file.write((format_candump(t_ns, msg, self.interface) + "\n").encode())
+
+    def close(self) -> str:
+        """Rename the trace into place; its sha256."""
+        self._closed = True
+        return self._file.commit()
+
+    def abort(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._file.abort()
+
+    def __enter__(self) -> CandumpWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is not None:
+            self.abort()
+        elif not self._closed:
+            self.close()
+
+
+def write_candump(path: str | Path, frames: Iterable[tuple[int, can.Message]],
+                  interface: str = "can0") -> str:
+    """Write ``(t_ns, can.Message)`` frames as a candump log; return its sha256."""
+    with CandumpWriter(path, interface) as out:
+        for t_ns, msg in frames:
+            out.write(t_ns, msg)
+        return out.close()

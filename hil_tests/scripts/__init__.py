@@ -1,0 +1,1 @@
+"""Example HIL scenario scripts (they run in the test suite)."""

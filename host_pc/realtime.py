@@ -1,0 +1,195 @@
+"""The wall-clock real-time loop: one callable paced at 2 kHz, with its statistics.
+
+Pacing is a hybrid wait on ``time.monotonic_ns``: sleep until ``spin_ns``
+before the period's deadline (the kernel's wake-up is late by tens of
+microseconds, timer slack included), then spin on the clock until the
+deadline itself. Per period the loop records the wake-up latency (actual
+start minus deadline, like cyclictest) and the work's compute time.
+
+A period whose work ends after the next deadline is a *deadline miss*
+(an overrun); the loop then skips the periods whose deadlines have already
+passed and resumes on the schedule (counted as skipped periods), so the
+period index handed to the work always matches wall time. On the robot the
+joint units keep the last setpoint through a skipped period (paper §3, the
+DPRAM).
+
+Before the loop it tries, when asked, to pin the process to one CPU
+(``os.sched_setaffinity``) and to raise it to ``SCHED_FIFO``
+(``os.sched_setscheduler``); each either succeeds or is reported with the
+reason it was not permitted, and both are restored afterwards. The Python
+garbage collector is paused during the loop (collected once before).
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lucy_hil.errors import ParameterError
+
+#: Latency histogram range (1 us bins, one overflow bin), us.
+HISTOGRAM_MAX_US = 1000
+
+
+@dataclass(frozen=True)
+class RealTimeSetup:
+    """What the loop could apply to the process (a sentence each)."""
+
+    affinity: str
+    scheduler: str
+    gc: str
+
+
+@dataclass
+class LoopReport:
+    """Figures of one run (times in ns unless the name says otherwise)."""
+
+    period_ns: int
+    periods_run: int
+    deadline_misses: int
+    periods_skipped: int
+    latency_ns: NDArray[np.int64]
+    compute_ns: NDArray[np.int64]
+    setup: RealTimeSetup
+    wall_ns: int
+    #: Counts per 1 us latency bin, the last bin holds everything beyond.
+    histogram: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    def latency_percentile_us(self, percent: float) -> float:
+        return float(np.percentile(self.latency_ns, percent)) / 1e3 if len(self.latency_ns) else 0.0
+
+    def compute_percentile_us(self, percent: float) -> float:
+        return float(np.percentile(self.compute_ns, percent)) / 1e3 if len(self.compute_ns) else 0.0
+
+    def summary(self) -> str:
+        """A few cyclictest-like lines."""
+        lat = self.latency_ns
+        comp = self.compute_ns
+        return "\n".join([
+            f"period {self.period_ns / 1e3:.0f} us, {self.periods_run} periods run in "
+            f"{self.wall_ns / 1e9:.2f} s, deadline misses {self.deadline_misses}, "
+            f"skipped periods {self.periods_skipped}",
+            f"wake-up latency us: min {lat.min() / 1e3:.1f}  p50 "
+            f"{self.latency_percentile_us(50):.1f}  p99 {self.latency_percentile_us(99):.1f}  "
+            f"p99.9 {self.latency_percentile_us(99.9):.1f}  max {lat.max() / 1e3:.1f}",
+            f"compute us: p50 {self.compute_percentile_us(50):.1f}  p99 "
+            f"{self.compute_percentile_us(99):.1f}  max {comp.max() / 1e3:.1f}",
+            f"affinity: {self.setup.affinity}; scheduler: {self.setup.scheduler}; "
+            f"gc: {self.setup.gc}",
+        ]) if len(lat) else "no periods run"
+
+
+class RealTimeLoop:
+    """Runs ``work(period_index)`` every ``period_ns`` of wall-clock time.
+
+    ``cpu``: pin to this CPU (None: leave the affinity alone).
+    ``rt_priority``: SCHED_FIFO priority 1..99 (None: leave the policy alone).
+    ``clock_ns`` and ``sleep_s`` are injectable so the bookkeeping can be
+    tested on a simulated clock.
+    """
+
+    def __init__(self, period_ns: int = 500_000, spin_ns: int = 200_000, cpu: int | None = None,
+                 rt_priority: int | None = None, pause_gc: bool = True,
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 sleep_s: Callable[[float], None] = time.sleep) -> None:
+        if period_ns <= 0:
+            raise ParameterError(f"RealTimeLoop.period_ns must be > 0, got {period_ns}")
+        if not 0 <= spin_ns <= period_ns:
+            raise ParameterError(f"RealTimeLoop.spin_ns must be in 0..period_ns, got {spin_ns}")
+        if rt_priority is not None and not 1 <= rt_priority <= 99:
+            raise ParameterError(f"RealTimeLoop.rt_priority must be 1..99, got {rt_priority}")
+        self.period_ns = period_ns
+        self.spin_ns = spin_ns
+        self.cpu = cpu
+        self.rt_priority = rt_priority
+        self.pause_gc = pause_gc
+        self._clock = clock_ns
+        self._sleep = sleep_s
+
+    def run(self, work: Callable[[int], object], duration_ns: int) -> LoopReport:
+        """Run for ``duration_ns`` of wall time (``duration_ns // period_ns`` periods)."""
+        n = int(duration_ns // self.period_ns)
+        if n <= 0:
+            raise ParameterError(f"duration_ns {duration_ns} is shorter than one period")
+        setup, restore = self._apply()
+        lat = np.zeros(n, np.int64)
+        comp = np.zeros(n, np.int64)
+        clock, sleep, period, spin = self._clock, self._sleep, self.period_ns, self.spin_ns
+        misses = skipped = ran = 0
+        try:
+            t_begin = clock()
+            start = t_begin + period
+            k = 0
+            while k < n:
+                deadline = start + k * period
+                remaining = deadline - spin - clock()
+                if remaining > 0:
+                    sleep(remaining * 1e-9)
+                now = clock()
+                while now < deadline:
+                    now = clock()
+                work(k)
+                end = clock()
+                lat[ran] = now - deadline
+                comp[ran] = end - now
+                ran += 1
+                if end > deadline + period:
+                    misses += 1
+                    k_next = (end - start) // period + 1
+                    skipped += min(k_next, n) - (k + 1)
+                    k = k_next
+                else:
+                    k += 1
+            wall = clock() - t_begin
+        finally:
+            restore()
+        lat, comp = lat[:ran], comp[:ran]
+        hist = np.bincount(np.minimum(lat // 1000, HISTOGRAM_MAX_US).astype(np.int64),
+                           minlength=HISTOGRAM_MAX_US + 1)
+        return LoopReport(period, ran, misses, skipped, lat, comp, setup, wall, hist)
+
+    def _apply(self) -> tuple[RealTimeSetup, Callable[[], None]]:
+        undo: list[Callable[[], None]] = []
+        affinity = "not requested"
+        if self.cpu is not None:
+            try:
+                old = os.sched_getaffinity(0)
+                os.sched_setaffinity(0, {self.cpu})
+                undo.append(lambda: os.sched_setaffinity(0, old))
+                affinity = f"pinned to CPU {self.cpu}"
+            except (OSError, AttributeError, ValueError) as exc:
+                affinity = f"not permitted ({type(exc).__name__}: {exc})"
+        scheduler = "not requested (SCHED_OTHER)"
+        if self.rt_priority is not None:
+            try:
+                old_policy = os.sched_getscheduler(0)
+                old_param = os.sched_getparam(0)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+                undo.append(lambda: os.sched_setscheduler(0, old_policy, old_param))
+                scheduler = f"SCHED_FIFO priority {self.rt_priority}"
+            except (OSError, AttributeError) as exc:
+                scheduler = (f"SCHED_FIFO not permitted ({type(exc).__name__}: {exc}); "
+                             "running SCHED_OTHER")
+        gc_text = "running"
+        if self.pause_gc:
+            gc.collect()
+            was_enabled = gc.isenabled()
+            gc.disable()
+            if was_enabled:
+                undo.append(gc.enable)
+            gc_text = "paused during the loop"
+
+        def restore() -> None:
+            for fn in reversed(undo):
+                try:
+                    fn()
+                except OSError:
+                    pass
+
+        return RealTimeSetup(affinity, scheduler, gc_text), restore

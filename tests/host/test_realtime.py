@@ -1,0 +1,60 @@
+"""The wall-clock loop: pacing bookkeeping on a simulated clock, and a short real run."""
+
+from __future__ import annotations
+
+import pytest
+
+from host_pc.realtime import HISTOGRAM_MAX_US, RealTimeLoop
+from lucy_hil.errors import ParameterError
+
+
+class FakeClock:
+    """Time moves only when the loop sleeps or its work runs (plus 1 ns per read)."""
+
+    def __init__(self) -> None:
+        self.now = 1_000_000
+
+    def clock(self) -> int:
+        self.now += 1
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += int(seconds * 1e9) + 30_000  # the kernel wakes 30 us late
+
+
+def test_deadline_misses_and_skipped_periods_are_counted() -> None:
+    fake = FakeClock()
+    seen: list[int] = []
+
+    def work(k: int) -> None:
+        seen.append(k)
+        fake.now += 1_200_000 if k == 3 else 100_000  # period 3 overruns by > 2 periods
+
+    loop = RealTimeLoop(period_ns=500_000, spin_ns=100_000, pause_gc=False,
+                        clock_ns=fake.clock, sleep_s=fake.sleep)
+    report = loop.run(work, 20 * 500_000)
+    assert report.deadline_misses == 1
+    assert report.periods_skipped == 2
+    assert seen == [0, 1, 2, 3, 6, *range(7, 20)]  # the index stays on wall time
+    assert report.periods_run == len(seen)
+    # Sleep-then-spin: the 30 us late wake-up lands inside the spin window.
+    assert report.latency_ns.max() < 1_000
+    assert int(report.histogram.sum()) == report.periods_run
+    assert len(report.histogram) == HISTOGRAM_MAX_US + 1
+
+
+def test_short_real_run_reports_its_setup() -> None:
+    loop = RealTimeLoop(period_ns=500_000, cpu=0, rt_priority=10)
+    report = loop.run(lambda k: None, 50_000_000)  # 100 periods
+    assert report.periods_run + report.periods_skipped == 100
+    for text in (report.setup.affinity, report.setup.scheduler):
+        assert text.startswith(("pinned", "SCHED_FIFO", "not permitted"))
+    assert "p99" in report.summary()
+
+
+@pytest.mark.parametrize(("period_ns", "spin_ns", "rt_priority"), [
+    (0, 0, None), (500_000, -1, None), (500_000, 600_000, None), (500_000, 100_000, 0)])
+def test_bad_settings_are_parameter_errors(period_ns: int, spin_ns: int,
+                                           rt_priority: int | None) -> None:
+    with pytest.raises(ParameterError):
+        RealTimeLoop(period_ns=period_ns, spin_ns=spin_ns, rt_priority=rt_priority)
