@@ -22,11 +22,23 @@ Timing model, in integer ns of the virtual clock:
 
 The values themselves carry no meaning here: the seqlock protocol of
 :mod:`bus.regmap` is the writers' and readers' business.
+
+Representation: the words and their times live in one ``int64`` array
+(:attr:`DPRAM.mem`, rows ``VAL``, ``PREV``, ``WT``, then the last access of
+each port) and the latest access of each port, the latest write, the cycle
+and the contention counters in a small one (:attr:`DPRAM.reg`). The access
+model is a set of compiled kernels on them (``read_word``, ``write_word``,
+``read_block``, ``write_block``, ``read_seqlocked_into``), shared by the
+Python methods below and by the joint unit's compiled ISR, so the 2 kHz
+firmware path and the bus side run one implementation.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+
+import numba as nb
+import numpy as np
 
 from bus import regmap
 from firmware_py.params import DpramParams
@@ -37,33 +49,143 @@ _NEVER = -(1 << 62)
 HOST = 0  #: port index of the parallel bus side
 UNIT = 1  #: port index of the CPU side
 
+# Rows of DPRAM.mem: each word's value, its value before the latest write, the
+# time of that write, and the time of each port's latest access (row T_PORT + port).
+VAL, PREV, WT, T_PORT = 0, 1, 2, 3
+_MEM_ROWS = T_PORT + 2
+# Fields of DPRAM.reg: each port's latest access (R_T_MAX + port), the latest write,
+# the access cycle, and per port the accesses that waited and the total wait.
+R_T_MAX, R_WT_MAX, R_CYCLE, R_WAITS, R_BUSY = 0, 2, 3, 4, 6
+_REG_SIZE = R_BUSY + 2
+
+
+@nb.njit(cache=True)
+def _busy(mem: np.ndarray, reg: np.ndarray, port: int, offset: int, t_ns: int) -> int:
+    """BUSY wait of ``port`` for ``offset`` at ``t_ns`` (0: no contention)."""
+    t_other = mem[T_PORT + 1 - port, offset]
+    cyc = reg[R_CYCLE]
+    if t_other <= t_ns < t_other + cyc:
+        busy = t_other + cyc - t_ns
+        reg[R_WAITS + port] += 1
+        reg[R_BUSY + port] += busy
+        return busy
+    return 0
+
+
+@nb.njit(cache=True)
+def read_word(mem: np.ndarray, reg: np.ndarray, port: int, offset: int, t_ns: int,
+         ) -> tuple[int, int]:
+    """One word access of ``port``: ``(value, busy_wait_ns)``."""
+    busy = _busy(mem, reg, port, offset, t_ns) if reg[R_T_MAX + 1 - port] + reg[R_CYCLE] > t_ns \
+        else 0
+    t = t_ns + busy
+    mem[T_PORT + port, offset] = t
+    if t > reg[R_T_MAX + port]:
+        reg[R_T_MAX + port] = t
+    if t >= mem[WT, offset]:
+        return mem[VAL, offset], busy
+    return mem[PREV, offset], busy
+
+
+@nb.njit(cache=True)
+def write_word(mem: np.ndarray, reg: np.ndarray, port: int, offset: int, value: int, t_ns: int,
+          ) -> int:
+    """One word write of ``port``; returns ``busy_wait_ns``."""
+    busy = _busy(mem, reg, port, offset, t_ns) if reg[R_T_MAX + 1 - port] + reg[R_CYCLE] > t_ns \
+        else 0
+    t = t_ns + busy
+    mem[T_PORT + port, offset] = t
+    if t > reg[R_T_MAX + port]:
+        reg[R_T_MAX + port] = t
+    if t >= mem[WT, offset]:
+        mem[PREV, offset] = mem[VAL, offset]
+        mem[VAL, offset] = value
+        mem[WT, offset] = t
+        if t > reg[R_WT_MAX]:
+            reg[R_WT_MAX] = t
+    else:
+        # Processed after a later write: it is that later write's "before" value.
+        mem[PREV, offset] = value
+    return busy
+
+
+@nb.njit(cache=True)
+def read_block(mem: np.ndarray, reg: np.ndarray, port: int, start: int, count: int, t_ns: int,
+               step_ns: int, out: np.ndarray) -> int:
+    """``count`` consecutive words into ``out``, one each ``step_ns`` from ``t_ns`` (a
+    wait delays the words after it); returns the total ``busy_wait_ns``."""
+    busy_total = 0
+    t = t_ns
+    for i in range(count):
+        v, busy = read_word(mem, reg, port, start + i, t)
+        out[i] = v
+        busy_total += busy
+        t += busy + step_ns
+    return busy_total
+
+
+@nb.njit(cache=True)
+def write_block(mem: np.ndarray, reg: np.ndarray, port: int, start: int, values: np.ndarray,
+                t_ns: int, step_ns: int) -> int:
+    """``values`` to consecutive words in address order, one each ``step_ns``;
+    returns the total ``busy_wait_ns``."""
+    busy_total = 0
+    t = t_ns
+    for i in range(values.shape[0]):
+        busy = write_word(mem, reg, port, start + i, values[i], t)
+        busy_total += busy
+        t += busy + step_ns
+    return busy_total
+
+
+@nb.njit(cache=True)
+def _first_bad_value(values: np.ndarray) -> int:
+    """Index of the first value outside 0..0xFFFF, or -1."""
+    for i in range(values.shape[0]):
+        if not 0 <= values[i] <= 0xFFFF:
+            return i
+    return -1
+
 
 class DPRAM:
     """One unit's dual-ported RAM window."""
 
-    __slots__ = ("cycle_ns", "n_words", "_val", "_prev", "_wt", "_wt_max", "_t", "_t_max",
-                 "waits", "busy_ns")
+    __slots__ = ("n_words", "mem", "reg")
 
     def __init__(self, params: DpramParams | None = None,
                  n_words: int = regmap.UNIT_WINDOW_WORDS) -> None:
-        self.cycle_ns = (params or DpramParams()).cycle_ns
         self.n_words = n_words
-        self._val = [0] * n_words
-        self._prev = [0] * n_words
-        self._wt = [_NEVER] * n_words  # time of each word's latest write
-        self._wt_max = _NEVER
-        self._t = ([_NEVER] * n_words, [_NEVER] * n_words)  # last access, per port
-        self._t_max = [_NEVER, _NEVER]
-        #: Contention statistics per port (HOST, UNIT): accesses that waited, total wait.
-        self.waits = [0, 0]
-        self.busy_ns = [0, 0]
+        #: Words and their times (rows VAL, PREV, WT, T_PORT + port), int64.
+        self.mem = np.full((_MEM_ROWS, n_words), _NEVER, dtype=np.int64)
+        self.mem[VAL] = 0
+        self.mem[PREV] = 0
+        #: Latest access per port, latest write, cycle, contention counters, int64.
+        self.reg = np.zeros(_REG_SIZE, dtype=np.int64)
+        self.reg[R_T_MAX:R_T_MAX + 2] = _NEVER
+        self.reg[R_WT_MAX] = _NEVER
+        self.reg[R_CYCLE] = (params or DpramParams()).cycle_ns
+
+    @property
+    def cycle_ns(self) -> int:
+        """Access cycle, ns."""
+        return int(self.reg[R_CYCLE])
+
+    @property
+    def waits(self) -> list[int]:
+        """Contention statistics per port (HOST, UNIT): accesses that waited."""
+        return self.reg[R_WAITS:R_WAITS + 2].tolist()
+
+    @property
+    def busy_ns(self) -> list[int]:
+        """Contention statistics per port (HOST, UNIT): total wait, ns."""
+        return self.reg[R_BUSY:R_BUSY + 2].tolist()
 
     # --- the host (parallel bus) port -------------------------------------------
     def host_read(self, offset: int, t_ns: int) -> tuple[int, int]:
         """Read word ``offset`` at ``t_ns``; returns ``(value, busy_wait_ns)``."""
         if not 0 <= offset < self.n_words:
             self._check_block(offset, 1)
-        return self._read(HOST, offset, t_ns)
+        return read_word(self.mem, self.reg, HOST, offset, t_ns)  # type: ignore[no-any-return]
 
     def host_write(self, offset: int, value: int, t_ns: int) -> int:
         """Write ``value`` (0..0xFFFF) to word ``offset`` at ``t_ns``; returns
@@ -71,7 +193,7 @@ class DPRAM:
         if not (0 <= offset < self.n_words and 0 <= value <= 0xFFFF):
             self._check_block(offset, 1)
             self._check_value(value)
-        return self._write(HOST, offset, value, t_ns)
+        return write_word(self.mem, self.reg, HOST, offset, value, t_ns)  # type: ignore[no-any-return]
 
     def host_read_block(self, start: int, count: int, t_ns: int,
                         step_ns: int) -> tuple[list[int], int]:
@@ -84,40 +206,48 @@ class DPRAM:
         """Write consecutive words in address order, one each ``step_ns``;
         returns the total ``busy_wait_ns``."""
         self._check_block(start, len(values))
-        for v in values:
-            self._check_value(v)
-        return self._write_block(HOST, start, values, t_ns, step_ns)
+        words = self._words(values)
+        bad = _first_bad_value(words)
+        if bad >= 0:
+            self._check_value(values[bad])
+        return write_block(self.mem, self.reg, HOST, start, words, t_ns,  # type: ignore[no-any-return]
+                           step_ns)
 
-    # --- the unit (CPU16) port: the firmware's own offsets are trusted -------------
+    # --- the unit (CPU16) port: the firmware's own offsets ----------------------------
     def unit_read(self, offset: int, t_ns: int) -> tuple[int, int]:
         """The CPU reads word ``offset`` at ``t_ns``; returns ``(value, busy_wait_ns)``."""
-        return self._read(UNIT, offset, t_ns)
+        self._check_block(offset, 1)
+        return read_word(self.mem, self.reg, UNIT, offset, t_ns)  # type: ignore[no-any-return]
 
     def unit_write(self, offset: int, value: int, t_ns: int) -> int:
         """The CPU writes word ``offset`` at ``t_ns``; returns ``busy_wait_ns``."""
-        return self._write(UNIT, offset, value, t_ns)
+        self._check_block(offset, 1)
+        return write_word(self.mem, self.reg, UNIT, offset, value, t_ns)  # type: ignore[no-any-return]
 
     def unit_read_block(self, start: int, count: int, t_ns: int,
                         step_ns: int) -> tuple[list[int], int]:
         """The CPU reads consecutive words; see :meth:`host_read_block`."""
+        self._check_block(start, count)
         return self._read_block(UNIT, start, count, t_ns, step_ns)
 
     def unit_write_block(self, start: int, values: Sequence[int], t_ns: int, step_ns: int) -> int:
         """The CPU writes consecutive words; see :meth:`host_write_block`."""
-        return self._write_block(UNIT, start, values, t_ns, step_ns)
+        self._check_block(start, len(values))
+        return write_block(self.mem, self.reg, UNIT, start,  # type: ignore[no-any-return]
+                           self._words(values), t_ns, step_ns)
 
     # --- untimed access for set-up, inspection and tests (no contention) ----------
     def peek(self, offset: int) -> int:
         """The word's latest value, without timing."""
         self._check_block(offset, 1)
-        return self._val[offset]
+        return int(self.mem[VAL, offset])
 
     def poke(self, offset: int, value: int) -> None:
         """Set a word without timing (power-on contents, test set-up)."""
         self._check_block(offset, 1)
         self._check_value(value)
-        self._val[offset] = value
-        self._prev[offset] = value
+        self.mem[VAL, offset] = value
+        self.mem[PREV, offset] = value
 
     # --- the mechanism --------------------------------------------------------------
     def _check_block(self, start: int, count: int) -> None:
@@ -129,95 +259,15 @@ class DPRAM:
         if not 0 <= value <= 0xFFFF:
             raise ValueError(f"DPRAM word value {value} outside 0..0xFFFF")
 
-    def _busy(self, port: int, offset: int, t_ns: int) -> int:
-        """BUSY wait of ``port`` for ``offset`` at ``t_ns`` (0: no contention)."""
-        t_other = self._t[1 - port][offset]
-        cyc = self.cycle_ns
-        if t_other <= t_ns < t_other + cyc:
-            busy = t_other + cyc - t_ns
-            self.waits[port] += 1
-            self.busy_ns[port] += busy
-            return busy
-        return 0
-
-    def _read(self, port: int, offset: int, t_ns: int) -> tuple[int, int]:
-        busy = self._busy(port, offset, t_ns) if self._t_max[1 - port] + self.cycle_ns > t_ns \
-            else 0
-        t = t_ns + busy
-        self._t[port][offset] = t
-        if t > self._t_max[port]:
-            self._t_max[port] = t
-        if t >= self._wt[offset]:
-            return self._val[offset], busy
-        return self._prev[offset], busy
-
-    def _write(self, port: int, offset: int, value: int, t_ns: int) -> int:
-        busy = self._busy(port, offset, t_ns) if self._t_max[1 - port] + self.cycle_ns > t_ns \
-            else 0
-        t = t_ns + busy
-        self._t[port][offset] = t
-        if t > self._t_max[port]:
-            self._t_max[port] = t
-        if t >= self._wt[offset]:
-            self._prev[offset] = self._val[offset]
-            self._val[offset] = value
-            self._wt[offset] = t
-            if t > self._wt_max:
-                self._wt_max = t
-        else:
-            # Processed after a later write: it is that later write's "before" value.
-            self._prev[offset] = value
-        return busy
-
-    def _quiet(self, port: int, t_ns: int) -> bool:
-        """No access of the other port within a cycle of ``t_ns`` or later, and no
-        write after ``t_ns``: a block from ``t_ns`` on needs no per-word care."""
-        return self._t_max[1 - port] + self.cycle_ns <= t_ns and self._wt_max <= t_ns
+    @staticmethod
+    def _words(values: Sequence[int]) -> np.ndarray:
+        return np.array(values, dtype=np.int64).reshape(-1)
 
     def _read_block(self, port: int, start: int, count: int, t_ns: int,
                     step_ns: int) -> tuple[list[int], int]:
-        end = start + count
-        if count and step_ns > 0 and self._quiet(port, t_ns):
-            times = list(range(t_ns, t_ns + count * step_ns, step_ns))
-            self._t[port][start:end] = times
-            if times[-1] > self._t_max[port]:
-                self._t_max[port] = times[-1]
-            return self._val[start:end], 0
-        values = []
-        busy_total = 0
-        t = t_ns
-        for off in range(start, end):
-            v, busy = self._read(port, off, t)
-            values.append(v)
-            busy_total += busy
-            t += busy + step_ns
-        return values, busy_total
-
-    def _write_block(self, port: int, start: int, values: Sequence[int], t_ns: int,
-                     step_ns: int) -> int:
-        count = len(values)
-        end = start + count
-        if count and step_ns > 0 and self._t_max[1 - port] + self.cycle_ns <= t_ns \
-                and self._wt_max <= t_ns:
-            # Quiet (see _quiet): store the block at once.
-            times = list(range(t_ns, t_ns + count * step_ns, step_ns))
-            val = self._val
-            self._prev[start:end] = val[start:end]
-            val[start:end] = values
-            self._wt[start:end] = times
-            self._t[port][start:end] = times
-            t_last = times[-1]
-            if t_last > self._t_max[port]:
-                self._t_max[port] = t_last
-            self._wt_max = t_last  # > every earlier write: the block is quiet
-            return 0
-        busy_total = 0
-        t = t_ns
-        for i in range(count):
-            busy = self._write(port, start + i, values[i], t)
-            busy_total += busy
-            t += busy + step_ns
-        return busy_total
+        out = np.empty(count, dtype=np.int64)
+        busy = read_block(self.mem, self.reg, port, start, count, t_ns, step_ns, out)
+        return out.tolist(), busy
 
 
 def write_identity(dpram: DPRAM, words: list[int], t_ns: int, boot_ns: int | None,
@@ -238,6 +288,23 @@ SEQ_FRESH = 1  #: a new, consistent block
 SEQ_TORN = 2  #: a new sequence word but SEQ_BEGIN differs: the writer was mid-update
 
 
+@nb.njit(cache=True)
+def read_seqlocked_into(mem: np.ndarray, reg: np.ndarray, seq_off: int, begin_off: int,
+                        data_start: int, count: int, last_seq: int, t_ns: int, step_ns: int,
+                        data: np.ndarray) -> tuple[int, int, int, int]:
+    """:func:`read_seqlocked` on a DPRAM's arrays, the data words into ``data``
+    (meaningful only when the outcome is SEQ_FRESH); returns ``(outcome, seq,
+    busy_ns, words_read)``."""
+    seq, busy = read_word(mem, reg, UNIT, seq_off, t_ns)
+    if seq == last_seq:
+        return SEQ_SAME, seq, busy, 1
+    t = t_ns + busy + step_ns
+    busy2 = read_block(mem, reg, UNIT, data_start, count, t, step_ns, data)
+    begin, busy3 = read_word(mem, reg, UNIT, begin_off, t + busy2 + count * step_ns)
+    outcome = SEQ_FRESH if begin == seq else SEQ_TORN
+    return outcome, seq, busy + busy2 + busy3, count + 2
+
+
 def read_seqlocked(dpram: DPRAM, seq_off: int, begin_off: int, data_start: int, count: int,
                    last_seq: int, t_ns: int, step_ns: int) -> tuple[int, int, list[int], int, int]:
     """The unit's reader side of the ``bus.regmap`` seqlock: read ``*_SEQ``; if it
@@ -245,30 +312,8 @@ def read_seqlocked(dpram: DPRAM, seq_off: int, begin_off: int, data_start: int, 
     then ``*_SEQ_BEGIN``, one word each ``step_ns`` from ``t_ns``. Returns
     ``(outcome, seq, data, busy_ns, words_read)``; ``data`` is meaningful only
     when the outcome is :data:`SEQ_FRESH`."""
-    if dpram._t_max[HOST] + dpram.cycle_ns <= t_ns and dpram._wt_max <= t_ns:
-        # Quiet: no host access near or after t_ns, no write after it. Every
-        # word reads its latest value without a wait; only the stamps matter.
-        val = dpram._val
-        t_unit = dpram._t[UNIT]
-        seq = val[seq_off]
-        if seq == last_seq:
-            t_unit[seq_off] = t_ns
-            if t_ns > dpram._t_max[UNIT]:
-                dpram._t_max[UNIT] = t_ns
-            return SEQ_SAME, seq, [], 0, 1
-        t_begin = t_ns + (count + 1) * step_ns
-        t_unit[seq_off] = t_ns
-        t_unit[data_start:data_start + count] = range(t_ns + step_ns, t_begin, step_ns)
-        t_unit[begin_off] = t_begin
-        if t_begin > dpram._t_max[UNIT]:
-            dpram._t_max[UNIT] = t_begin
-        outcome = SEQ_FRESH if val[begin_off] == seq else SEQ_TORN
-        return outcome, seq, val[data_start:data_start + count], 0, count + 2
-    seq, busy = dpram.unit_read(seq_off, t_ns)
-    if seq == last_seq:
-        return SEQ_SAME, seq, [], busy, 1
-    t = t_ns + busy + step_ns
-    data, busy2 = dpram.unit_read_block(data_start, count, t, step_ns)
-    begin, busy3 = dpram.unit_read(begin_off, t + busy2 + count * step_ns)
-    outcome = SEQ_FRESH if begin == seq else SEQ_TORN
-    return outcome, seq, data, busy + busy2 + busy3, count + 2
+    data = np.empty(count, dtype=np.int64)
+    outcome, seq, busy, n_read = read_seqlocked_into(dpram.mem, dpram.reg, seq_off, begin_off,
+                                                     data_start, count, last_seq, t_ns,
+                                                     step_ns, data)
+    return outcome, seq, (data.tolist() if n_read > 1 else []), busy, n_read

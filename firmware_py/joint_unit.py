@@ -37,13 +37,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from bus import regmap
 from firmware_py.adc import PressureAdc, calibration_table
 from firmware_py.control import bang_bang, desired_pressures, pi_step
-from firmware_py.cpu import CpuClock, UnitStats
-from firmware_py.dpram import DPRAM, SEQ_FRESH, SEQ_SAME, SEQ_TORN, read_seqlocked, write_identity
+from firmware_py.cpu import CpuClock, UnitStats, cycles_to_ns, isr_done, wait_cycles
+from firmware_py.dpram import (
+    DPRAM,
+    SEQ_FRESH,
+    SEQ_SAME,
+    SEQ_TORN,
+    UNIT,
+    read_seqlocked_into,
+    write_block,
+    write_identity,
+)
 from firmware_py.faults import JointFaults
 from firmware_py.fixed import sat16, sat_u16
 from firmware_py.params import JointUnitParams
@@ -60,11 +70,12 @@ _TM_ORDER = (regmap.TM_SEQ_BEGIN, regmap.TM_ANGLE, regmap.TM_P1_CODE, regmap.TM_
              regmap.TM_P1_MBAR, regmap.TM_P2_MBAR, regmap.TM_P1_DES_MBAR, regmap.TM_P2_DES_MBAR,
              regmap.TM_VALVES, regmap.TM_STATUS, regmap.TM_ISR_CYCLES, regmap.TM_STALE_COUNT,
              regmap.TM_OVERRUN_COUNT, regmap.TM_SEQ_ECHO, regmap.TM_TICK, regmap.TM_SEQ)
-_N_SP = len(_SP_DATA)
-_N_CFG = len(_CFG_DATA)
 for _block in (_SP_DATA, _CFG_DATA, _TM_ORDER):
     if tuple(range(_block[0], _block[0] + len(_block))) != _block:
         raise ImportError("bus.regmap block layout changed: firmware_py.joint_unit needs update")
+_N_SP = len(_SP_DATA)
+_N_CFG = len(_CFG_DATA)
+_N_TM = len(_TM_ORDER)
 
 #: Latched bits that force the safe state.
 _FAULTS_FORCING_SAFE = regmap.ST_SENSOR_FAULT_1 | regmap.ST_SENSOR_FAULT_2 | regmap.ST_ENCODER_FAULT
@@ -73,6 +84,43 @@ _CLEARED_BY_RESET = (regmap.ST_SAFE | _FAULTS_FORCING_SAFE | regmap.ST_CONFIG_BA
                      | regmap.ST_RESET)
 #: Bits that stop the control.
 _BLOCKING = regmap.ST_SAFE | regmap.ST_RESET
+
+# regmap numbers the compiled ISR uses (plain ints: compile-time constants).
+_CFG_SEQ, _CFG_SEQ_BEGIN, _CFG_FIRST = regmap.CFG_SEQ, regmap.CFG_SEQ_BEGIN, _CFG_DATA[0]
+_SP_SEQ, _SP_SEQ_BEGIN, _SP_FIRST = regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, _SP_DATA[0]
+_TM_FIRST = _TM_ORDER[0]
+_ST_RESET, _ST_SAFE, _ST_STALE = regmap.ST_RESET, regmap.ST_SAFE, regmap.ST_STALE
+_ST_ENABLED, _ST_OVERRUN = regmap.ST_ENABLED, regmap.ST_OVERRUN
+_ST_CONFIG_BAD, _ST_ENCODER_FAULT = regmap.ST_CONFIG_BAD, regmap.ST_ENCODER_FAULT
+_ST_SENSOR_FAULT_1, _ST_SENSOR_FAULT_2 = regmap.ST_SENSOR_FAULT_1, regmap.ST_SENSOR_FAULT_2
+_ST_PRESSURE_CLAMPED = regmap.ST_PRESSURE_CLAMPED
+_SPF_ENABLE, _SPF_PI_ENABLE = regmap.SPF_ENABLE, regmap.SPF_PI_ENABLE
+_SPF_RESET_FAULTS = regmap.SPF_RESET_FAULTS
+_PORT_OF_ACTIONS = np.array(SAFE_PORT_OF_ACTIONS, dtype=np.int64)
+
+# The firmware functions, compiled from the very same source for the ISR kernel.
+_pi_step = nb.njit(cache=True)(pi_step)
+_desired_pressures = nb.njit(cache=True)(desired_pressures)
+_bang_bang = nb.njit(cache=True)(bang_bang)
+_extend = nb.njit(cache=True)(extend)
+_sat16 = nb.njit(cache=True)(sat16)
+_sat_u16 = nb.njit(cache=True)(sat_u16)
+_to_int16 = nb.njit(cache=True)(regmap.to_int16)
+
+# The unit's state: one int64 array, ``JointUnit._s``. First the firmware's RAM
+# (cleared by a reset), then the emulator's statistics (kept), then constants
+# from the parameters, then the ADC calibration table (gauge mbar of each code).
+(S_POS, S_LAST_COUNT, S_KP, S_KI, S_BB_CLOSE, S_BB_ONE, S_BB_ALL, S_TIMEOUT, S_ENC_OFFSET,
+ S_P_MAX, S_LAST_CFG_SEQ, S_LAST_SP_SEQ, S_SP_FLAGS, S_SP_THETA, S_SP_PM, S_SP_DP, S_STALE,
+ S_LATCHED, S_STATUS, S_RAIL1, S_RAIL2, S_INTEG, S_ACT1, S_ACT2, S_PORT, S_TICK, S_TM_SEQ,
+ S_OVERRUN_COUNT, S_LAST_CYCLES, S_LAST_OVERRUN,
+ S_STALE_TOTAL, S_TORN, S_SAFE_ENTRIES,
+ K_MAX_CODE, K_RAIL_N, K_ENC_MAX_STEP, K_I_LIMIT_Q12, K_P_MAX_LIMIT, K_ADC_LATENCY_CYCLES,
+ K_RD_NS, K_WR_NS, K_CY_ENTRY, K_CY_QDEC, K_CY_SEQ_SAME, K_CY_CFG_READ, K_CY_SP_READ,
+ K_CY_CONFIG_APPLY, K_CY_SETPOINT_UNPACK, K_CY_ADC, K_CY_SUPERVISOR, K_CY_PI,
+ K_CY_PRESSURE_BB, K_CY_PORT, K_CY_PACK, K_CY_TM_EXIT,
+ K_CAL) = range(56)
+_N_FIRMWARE_RAM = S_STALE_TOTAL
 
 
 @dataclass(slots=True)
@@ -111,22 +159,206 @@ class Setpoint:
     dp_mbar: int
 
 
-class JointUnit:
-    """One joint unit. Construct, then call :meth:`isr` at :meth:`next_isr_ns`."""
+@nb.njit(cache=True)
+def _apply_config(s: np.ndarray, words: np.ndarray) -> bool:
+    """Validate a configuration block's data words; apply it if valid."""
+    kp, ki, close, one, all_, timeout, offset, p_max = (words[0], words[1], words[2], words[3],
+                                                        words[4], words[5], words[6], words[7])
+    close = _to_int16(close)
+    one = _to_int16(one)
+    all_ = _to_int16(all_)
+    p_max = _to_int16(p_max)
+    if not (0 <= close <= one <= all_ and timeout >= 1 and 0 < p_max <= s[K_P_MAX_LIMIT]):
+        return False
+    s[S_KP] = _to_int16(kp)
+    s[S_KI] = _to_int16(ki)
+    s[S_BB_CLOSE] = close
+    s[S_BB_ONE] = one
+    s[S_BB_ALL] = all_
+    s[S_TIMEOUT] = timeout
+    s[S_ENC_OFFSET] = _to_int16(offset)
+    s[S_P_MAX] = p_max
+    return True
 
-    __slots__ = (
-        "_act1", "_act2", "_adc", "_adc_latency_cycles", "_bb_all", "_bb_close", "_bb_one",
-        "_convert", "_cy_adc", "_cy_cfg_read", "_cy_config_apply", "_cy_entry", "_cy_pack",
-        "_cy_pi", "_cy_port", "_cy_pressure_bb", "_cy_qdec", "_cy_seq_same",
-        "_cy_setpoint_unpack", "_cy_sp_read", "_cy_supervisor", "_cy_tm_exit",
-        "_enc_max_step", "_enc_offset", "_i_limit_q12", "_integ", "_ki", "_kp",
-        "_last_cfg_seq", "_last_count", "_last_cycles", "_last_overrun", "_last_sp_seq",
-        "_latched", "_max_code", "_mbar_of_code", "_nsq", "_overrun_count", "_p_max",
-        "_p_max_limit", "_port", "_pos", "_qdec", "_rail1", "_rail2", "_rail_n", "_rd_ns",
-        "_resets", "_safe_entries", "_sp_dp", "_sp_flags", "_sp_pm", "_sp_theta", "_stale",
-        "_stale_total", "_status", "_tick", "_timeout", "_tm_seq", "_torn", "_track", "_wr_ns",
-        "clock", "dpram", "faults", "params", "port_t_ns", "unit", "valve_pins",
-    )
+
+@nb.njit(cache=True)
+def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray, t_ns: int,
+                code1: int, code2: int, count: int, extra_cycles: int, stuck_open_mask: int,
+                ) -> tuple[int, int]:
+    """Steps 1-9 of the ISR (module doc) on the unit's state ``s``, its DPRAM's
+    arrays and its clock's state, with the sampled ADC codes and TPU count.
+    Returns ``(valve_pins, port_t_ns)``."""
+    # 1. entry, QSPI start: both pressures were sampled now (the codes).
+    cyc = s[K_CY_ENTRY] + extra_cycles
+    adc_ready = cyc + s[K_ADC_LATENCY_CYCLES]
+
+    # 2. TPU decoder: extend, plausibility.
+    pos, step = _extend(s[S_POS], s[S_LAST_COUNT], count)
+    s[S_POS] = pos
+    s[S_LAST_COUNT] = count
+    max_step = s[K_ENC_MAX_STEP]
+    new_faults = _ST_ENCODER_FAULT if step > max_step or step < -max_step else 0
+    cyc += s[K_CY_QDEC]
+
+    # 3. configuration block (seqlock: SEQ, data, SEQ_BEGIN).
+    words = np.empty(_N_CFG, dtype=np.int64)
+    outcome, seq, busy, _ = read_seqlocked_into(
+        mem, reg, _CFG_SEQ, _CFG_SEQ_BEGIN, _CFG_FIRST, _N_CFG, s[S_LAST_CFG_SEQ],
+        t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], words)
+    cyc += s[K_CY_SEQ_SAME] if outcome == SEQ_SAME else s[K_CY_CFG_READ]
+    if busy:
+        cyc += wait_cycles(clk, busy)
+    if outcome == SEQ_FRESH:
+        s[S_LAST_CFG_SEQ] = seq
+        cyc += s[K_CY_CONFIG_APPLY]
+        if _apply_config(s, words):
+            s[S_LATCHED] &= ~_ST_CONFIG_BAD
+        else:
+            new_faults |= _ST_CONFIG_BAD
+
+    # 4. setpoint block: fresh, or hold the last one (paper §3).
+    outcome, seq, busy, _ = read_seqlocked_into(
+        mem, reg, _SP_SEQ, _SP_SEQ_BEGIN, _SP_FIRST, _N_SP, s[S_LAST_SP_SEQ],
+        t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], words)
+    cyc += s[K_CY_SEQ_SAME] if outcome == SEQ_SAME else s[K_CY_SP_READ]
+    if busy:
+        cyc += wait_cycles(clk, busy)
+    fresh = outcome == SEQ_FRESH
+    if fresh:
+        s[S_LAST_SP_SEQ] = seq
+        s[S_SP_FLAGS] = words[0]
+        s[S_SP_THETA] = _to_int16(words[1])
+        s[S_SP_PM] = _to_int16(words[2])
+        s[S_SP_DP] = _to_int16(words[3])
+        cyc += s[K_CY_SETPOINT_UNPACK]
+        s[S_STALE] = 0
+    else:
+        if outcome == SEQ_TORN:
+            s[S_TORN] += 1
+        if s[S_STALE] < 0xFFFF:
+            s[S_STALE] += 1
+        s[S_STALE_TOTAL] += 1
+    stale = s[S_STALE]
+    flags = s[S_SP_FLAGS]
+
+    # 5. pressures: wait for the QSPI (busy-poll), read, calibrate, rail check.
+    if cyc < adc_ready:
+        cyc = adc_ready
+    cyc += s[K_CY_ADC]
+    max_code = s[K_MAX_CODE]
+    if not (0 <= code1 <= max_code and 0 <= code2 <= max_code):
+        raise IndexError("ADC code outside 0..max_code")
+    s[S_RAIL1] = s[S_RAIL1] + 1 if code1 == 0 or code1 == max_code else 0
+    s[S_RAIL2] = s[S_RAIL2] + 1 if code2 == 0 or code2 == max_code else 0
+    if s[S_RAIL1] >= s[K_RAIL_N]:
+        new_faults |= _ST_SENSOR_FAULT_1
+    if s[S_RAIL2] >= s[K_RAIL_N]:
+        new_faults |= _ST_SENSOR_FAULT_2
+    p1 = s[K_CAL + code1]
+    p2 = s[K_CAL + code2]
+
+    # 6. supervisor: reset request, latching, safe state.
+    latched = s[S_LATCHED]
+    if fresh and flags & _SPF_RESET_FAULTS:
+        latched &= ~_CLEARED_BY_RESET
+    latched |= new_faults
+    if (stale >= s[S_TIMEOUT] or latched & _FAULTS_FORCING_SAFE) and not latched & _ST_SAFE:
+        latched |= _ST_SAFE
+        s[S_SAFE_ENTRIES] += 1
+    s[S_LATCHED] = latched
+    cyc += s[K_CY_SUPERVISOR]
+    angle = _sat16(pos - s[S_ENC_OFFSET])
+
+    # 7. control: PI (eq. 8), eqs. 5-6, bang-bang (§3.4), interlock.
+    status = latched
+    if flags & _SPF_ENABLE and not latched & _BLOCKING:
+        status |= _ST_ENABLED
+        if flags & _SPF_PI_ENABLE:
+            dp_pi, integ = _pi_step(_sat16(angle - s[S_SP_THETA]), s[S_INTEG], s[S_KP], s[S_KI],
+                                    s[K_I_LIMIT_Q12])
+            s[S_INTEG] = integ
+            cyc += s[K_CY_PI]
+        else:
+            dp_pi = 0
+            s[S_INTEG] = 0
+        p1_des, p2_des, clamped = _desired_pressures(s[S_SP_PM], s[S_SP_DP], dp_pi, s[S_P_MAX])
+        if clamped:
+            status |= _ST_PRESSURE_CLAMPED
+        a1 = _bang_bang(_sat16(p1_des - p1), s[S_ACT1], s[S_BB_CLOSE], s[S_BB_ONE], s[S_BB_ALL])
+        a2 = _bang_bang(_sat16(p2_des - p2), s[S_ACT2], s[S_BB_CLOSE], s[S_BB_ONE], s[S_BB_ALL])
+        s[S_ACT1] = a1
+        s[S_ACT2] = a2
+        port = _PORT_OF_ACTIONS[5 * (a1 + 2) + (a2 + 2)]  # interlock(port_value(a1, a2))
+        cyc += s[K_CY_PRESSURE_BB]
+    else:
+        p1_des = p2_des = 0
+        s[S_INTEG] = 0
+        s[S_ACT1] = 0
+        s[S_ACT2] = 0
+        port = 0
+    if not fresh:
+        status |= _ST_STALE
+    if s[S_LAST_OVERRUN]:
+        status |= _ST_OVERRUN
+    s[S_STATUS] = status
+
+    # 8. valve port.
+    cyc += s[K_CY_PORT]
+    s[S_PORT] = port
+    port_t = t_ns + cycles_to_ns(clk, cyc)
+    valve_pins = port | stuck_open_mask
+
+    # 9. telemetry (seqlock: SEQ_BEGIN first, data, SEQ last = address order).
+    cyc += s[K_CY_PACK]
+    tm_seq = (s[S_TM_SEQ] + 1) & 0xFFFF
+    s[S_TM_SEQ] = tm_seq
+    tick = (s[S_TICK] + 1) & 0xFFFF
+    s[S_TICK] = tick
+    tm = np.empty(_N_TM, dtype=np.int64)
+    tm[0] = tm_seq
+    tm[1] = angle & 0xFFFF
+    tm[2] = code1
+    tm[3] = code2
+    tm[4] = p1 & 0xFFFF
+    tm[5] = p2 & 0xFFFF
+    tm[6] = p1_des
+    tm[7] = p2_des
+    tm[8] = port
+    tm[9] = status
+    tm[10] = _sat_u16(s[S_LAST_CYCLES])
+    tm[11] = stale
+    tm[12] = s[S_OVERRUN_COUNT]
+    tm[13] = s[S_LAST_SP_SEQ]
+    tm[14] = tick
+    tm[15] = tm_seq
+    busy = write_block(mem, reg, UNIT, _TM_FIRST, tm, t_ns + cycles_to_ns(clk, cyc), s[K_WR_NS])
+    cyc += s[K_CY_TM_EXIT]
+    if busy:
+        cyc += wait_cycles(clk, busy)
+
+    # Budget.
+    if isr_done(clk, t_ns, cyc):
+        s[S_OVERRUN_COUNT] = _sat_u16(s[S_OVERRUN_COUNT] + 1)
+        s[S_LAST_OVERRUN] = 1
+    else:
+        s[S_LAST_OVERRUN] = 0
+    s[S_LAST_CYCLES] = cyc
+    return valve_pins, port_t
+
+
+class JointUnit:
+    """One joint unit. Construct, then call :meth:`isr` at :meth:`next_isr_ns`.
+
+    The ADC and the TPU decoder (hardware with their own state: the noise
+    stream, the count register) run here in Python; the firmware's part of
+    each ISR runs compiled (:func:`_isr_kernel`) on the unit's state array,
+    its DPRAM's arrays and its clock's state, with integer arithmetic that is
+    the Python functions' of :mod:`firmware_py.control`, :mod:`firmware_py.qdec`
+    and :mod:`firmware_py.fixed`, compiled from the same source.
+    """
+
+    __slots__ = ("_adc", "_clk", "_convert", "_mem", "_qdec", "_reg", "_resets", "_s", "_track",
+                 "clock", "dpram", "faults", "params", "port_t_ns", "unit", "valve_pins")
 
     def __init__(self, params: JointUnitParams, unit: int, rng: np.random.Generator, *,
                  dpram: DPRAM | None = None, first_isr_ns: int = 0) -> None:
@@ -142,40 +374,42 @@ class JointUnit:
         self.faults = JointFaults()
         self.clock = CpuClock(params.cpu, first_isr_ns)
         self._adc = PressureAdc(params.adc, rng)
-        self._max_code = params.adc.max_code
-        self._rail_n = params.adc.rail_fault_samples
-        self._mbar_of_code = calibration_table(params.calibration, params.adc.max_code)
         self._qdec = QuadratureDecoder(params.encoder)
-        self._enc_max_step = params.encoder.max_step_counts
-        self._i_limit_q12 = params.control.pi_i_limit_mbar << 12
-        self._p_max_limit = params.control.p_max_limit_mbar
-        self._adc_latency_cycles = self.clock.cycles_for_ns(params.adc.latency_ns)
-        c = params.cost
-        clock = self.clock
-        self._nsq = clock.ns_per_cycle_q32
-        self._rd_ns = clock.ns(c.dpram_read)
-        self._wr_ns = clock.ns(c.dpram_write)
         self._convert = self._adc.convert
         self._track = self._qdec.track
-        # Cycle costs of the ISR's straight-line segments (see isr()).
-        self._cy_entry = c.isr_entry + c.qspi_start
-        self._cy_qdec = c.qdec_read + c.enc_check
-        self._cy_seq_same = c.dpram_read + c.seq_check  # SEQ read, nothing new
-        self._cy_cfg_read = (_N_CFG + 2) * c.dpram_read + 2 * c.seq_check  # SEQ, data, BEGIN
-        self._cy_sp_read = (_N_SP + 2) * c.dpram_read + 2 * c.seq_check
-        self._cy_config_apply = c.config_apply
-        self._cy_setpoint_unpack = c.setpoint_unpack
-        self._cy_adc = 2 * (c.qspi_read + c.adc_scale)
-        self._cy_supervisor = c.supervisor
-        self._cy_pi = c.pi_step
-        self._cy_pressure_bb = c.pressure_des + 2 * c.bang_bang + c.interlock
-        self._cy_port = c.port_write
-        self._cy_pack = c.telemetry_pack
-        self._cy_tm_exit = len(_TM_ORDER) * c.dpram_write + c.isr_exit
+        self._mem = self.dpram.mem
+        self._reg = self.dpram.reg
+        self._clk = self.clock.state
+        cal = calibration_table(params.calibration, params.adc.max_code)
+        s = np.zeros(K_CAL + len(cal), dtype=np.int64)
+        s[K_CAL:] = cal
+        clock = self.clock
+        c = params.cost
+        s[K_MAX_CODE] = params.adc.max_code
+        s[K_RAIL_N] = params.adc.rail_fault_samples
+        s[K_ENC_MAX_STEP] = params.encoder.max_step_counts
+        s[K_I_LIMIT_Q12] = params.control.pi_i_limit_mbar << 12
+        s[K_P_MAX_LIMIT] = params.control.p_max_limit_mbar
+        s[K_ADC_LATENCY_CYCLES] = clock.cycles_for_ns(params.adc.latency_ns)
+        s[K_RD_NS] = clock.ns(c.dpram_read)
+        s[K_WR_NS] = clock.ns(c.dpram_write)
+        # Cycle costs of the ISR's straight-line segments (see _isr_kernel).
+        s[K_CY_ENTRY] = c.isr_entry + c.qspi_start
+        s[K_CY_QDEC] = c.qdec_read + c.enc_check
+        s[K_CY_SEQ_SAME] = c.dpram_read + c.seq_check  # SEQ read, nothing new
+        s[K_CY_CFG_READ] = (_N_CFG + 2) * c.dpram_read + 2 * c.seq_check  # SEQ, data, BEGIN
+        s[K_CY_SP_READ] = (_N_SP + 2) * c.dpram_read + 2 * c.seq_check
+        s[K_CY_CONFIG_APPLY] = c.config_apply
+        s[K_CY_SETPOINT_UNPACK] = c.setpoint_unpack
+        s[K_CY_ADC] = 2 * (c.qspi_read + c.adc_scale)
+        s[K_CY_SUPERVISOR] = c.supervisor
+        s[K_CY_PI] = c.pi_step
+        s[K_CY_PRESSURE_BB] = c.pressure_des + 2 * c.bang_bang + c.interlock
+        s[K_CY_PORT] = c.port_write
+        s[K_CY_PACK] = c.telemetry_pack
+        s[K_CY_TM_EXIT] = _N_TM * c.dpram_write + c.isr_exit
+        self._s = s
         # Emulator statistics (survive resets).
-        self._stale_total = 0
-        self._torn = 0
-        self._safe_entries = 0
         self._resets = -1
         #: The valve lines as driven (firmware port | stuck-open faults) and
         #: the virtual time they last changed.
@@ -199,35 +433,38 @@ class JointUnit:
     @property
     def port(self) -> int:
         """The firmware's valve port register (what it commanded)."""
-        return self._port
+        return int(self._s[S_PORT])
 
     @property
     def config(self) -> JointConfig:
         """The configuration in force."""
-        return JointConfig(self._kp, self._ki, self._bb_close, self._bb_one, self._bb_all,
-                           self._timeout, self._enc_offset, self._p_max)
+        s = self._s
+        return JointConfig(*(int(s[i]) for i in (S_KP, S_KI, S_BB_CLOSE, S_BB_ONE, S_BB_ALL,
+                                                 S_TIMEOUT, S_ENC_OFFSET, S_P_MAX)))
 
     @property
     def setpoint(self) -> Setpoint:
         """The setpoint in force (held while no fresh one arrives)."""
-        return Setpoint(self._last_sp_seq, self._sp_flags, self._sp_theta, self._sp_pm,
-                        self._sp_dp)
+        s = self._s
+        return Setpoint(*(int(s[i]) for i in (S_LAST_SP_SEQ, S_SP_FLAGS, S_SP_THETA, S_SP_PM,
+                                              S_SP_DP)))
 
     @property
     def status(self) -> int:
         """The status word of the last telemetry (ST_* bits)."""
-        return self._status
+        return int(self._s[S_STATUS])
 
     @property
     def position_counts(self) -> int:
         """The firmware's 32-bit extended encoder position (counts since reset)."""
-        return self._pos
+        return int(self._s[S_POS])
 
     def stats(self) -> UnitStats:
         """CPU load, overruns, stale and fault counts so far."""
-        return UnitStats.of(self.clock, stale_periods=self._stale_total, stale_now=self._stale,
-                            torn_rejects=self._torn, safe_entries=self._safe_entries,
-                            resets=self._resets)
+        s = self._s
+        return UnitStats.of(self.clock, stale_periods=int(s[S_STALE_TOTAL]),
+                            stale_now=int(s[S_STALE]), torn_rejects=int(s[S_TORN]),
+                            safe_entries=int(s[S_SAFE_ENTRIES]), resets=self._resets)
 
     # --- firmware start-up ----------------------------------------------------------
     def _init_firmware(self, t_ns: int, boot_ns: int | None) -> None:
@@ -235,42 +472,26 @@ class JointUnit:
         self._resets += 1
         self.clock.restart(first)
         self._qdec.reset()
-        self._pos = 0
-        self._last_count = 0
+        s = self._s
+        s[:_N_FIRMWARE_RAM] = 0
         ctl = self.params.control
-        self._kp = ctl.kp_q8
-        self._ki = ctl.ki_q12
-        self._bb_close = ctl.bb_close_mbar
-        self._bb_one = ctl.bb_one_mbar
-        self._bb_all = ctl.bb_all_mbar
-        self._timeout = ctl.safe_timeout_periods
-        self._enc_offset = ctl.enc_offset_counts
-        self._p_max = ctl.p_max_mbar
+        s[S_KP] = ctl.kp_q8
+        s[S_KI] = ctl.ki_q12
+        s[S_BB_CLOSE] = ctl.bb_close_mbar
+        s[S_BB_ONE] = ctl.bb_one_mbar
+        s[S_BB_ALL] = ctl.bb_all_mbar
+        s[S_TIMEOUT] = ctl.safe_timeout_periods
+        s[S_ENC_OFFSET] = ctl.enc_offset_counts
+        s[S_P_MAX] = ctl.p_max_mbar
         dp = self.dpram
         # Blocks already in the DPRAM predate this reset: only newer ones count.
-        self._last_cfg_seq = dp.peek(regmap.CFG_SEQ)
-        self._last_sp_seq = dp.peek(regmap.SP_SEQ)
-        self._sp_flags = 0
-        self._sp_theta = 0
-        self._sp_pm = 0
-        self._sp_dp = 0
-        self._stale = 0
-        self._latched = regmap.ST_RESET
-        self._status = regmap.ST_RESET
-        self._rail1 = 0
-        self._rail2 = 0
-        self._integ = 0
-        self._act1 = 0
-        self._act2 = 0
-        self._port = 0
-        self._tick = 0
-        self._tm_seq = 0
-        self._overrun_count = 0
-        self._last_cycles = 0
-        self._last_overrun = False
+        s[S_LAST_CFG_SEQ] = dp.peek(regmap.CFG_SEQ)
+        s[S_LAST_SP_SEQ] = dp.peek(regmap.SP_SEQ)
+        s[S_LATCHED] = regmap.ST_RESET
+        s[S_STATUS] = regmap.ST_RESET
         identity = [regmap.MAGIC_VALUE, regmap.KIND_JOINT, self.unit, regmap.REGMAP_VERSION,
                     self.params.fw_version & 0xFFFF]
-        write_identity(dp, identity, t_ns, boot_ns, self._wr_ns)
+        write_identity(dp, identity, t_ns, boot_ns, int(s[K_WR_NS]))
 
     # --- the periodic interrupt -----------------------------------------------------
     def isr(self, t_ns: int, pins: JointPins) -> tuple[int, int]:
@@ -280,195 +501,26 @@ class JointUnit:
         the firmware's port OR'ed with stuck-open faults) and the virtual time
         the port was written.
         """
-        # Hot path (12 000 calls per simulated second): constants come from the
-        # per-unit fields set in __init__, state lives in locals until stored back.
-        nsq = self._nsq  # t = t_ns + (cyc * nsq >> 32)
-        dp = self.dpram
         faults = self.faults
-
-        # 1. entry, QSPI start: sample-and-hold of both pressures now.
-        cyc = self._cy_entry + faults.extra_isr_cycles
+        # The hardware: QSPI sample-and-hold of both pressures, the TPU count.
         convert = self._convert
         code1 = convert(pins.p1_abs_pa)
         code2 = convert(pins.p2_abs_pa)
-        adc_ready = cyc + self._adc_latency_cycles
-
-        # 2. TPU decoder: poll, extend, plausibility.
         count = self._track(pins.angle_rad)
         if faults.encoder_glitch_counts:
             qdec = self._qdec
             qdec.glitch(faults.encoder_glitch_counts)
             faults.encoder_glitch_counts = 0
             count = qdec.count
-        self._pos, step = extend(self._pos, self._last_count, count)
-        self._last_count = count
-        max_step = self._enc_max_step
-        new_faults = regmap.ST_ENCODER_FAULT if step > max_step or step < -max_step else 0
-        cyc += self._cy_qdec
-
-        # 3. configuration block (seqlock: SEQ, data, SEQ_BEGIN).
-        outcome, seq, words, busy, _ = read_seqlocked(
-            dp, regmap.CFG_SEQ, regmap.CFG_SEQ_BEGIN, _CFG_DATA[0], _N_CFG,
-            self._last_cfg_seq, t_ns + (cyc * nsq >> 32), self._rd_ns)
-        if outcome == SEQ_SAME:
-            cyc += self._cy_seq_same
-        else:
-            cyc += self._cy_cfg_read
-        if busy:
-            cyc += self.clock.cycles_for_ns(busy)
-        if outcome == SEQ_FRESH:
-            self._last_cfg_seq = seq
-            cyc += self._cy_config_apply
-            if self._apply_config(words):
-                self._latched &= ~regmap.ST_CONFIG_BAD
-            else:
-                new_faults |= regmap.ST_CONFIG_BAD
-
-        # 4. setpoint block: fresh, or hold the last one (paper §3).
-        outcome, seq, words, busy, _ = read_seqlocked(
-            dp, regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, _SP_DATA[0], _N_SP,
-            self._last_sp_seq, t_ns + (cyc * nsq >> 32), self._rd_ns)
-        if outcome == SEQ_SAME:
-            cyc += self._cy_seq_same
-        else:
-            cyc += self._cy_sp_read
-        if busy:
-            cyc += self.clock.cycles_for_ns(busy)
-        fresh = outcome == SEQ_FRESH
-        if fresh:
-            self._last_sp_seq = seq
-            flags, theta, pm, dpm = words
-            self._sp_flags = flags
-            # int16 words, sign-extended inline (regmap.to_int16 on the hot path).
-            self._sp_theta = sp_theta = theta - 0x10000 if theta & 0x8000 else theta
-            self._sp_pm = pm - 0x10000 if pm & 0x8000 else pm
-            self._sp_dp = dpm - 0x10000 if dpm & 0x8000 else dpm
-            cyc += self._cy_setpoint_unpack
-            self._stale = stale = 0
-        else:
-            if outcome == SEQ_TORN:
-                self._torn += 1
-            flags = self._sp_flags
-            sp_theta = self._sp_theta
-            stale = self._stale
-            if stale < 0xFFFF:
-                self._stale = stale = stale + 1
-            self._stale_total += 1
-
-        # 5. pressures: wait for the QSPI (busy-poll), read, calibrate, rail check.
-        if cyc < adc_ready:
-            cyc = adc_ready
-        cyc += self._cy_adc
         stuck = faults.adc_stuck_code
         if stuck[0] is not None:
             code1 = stuck[0]
         if stuck[1] is not None:
             code2 = stuck[1]
-        max_code = self._max_code
-        rail_n = self._rail_n
-        if code1 == 0 or code1 == max_code:
-            self._rail1 = rail = self._rail1 + 1
-            if rail >= rail_n:
-                new_faults |= regmap.ST_SENSOR_FAULT_1
-        else:
-            self._rail1 = 0
-        if code2 == 0 or code2 == max_code:
-            self._rail2 = rail = self._rail2 + 1
-            if rail >= rail_n:
-                new_faults |= regmap.ST_SENSOR_FAULT_2
-        else:
-            self._rail2 = 0
-        mbar_of_code = self._mbar_of_code
-        p1 = mbar_of_code[code1]
-        p2 = mbar_of_code[code2]
-
-        # 6. supervisor: reset request, latching, safe state.
-        latched = self._latched
-        if fresh and flags & regmap.SPF_RESET_FAULTS:
-            latched &= ~_CLEARED_BY_RESET
-        latched |= new_faults
-        if (stale >= self._timeout or latched & _FAULTS_FORCING_SAFE) \
-                and not latched & regmap.ST_SAFE:
-            latched |= regmap.ST_SAFE
-            self._safe_entries += 1
-        self._latched = latched
-        cyc += self._cy_supervisor
-        angle = sat16(self._pos - self._enc_offset)
-
-        # 7. control: PI (eq. 8), eqs. 5-6, bang-bang (§3.4), interlock.
-        status = latched
-        if flags & regmap.SPF_ENABLE and not latched & _BLOCKING:
-            status |= regmap.ST_ENABLED
-            if flags & regmap.SPF_PI_ENABLE:
-                dp_pi, self._integ = pi_step(sat16(angle - sp_theta), self._integ,
-                                             self._kp, self._ki, self._i_limit_q12)
-                cyc += self._cy_pi
-            else:
-                dp_pi = 0
-                self._integ = 0
-            p1_des, p2_des, clamped = desired_pressures(self._sp_pm, self._sp_dp, dp_pi,
-                                                        self._p_max)
-            if clamped:
-                status |= regmap.ST_PRESSURE_CLAMPED
-            close = self._bb_close
-            one = self._bb_one
-            all_ = self._bb_all
-            self._act1 = a1 = bang_bang(sat16(p1_des - p1), self._act1, close, one, all_)
-            self._act2 = a2 = bang_bang(sat16(p2_des - p2), self._act2, close, one, all_)
-            port = SAFE_PORT_OF_ACTIONS[5 * a1 + a2 + 12]
-            cyc += self._cy_pressure_bb
-        else:
-            p1_des = p2_des = 0
-            self._integ = 0
-            self._act1 = self._act2 = 0
-            port = 0
-        if not fresh:
-            status |= regmap.ST_STALE
-        if self._last_overrun:
-            status |= regmap.ST_OVERRUN
-        self._status = status
-
-        # 8. valve port.
-        cyc += self._cy_port
-        self._port = port
-        self.port_t_ns = port_t = t_ns + (cyc * nsq >> 32)
-        self.valve_pins = valve_pins = port | faults.valve_stuck_open_mask
-
-        # 9. telemetry (seqlock: SEQ_BEGIN first, data, SEQ last = address order).
-        cyc += self._cy_pack
-        self._tm_seq = tm_seq = (self._tm_seq + 1) & 0xFFFF
-        self._tick = tick = (self._tick + 1) & 0xFFFF
-        last_cycles = self._last_cycles
-        busy = dp.unit_write_block(regmap.TM_SEQ_BEGIN, [
-            tm_seq, angle & 0xFFFF, code1, code2, p1 & 0xFFFF, p2 & 0xFFFF,
-            p1_des, p2_des, port, status,
-            last_cycles if 0 <= last_cycles <= 0xFFFF else sat_u16(last_cycles),
-            stale, self._overrun_count, self._last_sp_seq, tick, tm_seq,
-        ], t_ns + (cyc * nsq >> 32), self._wr_ns)
-        cyc += self._cy_tm_exit
-        if busy:
-            cyc += self.clock.cycles_for_ns(busy)
-
-        # Budget.
-        if self.clock.isr_done(t_ns, cyc):
-            self._overrun_count = sat_u16(self._overrun_count + 1)
-            self._last_overrun = True
-        else:
-            self._last_overrun = False
-        self._last_cycles = cyc
+        # The firmware.
+        valve_pins, port_t = _isr_kernel(self._s, self._mem, self._reg, self._clk, t_ns, code1,
+                                         code2, count, faults.extra_isr_cycles,
+                                         faults.valve_stuck_open_mask)
+        self.valve_pins = valve_pins
+        self.port_t_ns = port_t
         return valve_pins, port_t
-
-    def _apply_config(self, words: list[int]) -> bool:
-        """Validate a configuration block's data words; apply it if valid."""
-        kp, ki, close, one, all_, timeout, offset, p_max = words
-        close, one, all_, p_max = (regmap.to_int16(w) for w in (close, one, all_, p_max))
-        if not (0 <= close <= one <= all_ and timeout >= 1
-                and 0 < p_max <= self._p_max_limit):
-            return False
-        self._kp = regmap.to_int16(kp)
-        self._ki = regmap.to_int16(ki)
-        self._bb_close, self._bb_one, self._bb_all = close, one, all_
-        self._timeout = timeout
-        self._enc_offset = regmap.to_int16(offset)
-        self._p_max = p_max
-        return True

@@ -24,11 +24,19 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from bus import regmap
-from firmware_py.cpu import CpuClock, UnitStats
-from firmware_py.dpram import DPRAM, SEQ_FRESH, read_seqlocked, write_identity
+from firmware_py.cpu import CpuClock, UnitStats, cycles_to_ns, isr_done, wait_cycles
+from firmware_py.dpram import (
+    DPRAM,
+    SEQ_FRESH,
+    UNIT,
+    read_seqlocked_into,
+    write_block,
+    write_identity,
+)
 from firmware_py.faults import SensorFaults
 from firmware_py.fixed import INT16_MAX, INT16_MIN, sat_u16
 from firmware_py.params import SensorUnitParams
@@ -36,6 +44,23 @@ from firmware_py.params import SensorUnitParams
 _N_CHANNELS = 4
 _TM_WORDS = regmap.TM_SEQ - regmap.TM_SEQ_BEGIN + 1
 _NOISE_BLOCK = 4096
+
+# Word indices inside the telemetry block, and regmap numbers for the kernel.
+_TM_BASE = regmap.TM_SEQ_BEGIN
+_I_FY, _I_FX = regmap.SN_FY - _TM_BASE, regmap.SN_FX - _TM_BASE
+_I_COP, _I_ANGLE = regmap.SN_COP_X - _TM_BASE, regmap.SN_BODY_ANGLE - _TM_BASE
+_I_STATUS, _I_CYCLES = regmap.TM_STATUS - _TM_BASE, regmap.TM_ISR_CYCLES - _TM_BASE
+_I_OVERRUNS, _I_TICK = regmap.TM_OVERRUN_COUNT - _TM_BASE, regmap.TM_TICK - _TM_BASE
+_SP_SEQ, _SP_SEQ_BEGIN, _SP_FLAGS = regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, regmap.SP_FLAGS
+_SPF_RESET_FAULTS, _ST_RESET = regmap.SPF_RESET_FAULTS, regmap.ST_RESET
+_ST_COP_INVALID, _ST_OVERRUN = regmap.ST_COP_INVALID, regmap.ST_OVERRUN
+_sat_u16 = nb.njit(cache=True)(sat_u16)
+
+# The unit's state, ``SensorUnit._s`` (int64): firmware RAM, then constants.
+(S_TICK, S_TM_SEQ, S_OVERRUN_COUNT, S_LAST_CYCLES, S_LAST_OVERRUN, S_STATUS, S_LATCHED,
+ S_LAST_SP_SEQ, K_CY_ENTRY, K_CY_READ, K_CY_SEQ_CHECK, K_CY_BODY, K_CY_TM, K_RD_NS,
+ K_WR_NS) = range(15)
+_N_FIRMWARE_RAM = K_CY_ENTRY
 
 
 @dataclass(slots=True)
@@ -51,8 +76,62 @@ class SensorPins:
     body_angle_rad: float = 0.0
 
 
+@nb.njit(cache=True)
+def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray, t_ns: int,
+                fy: int, fx: int, cop: int, angle: int, cop_invalid: bool,
+                extra_cycles: int) -> None:
+    """The firmware's part of one ISR on the channel values as quantised."""
+    # Reset acknowledgement from the host (the setpoint block's flags only).
+    cyc = s[K_CY_ENTRY] + extra_cycles
+    flags = np.empty(1, dtype=np.int64)
+    outcome, seq, busy, n_read = read_seqlocked_into(
+        mem, reg, _SP_SEQ, _SP_SEQ_BEGIN, _SP_FLAGS, 1, s[S_LAST_SP_SEQ],
+        t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], flags)
+    cyc += n_read * s[K_CY_READ] + s[K_CY_SEQ_CHECK] + wait_cycles(clk, busy)
+    if outcome == SEQ_FRESH:
+        s[S_LAST_SP_SEQ] = seq
+        if flags[0] & _SPF_RESET_FAULTS:
+            s[S_LATCHED] &= ~_ST_RESET
+    status = s[S_LATCHED]
+    if cop_invalid:
+        cop = 0
+        status |= _ST_COP_INVALID
+    if s[S_LAST_OVERRUN]:
+        status |= _ST_OVERRUN
+    s[S_STATUS] = status
+    cyc += s[K_CY_BODY]
+    tm_seq = (s[S_TM_SEQ] + 1) & 0xFFFF
+    s[S_TM_SEQ] = tm_seq
+    s[S_TICK] = (s[S_TICK] + 1) & 0xFFFF
+    tm = np.zeros(_TM_WORDS, dtype=np.int64)
+    tm[0] = tm_seq
+    tm[_TM_WORDS - 1] = tm_seq
+    tm[_I_FY] = fy & 0xFFFF
+    tm[_I_FX] = fx & 0xFFFF
+    tm[_I_COP] = cop & 0xFFFF
+    tm[_I_ANGLE] = angle & 0xFFFF
+    tm[_I_STATUS] = status
+    tm[_I_CYCLES] = _sat_u16(s[S_LAST_CYCLES])
+    tm[_I_OVERRUNS] = s[S_OVERRUN_COUNT]
+    tm[_I_TICK] = s[S_TICK]
+    busy = write_block(mem, reg, UNIT, _TM_BASE, tm, t_ns + cycles_to_ns(clk, cyc), s[K_WR_NS])
+    cyc += s[K_CY_TM] + wait_cycles(clk, busy)
+    if isr_done(clk, t_ns, cyc):
+        s[S_OVERRUN_COUNT] = _sat_u16(s[S_OVERRUN_COUNT] + 1)
+        s[S_LAST_OVERRUN] = 1
+    else:
+        s[S_LAST_OVERRUN] = 0
+    s[S_LAST_CYCLES] = cyc
+
+
 class SensorUnit:
-    """The sensor unit. Call :meth:`isr` at :meth:`next_isr_ns`."""
+    """The sensor unit. Call :meth:`isr` at :meth:`next_isr_ns`.
+
+    The channels' quantisation (noise, rounding, saturation) runs here in
+    Python with the unit's noise stream; the firmware's part of the ISR runs
+    compiled (:func:`_isr_kernel`) on the unit's state array, its DPRAM's and
+    its clock's, like a joint unit's.
+    """
 
     def __init__(self, params: SensorUnitParams, rng: np.random.Generator, *,
                  dpram: DPRAM | None = None, first_isr_ns: int = 0) -> None:
@@ -70,12 +149,16 @@ class SensorUnit:
                            n.cop_sigma_m / regmap.M_PER_COP_LSB,
                            n.body_angle_sigma_rad / regmap.RAD_PER_BODY_ANGLE_LSB)
         c = params.cost
-        self._cy_body = c.isr_entry + _N_CHANNELS * c.sensor_channel + c.supervisor \
-            + c.telemetry_pack
-        self._c = c
-        self._rd_ns = self.clock.ns(c.dpram_read)
-        self._cy_tm = _TM_WORDS * c.dpram_write + c.isr_exit
-        self._wr_ns = self.clock.ns(c.dpram_write)
+        s = np.zeros(K_WR_NS + 1, dtype=np.int64)
+        s[K_CY_ENTRY] = c.isr_entry
+        s[K_CY_READ] = c.dpram_read
+        s[K_CY_SEQ_CHECK] = c.seq_check
+        s[K_CY_BODY] = _N_CHANNELS * c.sensor_channel + c.supervisor + c.telemetry_pack
+        s[K_CY_TM] = _TM_WORDS * c.dpram_write + c.isr_exit
+        s[K_RD_NS] = self.clock.ns(c.dpram_read)
+        s[K_WR_NS] = self.clock.ns(c.dpram_write)
+        self._s = s
+        self._cop_min_fy_n = params.cop_min_fy_n
         self._resets = -1
         self._init_firmware(first_isr_ns, boot_ns=None)
 
@@ -89,7 +172,7 @@ class SensorUnit:
 
     @property
     def status(self) -> int:
-        return self._status
+        return int(self._s[S_STATUS])
 
     def stats(self) -> UnitStats:
         """CPU load and overruns so far (the joint-only fields are 0)."""
@@ -99,17 +182,14 @@ class SensorUnit:
         first = t_ns if boot_ns is None else t_ns + boot_ns
         self._resets += 1
         self.clock.restart(first)
-        self._tick = 0
-        self._tm_seq = 0
-        self._overrun_count = 0
-        self._last_cycles = 0
-        self._last_overrun = False
-        self._status = regmap.ST_RESET
-        self._latched = regmap.ST_RESET
-        self._last_sp_seq = self.dpram.peek(regmap.SP_SEQ)
+        s = self._s
+        s[:_N_FIRMWARE_RAM] = 0
+        s[S_STATUS] = regmap.ST_RESET
+        s[S_LATCHED] = regmap.ST_RESET
+        s[S_LAST_SP_SEQ] = self.dpram.peek(regmap.SP_SEQ)
         write_identity(self.dpram, [regmap.MAGIC_VALUE, regmap.KIND_SENSOR, self.unit,
                                     regmap.REGMAP_VERSION, self.params.fw_version & 0xFFFF],
-                       t_ns, boot_ns, self._wr_ns)
+                       t_ns, boot_ns, int(s[K_WR_NS]))
 
     def _noisy(self, x_lsb: float, sigma_lsb: float) -> int:
         """``x_lsb`` plus noise, rounded to the nearest LSB and saturated."""
@@ -134,52 +214,13 @@ class SensorUnit:
         fx = self._noisy(pins.fx_n / regmap.N_PER_FORCE_LSB, s_fx)
         cop = self._noisy(pins.cop_x_m / regmap.M_PER_COP_LSB, s_cop)
         ang = self._noisy(pins.body_angle_rad / regmap.RAD_PER_BODY_ANGLE_LSB, s_ang)
-        # Reset acknowledgement from the host (the setpoint block's flags only).
-        c = self._c
-        clock = self.clock
-        cyc = c.isr_entry + self.faults.extra_isr_cycles
-        outcome, seq, words, busy, n_read = read_seqlocked(
-            self.dpram, regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, regmap.SP_FLAGS, 1,
-            self._last_sp_seq, t_ns + clock.ns(cyc), self._rd_ns)
-        cyc += n_read * c.dpram_read + c.seq_check + clock.cycles_for_ns(busy)
-        if outcome == SEQ_FRESH:
-            self._last_sp_seq = seq
-            if words[0] & regmap.SPF_RESET_FAULTS:
-                self._latched &= ~regmap.ST_RESET
-        status = self._latched
         stuck = self.faults.stuck_words
         if stuck:
             fy = stuck.get(regmap.SN_FY, fy)
             fx = stuck.get(regmap.SN_FX, fx)
             cop = stuck.get(regmap.SN_COP_X, cop)
             ang = stuck.get(regmap.SN_BODY_ANGLE, ang)
-        if abs(fy) * regmap.N_PER_FORCE_LSB < self.params.cop_min_fy_n \
-                or not math.isfinite(pins.cop_x_m):
-            cop = 0
-            status |= regmap.ST_COP_INVALID
-        if self._last_overrun:
-            status |= regmap.ST_OVERRUN
-        self._status = status
-        cyc += self._cy_body - c.isr_entry
-        tm_seq = (self._tm_seq + 1) & 0xFFFF
-        self._tm_seq = tm_seq
-        self._tick = (self._tick + 1) & 0xFFFF
-        tm = [0] * _TM_WORDS
-        base = regmap.TM_SEQ_BEGIN
-        tm[0] = tm[-1] = tm_seq
-        tm[regmap.SN_FY - base] = fy & 0xFFFF
-        tm[regmap.SN_FX - base] = fx & 0xFFFF
-        tm[regmap.SN_COP_X - base] = cop & 0xFFFF
-        tm[regmap.SN_BODY_ANGLE - base] = ang & 0xFFFF
-        tm[regmap.TM_STATUS - base] = status
-        tm[regmap.TM_ISR_CYCLES - base] = sat_u16(self._last_cycles)
-        tm[regmap.TM_OVERRUN_COUNT - base] = self._overrun_count
-        tm[regmap.TM_TICK - base] = self._tick
-        busy = self.dpram.unit_write_block(base, tm, t_ns + clock.ns(cyc), self._wr_ns)
-        cyc += self._cy_tm + clock.cycles_for_ns(busy)
-        if clock.isr_done(t_ns, cyc):
-            self._overrun_count = sat_u16(self._overrun_count + 1)
-            self._last_overrun = True
-        else:
-            self._last_overrun = False
-        self._last_cycles = cyc
+        cop_invalid = abs(fy) * regmap.N_PER_FORCE_LSB < self._cop_min_fy_n \
+            or not math.isfinite(pins.cop_x_m)
+        _isr_kernel(self._s, self.dpram.mem, self.dpram.reg, self.clock.state, t_ns, fy, fx,
+                    cop, ang, cop_invalid, self.faults.extra_isr_cycles)

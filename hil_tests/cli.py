@@ -135,8 +135,9 @@ def _run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     print(format_summary(result.summary))
-    print(f"wrote {', '.join(str(f) for f in result.files[:2])} and "
-          f"{max(0, len(result.files) - 2)} figures to {out}/ "
+    data = [f for f in result.files if f.suffix != ".png"]  # summary, log, CAN trace
+    print(f"wrote {', '.join(str(f) for f in data)} and "
+          f"{len(result.files) - len(data)} figures to {out}/ "
           f"({time.perf_counter() - start:.1f} s)")
     return EXIT_OK if result.passed else EXIT_FAILED
 

@@ -12,7 +12,7 @@ the bus (``bench.bus``, ``bench.link``) and the plant (``bench.plant``).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,12 +30,21 @@ def scenario_path(name: str) -> Path:
 
 
 @pytest.fixture
-def bench() -> Callable[..., Testbench]:
-    """Factory: ``bench(scenario="paper_single_support", **overrides) -> Testbench``."""
+def bench() -> Iterator[Callable[..., Testbench]]:
+    """Factory: ``bench(scenario="paper_single_support", **overrides) -> Testbench``.
+
+    Every bench it made is closed (its links released) after the test.
+    """
     from hil_tests.runner import build_bench
     from hil_tests.scenario import load_scenario
 
-    def make(scenario: str = "paper_single_support", **overrides: Any) -> Testbench:
-        return build_bench(load_scenario(scenario_path(scenario), **overrides))
+    made: list[Testbench] = []
 
-    return make
+    def make(scenario: str = "paper_single_support", **overrides: Any) -> Testbench:
+        tb = build_bench(load_scenario(scenario_path(scenario), **overrides))
+        made.append(tb)
+        return tb
+
+    yield make
+    for tb in made:
+        tb.close()

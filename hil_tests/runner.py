@@ -20,12 +20,14 @@ import numpy as np
 
 from bus import regmap
 from hil_tests.recorder import FAULT_EVENT, Recorder
-from hil_tests.runlog import write_run_log
+from hil_tests.runlog import write_candump, write_run_log
 from hil_tests.scenario import Scenario
 from hil_tests.summary import build_summary, write_summary
-from hil_tests.testbench import PERIOD_NS, Testbench, spec_from_scenario
+from hil_tests.testbench import PERIOD_NS, CanWiring, Testbench, spec_from_scenario
 from host_pc.errors import GaitInfeasibleError
 
+#: The CAN trace of a run over ``can://`` (candump log format, virtual time).
+CANDUMP_NAME = "bus.candump"
 #: Progress is reported every this much virtual time.
 PROGRESS_CHUNK_NS = 10_000_000
 
@@ -122,20 +124,27 @@ def build_bench(scenario: Scenario) -> Testbench:
 
 
 def link_figures(bench: Testbench) -> dict[str, int | float]:
-    """The summary's link statistics (host side) plus the FX2 and bus counters."""
+    """The summary's link statistics, the same keys on every link: the host side's
+    counters plus the robot gateway's (CRC and decode errors, sequence gaps, frames
+    dropped), the medium's (units lost or corrupted by a fault; ``emu://`` adds the
+    USB counters) and the parallel bus's."""
     st = bench.link.stats
-    usb = bench.link.channel.stats
+    gw = bench.gateway.stats
     return {
         "frames_sent": st.frames_sent, "frames_received": st.frames_received,
-        "crc_errors": st.crc_errors + bench.gateway.stats.crc_errors,
-        "sequence_gaps": st.sequence_gaps + bench.gateway.stats.sequence_gaps,
+        "crc_errors": st.crc_errors + gw.crc_errors,
+        "decode_errors": st.decode_errors + gw.decode_errors,
+        "sequence_gaps": st.sequence_gaps + gw.sequence_gaps,
         "stale_periods": int(sum(bench.host.stats.stale_counts)),
         "deadline_misses": bench.host_missed,
         "periods_without_telemetry": bench.host.stats.periods_without_telemetry,
-        "usb_out_naks": usb.out_naks, "usb_lost_packets": usb.lost_packets,
+        "wire_frames_sent": st.wire_frames_sent,
+        "wire_frames_received": st.wire_frames_received,
+        "lost_units": bench.wiring.lost_units,
         "corrupted_packets": bench.corrupted_packets,
         "bus_errors": bench.bus.stats.bus_errors,
-        "robot_dropped_frames": bench.gateway.stats.dropped,
+        "robot_dropped_frames": gw.dropped,
+        **bench.wiring.figures(),
     }
 
 
@@ -158,21 +167,25 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     ``progress(t_ns, end_ns)`` is called every 10 ms of virtual time.
     """
     bench = build_bench(scenario)
-    recorder = Recorder(scenario.joint_names)
-    bench.on_period = Probe(bench, recorder)
-    end = bench.duration_ns
-    t = 0
-    while t < end:
-        t = min(t + PROGRESS_CHUNK_NS, end)
-        bench.run_until(t)
-        if progress is not None:
-            progress(t, end)
+    try:
+        recorder = Recorder(scenario.joint_names)
+        bench.on_period = Probe(bench, recorder)
+        end = bench.duration_ns
+        t = 0
+        while t < end:
+            t = min(t + PROGRESS_CHUNK_NS, end)
+            bench.run_until(t)
+            if progress is not None:
+                progress(t, end)
+    finally:
+        bench.close()  # the link's medium; every figure stays readable
     for t_ev, text in bench.events:
         if t_ev >= 0 and text != "release":
             recorder.event(t_ev, FAULT_EVENT, "testbench", text=text)
     arrays = recorder.as_arrays()
     files: list[Path] = []
     sha = ""
+    extra: dict[str, Any] = {"link_url": bench.spec.link_url, "link_kind": bench.wiring.kind}
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -180,13 +193,19 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         sha = write_run_log(log_path, arrays, scenario.joint_names, events=recorder.events,
                             metadata={"scenario": scenario.name, "seed": str(scenario.seed)})
         files.append(log_path)
+        if isinstance(bench.wiring, CanWiring):
+            trace_path = out / CANDUMP_NAME
+            extra["candump_sha256"] = write_candump(trace_path, bench.wiring.trace,
+                                                    bench.wiring.candump_interface)
+            files.append(trace_path)
     summary = build_summary(
         arrays, scenario, sim_time_ns=end, wall_time_s=bench.wall_s,
         link_stats=link_figures(bench), unit_stats=unit_figures(bench), log_sha256=sha,
         events=recorder.events,
         host_stats={"saturations": int(sum(bench.host.stats.saturation_counts)),
                     "compute_ns_max": bench.host.stats.compute_ns_max},
-        extra={"planned_single_support_time_s": getattr(bench.trajectory, "duration_s", None)},
+        extra={"planned_single_support_time_s": getattr(bench.trajectory, "duration_s", None),
+               **extra},
         body=bench.spec.plant.body)
     if out_dir is not None:
         from hil_tests.plots import plot_run

@@ -1,4 +1,4 @@
-"""The testbench: plant, seven units, parallel bus, FX2 gateway, link and host on one clock.
+"""The testbench: plant, seven units, parallel bus, a gateway, link and host on one clock.
 
 Wiring (DESIGN.md, "Data path of one 500 us period"):
 
@@ -7,8 +7,11 @@ Wiring (DESIGN.md, "Data path of one 500 us period"):
   (joint angle, muscle pressures; the sensor unit: ground force, centre of
   pressure, body angle) and its port change is handed to the plant at the
   instant the firmware writes it (the valves follow 1 ms later, in the plant);
-* every 125 us the FX2 gateway's microframe moves USB packets and performs the
-  parallel-bus word cycles into the DPRAMs;
+* every 125 us the robot side of the link takes its turn (:class:`LinkWiring`):
+  on ``emu://`` the FX2 gateway's microframe moves USB packets, on
+  ``can://virtual/...`` and ``serial://pty`` the CAN or serial gateway serves
+  every frame that has arrived; each performs the parallel-bus word cycles
+  into the DPRAMs (docs/testbench.md, "Links");
 * every 500 us the host cycle reads the newest telemetry, steps the
   :class:`host_pc.cycle.HostController` and sends its setpoints after a
   modelled compute/transfer latency;
@@ -28,16 +31,25 @@ the wall clock enters the recordings.
 from __future__ import annotations
 
 import math
+import os
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from types import TracebackType
+from typing import TYPE_CHECKING, Any, ClassVar
 
+import can
 import numpy as np
+import serial
+from can.interfaces import virtual as can_virtual
 
 from bus import messages, regmap
-from bus.link import open_link
+from bus.gateway import CanGateway, SerialGateway
+from bus.link import check_url, open_link, parse_url
+from bus.link_can import CanLink, open_can_bus
 from bus.link_emu import EmuLink
+from bus.link_serial import FdPort, SerialLink
 from bus.parallel_bus import ParallelBus
 from firmware_py.joint_unit import JointPins, JointUnit
 from firmware_py.params import JointUnitParams, SensorUnitParams
@@ -55,7 +67,7 @@ from host_pc.delta_p import DeltaPUnit
 from host_pc.gait import GaitParameters
 from host_pc.link_io import link_error_count, setpoints_message, telemetry_from_message
 from host_pc.trajectory import GaitPlanner
-from lucy_hil.errors import ParameterError
+from lucy_hil.errors import LinkError, LucyHilError, ParameterError, SimTimeoutError
 from plant.joints import lucy_joints
 from plant.params import PlantParams
 from plant.plant import LucyPlant
@@ -116,6 +128,347 @@ class Probe:
     values: dict[str, Any]
 
 
+# --- links: the medium between the host's Link and the robot's gateway ----------------------
+#: The bench runs the host cycle at this rate; a link opened for another rate is refused.
+BENCH_RATE_HZ = 1_000_000_000 // PERIOD_NS
+#: Longest wall time a pty end waits for bytes the other end has written (kernel latency).
+PTY_SETTLE_S = 1.0
+
+#: ``(direction, unit, t_ns) -> unit | None``: a fault hook on a link's medium. ``direction``
+#: is ``"out"`` (host -> robot) or ``"in"``; the unit is a USB packet (``emu://``), a COBS
+#: frame's bytes (``serial://``) or a ``can.Message`` (``can://``); None loses it.
+MediumFault = Callable[[str, Any, int], Any]
+
+
+def _flip_bit(unit: Any, bit: int) -> Any:
+    """``unit`` with one bit of its payload flipped (bytes or a ``can.Message``'s data)."""
+    if isinstance(unit, bytes | bytearray):
+        data = bytearray(unit)
+        data[bit // 8] ^= 1 << (bit % 8)
+        return bytes(data)
+    data = bytearray(unit.data)
+    data[bit // 8] ^= 1 << (bit % 8)
+    return can.Message(arbitration_id=unit.arbitration_id, data=data,
+                       is_extended_id=unit.is_extended_id, is_fd=unit.is_fd,
+                       bitrate_switch=unit.bitrate_switch, check=False)
+
+
+def _unit_len(unit: Any) -> int:
+    return len(unit) if isinstance(unit, bytes | bytearray) else len(unit.data)
+
+
+class LinkWiring:
+    """The link a bench runs over: the host's :attr:`link`, the robot's :attr:`gateway`
+    (which drives the bench's parallel bus), and the medium between them, on the
+    bench's virtual clock.
+
+    The scheduler calls :meth:`poll` every 125 us (``PRIO_BUS``); :attr:`fault`
+    (a :data:`MediumFault`) sees every unit crossing the medium; :attr:`lost_units`
+    counts the units a fault dropped.
+    """
+
+    kind: ClassVar[str]
+    #: What one unit on the medium is called (in fault events).
+    unit_name: ClassVar[str]
+
+    link: Any
+    gateway: Any
+
+    def __init__(self, clock: Callable[[], int]) -> None:
+        self.clock = clock
+        self.fault: MediumFault | None = None
+        self.lost_units = 0
+        self._closed = False
+
+    def poll(self, t_ns: int, bus: ParallelBus) -> None:
+        """The robot side's turn at ``t_ns``: take what arrived, drive the bus, answer."""
+        self.gateway.poll(t_ns, bus)
+
+    def figures(self) -> dict[str, int]:
+        """Counters of this medium for the summary's ``link`` table."""
+        return {}
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._close()
+
+    def _close(self) -> None:
+        self.link.close()
+
+    def _pass(self, direction: str, unit: Any) -> Any:
+        """The unit as the medium delivers it (the fault hook's say), or None if lost."""
+        hook = self.fault
+        if hook is None:
+            return unit
+        out = hook(direction, unit, self.clock())
+        if out is None:
+            self.lost_units += 1
+        return out
+
+
+class EmuWiring(LinkWiring):
+    """``emu://``: the host's EmuLink and the FX2 gateway on one emulated USB channel."""
+
+    kind = "usb"
+    unit_name = "USB packets"
+
+    def __init__(self, url: str, clock: Callable[[], int]) -> None:
+        link = open_link(url)
+        assert isinstance(link, EmuLink)
+        self.link: EmuLink = link
+        self.gateway = link.gateway
+        super().__init__(clock)  # the FX2 channel holds the fault hook and the time
+
+    @property  # type: ignore[override]
+    def fault(self) -> MediumFault | None:
+        return self.link.channel.fault
+
+    @fault.setter
+    def fault(self, hook: MediumFault | None) -> None:
+        self.link.channel.fault = hook  # per USB packet, in the microframe that moves it
+
+    @property  # type: ignore[override]
+    def lost_units(self) -> int:
+        return self.link.channel.stats.lost_packets
+
+    @lost_units.setter
+    def lost_units(self, value: int) -> None:
+        pass  # counted by the channel
+
+    def poll(self, t_ns: int, bus: ParallelBus) -> None:
+        self.gateway.microframe(t_ns, bus)
+
+    def figures(self) -> dict[str, int]:
+        usb = self.link.channel.stats
+        return {"usb_out_naks": usb.out_naks, "usb_lost_packets": usb.lost_packets}
+
+
+class _VirtualClockLink:
+    """Mixin for a host link inside the bench: its frames are stamped in virtual time
+    and it never waits on the wall clock (a timeout is a :class:`SimTimeoutError`,
+    as on ``emu://`` without a driver)."""
+
+    _can_wait = False
+
+    def __init__(self, *args: Any, clock: Callable[[], int], **kwargs: Any) -> None:
+        self.clock = clock
+        super().__init__(*args, **kwargs)
+
+    def _now_ns(self) -> int:
+        return self.clock()
+
+    def _timeout(self, what: str) -> LucyHilError:
+        return SimTimeoutError(what + " (virtual time)")
+
+    def _read_unit(self, timeout_ns: int) -> Any:
+        return super()._read_unit(0)  # type: ignore[misc]
+
+
+class _BenchCanLink(_VirtualClockLink, CanLink):
+    """The host's CanLink on the bench's virtual clock."""
+
+
+class _BenchSerialLink(_VirtualClockLink, SerialLink):
+    """The host's SerialLink on the bench's virtual clock."""
+
+
+class _CanTap:
+    """A python-can bus as the bench sees it: each frame sent passes the fault hook and
+    is recorded in the trace with its virtual time; receiving never blocks."""
+
+    def __init__(self, bus: Any, wiring: CanWiring, direction: str) -> None:
+        self.bus = bus
+        self.wiring = wiring
+        self.direction = direction
+
+    def send(self, msg: Any, timeout: float | None = None) -> None:
+        w = self.wiring
+        msg = w._pass(self.direction, msg)
+        if msg is not None:
+            w.trace.append((w.clock(), msg))
+            self.bus.send(msg)
+
+    def recv(self, timeout: float | None = None) -> Any:
+        return self.bus.recv(timeout=0)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+class CanWiring(LinkWiring):
+    """``can://virtual/CHANNEL?...``: the host's CanLink and a CanGateway, each on its own
+    python-can ``virtual`` bus of that channel (in-process; they see each other's
+    frames, not their own). :attr:`trace` holds every frame of the run, both
+    directions, as ``(t_ns, can.Message)`` in virtual time."""
+
+    kind = "can"
+    unit_name = "CAN frames"
+
+    def __init__(self, url: str, clock: Callable[[], int]) -> None:
+        super().__init__(clock)
+        u = parse_url(url)
+        interface, channel, fd, bitrate, data_bitrate, rate = CanLink.parse(u)
+        self.channel = channel
+        #: Interface name in the candump trace: the channel's, when it is one word.
+        self.candump_interface = channel if channel.isprintable() and not any(
+            c.isspace() for c in channel) else "can0"
+        self.trace: list[tuple[int, Any]] = []
+        in_use = _virtual_channel_users(channel)
+        if in_use:
+            raise LinkError(
+                f"{url!r}: virtual CAN channel {channel!r} already has {in_use} bus"
+                f"{'es' if in_use > 1 else ''} open in this process; the testbench needs a "
+                f"channel of its own to stay deterministic (close the other bench with "
+                f"Testbench.close(), or name another channel)")
+        host_bus = open_can_bus(interface, channel, fd, bitrate, data_bitrate, url)
+        try:
+            robot_bus = open_can_bus(interface, channel, fd, bitrate, data_bitrate, url)
+        except BaseException:
+            host_bus.shutdown()
+            raise
+        self._robot_bus = _CanTap(robot_bus, self, "in")
+        self.link = _BenchCanLink(url, _CanTap(host_bus, self, "out"), fd, bitrate,
+                                  data_bitrate, rate, clock=clock)
+        self.gateway = CanGateway(self._robot_bus, fd)
+
+    def _close(self) -> None:
+        self.link.close()
+        self._robot_bus.shutdown()
+
+
+def _virtual_channel_users(channel: str) -> int:
+    with can_virtual.channels_lock:
+        return len(can_virtual.channels.get(channel, ()))
+
+
+class _PtyEnd:
+    """One end of the bench's pty pair, with pyserial's ``read``/``write``/``in_waiting``.
+
+    The kernel moves pty bytes asynchronously (a flush work item), so a reader
+    polled right after the writer might see none, or part, of what was written;
+    that would make the run depend on the wall clock. Each end therefore counts
+    what it wrote and what it read, and ``in_waiting`` first waits (wall clock, at
+    most :data:`PTY_SETTLE_S`) until every byte its peer has written is readable:
+    a poll sees exactly what was sent before it in virtual time. Writes pass the
+    wiring's fault hook (one unit = one COBS frame).
+    """
+
+    def __init__(self, port: Any, wiring: PtyWiring, direction: str) -> None:
+        self.port = port
+        self.wiring = wiring
+        self.direction = direction
+        self.written = 0
+        self.consumed = 0
+        self.peer: _PtyEnd | None = None
+
+    @property
+    def timeout(self) -> float | None:
+        return getattr(self.port, "timeout", 0.0)
+
+    def fileno(self) -> int:
+        return int(self.port.fileno())
+
+    def write(self, data: bytes) -> int:
+        out = self.wiring._pass(self.direction, bytes(data))
+        if out:
+            self.written += self.port.write(out) or 0
+        return len(data)
+
+    @property
+    def in_waiting(self) -> int:
+        assert self.peer is not None
+        expected = self.peer.written - self.consumed
+        n = int(self.port.in_waiting)
+        if n < expected:
+            deadline = time.monotonic() + PTY_SETTLE_S
+            while n < expected:
+                if time.monotonic() > deadline:
+                    raise LinkError(f"{self.wiring.url}: {expected - n} of {expected} bytes "
+                                    f"written to the pty did not arrive within "
+                                    f"{PTY_SETTLE_S:g} s")
+                time.sleep(20e-6)
+                n = int(self.port.in_waiting)
+        return n
+
+    def read(self, n: int) -> bytes:
+        data = bytes(self.port.read(n))
+        self.consumed += len(data)
+        return data
+
+    def close(self) -> None:
+        self.port.close()
+
+
+class PtyWiring(LinkWiring):
+    """``serial://pty?...``: a pseudo-terminal pair made with ``os.openpty``; the host's
+    SerialLink opens the slave device with pyserial (raw 8N1 at ``baud``), a
+    SerialGateway serves the master side."""
+
+    kind = "serial"
+    unit_name = "serial frames"
+
+    def __init__(self, url: str, clock: Callable[[], int]) -> None:
+        super().__init__(clock)
+        self.url = url
+        u = parse_url(url)
+        baud, rate = SerialLink._parse(u)
+        master, slave = os.openpty()
+        try:
+            path = os.ttyname(slave)
+            port = serial.serial_for_url(path, baudrate=baud, timeout=0, write_timeout=0.5)
+        except (serial.SerialException, OSError) as exc:
+            os.close(master)
+            raise LinkError(f"{url!r}: cannot open a pty pair: {exc}") from None
+        finally:
+            os.close(slave)  # pyserial holds its own descriptor
+        self._robot_end = _PtyEnd(FdPort(master), self, "in")
+        host_end = _PtyEnd(port, self, "out")
+        host_end.peer, self._robot_end.peer = self._robot_end, host_end
+        self.device = path
+        self.link = _BenchSerialLink(url, host_end, baud, rate, clock=clock)
+        self.gateway = SerialGateway(self._robot_end)
+
+    def _close(self) -> None:
+        self.link.close()
+        self._robot_end.close()
+
+
+def check_bench_url(url: str) -> type[LinkWiring]:
+    """The :class:`LinkWiring` class the bench uses for ``url``, after checking the URL,
+    its bus load and that the bench can run it in-process (:class:`LinkError`)."""
+    u = parse_url(url)
+    check_url(url)  # parameters and bus load (refused above 100 %, warned above 70 %)
+    rate = int(u.params.get("rate_hz", BENCH_RATE_HZ))
+    if rate != BENCH_RATE_HZ:
+        hint = (" (raise the data phase instead: can://virtual/CHANNEL?fd=1&"
+                "data_bitrate=10000000 carries it)" if u.scheme == "can" else "")
+        raise LinkError(f"{url!r}: the testbench runs the host cycle at {BENCH_RATE_HZ} Hz, "
+                        f"so its link must carry {BENCH_RATE_HZ} Hz, not rate_hz={rate}{hint}")
+    if u.scheme == "emu":
+        return EmuWiring
+    if u.scheme == "can":
+        interface = u.target.partition("/")[0]
+        if interface != "virtual":
+            raise LinkError(f"{url!r}: the in-process testbench runs CAN on python-can's "
+                            f"virtual interface: can://virtual/CHANNEL[?fd=1&data_bitrate=N]; "
+                            f"a {interface} bus needs a robot on that bus")
+        return CanWiring
+    if u.target == "pty":
+        return PtyWiring
+    if u.target.startswith("loop://"):
+        raise LinkError(f"{url!r}: loop:// sends the host's bytes back to the host, so no "
+                        f"robot can answer; the in-process testbench needs serial://pty "
+                        f"(a pty pair, the robot's gateway on the other end)")
+    raise LinkError(f"{url!r}: the in-process testbench makes its own serial line: use "
+                    f"serial://pty[?baud=N]; {u.target!r} needs a robot on that port")
+
+
+def open_bench_link(url: str, clock: Callable[[], int]) -> LinkWiring:
+    """The host link, the robot's gateway and the medium between them for ``url``."""
+    return check_bench_url(url)(url, clock)
+
+
 class Testbench:
     """One wired, deterministic emulated robot + host; drive it with :meth:`run_for`."""
 
@@ -127,9 +480,7 @@ class Testbench:
         if spec.configuration not in ("single_support", "suspended"):
             raise ParameterError(f"configuration must be single_support or suspended, "
                                  f"got {spec.configuration!r}")
-        if not isinstance(self._open_link(spec.link_url), EmuLink):
-            raise ParameterError(f"the in-process testbench needs an emu:// link, got "
-                                 f"{spec.link_url!r} (real links: lucy-hil serve / run --link)")
+        self._wiring_class = check_bench_url(spec.link_url)  # before anything is built
         seeds = np.random.SeedSequence(spec.seed).spawn(regmap.N_UNITS + 2)
         self.sched = Scheduler()
         self.t_release_ns = PREROLL_NS
@@ -169,8 +520,12 @@ class Testbench:
         self.sensor = SensorUnit(sparams, np.random.default_rng(seeds[6]),
                                  first_isr_ns=int(phase_rng.integers(0, PERIOD_NS)))
         self.bus = ParallelBus([u.dpram for u in self.units] + [self.sensor.dpram])
-        self.link: EmuLink = self._open_link(spec.link_url)  # type: ignore[assignment]
-        self.gateway = self.link.gateway
+        #: The link wiring (:class:`LinkWiring`): host link, gateway, medium, faults.
+        sched = weakref.ref(self.sched)  # the finalizer below must not keep the bench alive
+        self.wiring = self._wiring_class(spec.link_url, lambda: sched().now_ns)  # type: ignore[union-attr]
+        self._finalizer = weakref.finalize(self, self.wiring.close)
+        self.link: Any = self.wiring.link
+        self.gateway: Any = self.wiring.gateway
         self._pins = [JointPins() for _ in self.units]
         self._atm = spec.plant.pneumatics.atmosphere_pa
         self.on_period = on_period
@@ -185,9 +540,17 @@ class Testbench:
         self.corrupted_packets = 0
         self._schedule(angles0)
 
-    @staticmethod
-    def _open_link(url: str) -> Any:
-        return open_link(url)
+    def close(self) -> None:
+        """Release the link's medium (virtual CAN buses, the pty pair); the bench's
+        figures stay readable. Also done when the bench is garbage-collected."""
+        self._finalizer()
+
+    def __enter__(self) -> Testbench:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
 
     # --- wiring ----------------------------------------------------------------------------
     def _schedule(self, angles0: np.ndarray) -> None:
@@ -195,7 +558,7 @@ class Testbench:
         for unit, pins in zip(self.units, self._pins, strict=True):
             s.at(unit.next_isr_ns(), self._make_isr(unit, pins), PRIO_UNIT_ISR)
         s.at(self.sensor.next_isr_ns(), self._sensor_isr, PRIO_UNIT_ISR)
-        s.every(0, MICROFRAME_NS, lambda t: self.gateway.microframe(t, self.bus), PRIO_BUS)
+        s.every(0, MICROFRAME_NS, lambda t: self.wiring.poll(t, self.bus), PRIO_BUS)
         # Start-up: configuration with the homing offsets, then setpoints that clear reset.
         enc = self.spec.unit.encoder
         ctrl = self.spec.unit.control
@@ -327,40 +690,42 @@ class Testbench:
             self._event(t, f"host misses {periods} periods")
         self.at(t_ns, act)
 
-    def _set_usb_fault(self, t_ns: int, duration_ns: int, hook: Callable[..., bytes | None],
-                       text: str) -> None:
+    def _set_link_fault(self, t_ns: int, duration_ns: int, hook: MediumFault,
+                        text: str) -> None:
         def start(t: int) -> None:
-            self.link.channel.fault = hook
+            self.wiring.fault = hook
             self._event(t, text)
 
         def stop(t: int) -> None:
-            self.link.channel.fault = None
+            self.wiring.fault = None
             self._event(t, text + ": over")
         self.at(t_ns, start)
         self.at(t_ns + duration_ns, stop)
 
     def link_loss(self, t_ns: int, duration_ns: int) -> None:
-        """Every USB packet lost (both directions) for ``duration_ns``."""
-        self._set_usb_fault(t_ns, duration_ns, lambda d, pkt, t: None,
-                            f"link lost for {duration_ns / 1e6:g} ms")
+        """Every unit on the link's medium lost, both directions, for ``duration_ns``
+        (USB packets on ``emu://``, CAN frames on ``can://``, COBS frames on
+        ``serial://``)."""
+        self._set_link_fault(t_ns, duration_ns, lambda d, unit, t: None,
+                             f"link lost for {duration_ns / 1e6:g} ms")
 
     def usb_corrupt(self, t_ns: int, duration_ns: int, fraction: float) -> None:
-        """A ``fraction`` of USB packets get one bit flipped (seeded)."""
+        """A ``fraction`` of the units on the link's medium (USB packets, CAN frames,
+        COBS frames; both directions) get one bit flipped (seeded)."""
         if not 0.0 <= fraction <= 1.0:
             raise ParameterError(f"fraction must be within 0..1, got {fraction}")
         rng = np.random.default_rng(np.random.SeedSequence([self.spec.seed, 0xC0DE]))
 
-        def hook(direction: str, pkt: bytes, t: int) -> bytes | None:
-            if not pkt or rng.random() >= fraction:
-                return pkt
-            data = bytearray(pkt)
-            bit = int(rng.integers(0, 8 * len(data)))
-            data[bit // 8] ^= 1 << (bit % 8)
+        def hook(direction: str, unit: Any, t: int) -> Any:
+            n = _unit_len(unit)
+            if not n or rng.random() >= fraction:
+                return unit
+            bit = int(rng.integers(0, 8 * n))
             self.corrupted_packets += 1
-            return bytes(data)
+            return _flip_bit(unit, bit)
         self.corrupted_packets = 0
-        self._set_usb_fault(t_ns, duration_ns, hook,
-                            f"{fraction:.1%} of USB packets corrupted")
+        self._set_link_fault(t_ns, duration_ns, hook,
+                             f"{fraction:.1%} of {self.wiring.unit_name} corrupted")
 
     def valve_stuck_open(self, t_ns: int, joint: str | int, port_mask: int,
                          duration_ns: int | None = None) -> None:

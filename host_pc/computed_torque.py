@@ -16,6 +16,12 @@ default natural frequency w_n = 20 rad/s (3.2 Hz) keeps the feedback share
 of the torque well inside what the pneumatic drive can follow (valve delay
 1 ms, pressure settling within tens of ms at 2 kHz) while halving an error
 in about 0.08 s.
+
+Both halves of eq. 3 run as compiled kernels (the host evaluates them 2000
+times a second): the bracket element by element in numpy's order, and D_e,
+C_e w, G_e through the plant's own kernels (``plant.mechanics.mass_matrix_into``,
+``bias_gravity_into``), so the results are the doubles the numpy expressions
+give. The product D_e(q) * bracket stays numpy's (its BLAS summation order).
 """
 
 from __future__ import annotations
@@ -23,11 +29,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
 from lucy_hil.errors import ParameterError
-from plant.mechanics import Mechanics
+from plant.mechanics import Mechanics, bias_gravity_into, mass_matrix_into
 
 FloatArray = NDArray[np.float64]
 
@@ -58,6 +65,24 @@ class Gains:
         return 2.0 * self.damping_ratio * self.natural_frequency_rad_s
 
 
+@nb.njit(cache=True)
+def _bracket(q: np.ndarray, w: np.ndarray, q_des: np.ndarray, w_des: np.ndarray,
+             wdot_des: np.ndarray, kd: np.ndarray, kp: np.ndarray, out: np.ndarray) -> None:
+    """w_dot_des - K_d (w - w_des) - K_p (q - q_des), element by element, into ``out``."""
+    for i in range(out.shape[0]):
+        out[i] = wdot_des[i] - kd[i] * (w[i] - w_des[i]) - kp[i] * (q[i] - q_des[i])
+
+
+@nb.njit(cache=True)
+def _model_terms(M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float, q: np.ndarray,
+                 w: np.ndarray, D: np.ndarray, bias: np.ndarray, grav: np.ndarray) -> None:
+    """D(q), C(q, w) w and G(q) into ``D``, ``bias``, ``grav`` (one cos/sin of q)."""
+    zr = np.cos(q)
+    zi = np.sin(q)
+    mass_matrix_into(M, inertia, zr, zi, D)
+    bias_gravity_into(M, Kg, g, zr, zi, w, bias, grav)
+
+
 class ComputedTorque:
     """Eq. 3 on a :class:`Mechanics` (the host's estimated model)."""
 
@@ -66,6 +91,10 @@ class ComputedTorque:
         self.gains = gains or Gains()
         self._kp = np.full(6, self.gains.kp_per_s2)
         self._kd = np.full(6, self.gains.kd_per_s)
+        # Work arrays of forces_for (the model terms never leave it).
+        self._D = np.empty((6, 6))
+        self._bias = np.empty(6)
+        self._grav = np.empty(6)
 
     def reference_acceleration(self, q: FloatArray, w: FloatArray, q_des: FloatArray,
                                w_des: FloatArray, wdot_des: FloatArray) -> FloatArray:
@@ -73,12 +102,27 @@ class ComputedTorque:
 
         With a perfect model this is the acceleration the robot will have.
         """
-        return wdot_des - self._kd * (w - w_des) - self._kp * (q - q_des)
+        q, w = np.asarray(q, float), np.asarray(w, float)
+        q_des, w_des = np.asarray(q_des, float), np.asarray(w_des, float)
+        wdot_des = np.asarray(wdot_des, float)
+        kd, kp = self._kd, self._kp
+        if q.shape == w.shape == q_des.shape == w_des.shape == wdot_des.shape == kd.shape:
+            out = np.empty(kd.shape)
+            _bracket(q, w, q_des, w_des, wdot_des, kd, kp, out)
+            return out
+        # Other shapes broadcast as numpy would, element by element the same.
+        args = np.broadcast_arrays(q, w, q_des, w_des, wdot_des, kd, kp)
+        out = np.empty(args[0].shape)
+        _bracket(*(np.ascontiguousarray(a).ravel() for a in args), out.reshape(-1))
+        return out
 
     def forces_for(self, q: FloatArray, w: FloatArray, reference: FloatArray) -> FloatArray:
         """Q = D_e(q) reference + C_e(q, w) w + G_e(q) (eq. 3), N m."""
         m = self.mechanics
-        return m.mass_matrix(q) @ reference + m.bias(q, w) + m.gravity(q)
+        D, bias, grav = self._D, self._bias, self._grav
+        _model_terms(m.M, m.inertias_kgm2, m.Kg, float(m.gravity_mps2), np.asarray(q, float),
+                     np.asarray(w, float), D, bias, grav)
+        return D @ reference + bias + grav
 
     def generalized_forces(self, q: FloatArray, w: FloatArray, q_des: FloatArray,
                            w_des: FloatArray, wdot_des: FloatArray) -> FloatArray:

@@ -252,21 +252,26 @@ class HostController:
         self._accel_joint = self._B @ reference
         out = self.delta_p.compute(angle, tau)
         dp_mbar = np.rint(out.dp_pa / PA_PER_MBAR).astype(int).tolist()
-        setpoints = [JointSetpoint(self._flags | (SPF_RESET_FAULTS if reset_req[i] else 0),
-                                   theta_counts[i], self._pm_mbar[i], dp_mbar[i])
-                     for i in range(N_JOINT_UNITS)]
+        flags = self._flags
+        setpoints = [JointSetpoint(flags | SPF_RESET_FAULTS if reset else flags, counts, pm, dp)
+                     for reset, counts, pm, dp in zip(reset_req, theta_counts, self._pm_mbar,
+                                                      dp_mbar, strict=True)]
 
         compute_ns = self._clock_ns() - t_start
         s = self.stats
         s.cycles += 1
         s.compute_ns_total += compute_ns
-        s.compute_ns_max = max(s.compute_ns_max, compute_ns)
+        if compute_ns > s.compute_ns_max:
+            s.compute_ns_max = compute_ns
+        saturated = tuple(out.saturated.tolist())  # Python bools
         for i in range(N_JOINT_UNITS):
-            s.saturation_counts[i] += bool(out.saturated[i])
-            s.stale_counts[i] += bool(stale[i])
+            if saturated[i]:
+                s.saturation_counts[i] += 1
+            if stale[i]:
+                s.stale_counts[i] += 1
         stats = CycleStats(
             cycle=k, t_ns=k * self.config.period_ns, compute_ns=compute_ns,
-            saturated=tuple(bool(x) for x in out.saturated), stale=tuple(stale),
+            saturated=saturated, stale=tuple(stale),
             link_errors_new=link_new, tau_nm=tuple(tau.tolist()),
             tracking_error_rad=tuple((angle - theta_des).tolist()))
         self.cycle = k + 1

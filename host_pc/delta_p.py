@@ -12,6 +12,13 @@ its *estimated* parameters (force functions off by the scenario's error, 5 %
 in §4.3) at the measured joint angle. When the torque needs a pressure
 outside ``0 .. p_max`` gauge (3.5 bar, paper §2) dp is clamped so that both
 pressures stay inside, and the joint's saturation counter is incremented.
+
+For :class:`plant.joints.AntagonisticJoint` (the host's case) the six joints
+are evaluated in one compiled call: :func:`_eq7_kernel` runs the plant's own
+scalar kernels (``plant.joints.contractions``, ``plant.muscle.f_scalar``) in
+the order of ``AntagonisticJoint.torque_functions``, so the result is the same
+to the last bit as the per-joint loop it replaces (any other joint type still
+goes through that loop).
 """
 
 from __future__ import annotations
@@ -21,10 +28,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
 from lucy_hil.errors import ParameterError
+from plant.joints import GEOMETRY_WIDTH, AntagonisticJoint, contractions, geometry_row
+from plant.muscle import M_A, M_B, M_C, M_ELIN, M_EZERO, f_scalar, muscle_vector
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -50,6 +60,55 @@ class DeltaPResult:
     saturated: BoolArray
 
 
+# Columns of the packed per-joint table of _eq7_kernel: the geometry row of
+# plant.joints.geometry_row, the muscle length, l**3, the f(eps) parameters.
+_T_LENGTH = GEOMETRY_WIDTH  # muscle length l, m
+_T_L3 = _T_LENGTH + 1  # l**3 as torque_functions computes it, m^3
+_T_F = _T_L3 + 1  # a, b, c, eps_linear_below, eps_zero_force of f(eps)
+_T_WIDTH = _T_F + 5
+
+
+def _pack_joint(joint: AntagonisticJoint) -> list[float]:
+    """One row of the kernel's table (see the _T_* columns)."""
+    m = joint.muscle
+    mv = muscle_vector(m)
+    return [*geometry_row(joint.geometry, m).tolist(), m.length_m, m.length_m ** 3,
+            *(float(mv[k]) for k in (M_A, M_B, M_C, M_ELIN, M_EZERO))]
+
+
+@nb.njit(cache=True)
+def _eq7_kernel(theta: np.ndarray, tau: np.ndarray, table: np.ndarray, pm: np.ndarray,
+                dp_lo: np.ndarray, dp_hi: np.ndarray, clamped_out: np.ndarray,
+                saturated_out: np.ndarray, counts: np.ndarray) -> None:
+    """Eq. 7 for every joint with its torque functions (eq. 4), the clamp and the count.
+
+    The arithmetic is that of :meth:`AntagonisticJoint.torque_functions` and of
+    :meth:`DeltaPUnit.compute`'s loop, operation for operation (``np.clip``'s
+    max-then-min with NaN passing through included), so the doubles are the same.
+    """
+    for i in range(theta.shape[0]):
+        row = table[i]
+        th = theta[i]
+        e1, de1, e2, de2 = contractions(math.cos(th), math.sin(th), row[0], row[1], row[2],
+                                        row[3], row[4], row[5], row[6], row[_T_LENGTH])
+        l3 = row[_T_L3]
+        a = row[_T_F]
+        b = row[_T_F + 1]
+        c = row[_T_F + 2]
+        elin = row[_T_F + 3]
+        ezero = row[_T_F + 4]
+        t1 = l3 * f_scalar(e1, a, b, c, elin, ezero) * de1
+        t2 = -l3 * f_scalar(e2, a, b, c, elin, ezero) * de2
+        dp = (tau[i] + pm[i] * (t2 - t1)) / (t1 + t2)
+        x = dp if (math.isnan(dp) or dp > dp_lo[i]) else dp_lo[i]
+        x = x if (math.isnan(x) or x < dp_hi[i]) else dp_hi[i]
+        clamped_out[i] = x
+        sat = abs(x - dp) > _SATURATION_TOLERANCE_PA
+        saturated_out[i] = sat
+        if sat:
+            counts[i] += 1
+
+
 class DeltaPUnit:
     """Eq. 7 per joint, with per-joint mean pressure and saturation counting."""
 
@@ -70,6 +129,11 @@ class DeltaPUnit:
         self._dp_lo = np.maximum(-pm, pm - p_max_pa)
         self._dp_hi = np.minimum(pm, p_max_pa - pm)
         self.saturation_counts = np.zeros(n, dtype=np.int64)
+        # The compiled path, for the joints it was packed from.
+        self._table: FloatArray | None = None
+        if n and all(type(j) is AntagonisticJoint for j in self.joints):
+            self._table = np.array([_pack_joint(j) for j in self.joints])  # type: ignore[arg-type]
+        self._table_joints = self.joints
 
     def reset_counts(self) -> None:
         self.saturation_counts[:] = 0
@@ -77,6 +141,16 @@ class DeltaPUnit:
     def compute(self, theta_rad: FloatArray, tau_nm: FloatArray) -> DeltaPResult:
         """dp (eq. 7) and p1/p2 (eqs. 5-6) for the joint angles and torques given."""
         n = len(self.joints)
+        if self._table is not None and self.joints is self._table_joints:
+            theta = np.asarray(theta_rad, float)
+            tau = np.asarray(tau_nm, float)
+            if theta.shape == (n,) and tau.shape == (n,):
+                clamped = np.empty(n)
+                saturated = np.empty(n, dtype=np.bool_)
+                pm = self.pm_pa
+                _eq7_kernel(theta, tau, self._table, pm, self._dp_lo, self._dp_hi, clamped,
+                            saturated, self.saturation_counts)
+                return DeltaPResult(clamped, pm + clamped, pm - clamped, saturated)
         dp = np.empty(n)
         for i, joint in enumerate(self.joints):
             t1, t2 = joint.torque_functions(float(theta_rad[i]))

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -52,6 +53,32 @@ def rad_to_counts(angle_rad: FloatArray) -> NDArray[np.int64]:
     """Joint angle (rad) -> nearest encoder count, saturated to int16."""
     return np.clip(np.rint(np.asarray(angle_rad, float) / RAD_PER_COUNT), -32768, 32767).astype(
         np.int64)
+
+
+@nb.njit(cache=True)
+def _alpha_beta_kernel(angle: np.ndarray, rate: np.ndarray, measured: np.ndarray,
+                       fresh: np.ndarray, acc: np.ndarray, has_acc: bool, period_s: float,
+                       half_t2: float, alpha: float, beta_over_t: float, new_angle: np.ndarray,
+                       new_rate: np.ndarray) -> None:
+    """One predict/correct step of every joint (see the module doc) into ``new_*``.
+
+    Element by element the same operations, in the same order, as the numpy
+    expressions it replaces, so the doubles are the same:
+    ``x- = (x + T v) + (T^2/2) u``, ``v- = v + T u``, ``r = z - x-`` (0 when not
+    fresh), ``x = x- + alpha r``, ``v = v- + (beta/T) r``.
+    """
+    for i in range(angle.shape[0]):
+        predicted = angle[i] + period_s * rate[i]
+        v = rate[i]
+        if has_acc:
+            predicted = predicted + half_t2 * acc[i]
+            v = v + period_s * acc[i]
+        residual = measured[i] - predicted if fresh[i] else 0.0
+        new_angle[i] = predicted + alpha * residual
+        new_rate[i] = v + beta_over_t * residual
+
+
+_ZERO = np.zeros(1)  # the acceleration argument when there is none (not read)
 
 
 class AlphaBetaObserver:
@@ -86,14 +113,18 @@ class AlphaBetaObserver:
         without lag and the filter corrects only the deviation from them.
         """
         T = self.period_s
-        if accel_rad_s2 is None:
-            predicted = self.angle + T * self.rate
-            rate = self.rate
-        else:
-            acc = np.asarray(accel_rad_s2, float)
-            predicted = self.angle + T * self.rate + 0.5 * T * T * acc
-            rate = self.rate + T * acc
-        residual = np.where(fresh, np.asarray(measured_rad, float) - predicted, 0.0)
-        self.angle = predicted + self.alpha * residual
-        self.rate = rate + (self.beta / T) * residual
-        return self.angle, self.rate
+        n = self.angle.shape[0]
+        measured = np.asarray(measured_rad, float)
+        fresh_b = np.asarray(fresh, np.bool_)
+        acc = _ZERO if accel_rad_s2 is None else np.asarray(accel_rad_s2, float)
+        if measured.shape != (n,) or fresh_b.shape != (n,) \
+                or (accel_rad_s2 is not None and acc.shape != (n,)):
+            measured, fresh_b = np.broadcast_to(measured, (n,)), np.broadcast_to(fresh_b, (n,))
+            if accel_rad_s2 is not None:
+                acc = np.broadcast_to(acc, (n,))
+        angle, rate = np.empty(n), np.empty(n)
+        _alpha_beta_kernel(self.angle, self.rate, measured, fresh_b, acc,
+                           accel_rad_s2 is not None, T, 0.5 * T * T, self.alpha, self.beta / T,
+                           angle, rate)
+        self.angle, self.rate = angle, rate
+        return angle, rate
