@@ -5,8 +5,9 @@ simulated seconds: each period a stand-in for the gateway writes a fresh
 setpoint block into every joint unit's DPRAM (block writes on the host port)
 and reads each telemetry block back, then every unit's ISR runs with pins
 from a slow sine "plant". Prints ISR calls per wall second (the ISR alone,
-best of several repeats), the firmware-only real-time factor for the 7-unit
-robot at 2 kHz, and the emulated CPU load per unit.
+best of several repeats), the cost of one joint-unit and one sensor-unit ISR,
+the firmware-only real-time factor for the 7-unit robot at 2 kHz, and the
+emulated CPU load per unit.
 
     .venv/bin/python bench/bench_firmware.py [--seconds S] [--repeats N]
 """
@@ -27,8 +28,10 @@ from firmware_py.sensor_unit import SensorPins, SensorUnit
 _WORD_NS = 100  # stand-in gateway: one parallel-bus word per 100 ns
 
 
-def run(seconds: float, seed: int) -> tuple[float, float, int, list[JointUnit], SensorUnit]:
-    """Simulate ``seconds``; returns (ISR wall s, total wall s, ISR calls, units)."""
+def run(seconds: float, seed: int,
+        ) -> tuple[float, float, int, list[JointUnit], SensorUnit, float, float]:
+    """Simulate ``seconds``; returns (ISR wall s, total wall s, ISR calls, units,
+    wall s in joint-unit ISRs, wall s in sensor-unit ISRs)."""
     seeds = np.random.SeedSequence(seed).spawn(regmap.N_UNITS)
     period_ns = 500_000
     joints = [JointUnit(JointUnitParams(), k, np.random.default_rng(seeds[k]),
@@ -40,6 +43,7 @@ def run(seconds: float, seed: int) -> tuple[float, float, int, list[JointUnit], 
     n_periods = int(seconds * 2000)
     flags = regmap.SPF_ENABLE | regmap.SPF_PI_ENABLE | regmap.SPF_RESET_FAULTS
     t_isr = 0.0
+    t_sensor = 0.0
     n_isr = 0
     perf = time.perf_counter
     start = perf()
@@ -62,11 +66,14 @@ def run(seconds: float, seed: int) -> tuple[float, float, int, list[JointUnit], 
             while u.next_isr_ns() < t0 + period_ns:
                 u.isr(u.next_isr_ns(), jpins[j])
                 n_isr += 1
+        b = perf()
         while sensor.next_isr_ns() < t0 + period_ns:
             sensor.isr(sensor.next_isr_ns(), spins)
             n_isr += 1
-        t_isr += perf() - a
-    return t_isr, perf() - start, n_isr, joints, sensor
+        c = perf()
+        t_isr += c - a
+        t_sensor += c - b
+    return t_isr, perf() - start, n_isr, joints, sensor, t_isr - t_sensor, t_sensor
 
 
 def main() -> None:
@@ -81,11 +88,14 @@ def main() -> None:
         if best is None or result[0] < best[0]:
             best = result
     assert best is not None
-    t_isr, t_total, n_isr, joints, sensor = best
+    t_isr, t_total, n_isr, joints, sensor, t_joint, t_sensor = best
     rate = n_isr / t_isr
     needed = regmap.N_UNITS * 2000
+    n_sensor = sensor.stats().isr_count
     print(f"ISR calls: {n_isr} in {t_isr:.3f} s wall (ISR only), best of {args.repeats}")
     print(f"ISR calls per wall second: {rate:,.0f}  ({1e6 / rate:.2f} us per call)")
+    print(f"joint-unit ISR {1e6 * t_joint / (n_isr - n_sensor):.2f} us, "
+          f"sensor-unit ISR {1e6 * t_sensor / n_sensor:.2f} us (with the driving loop)")
     print(f"firmware-only real-time factor, 7 units at 2 kHz: {rate / needed:.1f}x")
     print(f"with the stand-in gateway's DPRAM traffic: "
           f"{args.seconds / t_total:.1f}x real time ({t_total:.3f} s wall)")

@@ -7,6 +7,8 @@ calls, and what the float reference in the tests checks.
 
 from __future__ import annotations
 
+import numba as nb
+
 from firmware_py.fixed import INT16_MAX, INT16_MIN
 from firmware_py.valves import ALL_IN, CLOSED, ONE_IN
 
@@ -91,3 +93,10 @@ def bang_bang(err_mbar: int, last_action: int, close_mbar: int, one_mbar: int,
     else:
         return CLOSED
     return level if err_mbar > 0 else -level
+
+
+# The same functions compiled (numba) from the same source, for the joint unit's
+# compiled ISR (firmware_py.joint_unit).
+pi_step_jit = nb.njit(cache=True)(pi_step)
+desired_pressures_jit = nb.njit(cache=True)(desired_pressures)
+bang_bang_jit = nb.njit(cache=True)(bang_bang)

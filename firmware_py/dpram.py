@@ -23,14 +23,14 @@ Timing model, in integer ns of the virtual clock:
 The values themselves carry no meaning here: the seqlock protocol of
 :mod:`bus.regmap` is the writers' and readers' business.
 
-Representation: the words and their times live in one ``int64`` array
-(:attr:`DPRAM.mem`, rows ``VAL``, ``PREV``, ``WT``, then the last access of
-each port) and the latest access of each port, the latest write, the cycle
-and the contention counters in a small one (:attr:`DPRAM.reg`). The access
-model is a set of compiled kernels on them (``read_word``, ``write_word``,
-``read_block``, ``write_block``, ``read_seqlocked_into``), shared by the
-Python methods below and by the joint unit's compiled ISR, so the 2 kHz
-firmware path and the bus side run one implementation.
+Representation: one ``int64`` array, :attr:`DPRAM.mem`, holds the words and
+their times (rows ``VAL``, ``PREV``, ``WT``, then the last access of each
+port) and, in row ``REG``, the latest access of each port, the latest write,
+the cycle and the contention counters. The access model is a set of compiled
+kernels on it (``read_word``, ``write_word``, ``read_block``, ``write_block``,
+``read_seqlocked_into``), shared by the Python methods below and by the units'
+compiled ISRs, so the 2 kHz firmware path and the bus side run one
+implementation.
 """
 
 from __future__ import annotations
@@ -50,74 +50,71 @@ HOST = 0  #: port index of the parallel bus side
 UNIT = 1  #: port index of the CPU side
 
 # Rows of DPRAM.mem: each word's value, its value before the latest write, the
-# time of that write, and the time of each port's latest access (row T_PORT + port).
-VAL, PREV, WT, T_PORT = 0, 1, 2, 3
-_MEM_ROWS = T_PORT + 2
-# Fields of DPRAM.reg: each port's latest access (R_T_MAX + port), the latest write,
-# the access cycle, and per port the accesses that waited and the total wait.
+# time of that write, the time of each port's latest access (row T_PORT + port),
+# and the registers.
+VAL, PREV, WT, T_PORT, REG = 0, 1, 2, 3, 5
+# Registers (columns of row REG): each port's latest access (R_T_MAX + port), the
+# latest write, the access cycle, and per port the accesses that waited and the
+# total wait.
 R_T_MAX, R_WT_MAX, R_CYCLE, R_WAITS, R_BUSY = 0, 2, 3, 4, 6
 _REG_SIZE = R_BUSY + 2
 
 
+# The word accesses below are written without branches (conditional expressions
+# and max instead of if-statements): so compiled, the block loops that call them
+# keep the arrays' reference counting out of the loop (numba's refcount pruning),
+# which makes a word access a few ns instead of tens.
 @nb.njit(cache=True)
-def _busy(mem: np.ndarray, reg: np.ndarray, port: int, offset: int, t_ns: int) -> int:
-    """BUSY wait of ``port`` for ``offset`` at ``t_ns`` (0: no contention)."""
+def _busy(mem: np.ndarray, port: int, offset: int, t_ns: int) -> int:
+    """BUSY wait of ``port`` for ``offset`` at ``t_ns`` (0: no contention), counted."""
     t_other = mem[T_PORT + 1 - port, offset]
-    cyc = reg[R_CYCLE]
-    if t_other <= t_ns < t_other + cyc:
-        busy = t_other + cyc - t_ns
-        reg[R_WAITS + port] += 1
-        reg[R_BUSY + port] += busy
-        return busy
-    return 0
-
-
-@nb.njit(cache=True)
-def read_word(mem: np.ndarray, reg: np.ndarray, port: int, offset: int, t_ns: int,
-         ) -> tuple[int, int]:
-    """One word access of ``port``: ``(value, busy_wait_ns)``."""
-    busy = _busy(mem, reg, port, offset, t_ns) if reg[R_T_MAX + 1 - port] + reg[R_CYCLE] > t_ns \
-        else 0
-    t = t_ns + busy
-    mem[T_PORT + port, offset] = t
-    if t > reg[R_T_MAX + port]:
-        reg[R_T_MAX + port] = t
-    if t >= mem[WT, offset]:
-        return mem[VAL, offset], busy
-    return mem[PREV, offset], busy
-
-
-@nb.njit(cache=True)
-def write_word(mem: np.ndarray, reg: np.ndarray, port: int, offset: int, value: int, t_ns: int,
-          ) -> int:
-    """One word write of ``port``; returns ``busy_wait_ns``."""
-    busy = _busy(mem, reg, port, offset, t_ns) if reg[R_T_MAX + 1 - port] + reg[R_CYCLE] > t_ns \
-        else 0
-    t = t_ns + busy
-    mem[T_PORT + port, offset] = t
-    if t > reg[R_T_MAX + port]:
-        reg[R_T_MAX + port] = t
-    if t >= mem[WT, offset]:
-        mem[PREV, offset] = mem[VAL, offset]
-        mem[VAL, offset] = value
-        mem[WT, offset] = t
-        if t > reg[R_WT_MAX]:
-            reg[R_WT_MAX] = t
-    else:
-        # Processed after a later write: it is that later write's "before" value.
-        mem[PREV, offset] = value
+    cyc = mem[REG, R_CYCLE]
+    hit = t_other <= t_ns < t_other + cyc
+    busy = t_other + cyc - t_ns if hit else 0
+    mem[REG, R_WAITS + port] += 1 if hit else 0
+    mem[REG, R_BUSY + port] += busy
     return busy
 
 
 @nb.njit(cache=True)
-def read_block(mem: np.ndarray, reg: np.ndarray, port: int, start: int, count: int, t_ns: int,
+def read_word(mem: np.ndarray, port: int, offset: int, t_ns: int,
+              ) -> tuple[int, int]:
+    """One word read of ``port``: ``(value, busy_wait_ns)``."""
+    busy = _busy(mem, port, offset, t_ns)
+    t = t_ns + busy
+    mem[T_PORT + port, offset] = t
+    mem[REG, R_T_MAX + port] = max(mem[REG, R_T_MAX + port], t)
+    # Timestamped before the word's latest write (processed first): the old value.
+    return (mem[VAL, offset] if t >= mem[WT, offset] else mem[PREV, offset]), busy
+
+
+@nb.njit(cache=True)
+def write_word(mem: np.ndarray, port: int, offset: int, value: int,
+               t_ns: int) -> int:
+    """One word write of ``port``; returns ``busy_wait_ns``."""
+    busy = _busy(mem, port, offset, t_ns)
+    t = t_ns + busy
+    mem[T_PORT + port, offset] = t
+    mem[REG, R_T_MAX + port] = max(mem[REG, R_T_MAX + port], t)
+    newer = t >= mem[WT, offset]
+    old = mem[VAL, offset]
+    # Processed after a later write, it is that later write's "before" value.
+    mem[PREV, offset] = old if newer else value
+    mem[VAL, offset] = value if newer else old
+    mem[WT, offset] = t if newer else mem[WT, offset]
+    mem[REG, R_WT_MAX] = max(mem[REG, R_WT_MAX], t)  # unchanged when older: t < WT <= WT_MAX
+    return busy
+
+
+@nb.njit(cache=True)
+def read_block(mem: np.ndarray, port: int, start: int, count: int, t_ns: int,
                step_ns: int, out: np.ndarray) -> int:
     """``count`` consecutive words into ``out``, one each ``step_ns`` from ``t_ns`` (a
     wait delays the words after it); returns the total ``busy_wait_ns``."""
     busy_total = 0
     t = t_ns
     for i in range(count):
-        v, busy = read_word(mem, reg, port, start + i, t)
+        v, busy = read_word(mem, port, start + i, t)
         out[i] = v
         busy_total += busy
         t += busy + step_ns
@@ -125,67 +122,57 @@ def read_block(mem: np.ndarray, reg: np.ndarray, port: int, start: int, count: i
 
 
 @nb.njit(cache=True)
-def write_block(mem: np.ndarray, reg: np.ndarray, port: int, start: int, values: np.ndarray,
+def write_block(mem: np.ndarray, port: int, start: int, values: np.ndarray | tuple[int, ...],
                 t_ns: int, step_ns: int) -> int:
-    """``values`` to consecutive words in address order, one each ``step_ns``;
-    returns the total ``busy_wait_ns``."""
+    """``values`` (an array or a tuple of ints) to consecutive words in address
+    order, one each ``step_ns``; returns the total ``busy_wait_ns``."""
     busy_total = 0
     t = t_ns
-    for i in range(values.shape[0]):
-        busy = write_word(mem, reg, port, start + i, values[i], t)
+    for i in range(len(values)):
+        busy = write_word(mem, port, start + i, values[i], t)
         busy_total += busy
         t += busy + step_ns
     return busy_total
 
 
-@nb.njit(cache=True)
-def _first_bad_value(values: np.ndarray) -> int:
-    """Index of the first value outside 0..0xFFFF, or -1."""
-    for i in range(values.shape[0]):
-        if not 0 <= values[i] <= 0xFFFF:
-            return i
-    return -1
-
-
 class DPRAM:
     """One unit's dual-ported RAM window."""
 
-    __slots__ = ("n_words", "mem", "reg")
+    __slots__ = ("n_words", "mem")
 
     def __init__(self, params: DpramParams | None = None,
                  n_words: int = regmap.UNIT_WINDOW_WORDS) -> None:
         self.n_words = n_words
-        #: Words and their times (rows VAL, PREV, WT, T_PORT + port), int64.
-        self.mem = np.full((_MEM_ROWS, n_words), _NEVER, dtype=np.int64)
+        #: Words, their times and the registers (rows VAL .. REG), int64.
+        self.mem = np.full((REG + 1, max(n_words, _REG_SIZE)), _NEVER, dtype=np.int64)
         self.mem[VAL] = 0
         self.mem[PREV] = 0
-        #: Latest access per port, latest write, cycle, contention counters, int64.
-        self.reg = np.zeros(_REG_SIZE, dtype=np.int64)
-        self.reg[R_T_MAX:R_T_MAX + 2] = _NEVER
-        self.reg[R_WT_MAX] = _NEVER
-        self.reg[R_CYCLE] = (params or DpramParams()).cycle_ns
+        self.mem[REG] = 0
+        self.mem[REG, R_T_MAX:R_T_MAX + 2] = _NEVER
+        self.mem[REG, R_WT_MAX] = _NEVER
+        self.mem[REG, R_CYCLE] = (params or DpramParams()).cycle_ns
 
     @property
     def cycle_ns(self) -> int:
         """Access cycle, ns."""
-        return int(self.reg[R_CYCLE])
+        return int(self.mem[REG, R_CYCLE])
 
     @property
     def waits(self) -> list[int]:
         """Contention statistics per port (HOST, UNIT): accesses that waited."""
-        return self.reg[R_WAITS:R_WAITS + 2].tolist()
+        return self.mem[REG, R_WAITS:R_WAITS + 2].tolist()
 
     @property
     def busy_ns(self) -> list[int]:
         """Contention statistics per port (HOST, UNIT): total wait, ns."""
-        return self.reg[R_BUSY:R_BUSY + 2].tolist()
+        return self.mem[REG, R_BUSY:R_BUSY + 2].tolist()
 
     # --- the host (parallel bus) port -------------------------------------------
     def host_read(self, offset: int, t_ns: int) -> tuple[int, int]:
         """Read word ``offset`` at ``t_ns``; returns ``(value, busy_wait_ns)``."""
         if not 0 <= offset < self.n_words:
             self._check_block(offset, 1)
-        return read_word(self.mem, self.reg, HOST, offset, t_ns)  # type: ignore[no-any-return]
+        return read_word(self.mem, HOST, offset, t_ns)  # type: ignore[no-any-return]
 
     def host_write(self, offset: int, value: int, t_ns: int) -> int:
         """Write ``value`` (0..0xFFFF) to word ``offset`` at ``t_ns``; returns
@@ -193,7 +180,7 @@ class DPRAM:
         if not (0 <= offset < self.n_words and 0 <= value <= 0xFFFF):
             self._check_block(offset, 1)
             self._check_value(value)
-        return write_word(self.mem, self.reg, HOST, offset, value, t_ns)  # type: ignore[no-any-return]
+        return write_word(self.mem, HOST, offset, value, t_ns)  # type: ignore[no-any-return]
 
     def host_read_block(self, start: int, count: int, t_ns: int,
                         step_ns: int) -> tuple[list[int], int]:
@@ -206,23 +193,23 @@ class DPRAM:
         """Write consecutive words in address order, one each ``step_ns``;
         returns the total ``busy_wait_ns``."""
         self._check_block(start, len(values))
-        words = self._words(values)
-        bad = _first_bad_value(words)
-        if bad >= 0:
-            self._check_value(values[bad])
-        return write_block(self.mem, self.reg, HOST, start, words, t_ns,  # type: ignore[no-any-return]
-                           step_ns)
+        if not len(values):
+            return 0
+        if min(values) < 0 or max(values) > 0xFFFF:
+            for v in values:
+                self._check_value(v)
+        return self._write_block(HOST, start, values, t_ns, step_ns)
 
     # --- the unit (CPU16) port: the firmware's own offsets ----------------------------
     def unit_read(self, offset: int, t_ns: int) -> tuple[int, int]:
         """The CPU reads word ``offset`` at ``t_ns``; returns ``(value, busy_wait_ns)``."""
         self._check_block(offset, 1)
-        return read_word(self.mem, self.reg, UNIT, offset, t_ns)  # type: ignore[no-any-return]
+        return read_word(self.mem, UNIT, offset, t_ns)  # type: ignore[no-any-return]
 
     def unit_write(self, offset: int, value: int, t_ns: int) -> int:
         """The CPU writes word ``offset`` at ``t_ns``; returns ``busy_wait_ns``."""
         self._check_block(offset, 1)
-        return write_word(self.mem, self.reg, UNIT, offset, value, t_ns)  # type: ignore[no-any-return]
+        return write_word(self.mem, UNIT, offset, value, t_ns)  # type: ignore[no-any-return]
 
     def unit_read_block(self, start: int, count: int, t_ns: int,
                         step_ns: int) -> tuple[list[int], int]:
@@ -233,8 +220,7 @@ class DPRAM:
     def unit_write_block(self, start: int, values: Sequence[int], t_ns: int, step_ns: int) -> int:
         """The CPU writes consecutive words; see :meth:`host_write_block`."""
         self._check_block(start, len(values))
-        return write_block(self.mem, self.reg, UNIT, start,  # type: ignore[no-any-return]
-                           self._words(values), t_ns, step_ns)
+        return self._write_block(UNIT, start, values, t_ns, step_ns) if len(values) else 0
 
     # --- untimed access for set-up, inspection and tests (no contention) ----------
     def peek(self, offset: int) -> int:
@@ -259,15 +245,20 @@ class DPRAM:
         if not 0 <= value <= 0xFFFF:
             raise ValueError(f"DPRAM word value {value} outside 0..0xFFFF")
 
-    @staticmethod
-    def _words(values: Sequence[int]) -> np.ndarray:
-        return np.array(values, dtype=np.int64).reshape(-1)
-
     def _read_block(self, port: int, start: int, count: int, t_ns: int,
                     step_ns: int) -> tuple[list[int], int]:
         out = np.empty(count, dtype=np.int64)
-        busy = read_block(self.mem, self.reg, port, start, count, t_ns, step_ns, out)
+        busy = read_block(self.mem, port, start, count, t_ns, step_ns, out)
         return out.tolist(), busy
+
+    def _write_block(self, port: int, start: int, values: Sequence[int], t_ns: int,
+                     step_ns: int) -> int:
+        # A tuple of ints (what the gateway writes) goes in as it is; anything else
+        # as an int64 array.
+        if type(values) is not tuple or type(values[0]) is not int:
+            values = np.array(values, dtype=np.int64).reshape(-1)  # type: ignore[assignment]
+        return write_block(self.mem, port, start, values, t_ns,  # type: ignore[no-any-return]
+                           step_ns)
 
 
 def write_identity(dpram: DPRAM, words: list[int], t_ns: int, boot_ns: int | None,
@@ -289,18 +280,18 @@ SEQ_TORN = 2  #: a new sequence word but SEQ_BEGIN differs: the writer was mid-u
 
 
 @nb.njit(cache=True)
-def read_seqlocked_into(mem: np.ndarray, reg: np.ndarray, seq_off: int, begin_off: int,
+def read_seqlocked_into(mem: np.ndarray, seq_off: int, begin_off: int,
                         data_start: int, count: int, last_seq: int, t_ns: int, step_ns: int,
                         data: np.ndarray) -> tuple[int, int, int, int]:
     """:func:`read_seqlocked` on a DPRAM's arrays, the data words into ``data``
     (meaningful only when the outcome is SEQ_FRESH); returns ``(outcome, seq,
     busy_ns, words_read)``."""
-    seq, busy = read_word(mem, reg, UNIT, seq_off, t_ns)
+    seq, busy = read_word(mem, UNIT, seq_off, t_ns)
     if seq == last_seq:
         return SEQ_SAME, seq, busy, 1
     t = t_ns + busy + step_ns
-    busy2 = read_block(mem, reg, UNIT, data_start, count, t, step_ns, data)
-    begin, busy3 = read_word(mem, reg, UNIT, begin_off, t + busy2 + count * step_ns)
+    busy2 = read_block(mem, UNIT, data_start, count, t, step_ns, data)
+    begin, busy3 = read_word(mem, UNIT, begin_off, t + busy2 + count * step_ns)
     outcome = SEQ_FRESH if begin == seq else SEQ_TORN
     return outcome, seq, busy + busy2 + busy3, count + 2
 
@@ -313,7 +304,6 @@ def read_seqlocked(dpram: DPRAM, seq_off: int, begin_off: int, data_start: int, 
     ``(outcome, seq, data, busy_ns, words_read)``; ``data`` is meaningful only
     when the outcome is :data:`SEQ_FRESH`."""
     data = np.empty(count, dtype=np.int64)
-    outcome, seq, busy, n_read = read_seqlocked_into(dpram.mem, dpram.reg, seq_off, begin_off,
-                                                     data_start, count, last_seq, t_ns,
-                                                     step_ns, data)
+    outcome, seq, busy, n_read = read_seqlocked_into(dpram.mem, seq_off, begin_off, data_start,
+                                                     count, last_seq, t_ns, step_ns, data)
     return outcome, seq, (data.tolist() if n_read > 1 else []), busy, n_read

@@ -11,6 +11,8 @@ there. Q formats are listed in :mod:`firmware_py.params`.
 
 from __future__ import annotations
 
+import numba as nb
+
 INT16_MIN = -0x8000
 INT16_MAX = 0x7FFF
 UINT16_MAX = 0xFFFF
@@ -46,3 +48,9 @@ def clamp(x: int, lo: int, hi: int) -> int:
 def shift_round(x: int, n: int) -> int:
     """``x / 2**n`` rounded half up (add half an LSB, arithmetic shift right)."""
     return (x + (1 << (n - 1))) >> n
+
+
+# The same functions compiled (numba) from the same source, for the units'
+# compiled ISRs (firmware_py.joint_unit, firmware_py.sensor_unit).
+sat16_jit = nb.njit(cache=True)(sat16)
+sat_u16_jit = nb.njit(cache=True)(sat_u16)

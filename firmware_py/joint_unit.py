@@ -42,7 +42,7 @@ import numpy as np
 
 from bus import regmap
 from firmware_py.adc import PressureAdc, calibration_table
-from firmware_py.control import bang_bang, desired_pressures, pi_step
+from firmware_py.control import bang_bang_jit, desired_pressures_jit, pi_step_jit
 from firmware_py.cpu import CpuClock, UnitStats, cycles_to_ns, isr_done, wait_cycles
 from firmware_py.dpram import (
     DPRAM,
@@ -55,9 +55,9 @@ from firmware_py.dpram import (
     write_identity,
 )
 from firmware_py.faults import JointFaults
-from firmware_py.fixed import sat16, sat_u16
+from firmware_py.fixed import sat16_jit, sat_u16_jit
 from firmware_py.params import JointUnitParams
-from firmware_py.qdec import QuadratureDecoder, extend
+from firmware_py.qdec import QuadratureDecoder, extend_jit
 from firmware_py.valves import SAFE_PORT_OF_ACTIONS
 from lucy_hil.errors import ParameterError
 
@@ -98,13 +98,7 @@ _SPF_ENABLE, _SPF_PI_ENABLE = regmap.SPF_ENABLE, regmap.SPF_PI_ENABLE
 _SPF_RESET_FAULTS = regmap.SPF_RESET_FAULTS
 _PORT_OF_ACTIONS = np.array(SAFE_PORT_OF_ACTIONS, dtype=np.int64)
 
-# The firmware functions, compiled from the very same source for the ISR kernel.
-_pi_step = nb.njit(cache=True)(pi_step)
-_desired_pressures = nb.njit(cache=True)(desired_pressures)
-_bang_bang = nb.njit(cache=True)(bang_bang)
-_extend = nb.njit(cache=True)(extend)
-_sat16 = nb.njit(cache=True)(sat16)
-_sat_u16 = nb.njit(cache=True)(sat_u16)
+# bus.regmap's sign extension, compiled from its source for the ISR kernel.
 _to_int16 = nb.njit(cache=True)(regmap.to_int16)
 
 # The unit's state: one int64 array, ``JointUnit._s``. First the firmware's RAM
@@ -182,7 +176,7 @@ def _apply_config(s: np.ndarray, words: np.ndarray) -> bool:
 
 
 @nb.njit(cache=True)
-def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray, t_ns: int,
+def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int,
                 code1: int, code2: int, count: int, extra_cycles: int, stuck_open_mask: int,
                 ) -> tuple[int, int]:
     """Steps 1-9 of the ISR (module doc) on the unit's state ``s``, its DPRAM's
@@ -193,7 +187,7 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray
     adc_ready = cyc + s[K_ADC_LATENCY_CYCLES]
 
     # 2. TPU decoder: extend, plausibility.
-    pos, step = _extend(s[S_POS], s[S_LAST_COUNT], count)
+    pos, step = extend_jit(s[S_POS], s[S_LAST_COUNT], count)
     s[S_POS] = pos
     s[S_LAST_COUNT] = count
     max_step = s[K_ENC_MAX_STEP]
@@ -203,7 +197,7 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray
     # 3. configuration block (seqlock: SEQ, data, SEQ_BEGIN).
     words = np.empty(_N_CFG, dtype=np.int64)
     outcome, seq, busy, _ = read_seqlocked_into(
-        mem, reg, _CFG_SEQ, _CFG_SEQ_BEGIN, _CFG_FIRST, _N_CFG, s[S_LAST_CFG_SEQ],
+        mem, _CFG_SEQ, _CFG_SEQ_BEGIN, _CFG_FIRST, _N_CFG, s[S_LAST_CFG_SEQ],
         t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], words)
     cyc += s[K_CY_SEQ_SAME] if outcome == SEQ_SAME else s[K_CY_CFG_READ]
     if busy:
@@ -218,7 +212,7 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray
 
     # 4. setpoint block: fresh, or hold the last one (paper §3).
     outcome, seq, busy, _ = read_seqlocked_into(
-        mem, reg, _SP_SEQ, _SP_SEQ_BEGIN, _SP_FIRST, _N_SP, s[S_LAST_SP_SEQ],
+        mem, _SP_SEQ, _SP_SEQ_BEGIN, _SP_FIRST, _N_SP, s[S_LAST_SP_SEQ],
         t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], words)
     cyc += s[K_CY_SEQ_SAME] if outcome == SEQ_SAME else s[K_CY_SP_READ]
     if busy:
@@ -267,25 +261,26 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray
         s[S_SAFE_ENTRIES] += 1
     s[S_LATCHED] = latched
     cyc += s[K_CY_SUPERVISOR]
-    angle = _sat16(pos - s[S_ENC_OFFSET])
+    angle = sat16_jit(pos - s[S_ENC_OFFSET])
 
     # 7. control: PI (eq. 8), eqs. 5-6, bang-bang (§3.4), interlock.
     status = latched
     if flags & _SPF_ENABLE and not latched & _BLOCKING:
         status |= _ST_ENABLED
         if flags & _SPF_PI_ENABLE:
-            dp_pi, integ = _pi_step(_sat16(angle - s[S_SP_THETA]), s[S_INTEG], s[S_KP], s[S_KI],
-                                    s[K_I_LIMIT_Q12])
+            dp_pi, integ = pi_step_jit(sat16_jit(angle - s[S_SP_THETA]), s[S_INTEG], s[S_KP],
+                                       s[S_KI], s[K_I_LIMIT_Q12])
             s[S_INTEG] = integ
             cyc += s[K_CY_PI]
         else:
             dp_pi = 0
             s[S_INTEG] = 0
-        p1_des, p2_des, clamped = _desired_pressures(s[S_SP_PM], s[S_SP_DP], dp_pi, s[S_P_MAX])
+        p1_des, p2_des, clamped = desired_pressures_jit(s[S_SP_PM], s[S_SP_DP], dp_pi, s[S_P_MAX])
         if clamped:
             status |= _ST_PRESSURE_CLAMPED
-        a1 = _bang_bang(_sat16(p1_des - p1), s[S_ACT1], s[S_BB_CLOSE], s[S_BB_ONE], s[S_BB_ALL])
-        a2 = _bang_bang(_sat16(p2_des - p2), s[S_ACT2], s[S_BB_CLOSE], s[S_BB_ONE], s[S_BB_ALL])
+        close, one, all_ = s[S_BB_CLOSE], s[S_BB_ONE], s[S_BB_ALL]
+        a1 = bang_bang_jit(sat16_jit(p1_des - p1), s[S_ACT1], close, one, all_)
+        a2 = bang_bang_jit(sat16_jit(p2_des - p2), s[S_ACT2], close, one, all_)
         s[S_ACT1] = a1
         s[S_ACT2] = a2
         port = _PORT_OF_ACTIONS[5 * (a1 + 2) + (a2 + 2)]  # interlock(port_value(a1, a2))
@@ -325,20 +320,20 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray
     tm[7] = p2_des
     tm[8] = port
     tm[9] = status
-    tm[10] = _sat_u16(s[S_LAST_CYCLES])
+    tm[10] = sat_u16_jit(s[S_LAST_CYCLES])
     tm[11] = stale
     tm[12] = s[S_OVERRUN_COUNT]
     tm[13] = s[S_LAST_SP_SEQ]
     tm[14] = tick
     tm[15] = tm_seq
-    busy = write_block(mem, reg, UNIT, _TM_FIRST, tm, t_ns + cycles_to_ns(clk, cyc), s[K_WR_NS])
+    busy = write_block(mem, UNIT, _TM_FIRST, tm, t_ns + cycles_to_ns(clk, cyc), s[K_WR_NS])
     cyc += s[K_CY_TM_EXIT]
     if busy:
         cyc += wait_cycles(clk, busy)
 
     # Budget.
     if isr_done(clk, t_ns, cyc):
-        s[S_OVERRUN_COUNT] = _sat_u16(s[S_OVERRUN_COUNT] + 1)
+        s[S_OVERRUN_COUNT] = sat_u16_jit(s[S_OVERRUN_COUNT] + 1)
         s[S_LAST_OVERRUN] = 1
     else:
         s[S_LAST_OVERRUN] = 0
@@ -357,7 +352,7 @@ class JointUnit:
     and :mod:`firmware_py.fixed`, compiled from the same source.
     """
 
-    __slots__ = ("_adc", "_clk", "_convert", "_mem", "_qdec", "_reg", "_resets", "_s", "_track",
+    __slots__ = ("_adc", "_clk", "_convert", "_mem", "_qdec", "_resets", "_s", "_track",
                  "clock", "dpram", "faults", "params", "port_t_ns", "unit", "valve_pins")
 
     def __init__(self, params: JointUnitParams, unit: int, rng: np.random.Generator, *,
@@ -378,7 +373,6 @@ class JointUnit:
         self._convert = self._adc.convert
         self._track = self._qdec.track
         self._mem = self.dpram.mem
-        self._reg = self.dpram.reg
         self._clk = self.clock.state
         cal = calibration_table(params.calibration, params.adc.max_code)
         s = np.zeros(K_CAL + len(cal), dtype=np.int64)
@@ -518,7 +512,7 @@ class JointUnit:
         if stuck[1] is not None:
             code2 = stuck[1]
         # The firmware.
-        valve_pins, port_t = _isr_kernel(self._s, self._mem, self._reg, self._clk, t_ns, code1,
+        valve_pins, port_t = _isr_kernel(self._s, self._mem, self._clk, t_ns, code1,
                                          code2, count, faults.extra_isr_cycles,
                                          faults.valve_stuck_open_mask)
         self.valve_pins = valve_pins

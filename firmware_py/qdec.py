@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
+
 from firmware_py.params import EncoderParams
 
 #: (A, B) levels of each quadrature state.
@@ -87,6 +89,10 @@ def extend(position: int, last_count: int, count: int) -> tuple[int, int]:
     if step & 0x8000:
         step -= 0x10000
     return position + step, step
+
+
+#: :func:`extend` compiled (numba) from the same source, for the compiled ISR.
+extend_jit = nb.njit(cache=True)(extend)
 
 
 def homing_offset(angle_at_start_rad: float, encoder: EncoderParams) -> int:

@@ -38,7 +38,7 @@ from firmware_py.dpram import (
     write_identity,
 )
 from firmware_py.faults import SensorFaults
-from firmware_py.fixed import INT16_MAX, INT16_MIN, sat_u16
+from firmware_py.fixed import INT16_MAX, INT16_MIN, sat_u16_jit
 from firmware_py.params import SensorUnitParams
 
 _N_CHANNELS = 4
@@ -54,7 +54,6 @@ _I_OVERRUNS, _I_TICK = regmap.TM_OVERRUN_COUNT - _TM_BASE, regmap.TM_TICK - _TM_
 _SP_SEQ, _SP_SEQ_BEGIN, _SP_FLAGS = regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, regmap.SP_FLAGS
 _SPF_RESET_FAULTS, _ST_RESET = regmap.SPF_RESET_FAULTS, regmap.ST_RESET
 _ST_COP_INVALID, _ST_OVERRUN = regmap.ST_COP_INVALID, regmap.ST_OVERRUN
-_sat_u16 = nb.njit(cache=True)(sat_u16)
 
 # The unit's state, ``SensorUnit._s`` (int64): firmware RAM, then constants.
 (S_TICK, S_TM_SEQ, S_OVERRUN_COUNT, S_LAST_CYCLES, S_LAST_OVERRUN, S_STATUS, S_LATCHED,
@@ -77,7 +76,7 @@ class SensorPins:
 
 
 @nb.njit(cache=True)
-def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray, t_ns: int,
+def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int,
                 fy: int, fx: int, cop: int, angle: int, cop_invalid: bool,
                 extra_cycles: int) -> None:
     """The firmware's part of one ISR on the channel values as quantised."""
@@ -85,7 +84,7 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray
     cyc = s[K_CY_ENTRY] + extra_cycles
     flags = np.empty(1, dtype=np.int64)
     outcome, seq, busy, n_read = read_seqlocked_into(
-        mem, reg, _SP_SEQ, _SP_SEQ_BEGIN, _SP_FLAGS, 1, s[S_LAST_SP_SEQ],
+        mem, _SP_SEQ, _SP_SEQ_BEGIN, _SP_FLAGS, 1, s[S_LAST_SP_SEQ],
         t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], flags)
     cyc += n_read * s[K_CY_READ] + s[K_CY_SEQ_CHECK] + wait_cycles(clk, busy)
     if outcome == SEQ_FRESH:
@@ -111,13 +110,13 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, reg: np.ndarray, clk: np.ndarray
     tm[_I_COP] = cop & 0xFFFF
     tm[_I_ANGLE] = angle & 0xFFFF
     tm[_I_STATUS] = status
-    tm[_I_CYCLES] = _sat_u16(s[S_LAST_CYCLES])
+    tm[_I_CYCLES] = sat_u16_jit(s[S_LAST_CYCLES])
     tm[_I_OVERRUNS] = s[S_OVERRUN_COUNT]
     tm[_I_TICK] = s[S_TICK]
-    busy = write_block(mem, reg, UNIT, _TM_BASE, tm, t_ns + cycles_to_ns(clk, cyc), s[K_WR_NS])
+    busy = write_block(mem, UNIT, _TM_BASE, tm, t_ns + cycles_to_ns(clk, cyc), s[K_WR_NS])
     cyc += s[K_CY_TM] + wait_cycles(clk, busy)
     if isr_done(clk, t_ns, cyc):
-        s[S_OVERRUN_COUNT] = _sat_u16(s[S_OVERRUN_COUNT] + 1)
+        s[S_OVERRUN_COUNT] = sat_u16_jit(s[S_OVERRUN_COUNT] + 1)
         s[S_LAST_OVERRUN] = 1
     else:
         s[S_LAST_OVERRUN] = 0
@@ -222,5 +221,5 @@ class SensorUnit:
             ang = stuck.get(regmap.SN_BODY_ANGLE, ang)
         cop_invalid = abs(fy) * regmap.N_PER_FORCE_LSB < self._cop_min_fy_n \
             or not math.isfinite(pins.cop_x_m)
-        _isr_kernel(self._s, self.dpram.mem, self.dpram.reg, self.clock.state, t_ns, fy, fx,
+        _isr_kernel(self._s, self.dpram.mem, self.clock.state, t_ns, fy, fx,
                     cop, ang, cop_invalid, self.faults.extra_isr_cycles)

@@ -122,6 +122,10 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration,
                              link=args.link)
     out = args.out or f"out/{scenario.name}"
+    from hil_tests.host_run import needs_external_robot
+
+    if needs_external_robot(scenario.link):
+        return _run_over_link(scenario, out)
     bar = tqdm(total=None, unit="ms", desc=f"{scenario.name} (virtual time)", delay=2.0,
                leave=False, file=sys.stderr, mininterval=0.5)
 
@@ -140,6 +144,90 @@ def _run(args: argparse.Namespace) -> int:
           f"{len(result.files) - len(data)} figures to {out}/ "
           f"({time.perf_counter() - start:.1f} s)")
     return EXIT_OK if result.passed else EXIT_FAILED
+
+
+def _run_over_link(scenario: object, out: str) -> int:
+    """``run --link URL`` with a robot on the other end: the host in real time."""
+    from hil_tests.host_run import run_host_over_link
+    from hil_tests.scenario import Scenario
+    from hil_tests.summary import format_summary
+
+    assert isinstance(scenario, Scenario)
+    print(f"lucy-hil run: host in real time over {scenario.link}; identifying the robot...",
+          flush=True)
+    result = run_host_over_link(
+        scenario, out, on_start=lambda: print("lucy-hil run: robot identified, configured; "
+                                              "real-time loop started", flush=True))
+    print(format_summary(result.summary))
+    rt = result.summary["realtime"]
+    lat = rt["latency_us"]
+    print(f"real time: {rt['periods_run']} periods, deadline misses {rt['deadline_misses']}, "
+          f"skipped {rt['periods_skipped']}; wake-up latency p50 {lat['p50']:.1f} us, p99 "
+          f"{lat['p99']:.1f} us, max {lat['max']:.1f} us; {rt['setup']['scheduler']}")
+    not_judged = [v["name"] for v in result.summary["criteria"] if v["passed"] is None]
+    if not_judged:
+        print("not observable from the host (not judged): " + ", ".join(sorted(set(not_judged))))
+    print(f"wrote {', '.join(str(f) for f in result.files)}")
+    return EXIT_OK if result.passed else EXIT_FAILED
+
+
+def _serve_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", metavar="SCENARIO", nargs="?",
+                        default="hil_tests/scenarios/paper_single_support.toml",
+                        help="scenario TOML file: the robot's parameters, seed and robot-side "
+                        "faults (default: the paper's single-support scenario)")
+    parser.add_argument("--link", metavar="URL", required=True,
+                        help="where the robot answers: serial://pty (a new pty pair; its "
+                        "device is printed), serial:///dev/ttyX?baud=N, tcp://:PORT "
+                        "(for serial://socket://HOST:PORT hosts), can://INTERFACE/CHANNEL")
+    parser.add_argument("--duration", type=float, metavar="S", default=None,
+                        help="stop after S seconds of wall time (default: until Ctrl-C)")
+    parser.add_argument("--bind", metavar="ADDR", default=None,
+                        help="tcp:// only: listen address (default 127.0.0.1, loopback only)")
+    parser.add_argument("--seed", type=int, metavar="N", default=None,
+                        help="random seed (default: the scenario's)")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="log folder: run.mcap, serve.json, bus.candump for CAN "
+                        "(default: out/serve-<scenario name>)")
+
+
+@command("serve", "serve the emulated robot (plant, seven units, parallel bus, gateway) "
+         "behind a real serial port, pty, TCP port or CAN bus, paced by the wall clock, "
+         "until Ctrl-C or --duration", _serve_arguments)
+def _serve(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from hil_tests.scenario import load_scenario
+    from hil_tests.serve import ServedRobot
+
+    scenario = load_scenario(args.scenario, seed=args.seed)
+    out = args.out or f"out/serve-{scenario.name}"
+    robot = ServedRobot(scenario, args.link, bind=args.bind)
+    port = robot.port
+    print(f"lucy-hil serve: {scenario.name} robot on {port.description}", flush=True)
+    for note in robot.report.notes:
+        print(f"lucy-hil serve: note: {note}", flush=True)
+    print(f"lucy-hil serve: host URL: {port.host_url}", flush=True)
+    print("lucy-hil serve: serving " + (f"for {args.duration:g} s" if args.duration
+                                       else "until Ctrl-C"), flush=True)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt  # a second Ctrl-C: stop now (files stay atomic)
+        stop.set()
+        robot.report.stopped_by = signal.Signals(signum).name
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        report = robot.serve(args.duration, stop, out)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    print(report.format(), flush=True)
+    print(f"lucy-hil serve: wrote {', '.join(str(f) for f in report.files)}", flush=True)
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:

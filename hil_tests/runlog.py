@@ -230,14 +230,17 @@ class RunLogWriter:
 
     ``joint_names``: the six joints in unit order. ``metadata``: strings for
     the ``lucy_hil.run`` record (scenario, seed, ...). ``series_topics``: topics
-    of periodic statistics (:meth:`write_series`). Use as a context manager:
+    of periodic statistics (:meth:`write_series`). ``groups``: the signal groups
+    logged (a side that sees only some: ``lucy-hil serve`` logs units and plant,
+    a host against a link host and units). Use as a context manager:
     an exception (Ctrl-C included) aborts and leaves no file; :meth:`close`
     commits and returns the sha256.
     """
 
     def __init__(self, path: str | Path, joint_names: Sequence[str], *,
                  metadata: Mapping[str, str] | None = None,
-                 series_topics: Sequence[str] = ()) -> None:
+                 series_topics: Sequence[str] = (),
+                 groups: Sequence[str] = ("host", "units", "plant")) -> None:
         self.joint_names = tuple(joint_names)
         self.unit_names = unit_names(self.joint_names)
         n_joints = len(self.joint_names)
@@ -247,13 +250,17 @@ class RunLogWriter:
             self._writer.start(profile="", library=f"lucy-hil {__version__}")
             self._schemas: dict[str, int] = {}
             self._channels: list[tuple[_Channel, int]] = []
-            by_group = {g: [s for s in SIGNALS if s.group == g] for g in ("host", "plant")}
+            bad = sorted(set(groups) - {"host", "units", "plant"})
+            if bad:
+                raise ParameterError(f"unknown signal groups {bad}; valid: host, units, plant")
+            by_group = {g: [s for s in SIGNALS if s.group == g] for g in ("host", "plant")
+                        if g in groups}
             for group, signals in by_group.items():
                 ch = _Channel(f"/{group}", SCHEMA_PREFIX + group.capitalize(), signals,
                               self.joint_names, self.unit_names, None)
                 self._channels.append((ch, self._register(ch.topic, ch.schema_name, ch.schema)))
             unit_signals = [s for s in SIGNALS if s.group == "units"]
-            for u, name in enumerate(self.unit_names):
+            for u, name in enumerate(self.unit_names if "units" in groups else ()):
                 kind = "JointUnit" if u < n_joints else "SensorUnit"
                 ch = _Channel(f"/units/{name}", SCHEMA_PREFIX + kind,
                               [s for s in unit_signals if _fits_unit(s, u, n_joints)],
@@ -389,7 +396,8 @@ def write_run_log(path: str | Path, arrays: Mapping[str, NDArray[Any]],
                   joint_names: Sequence[str], *, events: Iterable[RunEvent] = (),
                   series: Mapping[str, Sequence[tuple[int, Mapping[str, int | float]]]]
                   | None = None,
-                  metadata: Mapping[str, str] | None = None) -> str:
+                  metadata: Mapping[str, str] | None = None,
+                  groups: Sequence[str] = ("host", "units", "plant")) -> str:
     """Write a whole run's MCAP log at once; return its sha256 (hex).
 
     ``arrays``: :meth:`Recorder.as_arrays`; ``events``: the recorder's events
@@ -397,7 +405,8 @@ def write_run_log(path: str | Path, arrays: Mapping[str, NDArray[Any]],
     -> [(t_ns, {name: number})] of periodic statistics, e.g. ``{"/link": [...]}``.
     """
     series = series or {}
-    with RunLogWriter(path, joint_names, metadata=metadata, series_topics=list(series)) as log:
+    with RunLogWriter(path, joint_names, metadata=metadata, series_topics=list(series),
+                      groups=groups) as log:
         log.write_rows(arrays, events=events)
         # Series after the rows: a reader orders by log time (make_reader(...,
         # log_time_order=True), Foxglove always does); keeping them apart keeps

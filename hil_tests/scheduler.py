@@ -101,6 +101,13 @@ class Scheduler:
             self.events_run += 1
         self.now_ns = t_end_ns
 
+    def next_event_ns(self) -> int | None:
+        """Time of the earliest pending event (None when the queue is empty)."""
+        queue = self._queue
+        while queue and queue[0][_CB] is None:
+            heapq.heappop(queue)  # a cancelled event
+        return int(queue[0][_T]) if queue else None
+
     def run_for(self, duration_ns: int) -> None:
         """Run for ``duration_ns`` of virtual time."""
         self.run_until(self.now_ns + duration_ns)

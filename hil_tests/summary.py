@@ -122,6 +122,7 @@ SUMMARY_SCHEMA: dict[str, Any] = {
         ANY: "number",
     }},
     "host": {ANY: "number"},
+    "realtime": {ANY: ANY},
     "extra": {ANY: ANY},
     "faults": "array",
     "log_sha256": "string",
@@ -410,7 +411,8 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
                   log_sha256: str, events: Sequence[RunEvent] = (),
                   host_stats: Mapping[str, int | float] | None = None,
                   extra: Mapping[str, Any] | None = None,
-                  body: BodyParams | None = None) -> dict[str, Any]:
+                  body: BodyParams | None = None,
+                  realtime: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The summary of one run (docs/summary.md), criteria evaluated.
 
     ``arrays``: :meth:`Recorder.as_arrays`. ``sim_time_ns``: virtual time the
@@ -420,7 +422,8 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
     cycle budget (mean); other numbers are copied. ``events``: the recorder's
     events; those of kind :data:`FAULT_EVENT` are listed under ``faults``.
     ``host_stats`` (numbers) goes to ``host``, ``extra`` (any JSON) to
-    ``extra``. ``body`` gives the foot length for ``single_support_time_s``.
+    ``extra``. ``realtime``: the wall-clock loop's figures of a real-time run
+    (empty in virtual time). ``body`` gives the foot length for ``single_support_time_s``.
     Non-finite numbers become null.
     """
     check_arrays(arrays)
@@ -461,6 +464,7 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
         "link": {k: _number(v, f"link stat {k}") for k, v in link_stats.items()},
         "units": unit_figs,
         "host": {k: _number(v, f"host stat {k}") for k, v in (host_stats or {}).items()},
+        "realtime": dict(realtime or {}),
         "extra": dict(extra or {}),
         "faults": [e.as_dict() for e in events if e.kind == FAULT_EVENT],
         "log_sha256": log_sha256,

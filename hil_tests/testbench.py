@@ -51,32 +51,25 @@ from bus.link_can import CanLink, open_can_bus
 from bus.link_emu import EmuLink
 from bus.link_serial import FdPort, SerialLink
 from bus.parallel_bus import ParallelBus
-from firmware_py.joint_unit import JointPins, JointUnit
+from firmware_py.joint_unit import JointUnit
 from firmware_py.params import JointUnitParams, SensorUnitParams
 from firmware_py.qdec import homing_offset
-from firmware_py.sensor_unit import SensorPins, SensorUnit
+from hil_tests.robot import PERIOD_NS, ROBOT_FAULTS, EmulatedRobot
 from hil_tests.scheduler import (
-    PRIO_BUS,
     PRIO_FAULT,
     PRIO_HOST,
-    PRIO_UNIT_ISR,
     Scheduler,
 )
 from host_pc.cycle import HostConfig, HostController
-from host_pc.delta_p import DeltaPUnit
 from host_pc.gait import GaitParameters
 from host_pc.link_io import link_error_count, setpoints_message, telemetry_from_message
 from host_pc.trajectory import GaitPlanner
 from lucy_hil.errors import LinkError, LucyHilError, ParameterError, SimTimeoutError
-from plant.joints import lucy_joints
 from plant.params import PlantParams
-from plant.plant import LucyPlant
 
 if TYPE_CHECKING:
     from hil_tests.scenario import Scenario
 
-PERIOD_NS = 500_000
-MICROFRAME_NS = 125_000
 #: Start-up hold before the release (configuration, first telemetry, reset).
 PREROLL_NS = 5_000_000
 
@@ -155,6 +148,28 @@ def _flip_bit(unit: Any, bit: int) -> Any:
 
 def _unit_len(unit: Any) -> int:
     return len(unit) if isinstance(unit, bytes | bytearray) else len(unit.data)
+
+
+def lose_all(direction: str, unit: Any, t_ns: int) -> None:
+    """A :data:`MediumFault` that loses every unit (link loss)."""
+    return None
+
+
+def corrupter(seed: int, fraction: float, counted: Callable[[], None]) -> MediumFault:
+    """A :data:`MediumFault` flipping one bit in a ``fraction`` of the units (seeded by
+    ``seed``); ``counted()`` is called per corrupted unit."""
+    if not 0.0 <= fraction <= 1.0:
+        raise ParameterError(f"fraction must be within 0..1, got {fraction}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xC0DE]))
+
+    def hook(direction: str, unit: Any, t: int) -> Any:
+        n = _unit_len(unit)
+        if not n or rng.random() >= fraction:
+            return unit
+        bit = int(rng.integers(0, 8 * n))
+        counted()
+        return _flip_bit(unit, bit)
+    return hook
 
 
 class LinkWiring:
@@ -469,8 +484,71 @@ def open_bench_link(url: str, clock: Callable[[], int]) -> LinkWiring:
     return check_bench_url(url)(url, clock)
 
 
+def plan_trajectory(spec: BenchSpec, estimated: PlantParams) -> Any:
+    """The host's trajectory for ``spec``, planned on its model of the robot."""
+    planner = GaitPlanner(estimated)
+    if spec.configuration == "single_support":
+        return planner.single_support(spec.gait)
+    pm = spec.pm_pa if isinstance(spec.pm_pa, float) else min(spec.pm_pa)
+    return planner.suspended(spec.gait, spec.cycles, pm)
+
+
+def estimated_params(spec: BenchSpec) -> PlantParams:
+    """The host's model of the robot: the spec's, or the paper's errors on the plant (§4.3)."""
+    return spec.estimated or _paper_estimate(spec.plant)
+
+
+def startup_config(spec: BenchSpec, angles0: np.ndarray) -> messages.Config:
+    """The host's start-up CONFIG: the spec's gains and bang-bang levels, and the
+    homing offset of each encoder at the stand's initial angles."""
+    enc = spec.unit.encoder
+    ctrl = spec.unit.control
+    return messages.Config(tuple(
+        messages.JointConfig(ctrl.kp_q8, ctrl.ki_q12, ctrl.bb_close_mbar, ctrl.bb_one_mbar,
+                             ctrl.bb_all_mbar, ctrl.safe_timeout_periods,
+                             homing_offset(float(a), enc), ctrl.p_max_mbar)
+        for a in angles0))
+
+
+def startup_setpoints(host: HostController) -> messages.Setpoints:
+    """The host's start-up setpoints: hold the initial pose's pressures and clear the
+    units' reset (SPF_RESET_FAULTS)."""
+    q0, w0, wd0 = host.trajectory.sample(0)
+    mech = host.mechanics
+    angles = mech.joint_angles(q0)
+    tau = mech.joint_torques(mech.inverse_dynamics(q0, w0, wd0))
+    out = host.delta_p.compute(angles, tau)
+    flags = regmap.SPF_ENABLE | regmap.SPF_PI_ENABLE | regmap.SPF_RESET_FAULTS
+    counts = np.rint(angles / regmap.RAD_PER_COUNT).astype(int)
+    return messages.Setpoints(tuple(
+        messages.JointSetpoint(flags, int(counts[i]),
+                               int(round(host.delta_p.pm_pa[i] / regmap.PA_PER_MBAR)),
+                               int(round(out.dp_pa[i] / regmap.PA_PER_MBAR)))
+        for i in range(regmap.N_JOINT_UNITS)))
+
+
+def build_host(spec: BenchSpec) -> tuple[PlantParams, Any, HostController]:
+    """The host of ``spec``: its model of the robot, its trajectory, its controller."""
+    estimated = estimated_params(spec)
+    trajectory = plan_trajectory(spec, estimated)
+    host = HostController(trajectory, estimated, spec.host or HostConfig(pm_pa=spec.pm_pa))
+    return estimated, trajectory, host
+
+
+def duration_ns_of(spec: BenchSpec, trajectory: Any) -> int:
+    """A run's length after the release: the spec's, or the trajectory's."""
+    return int(round((spec.duration_s if spec.duration_s is not None
+                      else trajectory.duration_s) * 1e9))
+
+
 class Testbench:
-    """One wired, deterministic emulated robot + host; drive it with :meth:`run_for`."""
+    """One wired, deterministic emulated robot + host; drive it with :meth:`run_for`.
+
+    The robot side is an :class:`hil_tests.robot.EmulatedRobot` (:attr:`robot`;
+    :attr:`plant`, :attr:`units`, :attr:`sensor`, :attr:`bus` are its parts),
+    the link's medium a :class:`LinkWiring` (:attr:`wiring`), the host a
+    :class:`host_pc.cycle.HostController` (:attr:`host`).
+    """
 
     __test__ = False  # not a pytest test class despite its name
 
@@ -481,53 +559,23 @@ class Testbench:
             raise ParameterError(f"configuration must be single_support or suspended, "
                                  f"got {spec.configuration!r}")
         self._wiring_class = check_bench_url(spec.link_url)  # before anything is built
-        seeds = np.random.SeedSequence(spec.seed).spawn(regmap.N_UNITS + 2)
         self.sched = Scheduler()
         self.t_release_ns = PREROLL_NS
-        self.estimated = spec.estimated or _paper_estimate(spec.plant)
-        planner = GaitPlanner(self.estimated)
-        if spec.configuration == "single_support":
-            self.trajectory: Any = planner.single_support(spec.gait)
-        else:
-            pm = spec.pm_pa if isinstance(spec.pm_pa, float) else min(spec.pm_pa)
-            self.trajectory = planner.suspended(spec.gait, spec.cycles, pm)
-        host_cfg = spec.host or HostConfig(pm_pa=spec.pm_pa)
-        self.host = HostController(self.trajectory, self.estimated, host_cfg)
-        self.duration_ns = int(round((spec.duration_s if spec.duration_s is not None
-                                      else self.trajectory.duration_s) * 1e9))
-        # --- plant, held at the trajectory's initial state ----------------------------
-        q0, w0, wd0 = self.host.trajectory.sample(0)
-        self.plant = LucyPlant(spec.plant, spec.configuration)  # type: ignore[arg-type]
-        mech = self.plant.mechanics
-        angles0 = mech.joint_angles(q0)
-        tau0 = mech.joint_torques(mech.inverse_dynamics(q0, w0, wd0))
-        pre = DeltaPUnit(lucy_joints(spec.plant), spec.pm_pa,
-                         spec.plant.muscle.max_gauge_pa).compute(angles0, tau0)
-        p0 = np.empty(12)
-        p0[0::2], p0[1::2] = pre.p1_des_pa, pre.p2_des_pa
-        self.plant.reset(angles0, p0, mech.joint_rates(w0))
-        self.plant._flags[1] = 1.0  # held (frozen mechanics) until the release
-        # --- units and bus ------------------------------------------------------------
-        phase_rng = np.random.default_rng(seeds[-1])
-        self.units: list[JointUnit] = []
-        for k in range(regmap.N_JOINT_UNITS):
-            params = replace(spec.unit, cpu=replace(spec.unit.cpu,
-                                                    crystal_ppm=spec.crystal_ppm[k]))
-            self.units.append(JointUnit(params, k, np.random.default_rng(seeds[k]),
-                                        first_isr_ns=int(phase_rng.integers(0, PERIOD_NS))))
-        sparams = replace(spec.sensor, cpu=replace(spec.sensor.cpu,
-                                                   crystal_ppm=spec.crystal_ppm[6]))
-        self.sensor = SensorUnit(sparams, np.random.default_rng(seeds[6]),
-                                 first_isr_ns=int(phase_rng.integers(0, PERIOD_NS)))
-        self.bus = ParallelBus([u.dpram for u in self.units] + [self.sensor.dpram])
+        self.estimated, self.trajectory, self.host = build_host(spec)
+        self.duration_ns = duration_ns_of(spec, self.trajectory)
+        # --- the robot: plant on its stand, units, bus; the wiring's turn every 125 us ---
+        self.robot = EmulatedRobot(spec, self.sched, self.host.trajectory.sample(0),
+                                   lambda t, bus: self.wiring.poll(t, bus))
+        self.plant = self.robot.plant
+        self.units = self.robot.units
+        self.sensor = self.robot.sensor
+        self.bus = self.robot.bus
         #: The link wiring (:class:`LinkWiring`): host link, gateway, medium, faults.
         sched = weakref.ref(self.sched)  # the finalizer below must not keep the bench alive
         self.wiring = self._wiring_class(spec.link_url, lambda: sched().now_ns)  # type: ignore[union-attr]
         self._finalizer = weakref.finalize(self, self.wiring.close)
         self.link: Any = self.wiring.link
         self.gateway: Any = self.wiring.gateway
-        self._pins = [JointPins() for _ in self.units]
-        self._atm = spec.plant.pneumatics.atmosphere_pa
         self.on_period = on_period
         # --- host-side state ---------------------------------------------------------------
         self.host_skip_periods = 0  # fault: periods the host misses from now on
@@ -535,10 +583,10 @@ class Testbench:
         self.last_cycle_stats: Any = None
         self.pending_setpoints: Any = None
         self.probes: list[Probe] = []
-        self.events: list[tuple[int, str]] = []
+        self.events: list[tuple[int, str]] = self.robot.events
         self.wall_s = 0.0
         self.corrupted_packets = 0
-        self._schedule(angles0)
+        self._schedule(self.robot.angles0)
 
     def close(self) -> None:
         """Release the link's medium (virtual CAN buses, the pty pair); the bench's
@@ -555,67 +603,13 @@ class Testbench:
     # --- wiring ----------------------------------------------------------------------------
     def _schedule(self, angles0: np.ndarray) -> None:
         s = self.sched
-        for unit, pins in zip(self.units, self._pins, strict=True):
-            s.at(unit.next_isr_ns(), self._make_isr(unit, pins), PRIO_UNIT_ISR)
-        s.at(self.sensor.next_isr_ns(), self._sensor_isr, PRIO_UNIT_ISR)
-        s.every(0, MICROFRAME_NS, lambda t: self.wiring.poll(t, self.bus), PRIO_BUS)
         # Start-up: configuration with the homing offsets, then setpoints that clear reset.
-        enc = self.spec.unit.encoder
-        ctrl = self.spec.unit.control
-        cfg = tuple(messages.JointConfig(ctrl.kp_q8, ctrl.ki_q12, ctrl.bb_close_mbar,
-                                         ctrl.bb_one_mbar, ctrl.bb_all_mbar,
-                                         ctrl.safe_timeout_periods,
-                                         homing_offset(float(a), enc), ctrl.p_max_mbar)
-                    for a in angles0)
-        self.host.unit_configs = list(cfg)
-        s.at(0, lambda t: self.link.send(messages.Config(cfg)), PRIO_HOST)
-        s.at(2 * PERIOD_NS, self._startup_setpoints, PRIO_HOST)
-        s.at(self.t_release_ns, self._release, PRIO_FAULT)
+        cfg = startup_config(self.spec, angles0)
+        self.host.unit_configs = list(cfg.units)
+        s.at(0, lambda t: self.link.send(cfg), PRIO_HOST)
+        s.at(2 * PERIOD_NS, lambda t: self.link.send(startup_setpoints(self.host)), PRIO_HOST)
+        s.at(self.t_release_ns, self.robot.release, PRIO_FAULT)
         s.every(self.t_release_ns, PERIOD_NS, self._host_cycle, PRIO_HOST)
-
-    def _make_isr(self, unit: JointUnit, pins: JointPins) -> Callable[[int], None]:
-        plant = self.plant
-        k = unit.unit
-        atm = self._atm
-
-        def isr(t: int) -> None:
-            plant.advance_to(t)
-            pins.angle_rad = plant.joint_angle_rad(k)
-            p = plant.x[12 + 2 * k: 14 + 2 * k]
-            pins.p1_abs_pa = float(p[0]) + atm
-            pins.p2_abs_pa = float(p[1]) + atm
-            port, t_port = unit.isr(t, pins)
-            plant.command_valves(max(t_port, plant.t_ns), k, port)
-            self.sched.at(unit.next_isr_ns(), isr, PRIO_UNIT_ISR)
-
-        return isr
-
-    def _sensor_isr(self, t: int) -> None:
-        self.plant.advance_to(t)
-        self.sensor.isr(t, SensorPins(*self.plant.sensor_values()))
-        self.sched.at(self.sensor.next_isr_ns(), self._sensor_isr, PRIO_UNIT_ISR)
-
-    def _startup_setpoints(self, t: int) -> None:
-        """The host's start-up: hold the initial pose's pressures and clear the reset."""
-        host = self.host
-        q0, w0, wd0 = host.trajectory.sample(0)
-        mech = host.mechanics
-        angles = mech.joint_angles(q0)
-        tau = mech.joint_torques(mech.inverse_dynamics(q0, w0, wd0))
-        out = host.delta_p.compute(angles, tau)
-        flags = regmap.SPF_ENABLE | regmap.SPF_PI_ENABLE | regmap.SPF_RESET_FAULTS
-        counts = np.rint(angles / regmap.RAD_PER_COUNT).astype(int)
-        sp = messages.Setpoints(tuple(
-            messages.JointSetpoint(flags, int(counts[i]),
-                                   int(round(host.delta_p.pm_pa[i] / regmap.PA_PER_MBAR)),
-                                   int(round(out.dp_pa[i] / regmap.PA_PER_MBAR)))
-            for i in range(regmap.N_JOINT_UNITS)))
-        self.link.send(sp)
-
-    def _release(self, t: int) -> None:
-        self.plant.advance_to(t)
-        self.plant._flags[1] = 0.0
-        self.events.append((t - self.t_release_ns, "release"))
 
     def _host_cycle(self, t: int) -> None:
         if self.host_skip_periods > 0:
@@ -668,20 +662,14 @@ class Testbench:
     # --- faults (any moment; times relative to the release) -------------------------------
     def at(self, t_ns: int, action: Callable[[int], None]) -> None:
         """Run ``action(t)`` at ``t_ns`` after the release (before anyone samples)."""
-        self.sched.at(t_ns + self.t_release_ns, lambda t: action(t - self.t_release_ns),
-                      PRIO_FAULT)
+        self.robot.at(t_ns, action)
 
     def _event(self, t_ns: int, text: str) -> None:
         self.events.append((t_ns, text))
 
     def joint_index(self, joint: str | int) -> int:
         """Unit index of a joint named as in the reports (or an index 0..5)."""
-        names = self.plant.mechanics.joint_names
-        if isinstance(joint, int) and 0 <= joint < len(names):
-            return joint
-        if joint in names:
-            return names.index(joint)  # type: ignore[arg-type]
-        raise ParameterError(f"unknown joint {joint!r}; valid: {', '.join(names)}")
+        return self.robot.joint_index(joint)
 
     def host_miss(self, t_ns: int, periods: int) -> None:
         """The host misses ``periods`` consecutive periods (sends nothing)."""
@@ -706,94 +694,41 @@ class Testbench:
         """Every unit on the link's medium lost, both directions, for ``duration_ns``
         (USB packets on ``emu://``, CAN frames on ``can://``, COBS frames on
         ``serial://``)."""
-        self._set_link_fault(t_ns, duration_ns, lambda d, unit, t: None,
+        self._set_link_fault(t_ns, duration_ns, lose_all,
                              f"link lost for {duration_ns / 1e6:g} ms")
 
     def usb_corrupt(self, t_ns: int, duration_ns: int, fraction: float) -> None:
         """A ``fraction`` of the units on the link's medium (USB packets, CAN frames,
         COBS frames; both directions) get one bit flipped (seeded)."""
-        if not 0.0 <= fraction <= 1.0:
-            raise ParameterError(f"fraction must be within 0..1, got {fraction}")
-        rng = np.random.default_rng(np.random.SeedSequence([self.spec.seed, 0xC0DE]))
-
-        def hook(direction: str, unit: Any, t: int) -> Any:
-            n = _unit_len(unit)
-            if not n or rng.random() >= fraction:
-                return unit
-            bit = int(rng.integers(0, 8 * n))
-            self.corrupted_packets += 1
-            return _flip_bit(unit, bit)
+        hook = corrupter(self.spec.seed, fraction, self._count_corrupted)
         self.corrupted_packets = 0
         self._set_link_fault(t_ns, duration_ns, hook,
                              f"{fraction:.1%} of {self.wiring.unit_name} corrupted")
 
+    def _count_corrupted(self) -> None:
+        self.corrupted_packets += 1
+
     def valve_stuck_open(self, t_ns: int, joint: str | int, port_mask: int,
                          duration_ns: int | None = None) -> None:
         """Valves of a joint unit's port (``port_mask``, bus.regmap layout) stuck open."""
-        k = self.joint_index(joint)
-        name = self.plant.mechanics.joint_names[k]
-
-        def act(t: int) -> None:
-            self.units[k].faults.valve_stuck_open_mask |= port_mask
-            self._event(t, f"{name} valves 0x{port_mask:03x} stuck open")
-
-        def release(t: int) -> None:
-            self.units[k].faults.valve_stuck_open_mask &= ~port_mask
-            self._event(t, f"{name} valves 0x{port_mask:03x} free again")
-        self.at(t_ns, act)
-        if duration_ns is not None:
-            self.at(t_ns + duration_ns, release)
+        self.robot.valve_stuck_open(t_ns, joint, port_mask, duration_ns)
 
     def sensor_stuck(self, t_ns: int, joint: str | int, channel: int, code: int,
                      duration_ns: int | None = None) -> None:
         """Pressure channel ``channel`` (0: muscle 1, 1: muscle 2) stuck at ADC ``code``."""
-        k = self.joint_index(joint)
-        name = self.plant.mechanics.joint_names[k]
-
-        def act(t: int) -> None:
-            self.units[k].faults.stick_sensor(channel, code)
-            self._event(t, f"{name} pressure sensor {channel + 1} stuck at code {code}")
-
-        def release(t: int) -> None:
-            self.units[k].faults.stick_sensor(channel, None)
-            self._event(t, f"{name} pressure sensor {channel + 1} released")
-        self.at(t_ns, act)
-        if duration_ns is not None:
-            self.at(t_ns + duration_ns, release)
+        self.robot.sensor_stuck(t_ns, joint, channel, code, duration_ns)
 
     def supply_drop(self, t_ns: int, to_pa: float, ramp_ns: int = 0) -> None:
         """The supply pressure falls to ``to_pa`` gauge (linearly over ``ramp_ns``, 1 ms steps)."""
-        def act(t: int) -> None:
-            start = self.plant.supply_gauge_pa
-            steps = max(1, ramp_ns // 1_000_000)
-            for i in range(1, steps + 1):
-                when = self.sched.now_ns + (ramp_ns * i) // steps
-                self.plant.set_supply_pressure(when, start + (to_pa - start) * i / steps)
-            self._event(t, f"supply falls to {to_pa / 1e5:.2f} bar")
-        self.at(t_ns, act)
+        self.robot.supply_drop(t_ns, to_pa, ramp_ns)
 
     def encoder_glitch(self, t_ns: int, joint: str | int, counts: int) -> None:
         """``counts`` spurious encoder flanks on a joint."""
-        k = self.joint_index(joint)
-
-        def act(t: int) -> None:
-            self.units[k].faults.glitch_encoder(counts)
-            self._event(t, f"{self.plant.mechanics.joint_names[k]} encoder glitch {counts:+d}")
-        self.at(t_ns, act)
+        self.robot.encoder_glitch(t_ns, joint, counts)
 
     def unit_reset(self, t_ns: int, unit: str | int) -> None:
         """A unit resets (hardware reset, reboot, ST_RESET); ``unit``: joint or "sensor"."""
-        target: JointUnit | SensorUnit
-        if unit in ("sensor", regmap.SENSOR_UNIT_INDEX):
-            target, name = self.sensor, "sensor"
-        else:
-            k = self.joint_index(unit)
-            target, name = self.units[k], self.plant.mechanics.joint_names[k]
-
-        def act(t: int) -> None:
-            target.reset(self.sched.now_ns)
-            self._event(t, f"{name} unit reset")
-        self.at(t_ns, act)
+        self.robot.unit_reset(t_ns, unit)
 
     def apply(self, fault: Any) -> None:
         """Schedule a scenario fault (:mod:`hil_tests.scenario` dataclasses)."""
@@ -804,20 +739,8 @@ class Testbench:
             self.usb_corrupt(fault.at_ns, fault.duration_ns, fault.fraction)
         elif kind == "link_loss":
             self.link_loss(fault.at_ns, fault.duration_ns)
-        elif kind == "valve_stuck_open":
-            self.valve_stuck_open(fault.at_ns, fault.joint_index, fault.port_mask,
-                                  fault.duration_ns)
-        elif kind == "sensor_stuck":
-            self.sensor_stuck(fault.at_ns, fault.joint_index, fault.muscle_channel,
-                              fault.adc_code(self.spec.unit.adc), fault.duration_ns)
-        elif kind == "supply_drop":
-            self.supply_drop(fault.at_ns, fault.to_gauge_pa, fault.ramp_ns)
-        elif kind == "encoder_glitch":
-            self.encoder_glitch(fault.at_ns, fault.joint_index, fault.counts)
-        elif kind == "unit_reset":
-            self.unit_reset(fault.at_ns, fault.unit_index)
-        elif kind == "crystal_error":
-            pass  # built into the unit's clock (BenchSpec.crystal_ppm)
+        elif kind in ROBOT_FAULTS:
+            self.robot.apply(fault)
         else:
             raise ParameterError(f"unknown fault kind {kind!r}")
 

@@ -308,29 +308,38 @@ class HostController:
                 f"telemetry has {len(telemetry.joints)} joints, expected {N_JOINT_UNITS}")
         stale = []
         reset = []
+        last_seq = self._last_seq
+        running = self._running
+        rehoming = self._rehoming
+        status_seen = s.status_seen
         for i, joint in enumerate(telemetry.joints):
-            stale.append(self._last_seq[i] is not None and joint.seq == self._last_seq[i])
-            self._last_seq[i] = joint.seq
-            if joint.status & ST_RESET:
-                if self._running[i]:
+            seq = joint.seq
+            st = joint.status
+            last = last_seq[i]
+            is_stale = last is not None and seq == last
+            last_seq[i] = seq
+            if st & ST_RESET:
+                if running[i]:
                     # A reset mid-run: the unit's encoder count restarted, so its angle
                     # means nothing until the host re-homes it; predict that joint.
-                    self._running[i] = False
+                    running[i] = False
                     self._rehome_due.add(i)
-                    self._rehoming[i] = joint.angle_counts
-                if i in self._rehoming:
-                    self._rehoming[i] = joint.angle_counts
-                    stale[i] = True
+                    rehoming[i] = joint.angle_counts
+                if i in rehoming:
+                    rehoming[i] = joint.angle_counts
+                    is_stale = True
+                # A unit reset since the last request waits for SPF_RESET_FAULTS.
+                reset.append(True)
             else:
-                self._running[i] = True
-                self._rehoming.pop(i, None)
-            s.status_seen[i] |= joint.status
-            # A unit reset since the last request waits for SPF_RESET_FAULTS; so does one
-            # that went safe for stale setpoints (link loss, host misses) once its
-            # telemetry flows again. A latched sensor/encoder fault is never cleared here.
-            st = joint.status
-            reset.append(bool(st & ST_RESET)
-                         or (bool(st & ST_SAFE) and not st & LATCHED_FAULTS))
+                running[i] = True
+                if rehoming:
+                    rehoming.pop(i, None)
+                # So does one that went safe for stale setpoints (link loss, host misses)
+                # once its telemetry flows again. A latched sensor/encoder fault is never
+                # cleared here.
+                reset.append(bool(st & ST_SAFE) and not st & LATCHED_FAULTS)
+            stale.append(is_stale)
+            status_seen[i] |= st
         new = telemetry.link_errors - self._last_link_errors
         if new < 0:  # the link's counter restarted
             new = telemetry.link_errors

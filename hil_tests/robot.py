@@ -1,0 +1,274 @@
+"""The emulated robot: plant on its test stand, six joint units, the sensor unit,
+the 16-bit parallel bus and the gateway's turn, on one scheduler.
+
+:class:`EmulatedRobot` is everything behind the gateway (DESIGN.md, "Data path
+of one 500 us period", steps 3-5) and nothing of the host: the in-process
+:class:`hil_tests.testbench.Testbench` adds the host and the link's medium on
+the same virtual clock, ``lucy-hil serve`` (:mod:`hil_tests.serve`) paces it by
+the wall clock behind a real serial port, TCP socket or CAN bus.
+
+Events it schedules (``hil_tests/scheduler.py``):
+
+* every unit's ISR at its own phase and crystal (:meth:`JointUnit.next_isr_ns`):
+  the plant is brought to the ISR's instant, the unit samples its pins (joint
+  angle, muscle pressures; the sensor unit: ground force, centre of pressure,
+  body angle) and its port change is handed to the plant at the instant the
+  firmware writes it (the valves follow after their delay, in the plant);
+* every 125 us, ``poll(t_ns, bus)``: the gateway's turn (the caller's), which
+  performs the parallel-bus word cycles into the DPRAMs.
+
+The plant starts held at the trajectory's initial state (a test stand);
+:meth:`release` lets it go. Robot-side faults (stuck valve, stuck sensor,
+supply drop, encoder glitch, unit reset) are scheduled with times relative
+to the release; before the release is known (``serve``: the host decides
+when it starts) they wait and are scheduled when it happens.
+
+Randomness: every unit's noise and the ISR phases come from
+``numpy.random.SeedSequence(spec.seed)``, so the same spec and seed give the
+same robot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from bus import params, regmap
+from bus.parallel_bus import ParallelBus
+from firmware_py.joint_unit import JointPins, JointUnit
+from firmware_py.sensor_unit import SensorPins, SensorUnit
+from hil_tests.scheduler import PRIO_BUS, PRIO_FAULT, PRIO_UNIT_ISR, Scheduler
+from host_pc.delta_p import DeltaPUnit
+from lucy_hil.errors import ParameterError
+from plant.joints import lucy_joints
+from plant.plant import LucyPlant
+
+if TYPE_CHECKING:
+    from hil_tests.testbench import BenchSpec
+
+PERIOD_NS = 500_000
+MICROFRAME_NS = params.MICROFRAME_NS
+
+#: ``poll(t_ns, bus)``: the gateway's turn every :data:`MICROFRAME_NS`.
+Poll = Callable[[int, ParallelBus], Any]
+#: Robot-side fault kinds of a scenario (:mod:`hil_tests.scenario`).
+ROBOT_FAULTS = frozenset({"valve_stuck_open", "sensor_stuck", "supply_drop",
+                          "encoder_glitch", "unit_reset", "crystal_error"})
+
+
+class EmulatedRobot:
+    """Plant + seven units + parallel bus + the gateway's turn, on ``sched``.
+
+    ``initial``: the trajectory's first sample ``(q, w, wdot)`` (absolute
+    angles, eq. 9), where the stand holds the robot and from which the
+    muscles' start pressures follow (delta-p at the initial torques).
+    ``poll`` is the gateway's turn. ``t_release_ns``: when the stand lets go
+    (scheduled here), or None to call :meth:`release` later.
+    """
+
+    def __init__(self, spec: BenchSpec, sched: Scheduler,
+                 initial: tuple[np.ndarray, np.ndarray, np.ndarray], poll: Poll,
+                 t_release_ns: int | None = None) -> None:
+        self.spec = spec
+        self.sched = sched
+        self.poll = poll
+        seeds = np.random.SeedSequence(spec.seed).spawn(regmap.N_UNITS + 2)
+        # --- plant, held at the trajectory's initial state ----------------------------
+        q0, w0, wd0 = initial
+        self.plant = LucyPlant(spec.plant, spec.configuration)  # type: ignore[arg-type]
+        mech = self.plant.mechanics
+        self.angles0 = mech.joint_angles(q0)
+        tau0 = mech.joint_torques(mech.inverse_dynamics(q0, w0, wd0))
+        pre = DeltaPUnit(lucy_joints(spec.plant), spec.pm_pa,
+                         spec.plant.muscle.max_gauge_pa).compute(self.angles0, tau0)
+        p0 = np.empty(12)
+        p0[0::2], p0[1::2] = pre.p1_des_pa, pre.p2_des_pa
+        self.plant.reset(self.angles0, p0, mech.joint_rates(w0))
+        self.plant._flags[1] = 1.0  # held (frozen mechanics) until the release
+        # --- units and bus ------------------------------------------------------------
+        phase_rng = np.random.default_rng(seeds[-1])
+        self.units: list[JointUnit] = []
+        for k in range(regmap.N_JOINT_UNITS):
+            params = replace(spec.unit, cpu=replace(spec.unit.cpu,
+                                                    crystal_ppm=spec.crystal_ppm[k]))
+            self.units.append(JointUnit(params, k, np.random.default_rng(seeds[k]),
+                                        first_isr_ns=int(phase_rng.integers(0, PERIOD_NS))))
+        sparams = replace(spec.sensor, cpu=replace(spec.sensor.cpu,
+                                                   crystal_ppm=spec.crystal_ppm[6]))
+        self.sensor = SensorUnit(sparams, np.random.default_rng(seeds[6]),
+                                 first_isr_ns=int(phase_rng.integers(0, PERIOD_NS)))
+        self.bus = ParallelBus([u.dpram for u in self.units] + [self.sensor.dpram])
+        self._pins = [JointPins() for _ in self.units]
+        self._atm = spec.plant.pneumatics.atmosphere_pa
+        #: Release instant (virtual ns), None while the stand holds the robot.
+        self.t_release_ns: int | None = None
+        self._pending: list[tuple[int, Callable[[int], None]]] = []
+        #: ``(t_ns since the release, text)`` of the release and every fault.
+        self.events: list[tuple[int, str]] = []
+        self._schedule()
+        if t_release_ns is not None:
+            self.t_release_ns = t_release_ns
+            sched.at(t_release_ns, self.release, PRIO_FAULT)
+
+    # --- wiring ----------------------------------------------------------------------------
+    def _schedule(self) -> None:
+        s = self.sched
+        for unit, pins in zip(self.units, self._pins, strict=True):
+            s.at(unit.next_isr_ns(), self._make_isr(unit, pins), PRIO_UNIT_ISR)
+        s.at(self.sensor.next_isr_ns(), self._sensor_isr, PRIO_UNIT_ISR)
+        s.every(0, MICROFRAME_NS, lambda t: self.poll(t, self.bus), PRIO_BUS)
+
+    def _make_isr(self, unit: JointUnit, pins: JointPins) -> Callable[[int], None]:
+        plant = self.plant
+        k = unit.unit
+        atm = self._atm
+
+        def isr(t: int) -> None:
+            plant.advance_to(t)
+            pins.angle_rad = plant.joint_angle_rad(k)
+            p = plant.x[12 + 2 * k: 14 + 2 * k]
+            pins.p1_abs_pa = float(p[0]) + atm
+            pins.p2_abs_pa = float(p[1]) + atm
+            port, t_port = unit.isr(t, pins)
+            plant.command_valves(max(t_port, plant.t_ns), k, port)
+            self.sched.at(unit.next_isr_ns(), isr, PRIO_UNIT_ISR)
+
+        return isr
+
+    def _sensor_isr(self, t: int) -> None:
+        self.plant.advance_to(t)
+        self.sensor.isr(t, SensorPins(*self.plant.sensor_values()))
+        self.sched.at(self.sensor.next_isr_ns(), self._sensor_isr, PRIO_UNIT_ISR)
+
+    def release(self, t: int) -> None:
+        """The stand lets the robot go at ``t`` (now); pending faults are scheduled."""
+        self.plant.advance_to(t)
+        self.plant._flags[1] = 0.0
+        if self.t_release_ns is None or self.t_release_ns != t:
+            self.t_release_ns = t
+        self.events.append((t - self.t_release_ns, "release"))
+        pending, self._pending = self._pending, []
+        for t_rel, action in pending:
+            self.at(t_rel, action)
+
+    @property
+    def released(self) -> bool:
+        return self.t_release_ns is not None and self.sched.now_ns >= self.t_release_ns
+
+    @property
+    def all_units(self) -> list[JointUnit | SensorUnit]:
+        return [*self.units, self.sensor]
+
+    # --- faults (times relative to the release) ---------------------------------------------
+    def at(self, t_ns: int, action: Callable[[int], None]) -> None:
+        """Run ``action(t)`` at ``t_ns`` after the release (before anyone samples);
+        before the release is known it waits for it."""
+        if self.t_release_ns is None:
+            self._pending.append((t_ns, action))
+            return
+        t0 = self.t_release_ns
+        self.sched.at(t_ns + t0, lambda t: action(t - t0), PRIO_FAULT)
+
+    def _event(self, t_ns: int, text: str) -> None:
+        self.events.append((t_ns, text))
+
+    def joint_index(self, joint: str | int) -> int:
+        """Unit index of a joint named as in the reports (or an index 0..5)."""
+        names = self.plant.mechanics.joint_names
+        if isinstance(joint, int) and 0 <= joint < len(names):
+            return joint
+        if joint in names:
+            return names.index(joint)  # type: ignore[arg-type]
+        raise ParameterError(f"unknown joint {joint!r}; valid: {', '.join(names)}")
+
+    def valve_stuck_open(self, t_ns: int, joint: str | int, port_mask: int,
+                         duration_ns: int | None = None) -> None:
+        """Valves of a joint unit's port (``port_mask``, bus.regmap layout) stuck open."""
+        k = self.joint_index(joint)
+        name = self.plant.mechanics.joint_names[k]
+
+        def act(t: int) -> None:
+            self.units[k].faults.valve_stuck_open_mask |= port_mask
+            self._event(t, f"{name} valves 0x{port_mask:03x} stuck open")
+
+        def release(t: int) -> None:
+            self.units[k].faults.valve_stuck_open_mask &= ~port_mask
+            self._event(t, f"{name} valves 0x{port_mask:03x} free again")
+        self.at(t_ns, act)
+        if duration_ns is not None:
+            self.at(t_ns + duration_ns, release)
+
+    def sensor_stuck(self, t_ns: int, joint: str | int, channel: int, code: int,
+                     duration_ns: int | None = None) -> None:
+        """Pressure channel ``channel`` (0: muscle 1, 1: muscle 2) stuck at ADC ``code``."""
+        k = self.joint_index(joint)
+        name = self.plant.mechanics.joint_names[k]
+
+        def act(t: int) -> None:
+            self.units[k].faults.stick_sensor(channel, code)
+            self._event(t, f"{name} pressure sensor {channel + 1} stuck at code {code}")
+
+        def release(t: int) -> None:
+            self.units[k].faults.stick_sensor(channel, None)
+            self._event(t, f"{name} pressure sensor {channel + 1} released")
+        self.at(t_ns, act)
+        if duration_ns is not None:
+            self.at(t_ns + duration_ns, release)
+
+    def supply_drop(self, t_ns: int, to_pa: float, ramp_ns: int = 0) -> None:
+        """The supply pressure falls to ``to_pa`` gauge (linearly over ``ramp_ns``, 1 ms steps)."""
+        def act(t: int) -> None:
+            start = self.plant.supply_gauge_pa
+            steps = max(1, ramp_ns // 1_000_000)
+            for i in range(1, steps + 1):
+                when = self.sched.now_ns + (ramp_ns * i) // steps
+                self.plant.set_supply_pressure(when, start + (to_pa - start) * i / steps)
+            self._event(t, f"supply falls to {to_pa / 1e5:.2f} bar")
+        self.at(t_ns, act)
+
+    def encoder_glitch(self, t_ns: int, joint: str | int, counts: int) -> None:
+        """``counts`` spurious encoder flanks on a joint."""
+        k = self.joint_index(joint)
+
+        def act(t: int) -> None:
+            self.units[k].faults.glitch_encoder(counts)
+            self._event(t, f"{self.plant.mechanics.joint_names[k]} encoder glitch {counts:+d}")
+        self.at(t_ns, act)
+
+    def unit_reset(self, t_ns: int, unit: str | int) -> None:
+        """A unit resets (hardware reset, reboot, ST_RESET); ``unit``: joint or "sensor"."""
+        target: JointUnit | SensorUnit
+        if unit in ("sensor", regmap.SENSOR_UNIT_INDEX):
+            target, name = self.sensor, "sensor"
+        else:
+            k = self.joint_index(unit)
+            target, name = self.units[k], self.plant.mechanics.joint_names[k]
+
+        def act(t: int) -> None:
+            target.reset(self.sched.now_ns)
+            self._event(t, f"{name} unit reset")
+        self.at(t_ns, act)
+
+    def apply(self, fault: Any) -> None:
+        """Schedule a robot-side scenario fault (:data:`ROBOT_FAULTS`)."""
+        kind = fault.kind
+        if kind == "valve_stuck_open":
+            self.valve_stuck_open(fault.at_ns, fault.joint_index, fault.port_mask,
+                                  fault.duration_ns)
+        elif kind == "sensor_stuck":
+            self.sensor_stuck(fault.at_ns, fault.joint_index, fault.muscle_channel,
+                              fault.adc_code(self.spec.unit.adc), fault.duration_ns)
+        elif kind == "supply_drop":
+            self.supply_drop(fault.at_ns, fault.to_gauge_pa, fault.ramp_ns)
+        elif kind == "encoder_glitch":
+            self.encoder_glitch(fault.at_ns, fault.joint_index, fault.counts)
+        elif kind == "unit_reset":
+            self.unit_reset(fault.at_ns, fault.unit_index)
+        elif kind == "crystal_error":
+            pass  # built into the unit's clock (BenchSpec.crystal_ppm)
+        else:
+            raise ParameterError(f"{kind!r} is not a robot-side fault; robot-side: "
+                                 f"{', '.join(sorted(ROBOT_FAULTS))}")

@@ -1,0 +1,618 @@
+"""``lucy-hil serve``: the emulated robot behind a real link, paced by the wall clock.
+
+The robot (:class:`hil_tests.robot.EmulatedRobot`: plant, seven units,
+parallel bus) runs on its own scheduler whose virtual time follows the wall
+clock: the loop runs every robot event (unit ISRs, the gateway's turn every
+125 us) up to the wall time elapsed, then sleeps (or, under 150 us, spins)
+until the next one. When a batch of events takes longer than real time the
+virtual clock falls behind; :class:`ServeReport` records by how much (the
+*lag*: wall time minus the virtual time of the event about to run).
+
+Where the robot answers (``--link``):
+
+=====================================  ==================================================
+``serial://pty[?baud=N]``              a new pseudo-terminal pair (raw 8N1); the host
+                                       opens the slave device printed at start-up
+``serial:///dev/ttyX?baud=N``          that serial device (pyserial)
+``tcp://:PORT``                        a TCP listener for pyserial's ``socket://`` URLs
+                                       (host: ``serial://socket://127.0.0.1:PORT``), on
+                                       127.0.0.1 unless ``bind`` names another address;
+                                       one host connection at a time; PORT 0 picks one
+``can://INTERFACE/CHANNEL?fd=1&...``   that python-can bus (``virtual`` reaches hosts in
+                                       this process only)
+=====================================  ==================================================
+
+The stand releases the robot :data:`RELEASE_DELAY_NS` after every joint unit
+has been configured and enabled with its reset cleared (the host's start-up),
+which is where the host's period 0 then falls (``hil_tests.host_run``). The
+scenario's robot-side faults are scheduled relative to that release; link
+faults (``link_loss``, ``usb_corrupt``) act on the units the robot's port reads
+and writes; ``host_miss`` is the host's (``lucy-hil run --link`` applies it).
+
+Logs (``out_dir``): ``run.mcap`` with the units' and the plant's signals (no
+``/host`` channel) stamped in virtual ns since serve started; ``bus.candump`` for
+CAN; ``serve.json`` with :meth:`ServeReport.as_dict`. Each is written atomically
+when serving stops (:mod:`hil_tests.runlog`): a Ctrl-C leaves complete files or
+none. The rows are kept in memory until then (about 100 MB per minute served;
+docs/testbench.md, "Serving the emulated robot").
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+import tty
+from array import array
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import serial
+
+from bus import regmap
+from bus.gateway import CanGateway, RobotGateway, SerialGateway
+from bus.link import check_url, parse_url
+from bus.link_can import CanLink, open_can_bus
+from bus.link_serial import FdPort, SerialLink
+from bus.parallel_bus import ParallelBus
+from hil_tests.recorder import FAULT_EVENT, Recorder
+from hil_tests.robot import PERIOD_NS, ROBOT_FAULTS, EmulatedRobot
+from hil_tests.runlog import atomic_output, write_candump, write_run_log
+from hil_tests.scenario import Scenario
+from hil_tests.scheduler import PRIO_FAULT, PRIO_PROBE, Scheduler
+from hil_tests.testbench import (
+    MediumFault,
+    corrupter,
+    estimated_params,
+    lose_all,
+    plan_trajectory,
+    spec_from_scenario,
+)
+from host_pc.trajectory import TabulatedTrajectory
+from lucy_hil.errors import LinkError, ParameterError
+
+#: The stand lets go this long after the units are enabled (the bench: 5 ms preroll
+#: minus the 1 ms at which its start-up setpoints go out, less half a period for the ISR).
+RELEASE_DELAY_NS = 3_500_000
+#: Below this wait the loop spins on the clock instead of sleeping (the kernel's wake-up
+#: is late by tens of microseconds).
+SPIN_BELOW_NS = 150_000
+#: Default listen address of ``tcp://``: loopback only.
+DEFAULT_BIND = "127.0.0.1"
+SERVE_SCHEMES = "serial://pty, serial:///dev/DEVICE?baud=N, tcp://:PORT, can://INTERFACE/CHANNEL"
+
+
+# --- where the robot answers ------------------------------------------------------------
+class TcpServerPort:
+    """A listening TCP socket with pyserial's ``read``/``write``/``in_waiting`` for a
+    :class:`SerialGateway`: accepts one host at a time (``socket://`` URLs); while
+    none is connected nothing arrives and replies are dropped."""
+
+    def __init__(self, bind: str, port: int) -> None:
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.listener.bind((bind, port))
+            self.listener.listen(1)
+        except OSError:
+            self.listener.close()
+            raise
+        self.listener.setblocking(False)
+        self.address: tuple[str, int] = self.listener.getsockname()[:2]
+        self.conn: socket.socket | None = None
+        self.connections = 0
+        self._buf = bytearray()
+
+    def _accept(self) -> None:
+        try:
+            conn, _ = self.listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.settimeout(0.05)  # sends; receives never block (MSG_DONTWAIT)
+        self.conn = conn
+        self.connections += 1
+
+    def _drop(self) -> None:
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
+
+    @property
+    def in_waiting(self) -> int:
+        if self.conn is None:
+            self._accept()
+        if self.conn is not None:
+            try:
+                data = self.conn.recv(65536, socket.MSG_DONTWAIT)
+                if data:
+                    self._buf += data
+                else:
+                    self._drop()  # the host hung up
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                self._drop()
+        return len(self._buf)
+
+    def read(self, n: int) -> bytes:
+        out = bytes(self._buf[:n])
+        del self._buf[:n]
+        return out
+
+    def write(self, data: bytes) -> int:
+        if self.conn is None:
+            return 0
+        try:
+            self.conn.sendall(data)
+        except OSError:
+            self._drop()
+            return 0
+        return len(data)
+
+    def close(self) -> None:
+        self._drop()
+        self.listener.close()
+
+
+class _FaultyStream:
+    """A byte port whose reads (``"out"``: host -> robot) and writes (``"in"``) pass a
+    :data:`MediumFault` hook first (units: the chunks the gateway reads and writes)."""
+
+    def __init__(self, port: Any, served: ServedPort) -> None:
+        self.port = port
+        self.served = served
+
+    @property
+    def in_waiting(self) -> int:
+        return int(self.port.in_waiting)
+
+    def read(self, n: int) -> bytes:
+        data = self.port.read(n)
+        return (self.served.pass_unit("out", data) or b"") if data else data
+
+    def write(self, data: bytes) -> int:
+        data = self.served.pass_unit("in", data)
+        return self.port.write(data) if data else 0
+
+    def close(self) -> None:
+        self.port.close()
+
+
+class _CanTap:
+    """A python-can bus as the served robot sees it: frames pass the fault hook and
+    are traced with the robot's virtual time."""
+
+    def __init__(self, bus: Any, served: ServedPort) -> None:
+        self.bus = bus
+        self.served = served
+
+    def send(self, msg: Any, timeout: float | None = None) -> None:
+        msg = self.served.pass_unit("in", msg)
+        if msg is not None:
+            self.served.trace.append((self.served.clock(), msg))
+            self.bus.send(msg)
+
+    def recv(self, timeout: float | None = None) -> Any:
+        while True:
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                return None
+            self.served.trace.append((self.served.clock(), msg))
+            msg = self.served.pass_unit("out", msg)
+            if msg is not None:
+                return msg
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+@dataclass
+class ServedPort:
+    """The robot's end of a link: its gateway and the port or bus it answers on."""
+
+    kind: str  #: "serial", "tcp" or "can"
+    description: str  #: what it is, for the start-up lines
+    host_url: str  #: the URL a host opens to reach it
+    clock: Callable[[], int]
+    gateway: RobotGateway | None = None
+    fault: MediumFault | None = None
+    lost_units: int = 0
+    corrupted_units: int = 0
+    trace: list[tuple[int, Any]] = field(default_factory=list)
+    candump_interface: str = "can0"
+    notes: list[str] = field(default_factory=list)
+    _close: Callable[[], None] = lambda: None
+
+    def pass_unit(self, direction: str, unit: Any) -> Any:
+        hook = self.fault
+        if hook is None:
+            return unit
+        out = hook(direction, unit, self.clock())
+        if out is None:
+            self.lost_units += 1
+        return out
+
+    def close(self) -> None:
+        self._close()
+        self._close = lambda: None
+
+
+def open_served_port(url: str, clock: Callable[[], int], bind: str | None = None) -> ServedPort:
+    """The robot's end of ``url`` (see the module docstring; :class:`LinkError` when wrong)."""
+    if url.startswith("tcp://"):
+        return _open_tcp(url, clock, bind)
+    if bind is not None:
+        raise LinkError(f"--bind applies to tcp:// only, not {url!r}")
+    u = parse_url(url)
+    if u.scheme == "serial":
+        check_url(url)  # baud and bus load
+        baud, _rate = SerialLink._parse(u)
+        if u.target == "pty":
+            return _open_pty(url, clock, baud, "baud" in u.params)
+        if "://" in u.target:
+            raise LinkError(f"{url!r}: serve answers on a device (serial:///dev/ttyX), a pty "
+                            f"(serial://pty) or a TCP port (tcp://:PORT), not on the pyserial "
+                            f"URL {u.target!r}")
+        try:
+            port = serial.serial_for_url(u.target, baudrate=baud, timeout=0, write_timeout=0.5)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise LinkError(f"{url!r}: cannot open {u.target!r}: {exc}") from None
+        served = ServedPort("serial", f"serial device {u.target} at {baud} baud",
+                            f"serial://{u.target}?baud={baud}", clock, _close=port.close)
+        served.gateway = SerialGateway(_FaultyStream(port, served))
+        return served
+    if u.scheme == "can":
+        check_url(url)
+        interface, channel, fd, bitrate, data_bitrate, _rate = CanLink.parse(u)
+        bus = open_can_bus(interface, channel, fd, bitrate, data_bitrate, url)
+        served = ServedPort("can", f"CAN bus {interface}/{channel}{' (FD)' if fd else ''}",
+                            url, clock, _close=bus.shutdown)
+        served.candump_interface = channel if channel.isidentifier() else "can0"
+        served.gateway = CanGateway(_CanTap(bus, served), fd)  # type: ignore[arg-type]
+        if interface == "virtual":
+            served.notes.append("python-can's virtual bus reaches hosts in this process only")
+        return served
+    raise LinkError(f"{url!r}: serve answers on {SERVE_SCHEMES}")
+
+
+def _open_pty(url: str, clock: Callable[[], int], baud: int, baud_given: bool) -> ServedPort:
+    master, slave = os.openpty()
+    try:
+        tty.setraw(slave)  # 8 bits, no echo, no line editing, before any host opens it
+        path = os.ttyname(slave)
+    except OSError as exc:
+        os.close(master)
+        os.close(slave)
+        raise LinkError(f"{url!r}: cannot set up a pty pair: {exc}") from None
+    port = FdPort(master)
+
+    def close() -> None:
+        port.close()
+        os.close(slave)  # held open so the pty survives a host that comes and goes
+
+    host_url = f"serial://{path}" + (f"?baud={baud}" if baud_given else "")
+    served = ServedPort("serial", f"pty {path} (raw 8N1)", host_url, clock, _close=close)
+    served.gateway = SerialGateway(_FaultyStream(port, served))
+    return served
+
+
+def _open_tcp(url: str, clock: Callable[[], int], bind: str | None) -> ServedPort:
+    rest = url[len("tcp://"):]
+    hostpart, sep, port_text = rest.rpartition(":")
+    if not sep or "?" in rest or "/" in rest:
+        raise LinkError(f"{url!r}: the TCP endpoint is tcp://:PORT (the address comes from "
+                        f"--bind, default {DEFAULT_BIND})")
+    if hostpart:
+        raise LinkError(f"{url!r}: give the listen address with --bind ADDR, not in the URL "
+                        f"(tcp://:PORT; default {DEFAULT_BIND}, loopback only)")
+    try:
+        port_no = int(port_text)
+        if not 0 <= port_no <= 65535:
+            raise ValueError
+    except ValueError:
+        raise LinkError(f"{url!r}: PORT must be 0..65535 (0: any free port)") from None
+    address = bind or DEFAULT_BIND
+    try:
+        port = TcpServerPort(address, port_no)
+    except OSError as exc:
+        raise LinkError(f"{url!r}: cannot listen on {address}:{port_no}: {exc}") from None
+    host, number = port.address
+    scope = ("loopback only; --bind ADDR to listen elsewhere" if bind is None
+             else f"--bind {bind}: reachable from other machines" if address not in
+             ("127.0.0.1", "localhost", "::1") else f"--bind {bind}")
+    served = ServedPort("tcp", f"TCP {host}:{number} ({scope})",
+                        f"serial://socket://{'127.0.0.1' if host == '0.0.0.0' else host}:"
+                        f"{number}", clock, _close=port.close)
+    served.gateway = SerialGateway(_FaultyStream(port, served))
+    return served
+
+
+# --- the served robot -------------------------------------------------------------------
+@dataclass
+class SafeEntry:
+    """A unit entering its safe state while served."""
+
+    unit: str
+    t_ns: int  #: virtual time since serve started
+    since_last_request_ns: int | None  #: since the gateway last served a request
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"unit": self.unit, "t_s": self.t_ns * 1e-9,
+                "since_last_request_ms": None if self.since_last_request_ns is None
+                else self.since_last_request_ns / 1e6}
+
+
+@dataclass
+class ServeReport:
+    """What a serve session did (times in ns unless named otherwise)."""
+
+    link: str
+    host_url: str
+    virtual_ns: int = 0
+    wall_ns: int = 0
+    batches: int = 0
+    lag_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    requests_served: int = 0
+    frames_received: int = 0
+    frames_sent: int = 0
+    crc_errors: int = 0
+    decode_errors: int = 0
+    sequence_gaps: int = 0
+    lost_units: int = 0
+    t_release_ns: int | None = None
+    safe_entries: list[SafeEntry] = field(default_factory=list)
+    faults: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    files: list[Path] = field(default_factory=list)
+    stopped_by: str = ""
+
+    def lag_us(self, percent: float) -> float:
+        return float(np.percentile(self.lag_ns, percent)) / 1e3 if self.lag_ns.size else 0.0
+
+    @property
+    def max_lag_us(self) -> float:
+        return float(self.lag_ns.max()) / 1e3 if self.lag_ns.size else 0.0
+
+    @property
+    def real_time_factor(self) -> float | None:
+        """Virtual time over wall time (1.0: kept up; below: fell behind)."""
+        return self.virtual_ns / self.wall_ns if self.wall_ns else None
+
+    def as_dict(self) -> dict[str, Any]:
+        late = int((self.lag_ns > PERIOD_NS).sum()) if self.lag_ns.size else 0
+        return {
+            "link": self.link, "host_url": self.host_url, "stopped_by": self.stopped_by,
+            "virtual_time_s": self.virtual_ns * 1e-9, "wall_time_s": self.wall_ns * 1e-9,
+            "real_time_factor": self.real_time_factor,
+            "periods": self.virtual_ns // PERIOD_NS,
+            "lag_us": {"p50": self.lag_us(50), "p99": self.lag_us(99), "max": self.max_lag_us,
+                       "batches": self.batches, "batches_later_than_period": late},
+            "requests_served": self.requests_served,
+            "frames": {"received": self.frames_received, "sent": self.frames_sent,
+                       "crc_errors": self.crc_errors, "decode_errors": self.decode_errors,
+                       "sequence_gaps": self.sequence_gaps, "lost_units": self.lost_units},
+            "release_s": None if self.t_release_ns is None else self.t_release_ns * 1e-9,
+            "safe_state_entries": [e.as_dict() for e in self.safe_entries],
+            "faults": self.faults, "notes": self.notes,
+        }
+
+    def format(self) -> str:
+        d = self.as_dict()
+        lines = [
+            f"served {d['virtual_time_s']:.3f} s of robot time in {d['wall_time_s']:.3f} s "
+            f"of wall time ({d['periods']} periods, real-time factor "
+            f"{(self.real_time_factor or 0):.3f}); stopped by {self.stopped_by}",
+            f"lag behind real time: p50 {d['lag_us']['p50']:.0f} us, p99 "
+            f"{d['lag_us']['p99']:.0f} us, max {d['lag_us']['max']:.0f} us; "
+            f"{d['lag_us']['batches_later_than_period']} of {self.batches} batches more than "
+            f"one period late",
+            f"requests served {self.requests_served}; frames received {self.frames_received}, "
+            f"sent {self.frames_sent}; CRC errors {self.crc_errors}, decode errors "
+            f"{self.decode_errors}, sequence gaps {self.sequence_gaps}, lost {self.lost_units}",
+            "released at " + ("-" if d["release_s"] is None else f"{d['release_s']:.4f} s"),
+        ]
+        if self.safe_entries:
+            lines.append("safe-state entries: " + "; ".join(
+                f"{e.unit} at {e.t_ns * 1e-9:.4f} s"
+                + ("" if e.since_last_request_ns is None
+                   else f" ({e.since_last_request_ns / 1e6:.1f} ms after the last request)")
+                for e in self.safe_entries))
+        else:
+            lines.append("safe-state entries: none")
+        lines += [f"fault: {f}" for f in self.faults] + [f"note: {n}" for n in self.notes]
+        return "\n".join(lines)
+
+
+class ServedRobot:
+    """An :class:`EmulatedRobot` answering on a real link, paced by the wall clock.
+
+    Build it, print :attr:`port` ``.host_url``, then :meth:`serve`; it closes the
+    port and writes its logs when serving stops.
+    """
+
+    def __init__(self, scenario: Scenario, url: str, bind: str | None = None) -> None:
+        self.scenario = scenario
+        self.url = url
+        spec = spec_from_scenario(scenario)
+        self.spec = spec
+        self.sched = Scheduler()
+        sched = self.sched
+        initial = TabulatedTrajectory(plan_trajectory(spec, estimated_params(spec)),
+                                      PERIOD_NS).sample(0)
+        self.port = open_served_port(url, lambda: sched.now_ns, bind)
+        try:
+            self.robot = EmulatedRobot(spec, sched, initial, self._poll)
+            self.report = ServeReport(url, self.port.host_url, notes=list(self.port.notes))
+            self._apply_faults()
+        except BaseException:
+            self.port.close()
+            raise
+        self.recorder = Recorder(scenario.joint_names)
+        self._names = [*self.robot.plant.mechanics.joint_names, "sensor"]
+        self._safe = [False] * regmap.N_UNITS
+        self._last_request_ns: int | None = None
+        self._nan6 = np.full(6, np.nan)
+        sched.every(0, PERIOD_NS, self._probe, PRIO_PROBE)
+
+    def _apply_faults(self) -> None:
+        for fault in self.scenario.timed_faults():
+            if fault.kind in ROBOT_FAULTS:
+                self.robot.apply(fault)
+            elif fault.kind in ("link_loss", "usb_corrupt"):
+                self._medium_fault(fault)
+            else:
+                self.report.notes.append(f"{fault.kind} is a host fault: not applied by serve "
+                                         f"(lucy-hil run --link applies it)")
+
+    def _medium_fault(self, fault: Any) -> None:
+        hook: MediumFault
+        if fault.kind == "link_loss":
+            hook, text = lose_all, f"link lost for {fault.duration_ns / 1e6:g} ms"
+        else:
+            def count() -> None:
+                self.port.corrupted_units += 1
+            hook = corrupter(self.spec.seed, fault.fraction, count)
+            text = f"{fault.fraction:.1%} of the served {self.port.kind} units corrupted"
+
+        def start(t: int) -> None:
+            self.port.fault = hook
+            self.robot.events.append((t, text))
+
+        def stop(t: int) -> None:
+            self.port.fault = None
+            self.robot.events.append((t, text + ": over"))
+        self.robot.at(fault.at_ns, start)
+        self.robot.at(fault.at_ns + fault.duration_ns, stop)
+
+    # --- events on the robot's clock -------------------------------------------------------
+    def _poll(self, t: int, bus: ParallelBus) -> None:
+        gw = self.port.gateway
+        assert gw is not None
+        if gw.poll(t, bus):
+            self._last_request_ns = t
+
+    def _probe(self, t: int) -> None:
+        robot = self.robot
+        plant = robot.plant
+        plant.advance_to(t)
+        units = robot.all_units
+        status = np.array([u.status for u in units], np.int64)
+        safe = (status & regmap.ST_SAFE) != 0
+        for u in range(regmap.N_UNITS):
+            if safe[u] and not self._safe[u]:
+                since = None if self._last_request_ns is None else t - self._last_request_ns
+                self.report.safe_entries.append(SafeEntry(self._names[u], t, since))
+            self._safe[u] = bool(safe[u])
+        if robot.t_release_ns is None and all(
+                (s & regmap.ST_ENABLED) and not s & regmap.ST_RESET for s in status[:6]):
+            robot.t_release_ns = t + RELEASE_DELAY_NS
+            self.sched.at(robot.t_release_ns, robot.release, PRIO_FAULT)
+        p_des = np.empty(12)
+        p_meas = np.empty(12)
+        for i, unit in enumerate(robot.units):
+            dp = unit.dpram
+            p_des[2 * i] = regmap.to_int16(dp.peek(regmap.TM_P1_DES_MBAR))
+            p_des[2 * i + 1] = regmap.to_int16(dp.peek(regmap.TM_P2_DES_MBAR))
+            p_meas[2 * i] = regmap.to_int16(dp.peek(regmap.TM_P1_MBAR))
+            p_meas[2 * i + 1] = regmap.to_int16(dp.peek(regmap.TM_P2_MBAR))
+        mech = plant.mechanics
+        dx, tau = plant.derivatives()
+        q, w = plant.x[0:6], plant.x[6:12]
+        single = self.spec.configuration == "single_support"
+        zmp = mech.ground_reaction_fast(q, w, dx[6:12])[2] if single else np.nan
+        n_in, n_out = plant.valve_counts_open()
+        nan6 = self._nan6
+        self.recorder.record(
+            t, q_des_rad=nan6, qd_des_rad_s=nan6, q_meas_rad=nan6, tau_ff_nm=nan6,
+            p_des_pa=p_des * regmap.PA_PER_MBAR, p_meas_pa=p_meas * regmap.PA_PER_MBAR,
+            unit_status=status, safe=safe,
+            q_rad=mech.rel_matrix @ q + mech.rel_offset, qd_rad_s=mech.rel_matrix @ w,
+            tau_nm=tau, p_pa=plant.x[12:24], valves=n_in - n_out, zmp_x_m=zmp,
+            body_angle_rad=plant.sensor_body_angle(), air_drawn_kg=plant.air_drawn_kg)
+
+    # --- serving -------------------------------------------------------------------------------
+    def serve(self, duration_s: float | None = None, stop: threading.Event | None = None,
+              out_dir: str | Path | None = None,
+              clock_ns: Callable[[], int] = time.monotonic_ns) -> ServeReport:
+        """Serve until ``stop`` is set, ``duration_s`` of wall time passed, or Ctrl-C;
+        then close the port, write the logs and return the report."""
+        if duration_s is not None and duration_s <= 0:
+            raise ParameterError(f"duration must be > 0 s, got {duration_s}")
+        end_ns = None if duration_s is None else int(duration_s * 1e9)
+        sched = self.sched
+        lags = array("q")
+        report = self.report
+        t0 = clock_ns()
+        try:
+            while stop is None or not stop.is_set():
+                now = clock_ns() - t0
+                if end_ns is not None and now >= end_ns:
+                    now = end_ns
+                nxt = sched.next_event_ns()
+                if nxt is not None and nxt <= now:
+                    lags.append(now - nxt)
+                    sched.run_until(now)
+                if end_ns is not None and now >= end_ns:
+                    break
+                nxt = sched.next_event_ns()
+                if nxt is None:
+                    break
+                wait = nxt - (clock_ns() - t0)
+                if wait > SPIN_BELOW_NS:
+                    time.sleep((wait - SPIN_BELOW_NS // 2) * 1e-9)
+            if not report.stopped_by:  # a signal handler may have named itself
+                report.stopped_by = ("stop request" if stop is not None and stop.is_set()
+                                     else "duration")
+        except KeyboardInterrupt:
+            report.stopped_by = "Ctrl-C"
+        finally:
+            report.wall_ns = clock_ns() - t0
+            report.virtual_ns = sched.now_ns
+            report.lag_ns = np.frombuffer(lags, np.int64).copy() if lags else np.zeros(0,
+                                                                                        np.int64)
+            report.batches = len(lags)
+            self._finish(out_dir)
+        return report
+
+    def _finish(self, out_dir: str | Path | None) -> None:
+        self.port.close()
+        r = self.report
+        gw = self.port.gateway
+        assert gw is not None
+        st = gw.stats
+        r.requests_served = gw.requests_served
+        r.frames_received, r.frames_sent = st.frames_received, st.frames_sent
+        r.crc_errors, r.decode_errors = st.crc_errors, st.decode_errors
+        r.sequence_gaps, r.lost_units = st.sequence_gaps, self.port.lost_units
+        r.t_release_ns = self.robot.t_release_ns if self.robot.released else None
+        t_rel = self.robot.t_release_ns or 0
+        for t_ev, text in self.robot.events:
+            if text != "release":
+                r.faults.append(f"{(t_ev + t_rel) * 1e-9:.4f} s: {text}")
+                self.recorder.event(t_ev + t_rel, FAULT_EVENT, "serve", text=text)
+        if r.t_release_ns is not None:
+            self.recorder.event(r.t_release_ns, "release", "stand")
+        if out_dir is None:
+            return
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        log = out / "run.mcap"
+        write_run_log(log, self.recorder.as_arrays(), self.scenario.joint_names,
+                      events=self.recorder.events, groups=("units", "plant"),
+                      metadata={"scenario": self.scenario.name, "seed": str(self.scenario.seed),
+                                "side": "robot (lucy-hil serve)", "link": self.url})
+        r.files.append(log)
+        if self.port.kind == "can":
+            trace = out / "bus.candump"
+            write_candump(trace, self.port.trace, self.port.candump_interface)
+            r.files.append(trace)
+        stats = out / "serve.json"
+        with atomic_output(stats) as f:
+            f.write(json.dumps(r.as_dict(), indent=2).encode())
+        r.files.append(stats)

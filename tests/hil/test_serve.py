@@ -1,0 +1,277 @@
+"""``lucy-hil serve`` (the emulated robot behind a real link, wall-clock paced) and the
+host in real time against it (``lucy-hil run --link``), docs/testbench.md, "Serving
+the emulated robot".
+
+Two processes over a pty: pytest starts ``serve`` as a subprocess, the host runs in
+this process, then a second host (a subprocess) is killed mid-run, then ``serve``
+gets SIGINT. What must hold whatever the machine's speed is asserted; the figure
+comparison with the in-process run needs both sides to keep 2 kHz and is skipped,
+with the measured figures, when they did not. Every process is stopped by its PID;
+everything is loopback.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+import pytest
+from mcap.reader import make_reader
+
+from bus.errors import BusLoadWarning
+from bus.link import open_link
+from hil_tests.host_run import HostRunResult, identify, run_host_over_link
+from hil_tests.pytest_plugin import SCENARIOS
+from hil_tests.runner import run_scenario
+from hil_tests.scenario import load_scenario
+from hil_tests.serve import ServedRobot, open_served_port
+from lucy_hil.errors import LinkError
+
+PAPER = SCENARIOS / "paper_single_support.toml"
+DBC = Path(__file__).parents[2] / "bus" / "lucy.dbc"
+#: The units' safe timeout (20 periods) plus the serve probe's 0.5 ms resolution and
+#: the ISR phase within a period.
+SAFE_WITHIN_MS = 10.0 + 1.5
+#: Figures of the strict comparison (only when both sides kept 2 kHz).
+TRACKING_TOL_DEG = 0.5
+ZMP_TOL_M = 0.01
+#: Bounds on the wall time any process may take.
+START_TIMEOUT_S = 60.0
+STOP_TIMEOUT_S = 30.0
+
+
+def _read_until(proc: subprocess.Popen[bytes], marker: str, timeout_s: float,
+                ) -> tuple[str, str]:
+    """``proc``'s output up to the line containing ``marker``, and that line."""
+    assert proc.stdout is not None
+    fd = proc.stdout.fileno()
+    deadline = time.monotonic() + timeout_s
+    seen = b""
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if ready:
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                break
+            seen += chunk
+            text = seen.decode(errors="replace")
+            for line in text.splitlines(keepends=True):
+                if marker in line and line.endswith("\n"):
+                    return text, line
+        elif proc.poll() is not None:
+            break
+    raise AssertionError(f"no {marker!r} within {timeout_s} s; output so far:\n"
+                         f"{seen.decode(errors='replace')}")
+
+
+def _stop(proc: subprocess.Popen[bytes], sig: int = signal.SIGINT) -> str:
+    """Signal ``proc`` by its PID and wait (bounded); its remaining output."""
+    if proc.poll() is None:
+        os.kill(proc.pid, sig)
+    try:
+        out, _ = proc.communicate(timeout=STOP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate(timeout=5)
+        raise AssertionError(f"pid {proc.pid} did not stop within {STOP_TIMEOUT_S} s") from None
+    return (out or b"").decode(errors="replace")
+
+
+def _cli(*args: str) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "hil_tests.cli", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            cwd=Path(__file__).parents[2])
+
+
+@pytest.fixture(scope="module")
+def pty_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    out = tmp_path_factory.mktemp("serve_pty")
+    serve = _cli("serve", str(PAPER), "--link", "serial://pty", "--duration", "120",
+                 "--out", str(out / "serve"))
+    try:
+        head, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
+        url = line.split("host URL:")[1].strip()
+        host = run_host_over_link(load_scenario(PAPER), out / "host", url=url)
+        # a second host, killed (SIGKILL, by PID) 0.2 s into its loop
+        victim = _cli("run", str(PAPER), "--link", url, "--out", str(out / "victim"),
+                      "--no-plots")
+        try:
+            _read_until(victim, "real-time loop started", START_TIMEOUT_S)
+            time.sleep(0.2)
+        finally:
+            _stop(victim, signal.SIGKILL)
+        time.sleep(0.3)  # the units' 10 ms, and the serve loop's lag, with room
+        tail = _stop(serve, signal.SIGINT)
+    finally:
+        if serve.poll() is None:
+            _stop(serve, signal.SIGKILL)
+    yield {"url": url, "host": host, "serve_out": head + tail, "serve_rc": serve.returncode,
+           "serve": json.loads((out / "serve" / "serve.json").read_text()),
+           "mcap": out / "serve" / "run.mcap", "out": out}
+
+
+def test_host_identifies_the_served_robot_and_frames_flow(pty_session: dict[str, Any]) -> None:
+    host: HostRunResult = pty_session["host"]
+    assert pty_session["url"].startswith("serial:///dev/")
+    assert len(host.identity.units) == 7  # identify() raised otherwise
+    s = host.summary
+    link = s["link"]
+    periods = s["realtime"]["periods_run"]
+    assert periods > 0
+    # one reply per request; a reply still in flight when the loop ends is not counted
+    assert link["frames_received"] >= link["frames_sent"] - 5
+    assert link["frames_sent"] >= periods
+    assert isinstance(link["deadline_misses"], int)
+    rt = s["realtime"]
+    assert {"p50", "p99", "max"} <= set(rt["latency_us"]) and rt["histogram_us"]
+    assert s["air_used_kg"] is None and s["joints"]["stance_knee"]["torque_nm"]["min"] is None
+    judged = {v["name"]: v["passed"] for v in s["criteria"]}
+    assert judged["no_crc_errors"] is True
+    assert (Path(pty_session["out"]) / "host" / "summary.json").exists()
+
+
+def test_serve_reports_its_statistics(pty_session: dict[str, Any]) -> None:
+    assert pty_session["serve_rc"] == 0, pty_session["serve_out"]
+    st = pty_session["serve"]
+    assert st["stopped_by"] == "SIGINT"
+    assert st["requests_served"] >= pty_session["host"].summary["link"]["frames_sent"]
+    assert st["frames"]["crc_errors"] == 0
+    assert st["lag_us"]["max"] >= st["lag_us"]["p99"] >= st["lag_us"]["p50"] >= 0
+    assert st["release_s"] is not None
+    assert "lag behind real time" in pty_session["serve_out"]
+
+
+def test_units_go_safe_when_the_host_is_killed(pty_session: dict[str, Any]) -> None:
+    entries = pty_session["serve"]["safe_state_entries"]
+    joints = ["stance_ankle", "stance_knee", "stance_hip", "swing_hip", "swing_knee",
+              "swing_ankle"]
+    for joint in joints:
+        last = [e for e in entries if e["unit"] == joint][-1]  # after the kill
+        assert last["since_last_request_ms"] is not None
+        assert 9.0 <= last["since_last_request_ms"] <= SAFE_WITHIN_MS, last
+    assert "safe-state entries:" in pty_session["serve_out"]
+
+
+def test_serve_log_is_valid_after_sigint(pty_session: dict[str, Any]) -> None:
+    path: Path = pty_session["mcap"]
+    assert not list(path.parent.glob(".*.part"))  # nothing half-written left
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {ch.topic for ch in summary.channels.values()}
+        n = sum(1 for _ in reader.iter_messages(topics=["/plant"]))
+    assert "/plant" in topics and "/units/stance_knee" in topics and "/host" not in topics
+    assert n > 1000
+
+
+def test_figures_match_the_in_process_run(pty_session: dict[str, Any], tmp_path: Path) -> None:
+    host = pty_session["host"].summary
+    st = pty_session["serve"]
+    rt = host["realtime"]
+    kept_up = (rt["deadline_misses"] == 0 and st["lag_us"]["max"] < 500
+               and host["link"]["stale_periods"] == 0)
+    if not kept_up:
+        pytest.skip(
+            f"real-time pacing did not hold 2 kHz on this machine: host deadline misses "
+            f"{rt['deadline_misses']} ({rt['periods_skipped']} periods skipped), wake-up "
+            f"latency p99 {rt['latency_us']['p99']:.0f} us max {rt['latency_us']['max']:.0f} "
+            f"us; serve lag p99 {st['lag_us']['p99']:.0f} us max {st['lag_us']['max']:.0f} "
+            f"us, {st['lag_us']['batches_later_than_period']} batches > 1 period late, "
+            f"stale periods {host['link']['stale_periods']}: the figures are not comparable")
+    ref = run_scenario(load_scenario(PAPER), None, plots=False).summary
+    for joint, fig in ref["joints"].items():
+        got = host["joints"][joint]["max_abs_tracking_error_deg"]
+        assert abs(got - fig["max_abs_tracking_error_deg"]) < TRACKING_TOL_DEG, joint
+    assert abs(host["zmp_x_m"]["min"] - ref["zmp_x_m"]["min"]) < ZMP_TOL_M
+    assert host["passed"]
+
+
+# --- CAN: python-can's virtual bus, serve in a thread, the host in this one ------------------
+CAN_URL = "can://virtual/serve-two-threads?fd=1&data_bitrate=10000000"
+
+
+def test_serve_and_host_over_virtual_can_in_two_threads(tmp_path: Path) -> None:
+    scenario = load_scenario(PAPER, duration_s=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BusLoadWarning)
+        robot = ServedRobot(scenario, CAN_URL)
+        stop = threading.Event()
+        reports: list[Any] = []
+        thread = threading.Thread(target=lambda: reports.append(
+            robot.serve(30.0, stop, tmp_path / "serve")), name="serve")
+        thread.start()
+        try:
+            host = run_host_over_link(scenario, tmp_path / "host", url=CAN_URL)
+        finally:
+            stop.set()
+            thread.join(STOP_TIMEOUT_S)
+    assert not thread.is_alive()
+    report = reports[0]
+    assert report.stopped_by == "stop request"
+    assert host.summary["link"]["frames_received"] >= host.summary["realtime"]["periods_run"] // 2
+    assert report.requests_served >= host.summary["link"]["frames_sent"] - 5
+    trace = tmp_path / "serve" / "bus.candump"
+    db = cantools.database.load_file(str(DBC))
+    frames = list(can.CanutilsLogReader(str(trace)))
+    assert len(frames) >= host.summary["link"]["frames_received"] > 0  # both directions
+    for msg in frames:
+        db.decode_message(msg.arbitration_id, bytes(msg.data))
+
+
+@pytest.mark.hardware
+def test_serve_over_socketcan(tmp_path: Path) -> None:
+    if not Path("/sys/class/net/vcan0").exists():
+        pytest.skip("no SocketCAN interface vcan0 (this kernel has no vcan module: "
+                    "`ip link add vcan0 type vcan` is not available)")
+    url = "can://socketcan/vcan0?fd=1&data_bitrate=10000000"
+    scenario = load_scenario(PAPER, duration_s=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BusLoadWarning)
+        robot = ServedRobot(scenario, url)
+        stop = threading.Event()
+        thread = threading.Thread(target=lambda: robot.serve(30.0, stop, tmp_path))
+        thread.start()
+        try:
+            host = run_host_over_link(scenario, None, url=url)
+        finally:
+            stop.set()
+            thread.join(STOP_TIMEOUT_S)
+    assert host.summary["link"]["frames_received"] > 0
+
+
+# --- start-up checks and the TCP endpoint ---------------------------------------------------
+def test_identify_says_nobody_answers() -> None:
+    master, slave = os.openpty()
+    try:
+        with open_link(f"serial://{os.ttyname(slave)}") as link:
+            with pytest.raises(LinkError, match="no robot answers"):
+                identify(link, timeout_s=0.05)
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_tcp_endpoint_listens_on_loopback_unless_bound() -> None:
+    port = open_served_port("tcp://:0", lambda: 0)
+    try:
+        assert "127.0.0.1" in port.description and "loopback only" in port.description
+        assert port.host_url.startswith("serial://socket://127.0.0.1:")
+    finally:
+        port.close()
+    with pytest.raises(LinkError, match="--bind"):
+        open_served_port("tcp://0.0.0.0:0", lambda: 0)
+    with pytest.raises(LinkError, match="tcp:// only"):
+        open_served_port("serial://pty", lambda: 0, bind="0.0.0.0")
