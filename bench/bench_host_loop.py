@@ -12,8 +12,9 @@ What it runs against is printed first. By default that is an in-process
 of period k-1 (a robot that tracks perfectly, with a fresh ISR tick each
 period); it measures the host's own cost, not a link's. ``--link URL`` runs
 over a ``bus`` link instead (``serial://``, ``can://``): that needs the
-emulated robot served in another process at the other end, which the
-testbench provides (``lucy-hil serve``, a later issue).
+emulated robot served in another process at the other end (``lucy-hil
+serve``); ``bench/bench_served_loop.py`` starts one and runs the full host
+start-up and loop against it.
 
 Usage: ``.venv/bin/python bench/bench_host_loop.py [--duration 10] [--cpu N]
 [--priority 80] [--spin-us 200] [--link URL] [--json PATH]``
@@ -86,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         work = Mirror(controller)
         against = ("in-process mirror robot (telemetry = last setpoint's theta_des, fresh "
-                   "every period); no link, no emulated robot process (testbench issue)")
+                   "every period); no link, no robot process (bench_served_loop.py has one)")
     print(f"runs against: {against}")
     print(f"trajectory: suspended gait (§6), {cycles} cycles at "
           f"{SUSPENDED_GAIT.speed_m_per_s * 3.6:.1f} km/h, planned in {plan_s:.2f} s; "

@@ -138,7 +138,7 @@ def write_block(mem: np.ndarray, port: int, start: int, values: np.ndarray | tup
 class DPRAM:
     """One unit's dual-ported RAM window."""
 
-    __slots__ = ("n_words", "mem")
+    __slots__ = ("n_words", "mem", "_out")
 
     def __init__(self, params: DpramParams | None = None,
                  n_words: int = regmap.UNIT_WINDOW_WORDS) -> None:
@@ -151,6 +151,8 @@ class DPRAM:
         self.mem[REG, R_T_MAX:R_T_MAX + 2] = _NEVER
         self.mem[REG, R_WT_MAX] = _NEVER
         self.mem[REG, R_CYCLE] = (params or DpramParams()).cycle_ns
+        # Output buffers of the block reads, by length (the values leave as lists).
+        self._out: dict[int, np.ndarray] = {}
 
     @property
     def cycle_ns(self) -> int:
@@ -182,18 +184,27 @@ class DPRAM:
             self._check_value(value)
         return write_word(self.mem, HOST, offset, value, t_ns)  # type: ignore[no-any-return]
 
+    # The two block calls are what the gateway makes several times per unit and
+    # period: their checks are inline and the read's output buffer is reused.
     def host_read_block(self, start: int, count: int, t_ns: int,
                         step_ns: int) -> tuple[list[int], int]:
         """Read ``count`` consecutive words, one each ``step_ns`` from ``t_ns``
         (a wait delays the words after it); returns ``(values, total_busy_ns)``."""
-        self._check_block(start, count)
-        return self._read_block(HOST, start, count, t_ns, step_ns)
+        if count < 0 or start < 0 or start + count > self.n_words:
+            self._check_block(start, count)
+        out = self._out.get(count)
+        if out is None:
+            out = self._out[count] = np.empty(count, dtype=np.int64)
+        busy = read_block(self.mem, HOST, start, count, t_ns, step_ns, out)
+        return out.tolist(), busy
 
     def host_write_block(self, start: int, values: Sequence[int], t_ns: int, step_ns: int) -> int:
         """Write consecutive words in address order, one each ``step_ns``;
         returns the total ``busy_wait_ns``."""
-        self._check_block(start, len(values))
-        if not len(values):
+        n = len(values)
+        if start < 0 or start + n > self.n_words:
+            self._check_block(start, n)
+        if not n:
             return 0
         if min(values) < 0 or max(values) > 0xFFFF:
             for v in values:
@@ -247,7 +258,9 @@ class DPRAM:
 
     def _read_block(self, port: int, start: int, count: int, t_ns: int,
                     step_ns: int) -> tuple[list[int], int]:
-        out = np.empty(count, dtype=np.int64)
+        out = self._out.get(count)
+        if out is None:
+            out = self._out[count] = np.empty(count, dtype=np.int64)
         busy = read_block(self.mem, port, start, count, t_ns, step_ns, out)
         return out.tolist(), busy
 
@@ -255,9 +268,12 @@ class DPRAM:
                      step_ns: int) -> int:
         # A tuple of ints (what the gateway writes) goes in as it is; anything else
         # as an int64 array.
-        if type(values) is not tuple or type(values[0]) is not int:
-            values = np.array(values, dtype=np.int64).reshape(-1)  # type: ignore[assignment]
-        return write_block(self.mem, port, start, values, t_ns,  # type: ignore[no-any-return]
+        words: np.ndarray | tuple[int, ...]
+        if type(values) is tuple and type(values[0]) is int:
+            words = values
+        else:
+            words = np.array(values, dtype=np.int64).reshape(-1)
+        return write_block(self.mem, port, start, words, t_ns,  # type: ignore[no-any-return]
                            step_ns)
 
 

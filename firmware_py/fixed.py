@@ -51,6 +51,8 @@ def shift_round(x: int, n: int) -> int:
 
 
 # The same functions compiled (numba) from the same source, for the units'
-# compiled ISRs (firmware_py.joint_unit, firmware_py.sensor_unit).
+# compiled ISRs (firmware_py.joint_unit, firmware_py.sensor_unit). There the
+# values are int64, which holds everything the firmware forms (the MAC's 36 bits
+# included), so the results are the Python functions'.
 sat16_jit = nb.njit(cache=True)(sat16)
 sat_u16_jit = nb.njit(cache=True)(sat_u16)

@@ -89,7 +89,7 @@ _BLOCKING = regmap.ST_SAFE | regmap.ST_RESET
 _CFG_SEQ, _CFG_SEQ_BEGIN, _CFG_FIRST = regmap.CFG_SEQ, regmap.CFG_SEQ_BEGIN, _CFG_DATA[0]
 _SP_SEQ, _SP_SEQ_BEGIN, _SP_FIRST = regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, _SP_DATA[0]
 _TM_FIRST = _TM_ORDER[0]
-_ST_RESET, _ST_SAFE, _ST_STALE = regmap.ST_RESET, regmap.ST_SAFE, regmap.ST_STALE
+_ST_SAFE, _ST_STALE = regmap.ST_SAFE, regmap.ST_STALE
 _ST_ENABLED, _ST_OVERRUN = regmap.ST_ENABLED, regmap.ST_OVERRUN
 _ST_CONFIG_BAD, _ST_ENCODER_FAULT = regmap.ST_CONFIG_BAD, regmap.ST_ENCODER_FAULT
 _ST_SENSOR_FAULT_1, _ST_SENSOR_FAULT_2 = regmap.ST_SENSOR_FAULT_1, regmap.ST_SENSOR_FAULT_2
@@ -366,6 +366,8 @@ class JointUnit:
         self.params = params
         self.unit = unit
         self.dpram = dpram if dpram is not None else DPRAM(params.dpram)
+        if self.dpram.n_words < regmap.UNIT_WINDOW_WORDS:
+            raise ParameterError(f"a joint unit needs a {regmap.UNIT_WINDOW_WORDS}-word DPRAM")
         self.faults = JointFaults()
         self.clock = CpuClock(params.cpu, first_isr_ns)
         self._adc = PressureAdc(params.adc, rng)

@@ -40,6 +40,7 @@ from firmware_py.dpram import (
 from firmware_py.faults import SensorFaults
 from firmware_py.fixed import INT16_MAX, INT16_MIN, sat_u16_jit
 from firmware_py.params import SensorUnitParams
+from lucy_hil.errors import ParameterError
 
 _N_CHANNELS = 4
 _TM_WORDS = regmap.TM_SEQ - regmap.TM_SEQ_BEGIN + 1
@@ -137,6 +138,8 @@ class SensorUnit:
         self.params = params
         self.unit = regmap.SENSOR_UNIT_INDEX
         self.dpram = dpram if dpram is not None else DPRAM(params.dpram)
+        if self.dpram.n_words < regmap.UNIT_WINDOW_WORDS:
+            raise ParameterError(f"the sensor unit needs a {regmap.UNIT_WINDOW_WORDS}-word DPRAM")
         self.faults = SensorFaults()
         self.clock = CpuClock(params.cpu, first_isr_ns)
         self._rng = rng

@@ -111,9 +111,11 @@ class ComputedTorque:
             _bracket(q, w, q_des, w_des, wdot_des, kd, kp, out)
             return out
         # Other shapes broadcast as numpy would, element by element the same.
-        args = np.broadcast_arrays(q, w, q_des, w_des, wdot_des, kd, kp)
-        out = np.empty(args[0].shape)
-        _bracket(*(np.ascontiguousarray(a).ravel() for a in args), out.reshape(-1))
+        b = [np.ascontiguousarray(a).ravel()
+             for a in np.broadcast_arrays(q, w, q_des, w_des, wdot_des, kd, kp)]
+        out = np.empty(np.broadcast_shapes(q.shape, w.shape, q_des.shape, w_des.shape,
+                                           wdot_des.shape, kd.shape))
+        _bracket(b[0], b[1], b[2], b[3], b[4], b[5], b[6], out.reshape(-1))
         return out
 
     def forces_for(self, q: FloatArray, w: FloatArray, reference: FloatArray) -> FloatArray:

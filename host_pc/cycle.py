@@ -222,7 +222,7 @@ class HostController:
         stale, link_new, reset_req = self._read(telemetry)
 
         if telemetry is not None:
-            measured = counts_to_rad(np.array([j.angle_counts for j in telemetry.joints], float))
+            measured = counts_to_rad([j.angle_counts for j in telemetry.joints])
             if not self.observer.initialised:
                 rate0 = self._B @ w_des if self.config.start_on_trajectory else None
                 self.observer.reset(measured, rate0)

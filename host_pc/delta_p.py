@@ -78,9 +78,10 @@ def _pack_joint(joint: AntagonisticJoint) -> list[float]:
 
 @nb.njit(cache=True)
 def _eq7_kernel(theta: np.ndarray, tau: np.ndarray, table: np.ndarray, pm: np.ndarray,
-                dp_lo: np.ndarray, dp_hi: np.ndarray, clamped_out: np.ndarray,
+                dp_lo: np.ndarray, dp_hi: np.ndarray, out: np.ndarray,
                 saturated_out: np.ndarray, counts: np.ndarray) -> None:
-    """Eq. 7 for every joint with its torque functions (eq. 4), the clamp and the count.
+    """Eq. 7 for every joint with its torque functions (eq. 4), the clamp and the
+    count; rows of ``out``: the clamped dp, p1 = pm + dp, p2 = pm - dp (eqs. 5-6).
 
     The arithmetic is that of :meth:`AntagonisticJoint.torque_functions` and of
     :meth:`DeltaPUnit.compute`'s loop, operation for operation (``np.clip``'s
@@ -102,7 +103,9 @@ def _eq7_kernel(theta: np.ndarray, tau: np.ndarray, table: np.ndarray, pm: np.nd
         dp = (tau[i] + pm[i] * (t2 - t1)) / (t1 + t2)
         x = dp if (math.isnan(dp) or dp > dp_lo[i]) else dp_lo[i]
         x = x if (math.isnan(x) or x < dp_hi[i]) else dp_hi[i]
-        clamped_out[i] = x
+        out[0, i] = x
+        out[1, i] = pm[i] + x
+        out[2, i] = pm[i] - x
         sat = abs(x - dp) > _SATURATION_TOLERANCE_PA
         saturated_out[i] = sat
         if sat:
@@ -145,12 +148,11 @@ class DeltaPUnit:
             theta = np.asarray(theta_rad, float)
             tau = np.asarray(tau_nm, float)
             if theta.shape == (n,) and tau.shape == (n,):
-                clamped = np.empty(n)
+                out = np.empty((3, n))
                 saturated = np.empty(n, dtype=np.bool_)
-                pm = self.pm_pa
-                _eq7_kernel(theta, tau, self._table, pm, self._dp_lo, self._dp_hi, clamped,
+                _eq7_kernel(theta, tau, self._table, self.pm_pa, self._dp_lo, self._dp_hi, out,
                             saturated, self.saturation_counts)
-                return DeltaPResult(clamped, pm + clamped, pm - clamped, saturated)
+                return DeltaPResult(out[0], out[1], out[2], saturated)
         dp = np.empty(n)
         for i, joint in enumerate(self.joints):
             t1, t2 = joint.torque_functions(float(theta_rad[i]))

@@ -29,6 +29,7 @@ fresh telemetry only predicts.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numba as nb
 import numpy as np
@@ -44,7 +45,7 @@ BoolArray = NDArray[np.bool_]
 DEFAULT_OBSERVER_BANDWIDTH_RAD_S = 60.0
 
 
-def counts_to_rad(counts: NDArray[np.integer] | FloatArray) -> FloatArray:
+def counts_to_rad(counts: NDArray[np.integer] | FloatArray | Sequence[int]) -> FloatArray:
     """Encoder counts (relative to the joint zero) -> joint angle, rad."""
     return np.asarray(counts, float) * RAD_PER_COUNT
 

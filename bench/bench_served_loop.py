@@ -1,0 +1,92 @@
+"""Benchmark: the host's 2 kHz real-time loop against the emulated robot in another process.
+
+Starts ``lucy-hil serve`` (the emulated robot: plant, seven units, parallel
+bus, serial gateway, paced by the wall clock) behind a pseudo-terminal, then
+runs the unchanged host stack in *this* process in real time over that tty
+for ``--duration`` seconds (default 10) and prints both sides' figures: the
+host loop's deadline misses, wake-up latency and compute time (p50/p99/max,
+like cyclictest), and how far the served robot fell behind the wall clock.
+
+    .venv/bin/python bench/bench_served_loop.py [--duration 10] [--scenario air_walk]
+
+Both processes share this machine's two cores; the figures say what this
+machine keeps, not what the protocol could.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from hil_tests.host_run import run_host_over_link  # noqa: E402
+from hil_tests.pytest_plugin import scenario_path  # noqa: E402
+from hil_tests.scenario import load_scenario  # noqa: E402
+
+
+def _wait_for_line(proc: subprocess.Popen[bytes], marker: str, timeout_s: float) -> str:
+    assert proc.stdout is not None
+    fd, seen, deadline = proc.stdout.fileno(), b"", time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if select.select([fd], [], [], 0.2)[0]:
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                break
+            seen += chunk
+            for line in seen.decode(errors="replace").splitlines():
+                if marker in line:
+                    return line
+        elif proc.poll() is not None:
+            break
+    raise SystemExit(f"serve did not print {marker!r}: {seen.decode(errors='replace')}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=10.0, help="host loop, seconds")
+    ap.add_argument("--scenario", default="air_walk", help="shipped scenario or TOML path")
+    args = ap.parse_args()
+    path = scenario_path(args.scenario)
+    out = Path(tempfile.mkdtemp(prefix="lucy-served-"))
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", "serial://pty",
+         "--duration", str(args.duration + 20), "--out", str(out / "serve")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        url = _wait_for_line(serve, "host URL:", 60).split("host URL:")[1].strip()
+        print(f"runs against: lucy-hil serve (pid {serve.pid}) at {url}")
+        scenario = load_scenario(path, duration_s=args.duration, link=url)
+        result = run_host_over_link(scenario, out / "host")
+    finally:
+        if serve.poll() is None:
+            os.kill(serve.pid, signal.SIGINT)
+        tail = (serve.communicate(timeout=60)[0] or b"").decode(errors="replace")
+    rt = result.summary.get("realtime", {})
+    link = result.summary["link"]
+    print(f"host loop: {result.loop.periods_run} periods, deadline misses "
+          f"{link['deadline_misses']}, skipped {result.loop.periods_skipped}")
+    print("host wake-up latency (us): " + json.dumps(rt.get("latency_us")))
+    print("host compute (us): " + json.dumps(rt.get("compute_us")))
+    print(f"stale telemetry periods: {link['stale_periods']}")
+    serve_json = out / "serve" / "serve.json"
+    if serve_json.exists():
+        s = json.loads(serve_json.read_text())
+        print("served robot: " + json.dumps({k: s[k] for k in s if "lag" in k or "late" in k
+                                            or k == "real_time_factor"}))
+    else:
+        print("served robot (its output):\n" + tail[-2000:])
+    print(f"figures and logs in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
