@@ -35,7 +35,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Any, Self
 
 import can
 import numpy as np
@@ -225,7 +225,34 @@ def _py_columns(arrays: Mapping[str, NDArray[Any]], start: int, stop: int) -> di
     return cols
 
 
-class RunLogWriter:
+class _AtomicWriter:
+    """What both log writers share: an :class:`AtomicFile`, abort, and the
+    context-manager rule (an exception drops the file, else it is committed)."""
+
+    _file: AtomicFile
+    _closed: bool
+
+    def close(self) -> str:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        """Drop the file: nothing is left at its path."""
+        if not self._closed:
+            self._closed = True
+            self._file.abort()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is not None:
+            self.abort()
+        elif not self._closed:
+            self.close()
+
+
+class RunLogWriter(_AtomicWriter):
     """An MCAP run log written as the run goes (or all at once by :func:`write_run_log`).
 
     ``joint_names``: the six joints in unit order. ``metadata``: strings for
@@ -375,21 +402,6 @@ class RunLogWriter:
             raise
         return self._file.commit()
 
-    def abort(self) -> None:
-        """Drop the log: no file is left."""
-        if not self._closed:
-            self._closed = True
-            self._file.abort()
-
-    def __enter__(self) -> RunLogWriter:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        if exc_type is not None:
-            self.abort()
-        elif not self._closed:
-            self.close()
 
 
 def write_run_log(path: str | Path, arrays: Mapping[str, NDArray[Any]],
@@ -438,7 +450,7 @@ def format_candump(t_ns: int, msg: can.Message, interface: str = "can0") -> str:
     return f"({sec}.{ns // 1000:06d}) {interface} {ident}#{body}"
 
 
-class CandumpWriter:
+class CandumpWriter(_AtomicWriter):
     """A CAN trace in candump log format, written atomically (context manager)."""
 
     def __init__(self, path: str | Path, interface: str = "can0") -> None:
@@ -460,20 +472,6 @@ class CandumpWriter:
         self._closed = True
         return self._file.commit()
 
-    def abort(self) -> None:
-        if not self._closed:
-            self._closed = True
-            self._file.abort()
-
-    def __enter__(self) -> CandumpWriter:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        if exc_type is not None:
-            self.abort()
-        elif not self._closed:
-            self.close()
 
 
 def write_candump(path: str | Path, frames: Iterable[tuple[int, can.Message]],

@@ -72,6 +72,7 @@ from hil_tests.testbench import (
     lose_all,
     plan_trajectory,
     spec_from_scenario,
+    through_medium_fault,
 )
 from host_pc.trajectory import TabulatedTrajectory
 from lucy_hil.errors import LinkError, ParameterError
@@ -230,13 +231,7 @@ class ServedPort:
     _close: Callable[[], None] = lambda: None
 
     def pass_unit(self, direction: str, unit: Any) -> Any:
-        hook = self.fault
-        if hook is None:
-            return unit
-        out = hook(direction, unit, self.clock())
-        if out is None:
-            self.lost_units += 1
-        return out
+        return through_medium_fault(self, direction, unit)
 
     def close(self) -> None:
         self._close()

@@ -172,6 +172,18 @@ def corrupter(seed: int, fraction: float, counted: Callable[[], None]) -> Medium
     return hook
 
 
+def through_medium_fault(medium: Any, direction: str, unit: Any) -> Any:
+    """``unit`` after ``medium.fault`` (a :data:`MediumFault`, or None) at ``medium.clock()``;
+    None when the fault drops it, counted in ``medium.lost_units``."""
+    hook = medium.fault
+    if hook is None:
+        return unit
+    out = hook(direction, unit, medium.clock())
+    if out is None:
+        medium.lost_units += 1
+    return out
+
+
 class LinkWiring:
     """The link a bench runs over: the host's :attr:`link`, the robot's :attr:`gateway`
     (which drives the bench's parallel bus), and the medium between them, on the
@@ -213,13 +225,7 @@ class LinkWiring:
 
     def _pass(self, direction: str, unit: Any) -> Any:
         """The unit as the medium delivers it (the fault hook's say), or None if lost."""
-        hook = self.fault
-        if hook is None:
-            return unit
-        out = hook(direction, unit, self.clock())
-        if out is None:
-            self.lost_units += 1
-        return out
+        return through_medium_fault(self, direction, unit)
 
 
 class EmuWiring(LinkWiring):
