@@ -24,4 +24,5 @@ def test_single_support_phase_keeps_the_zmp_near_the_ankle(bench: Callable[..., 
     assert worst_knee_deg < 2.0
     knee = tb.joint_index("stance_knee")
     p = tb.plant.gauge_pressures_pa()[2 * knee: 2 * knee + 2] / 1e5
-    assert 3.5 >= 4.0 - 1.0 and np.isclose(p.sum(), 4.0, atol=0.6)  # p1 + p2 ~ 2 pm (Fig. 10-11)
+    assert np.isclose(p.sum(), 4.0, atol=0.2)  # p1 + p2 ~ 2 pm = 4 bar (Figs. 10-11)
+    assert p.max() <= 3.6  # the 3.5 bar clamp, plus the bang-bang band
