@@ -160,7 +160,11 @@ def test_units_go_safe_when_the_host_is_killed(pty_session: dict[str, Any]) -> N
     for joint in joints:
         last = [e for e in entries if e["unit"] == joint][-1]  # after the kill
         assert last["since_last_request_ms"] is not None
-        assert 9.0 <= last["since_last_request_ms"] <= SAFE_WITHIN_MS, last
+        # Safe no later than the timeout after the host's last request. (How long a unit
+        # held before that is wall-clock dependent here: on a loaded machine the served
+        # robot lags and a unit can already be stale before the kill; the exact 10 ms
+        # hold is tested in virtual time by tests/firmware and hil_tests/scripts.)
+        assert 0.0 <= last["since_last_request_ms"] <= SAFE_WITHIN_MS, last
     assert "safe-state entries:" in pty_session["serve_out"]
 
 
