@@ -113,14 +113,6 @@ def spec_from_scenario(scenario: Scenario) -> BenchSpec:
                      crystal_ppm=scenario.crystal_ppm(), host=scenario.host_config())
 
 
-@dataclass
-class Probe:
-    """Signals of one host period (the recorder's row)."""
-
-    t_ns: int
-    values: dict[str, Any]
-
-
 # --- links: the medium between the host's Link and the robot's gateway ----------------------
 #: The bench runs the host cycle at this rate; a link opened for another rate is refused.
 BENCH_RATE_HZ = 1_000_000_000 // PERIOD_NS
@@ -587,8 +579,6 @@ class Testbench:
         self.host_skip_periods = 0  # fault: periods the host misses from now on
         self.host_missed = 0
         self.last_cycle_stats: Any = None
-        self.pending_setpoints: Any = None
-        self.probes: list[Probe] = []
         self.events: list[tuple[int, str]] = self.robot.events
         self.wall_s = 0.0
         self.corrupted_packets = 0
