@@ -9,11 +9,12 @@ robot, is on the other end.
 1. ``link.identify()``: every unit answers with the right kind, index and
    word-map version, else a :class:`LinkError` saying what is missing (no
    answer at all, units absent, version mismatch); the CLI exits 2.
-2. Start-up as the bench does it (:func:`hil_tests.testbench.startup_config`,
-   :func:`~hil_tests.testbench.startup_setpoints`): CONFIG with the homing
-   offsets of the stand's pose, then setpoints that clear the units' reset;
-   the robot's stand lets go about 4 ms later (``serve``:
-   :data:`hil_tests.serve.RELEASE_DELAY_NS`), where period 0 starts.
+2. :func:`host_pc.startup.start_up`: CONFIG with the homing offsets of the
+   stand's pose (:func:`hil_tests.testbench.startup_config`), then setpoints
+   holding that pose and clearing the units' resets every period until every
+   unit runs (else a :class:`LinkError` naming the units and why); period 0
+   follows one period later. The first setpoints without the reset flag are
+   the trajectory's: ``serve``'s stand lets go when they arrive.
 3. :class:`host_pc.realtime.RealTimeLoop` paces :class:`host_pc.link_io.LinkCycle`
    at 2 kHz of wall time; each period's telemetry, torques and observer state
    are kept (a few microseconds) and turned into the recording afterwards, so
@@ -35,7 +36,6 @@ from __future__ import annotations
 
 import copy
 import gc
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,19 +55,15 @@ from hil_tests.testbench import (
     duration_ns_of,
     spec_from_scenario,
     startup_config,
-    startup_setpoints,
 )
 from host_pc.link_io import LinkCycle
-from host_pc.realtime import LoopReport, RealTimeLoop
+from host_pc.realtime import LoopReport, RealTimeLoop, histogram_dict
+from host_pc.startup import start_up
 from lucy_hil.errors import LinkError, WallTimeoutError
 from plant.mechanics import Mechanics
 
-#: How long the host waits for the robot's identity and start-up replies, s.
+#: How long the host waits for the robot's identity, s.
 IDENTIFY_TIMEOUT_S = 0.5
-STARTUP_TIMEOUT_S = 0.1
-#: After the start-up setpoints, the host waits this long before its loop (whose first
-#: period starts one period later): the robot's stand lets go ~4 ms after them.
-STARTUP_WAIT_S = 0.0035
 #: Summary keys null over a link (per joint under ``joints.<joint>.``).
 NULL_OVER_LINK = ("air_used_kg",)
 NULL_PER_JOINT_OVER_LINK = ("torque_nm", "valve_switches", "max_inlets_open",
@@ -100,11 +96,16 @@ class HostRunResult:
 
 
 class _TapLink:
-    """The link as :class:`LinkCycle` sees it; keeps the newest frame it read."""
+    """The link as :class:`LinkCycle` sees it; keeps the newest frame it read.
 
-    def __init__(self, link: Link) -> None:
+    ``first``: the start-up's last reply, handed out at period 0 when nothing newer
+    arrived (the observer starts from it rather than from the plan).
+    """
+
+    def __init__(self, link: Link, first: Any = None) -> None:
         self.link = link
         self.last: Any = None
+        self._first = first
 
     @property
     def stats(self) -> Any:
@@ -112,6 +113,10 @@ class _TapLink:
 
     def recv_latest(self) -> Any:
         self.last = self.link.recv_latest()
+        if self._first is not None:
+            if self.last is None:
+                self.last = self._first
+            self._first = None
         return self.last
 
     def send(self, msg: Any) -> int:
@@ -151,7 +156,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
             k0 = fault.at_ns // PERIOD_NS
             skip.update(range(k0, k0 + fault.periods))
             faults.append((fault.at_ns, f"host misses {fault.periods} periods"))
-    rows: list[tuple[int, Any, Any, np.ndarray]] = []
+    rows: list[Row] = []
     # The garbage collector is paused from before the start-up on (the loop would pause
     # it only after a full collection, which can outlast the units' 10 ms safe timeout
     # between the start-up setpoints and period 0).
@@ -188,7 +193,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
 
 
 def _host_session(url: str, spec: Any, host: Any, duration_ns: int, skip: set[int],
-                  rows: list[tuple[int, Any, Any, np.ndarray]], cpu: int | None,
+                  rows: list[Row], cpu: int | None,
                   rt_priority: int | None, on_start: Callable[[], None] | None,
                   ) -> tuple[messages.Identity, LoopReport, Any]:
     """Identify, start up, run the loop; the link is closed when it returns."""
@@ -196,27 +201,26 @@ def _host_session(url: str, spec: Any, host: Any, duration_ns: int, skip: set[in
         ident = identify(link)
         q0 = host.trajectory.sample(0)[0]
         cfg = startup_config(spec, host.mechanics.joint_angles(q0))
-        host.unit_configs = list(cfg.units)
-        link.exchange(cfg, STARTUP_TIMEOUT_S)
         # One throw-away period on a copy first: lazy set-up and first-call compilation
         # in the host stack must not fall between the start-up and period 0.
         copy.deepcopy(host).step(None, 0)
-        first = link.exchange(startup_setpoints(host), STARTUP_TIMEOUT_S)
-        time.sleep(STARTUP_WAIT_S)
-        tap = _TapLink(link)
-        rows.append((-1, first.msg, None, host.observer.angle.copy()))  # before period 0
+        started = start_up(link, host, cfg)
+        tap = _TapLink(link, started.reply)
+        rows.append((-1, started.telemetry, None, None))  # the telemetry in force at period 0
         cycle = LinkCycle(host, tap)  # type: ignore[arg-type]
+        observer = host.observer
+
+        def observed() -> np.ndarray | None:
+            """The host's joint angles this period (None before it heard the robot)."""
+            return observer.angle.copy() if observer.initialised else None
 
         def work(k: int) -> None:
             if k in skip:
-                rows.append((k, None, None, host.observer.angle.copy()))
+                rows.append((k, None, None, observed()))
                 return
-            stats = cycle(k)
-            config = host.pending_config()  # re-homing a unit that reset
-            if config is not None:
-                link.send(config)
+            stats = cycle(k)  # re-homing configuration included
             msg = tap.last.msg if tap.last is not None else None
-            rows.append((k, msg, stats.tau_nm, host.observer.angle.copy()))
+            rows.append((k, msg, stats.tau_nm, observed()))
 
         loop = RealTimeLoop(PERIOD_NS, cpu=cpu, rt_priority=rt_priority, pause_gc=False)
         if on_start is not None:
@@ -225,8 +229,11 @@ def _host_session(url: str, spec: Any, host: Any, duration_ns: int, skip: set[in
         return ident, report, link.stats
 
 
+Row = tuple[int, Any, Any, "np.ndarray | None"]  #: (period, telemetry, torques, angles)
+
+
 def _recording(scenario: Scenario, spec: Any, host: Any,
-               rows: list[tuple[int, Any, Any, np.ndarray]]) -> tuple[dict[str, Any], Recorder]:
+               rows: list[Row]) -> tuple[dict[str, Any], Recorder]:
     """The recorder's arrays from the kept periods (after the loop: not real time)."""
     rec = Recorder(scenario.joint_names, capacity=max(1, len(rows)))
     true = Mechanics(spec.plant, spec.configuration)
@@ -255,7 +262,7 @@ def _recording(scenario: Scenario, spec: Any, host: Any,
             body = regmap.to_int16(s.body_angle) * 1e-4
             zmp = (np.nan if s.status & regmap.ST_COP_INVALID
                    else regmap.to_int16(s.cop_x) * 1e-4)
-        q_meas = angle if host.observer.initialised else nan6
+        q_meas = angle if angle is not None else nan6
         rec.record(
             k * PERIOD_NS, q_des_rad=B @ q_des + off, qd_des_rad_s=B @ w_des,
             q_meas_rad=q_meas, tau_ff_nm=tau_ff,
@@ -271,7 +278,7 @@ def _recording(scenario: Scenario, spec: Any, host: Any,
 
 
 def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], recorder: Recorder,
-             rows: list[tuple[int, Any, Any, np.ndarray]], report: LoopReport, st: Any,
+             rows: list[Row], report: LoopReport, st: Any,
              url: str, sha: str, missed: int, duration_ns: int) -> dict[str, Any]:
     link = {
         "frames_sent": st.frames_sent, "frames_received": st.frames_received,
@@ -297,7 +304,7 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
                        "p99": report.compute_percentile_us(99),
                        "max": float(report.compute_ns.max()) / 1e3 if report.compute_ns.size
                        else 0.0},
-        "histogram_us": _histogram(report.histogram),
+        "histogram_us": histogram_dict(report.histogram),
         "setup": {"affinity": report.setup.affinity, "scheduler": report.setup.scheduler,
                   "gc": report.setup.gc},
     }
@@ -314,7 +321,7 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
 
 
 def _unit_figures(scenario: Scenario, arrays: dict[str, Any],
-                  rows: list[tuple[int, Any, Any, np.ndarray]],
+                  rows: list[Row],
                   budget: int) -> dict[str, dict[str, Any]]:
     """Per unit: mean CPU load from TM_ISR_CYCLES, overruns from TM_OVERRUN_COUNT."""
     cycles: list[list[int]] = [[] for _ in range(regmap.N_UNITS)]
@@ -329,11 +336,6 @@ def _unit_figures(scenario: Scenario, arrays: dict[str, Any],
     return {name: {"cpu_load": float(np.mean(cycles[u])) / budget if cycles[u]
                    else float("nan"), "overruns": overruns[u]}
             for u, name in enumerate(names)}
-
-
-def _histogram(hist: np.ndarray) -> dict[str, int]:
-    """The non-empty 1 us latency bins, ``{"<us>": count}`` (the last: beyond)."""
-    return {str(i): int(c) for i, c in enumerate(hist) if c}
 
 
 def _null_unobservable(summary: dict[str, Any], scenario: Scenario) -> dict[str, Any]:

@@ -170,7 +170,10 @@ class Recorder:
 
     ``joint_names`` are the six joints in unit order (they name the per-joint
     values in the log and the summary); ``capacity`` is the number of rows to
-    allocate first (e.g. duration / period; the buffer doubles when full).
+    allocate at a time (e.g. duration / period): a full buffer is kept and a
+new one of the same size started, so recording never copies what it holds
+(a long ``serve`` does not stall for the copy) and the rows are joined by
+:meth:`as_arrays`.
 
     All signals share one float64 row buffer (every declared dtype, int8,
     uint16 and bool, is exact in float64), so a row costs one slice store per
@@ -178,8 +181,8 @@ class Recorder:
     checks that integer and boolean signals held whole numbers in range.
     """
 
-    __slots__ = ("joint_names", "unit_names", "events", "_buf", "_t", "_n", "_cap", "_last_t",
-                 "_slots", "_n_all", "_required")
+    __slots__ = ("joint_names", "unit_names", "events", "_buf", "_t", "_n", "_i", "_cap",
+                 "_full", "_last_t", "_slots", "_n_all", "_required")
 
     def __init__(self, joint_names: Sequence[str], capacity: int = 4096) -> None:
         if len(joint_names) != N_JOINT_UNITS or len(set(joint_names)) != N_JOINT_UNITS:
@@ -193,7 +196,9 @@ class Recorder:
         self._cap = int(capacity)
         self._buf = np.full((self._cap, _ROW_WIDTH), np.nan)
         self._t = np.zeros(self._cap, np.int64)
-        self._n = 0
+        self._n = 0  # rows recorded
+        self._i = 0  # rows in the current buffer
+        self._full: list[tuple[NDArray[np.float64], NDArray[np.int64]]] = []
         self._last_t = -(1 << 62)  # any start time, even before the release
         self._slots = _SLOTS
         self._n_all = len(SIGNALS)
@@ -209,9 +214,9 @@ class Recorder:
         its shape (float64 / int64 / bool numpy arrays are fastest); optional
         ones may be left out (they read NaN). Values are copied.
         """
-        i = self._n
-        if i == self._cap:
-            self._grow()
+        if self._i == self._cap:
+            self._next_buffer()
+        i = self._i
         if t_ns < self._last_t:
             raise ParameterError(f"record at {t_ns} ns is before the previous one ({self._last_t})")
         row = self._buf[i]
@@ -232,7 +237,8 @@ class Recorder:
             raise ParameterError(f"record at {t_ns} ns is missing {', '.join(missing)}")
         self._t[i] = t_ns
         self._last_t = t_ns
-        self._n = i + 1
+        self._i = i + 1
+        self._n += 1
 
     def event(self, t_ns: int, kind: str, source: str = "", /,
               **detail: Detail | np.generic) -> RunEvent:
@@ -246,10 +252,13 @@ class Recorder:
     def as_arrays(self) -> dict[str, NDArray[Any]]:
         """Copies of the recorded columns: :data:`TIME_COLUMN` and every signal,
         each in its declared dtype ((n,) for scalars, (n, width) otherwise)."""
-        n = self._n
-        out: dict[str, NDArray[Any]] = {TIME_COLUMN: self._t[:n].copy()}
+        i = self._i
+        bufs = [b for b, _ in self._full] + [self._buf[:i]]
+        buf = np.concatenate(bufs) if len(bufs) > 1 else bufs[0]
+        t_all = np.concatenate([t for _, t in self._full] + [self._t[:i]])
+        out: dict[str, NDArray[Any]] = {TIME_COLUMN: t_all}
         for s in SIGNALS:
-            raw = self._buf[:n, self._slots[s.name]]
+            raw = buf[:, self._slots[s.name]]
             dtype = np.dtype(s.dtype)
             if dtype.kind != "f":
                 lo, hi = (0, 1) if dtype.kind == "b" else (np.iinfo(dtype).min,
@@ -257,19 +266,17 @@ class Recorder:
                 bad = ~((raw == np.round(raw)) & (raw >= lo) & (raw <= hi))
                 if bad.any():
                     r = int(np.argwhere(bad)[0][0])
-                    raise ParameterError(f"signal {s.name} at {int(self._t[r])} ns holds "
+                    raise ParameterError(f"signal {s.name} at {int(t_all[r])} ns holds "
                                          f"{raw[r].tolist()}; {s.dtype} needs whole numbers "
                                          f"in {lo}..{hi}")
             out[s.name] = raw.astype(dtype)
         return out
 
-    def _grow(self) -> None:
-        cap = self._cap * 2
-        buf = np.full((cap, _ROW_WIDTH), np.nan)
-        buf[: self._cap] = self._buf
-        t = np.zeros(cap, np.int64)
-        t[: self._cap] = self._t
-        self._buf, self._t, self._cap = buf, t, cap
+    def _next_buffer(self) -> None:
+        self._full.append((self._buf, self._t))
+        self._buf = np.full((self._cap, _ROW_WIDTH), np.nan)
+        self._t = np.zeros(self._cap, np.int64)
+        self._i = 0
 
 
 def _row_layout() -> tuple[dict[str, slice | int], int]:

@@ -86,7 +86,8 @@ class EmulatedRobot:
                          spec.plant.muscle.max_gauge_pa).compute(self.angles0, tau0)
         p0 = np.empty(12)
         p0[0::2], p0[1::2] = pre.p1_des_pa, pre.p2_des_pa
-        self.plant.reset(self.angles0, p0, mech.joint_rates(w0))
+        self._stand_state = (self.angles0, p0, mech.joint_rates(w0))
+        self.plant.reset(*self._stand_state)
         self.plant._flags[1] = 1.0  # held (frozen mechanics) until the release
         # --- units and bus ------------------------------------------------------------
         phase_rng = np.random.default_rng(seeds[-1])
@@ -153,6 +154,19 @@ class EmulatedRobot:
         pending, self._pending = self._pending, []
         for t_rel, action in pending:
             self.at(t_rel, action)
+
+    def restand(self, t: int) -> None:
+        """Back on the stand at ``t`` (now), as an operator puts the robot back between
+        two runs: the plant is set to its initial pose, rates and start pressures and
+        held, and every unit is power-cycled (its encoder counts from the stand's
+        pose again, so the start-up's homing holds). A later :meth:`release` starts
+        it as the first did; the scenario's faults belonged to the first run."""
+        self.plant.advance_to(t)
+        self.plant.reset(*self._stand_state)
+        self.plant._flags[1] = 1.0
+        for unit in self.all_units:
+            unit.reset(t)
+        self.t_release_ns = None
 
     @property
     def released(self) -> bool:

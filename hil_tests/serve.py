@@ -22,12 +22,17 @@ Where the robot answers (``--link``):
                                        this process only)
 =====================================  ==================================================
 
-The stand releases the robot :data:`RELEASE_DELAY_NS` after every joint unit
-has been configured and enabled with its reset cleared (the host's start-up),
-which is where the host's period 0 then falls (``hil_tests.host_run``). The
-scenario's robot-side faults are scheduled relative to that release; link
-faults (``link_loss``, ``usb_corrupt``) act on the units the robot's port reads
-and writes; ``host_miss`` is the host's (``lucy-hil run --link`` applies it).
+The stand releases the robot when the first setpoints that enable all six
+joint units without asking for a reset reach them: the host's start-up
+(:mod:`host_pc.startup`) sends SPF_RESET_FAULTS until every unit runs, so
+these are its period 0, the trajectory's start (``hil_tests.host_run``).
+When every joint unit has been in its safe state for :data:`RESTAND_AFTER_NS`
+after a release (the host stopped or died), the robot is put back on its
+stand (:meth:`EmulatedRobot.restand`: initial pose, units power-cycled), so
+the next host starts it as the first one did. The scenario's robot-side
+faults are scheduled relative to the first release; link faults
+(``link_loss``, ``usb_corrupt``) act on the units the robot's port reads and
+writes; ``host_miss`` is the host's (``lucy-hil run --link`` applies it).
 
 Logs (``out_dir``): ``run.mcap`` with the units' and the plant's signals (no
 ``/host`` channel) stamped in virtual ns since serve started; ``bus.candump`` for
@@ -39,6 +44,7 @@ docs/testbench.md, "Serving the emulated robot").
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import socket
@@ -47,7 +53,7 @@ import time
 import tty
 from array import array
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +73,7 @@ from hil_tests.scenario import Scenario
 from hil_tests.scheduler import PRIO_FAULT, PRIO_PROBE, Scheduler
 from hil_tests.testbench import (
     MediumFault,
+    Testbench,
     corrupter,
     estimated_params,
     lose_all,
@@ -74,12 +81,18 @@ from hil_tests.testbench import (
     spec_from_scenario,
     through_medium_fault,
 )
+from host_pc.realtime import histogram_dict, latency_histogram
 from host_pc.trajectory import TabulatedTrajectory
 from lucy_hil.errors import LinkError, ParameterError
 
-#: The stand lets go this long after the units are enabled (the bench: 5 ms preroll
-#: minus the 1 ms at which its start-up setpoints go out, less half a period for the ISR).
-RELEASE_DELAY_NS = 3_500_000
+#: SP_FLAGS of the trajectory's setpoints, which make the stand let go (module docstring).
+_RUN_FLAGS, _RUN_MASK = regmap.SPF_ENABLE, regmap.SPF_ENABLE | regmap.SPF_RESET_FAULTS
+#: ... once every joint unit runs (ST_ENABLED, neither reset nor safe).
+_UP_MASK = regmap.ST_ENABLED | regmap.ST_RESET | regmap.ST_SAFE
+#: All six units safe this long after a release: the robot goes back on its stand.
+RESTAND_AFTER_NS = 200_000_000
+#: Virtual time the warm-up run covers after its release (every first-call path), ns.
+WARM_UP_NS = 20_000_000
 #: Below this wait the loop spins on the clock instead of sleeping (the kernel's wake-up
 #: is late by tens of microseconds).
 SPIN_BELOW_NS = 150_000
@@ -361,6 +374,8 @@ class ServeReport:
     sequence_gaps: int = 0
     lost_units: int = 0
     t_release_ns: int | None = None
+    releases_ns: list[int] = field(default_factory=list)
+    restands_ns: list[int] = field(default_factory=list)
     safe_entries: list[SafeEntry] = field(default_factory=list)
     faults: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
@@ -387,12 +402,15 @@ class ServeReport:
             "real_time_factor": self.real_time_factor,
             "periods": self.virtual_ns // PERIOD_NS,
             "lag_us": {"p50": self.lag_us(50), "p99": self.lag_us(99), "max": self.max_lag_us,
-                       "batches": self.batches, "batches_later_than_period": late},
+                       "batches": self.batches, "batches_later_than_period": late,
+                       "histogram": histogram_dict(latency_histogram(self.lag_ns))},
             "requests_served": self.requests_served,
             "frames": {"received": self.frames_received, "sent": self.frames_sent,
                        "crc_errors": self.crc_errors, "decode_errors": self.decode_errors,
                        "sequence_gaps": self.sequence_gaps, "lost_units": self.lost_units},
             "release_s": None if self.t_release_ns is None else self.t_release_ns * 1e-9,
+            "releases_s": [t * 1e-9 for t in self.releases_ns],
+            "restands_s": [t * 1e-9 for t in self.restands_ns],
             "safe_state_entries": [e.as_dict() for e in self.safe_entries],
             "faults": self.faults, "notes": self.notes,
         }
@@ -410,7 +428,9 @@ class ServeReport:
             f"requests served {self.requests_served}; frames received {self.frames_received}, "
             f"sent {self.frames_sent}; CRC errors {self.crc_errors}, decode errors "
             f"{self.decode_errors}, sequence gaps {self.sequence_gaps}, lost {self.lost_units}",
-            "released at " + ("-" if d["release_s"] is None else f"{d['release_s']:.4f} s"),
+            "released at " + (", ".join(f"{t:.4f} s" for t in d["releases_s"]) or "-")
+            + ("; back on the stand at " + ", ".join(f"{t:.4f} s" for t in d["restands_s"])
+               if self.restands_ns else ""),
         ]
         if self.safe_entries:
             lines.append("safe-state entries: " + "; ".join(
@@ -448,12 +468,32 @@ class ServedRobot:
         except BaseException:
             self.port.close()
             raise
+        self._warm_up()
         self.recorder = Recorder(scenario.joint_names)
         self._names = [*self.robot.plant.mechanics.joint_names, "sensor"]
         self._safe = [False] * regmap.N_UNITS
         self._last_request_ns: int | None = None
+        self._all_safe_since: int | None = None
         self._nan6 = np.full(6, np.nan)
         sched.every(0, PERIOD_NS, self._probe, PRIO_PROBE)
+
+    def _warm_up(self) -> None:
+        """Run the same robot in process, behind the same kind of gateway, through a
+        host's start-up and :data:`WARM_UP_NS` after the release, and throw it away.
+
+        Every first call (numba kernels loaded from their cache, lazy imports and
+        set-up) then happens here and not while a host is served: a first CONFIG or
+        SETPOINTS would otherwise stall the wall-clock loop for tens of ms, long
+        enough for the units' 10 ms safe timeout to run out in virtual time.
+        """
+        if self.port.kind == "can":
+            query = self.url.partition("?")[2]
+            url = f"can://virtual/lucy-hil-warm-up-{os.getpid()}-{id(self)}" + (
+                f"?{query}" if query else "")
+        else:
+            url = "serial://pty"  # the serial gateway, as for tcp:// and devices
+        with Testbench(replace(self.spec, link_url=url, duration_s=None)) as bench:
+            bench.run_until(WARM_UP_NS)
 
     def _apply_faults(self) -> None:
         for fault in self.scenario.timed_faults():
@@ -491,6 +531,13 @@ class ServedRobot:
         assert gw is not None
         if gw.poll(t, bus):
             self._last_request_ns = t
+            robot = self.robot
+            if robot.t_release_ns is None and all(
+                    u.dpram.peek(regmap.SP_FLAGS) & _RUN_MASK == _RUN_FLAGS
+                    and u.status & _UP_MASK == regmap.ST_ENABLED for u in robot.units):
+                robot.t_release_ns = t
+                self.report.releases_ns.append(t)
+                self.sched.at(t, robot.release, PRIO_FAULT)
 
     def _probe(self, t: int) -> None:
         robot = self.robot
@@ -504,10 +551,15 @@ class ServedRobot:
                 since = None if self._last_request_ns is None else t - self._last_request_ns
                 self.report.safe_entries.append(SafeEntry(self._names[u], t, since))
             self._safe[u] = bool(safe[u])
-        if robot.t_release_ns is None and all(
-                (s & regmap.ST_ENABLED) and not s & regmap.ST_RESET for s in status[:6]):
-            robot.t_release_ns = t + RELEASE_DELAY_NS
-            self.sched.at(robot.t_release_ns, robot.release, PRIO_FAULT)
+        if robot.released and safe[:regmap.N_JOINT_UNITS].all():
+            if self._all_safe_since is None:
+                self._all_safe_since = t
+            elif t - self._all_safe_since >= RESTAND_AFTER_NS:
+                robot.restand(t)
+                self.report.restands_ns.append(t)
+                self._all_safe_since = None
+        else:
+            self._all_safe_since = None
         p_des = np.empty(12)
         p_meas = np.empty(12)
         for i, unit in enumerate(robot.units):
@@ -543,6 +595,10 @@ class ServedRobot:
         sched = self.sched
         lags = array("q")
         report = self.report
+        # Long-lived set-up objects leave the collector's generations: a full collection
+        # then walks only what serving allocates (milliseconds, not tens).
+        gc.collect()
+        gc.freeze()
         t0 = clock_ns()
         try:
             while stop is None or not stop.is_set():
@@ -572,6 +628,7 @@ class ServedRobot:
             report.lag_ns = np.frombuffer(lags, np.int64).copy() if lags else np.zeros(0,
                                                                                         np.int64)
             report.batches = len(lags)
+            gc.unfreeze()
             self._finish(out_dir)
         return report
 
@@ -585,14 +642,17 @@ class ServedRobot:
         r.frames_received, r.frames_sent = st.frames_received, st.frames_sent
         r.crc_errors, r.decode_errors = st.crc_errors, st.decode_errors
         r.sequence_gaps, r.lost_units = st.sequence_gaps, self.port.lost_units
-        r.t_release_ns = self.robot.t_release_ns if self.robot.released else None
-        t_rel = self.robot.t_release_ns or 0
+        r.releases_ns = [t for t in r.releases_ns if t <= r.virtual_ns]
+        r.t_release_ns = r.releases_ns[0] if r.releases_ns else None
+        t_rel = r.t_release_ns or 0  # the scenario's faults belong to the first run
         for t_ev, text in self.robot.events:
             if text != "release":
                 r.faults.append(f"{(t_ev + t_rel) * 1e-9:.4f} s: {text}")
                 self.recorder.event(t_ev + t_rel, FAULT_EVENT, "serve", text=text)
-        if r.t_release_ns is not None:
-            self.recorder.event(r.t_release_ns, "release", "stand")
+        for t in r.releases_ns:
+            self.recorder.event(t, "release", "stand")
+        for t in r.restands_ns:
+            self.recorder.event(t, "restand", "stand")
         if out_dir is None:
             return
         out = Path(out_dir)

@@ -63,6 +63,7 @@ from hil_tests.scheduler import (
 from host_pc.cycle import HostConfig, HostController
 from host_pc.gait import GaitParameters
 from host_pc.link_io import link_error_count, setpoints_message, telemetry_from_message
+from host_pc.startup import hold_setpoints
 from host_pc.trajectory import GaitPlanner
 from lucy_hil.errors import LinkError, LucyHilError, ParameterError, SimTimeoutError
 from plant.params import PlantParams
@@ -508,23 +509,6 @@ def startup_config(spec: BenchSpec, angles0: np.ndarray) -> messages.Config:
         for a in angles0))
 
 
-def startup_setpoints(host: HostController) -> messages.Setpoints:
-    """The host's start-up setpoints: hold the initial pose's pressures and clear the
-    units' reset (SPF_RESET_FAULTS)."""
-    q0, w0, wd0 = host.trajectory.sample(0)
-    mech = host.mechanics
-    angles = mech.joint_angles(q0)
-    tau = mech.joint_torques(mech.inverse_dynamics(q0, w0, wd0))
-    out = host.delta_p.compute(angles, tau)
-    flags = regmap.SPF_ENABLE | regmap.SPF_PI_ENABLE | regmap.SPF_RESET_FAULTS
-    counts = np.rint(angles / regmap.RAD_PER_COUNT).astype(int)
-    return messages.Setpoints(tuple(
-        messages.JointSetpoint(flags, int(counts[i]),
-                               int(round(host.delta_p.pm_pa[i] / regmap.PA_PER_MBAR)),
-                               int(round(out.dp_pa[i] / regmap.PA_PER_MBAR)))
-        for i in range(regmap.N_JOINT_UNITS)))
-
-
 def build_host(spec: BenchSpec) -> tuple[PlantParams, Any, HostController]:
     """The host of ``spec``: its model of the robot, its trajectory, its controller."""
     estimated = estimated_params(spec)
@@ -603,7 +587,7 @@ class Testbench:
         cfg = startup_config(self.spec, angles0)
         self.host.unit_configs = list(cfg.units)
         s.at(0, lambda t: self.link.send(cfg), PRIO_HOST)
-        s.at(2 * PERIOD_NS, lambda t: self.link.send(startup_setpoints(self.host)), PRIO_HOST)
+        s.at(2 * PERIOD_NS, lambda t: self.link.send(hold_setpoints(self.host)), PRIO_HOST)
         s.at(self.t_release_ns, self.robot.release, PRIO_FAULT)
         s.every(self.t_release_ns, PERIOD_NS, self._host_cycle, PRIO_HOST)
 

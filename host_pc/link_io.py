@@ -5,8 +5,10 @@
 out); this module converts to and from the link's protocol messages
 (:mod:`bus.messages`) and runs one period over a :class:`bus.link.Link`:
 take the newest telemetry reply that arrived, step the controller, send the
-setpoints. Freshness of a joint's telemetry is its ISR tick (TM_TICK): a
-block whose tick did not advance is stale. The link's errors are the frames
+configuration the controller asks for (re-homing a unit that reset,
+:meth:`HostController.pending_config`) and then the setpoints. Freshness
+of a joint's telemetry is its ISR tick (TM_TICK): a block whose tick did not
+advance is stale. The link's errors are the frames
 it dropped plus its receive timeouts (:class:`bus.stats.LinkStats`).
 """
 
@@ -57,6 +59,9 @@ class LinkCycle:
         if frame is not None and isinstance(frame.msg, messages.Telemetry):
             telemetry = telemetry_from_message(frame.msg, link_error_count(self.link.stats))
         setpoints, stats = self.controller.step(telemetry, period)
+        config = self.controller.pending_config()
+        if config is not None:  # before the setpoints: the unit re-homes, then runs on
+            self.link.send(config)
         self.link.send(setpoints_message(setpoints))
         self.last = stats
         return stats

@@ -37,6 +37,18 @@ from lucy_hil.errors import ParameterError
 HISTOGRAM_MAX_US = 1000
 
 
+def latency_histogram(latency_ns: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Counts per 1 us bin of ``latency_ns`` (negative values in bin 0); the last
+    bin, :data:`HISTOGRAM_MAX_US`, holds everything from 1 ms on."""
+    bins = np.clip(np.asarray(latency_ns, np.int64) // 1000, 0, HISTOGRAM_MAX_US)
+    return np.bincount(bins, minlength=HISTOGRAM_MAX_US + 1)
+
+
+def histogram_dict(hist: NDArray[np.int64]) -> dict[str, int]:
+    """The non-empty bins of a :func:`latency_histogram`, ``{"<us>": count}``."""
+    return {str(i): int(c) for i, c in enumerate(hist) if c}
+
+
 @dataclass(frozen=True)
 class RealTimeSetup:
     """What the loop could apply to the process (a sentence each)."""
@@ -150,9 +162,8 @@ class RealTimeLoop:
         finally:
             restore()
         lat, comp = lat[:ran], comp[:ran]
-        hist = np.bincount(np.minimum(lat // 1000, HISTOGRAM_MAX_US).astype(np.int64),
-                           minlength=HISTOGRAM_MAX_US + 1)
-        return LoopReport(period, ran, misses, skipped, lat, comp, setup, wall, hist)
+        return LoopReport(period, ran, misses, skipped, lat, comp, setup, wall,
+                          latency_histogram(lat))
 
     def _apply(self) -> tuple[RealTimeSetup, Callable[[], None]]:
         undo: list[Callable[[], None]] = []

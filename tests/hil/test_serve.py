@@ -2,11 +2,11 @@
 host in real time against it (``lucy-hil run --link``), docs/testbench.md, "Serving
 the emulated robot".
 
-Two processes over a pty: pytest starts ``serve`` as a subprocess, the host runs in
-this process, then a second host (a subprocess) is killed mid-run, then ``serve``
-gets SIGINT. What must hold whatever the machine's speed is asserted; the figure
-comparison with the in-process run needs both sides to keep 2 kHz and is skipped,
-with the measured figures, when they did not. Every process is stopped by its PID;
+Two processes over a pty: pytest starts ``serve`` as a subprocess, the host runs the
+paper's scenario in this process (it must pass its criteria, with figures within
+:data:`TRACKING_TOL_DEG` / :data:`ZMP_TOL_M` of the in-process run), the robot goes
+back on its stand, a second host (a subprocess) starts it again and is killed
+mid-run, then ``serve`` gets SIGINT. Every process is stopped by its PID;
 everything is loopback.
 """
 
@@ -44,7 +44,10 @@ DBC = Path(__file__).parents[2] / "bus" / "lucy.dbc"
 #: The units' safe timeout (20 periods) plus the serve probe's 0.5 ms resolution and
 #: the ISR phase within a period.
 SAFE_WITHIN_MS = 10.0 + 1.5
-#: Figures of the strict comparison (only when both sides kept 2 kHz).
+#: How far the run over the pty may be from the in-process run: max tracking error per
+#: joint, deg, and ZMP range ends, m (the host's ZMP is the sensor unit's centre of
+#: pressure, the in-process one the plant's; the real-time run samples the units at
+#: other instants and sees some telemetry a period late).
 TRACKING_TOL_DEG = 0.5
 ZMP_TOL_M = 0.01
 #: Bounds on the wall time any process may take.
@@ -149,22 +152,29 @@ def test_serve_reports_its_statistics(pty_session: dict[str, Any]) -> None:
     assert st["requests_served"] >= pty_session["host"].summary["link"]["frames_sent"]
     assert st["frames"]["crc_errors"] == 0
     assert st["lag_us"]["max"] >= st["lag_us"]["p99"] >= st["lag_us"]["p50"] >= 0
+    # the lag's histogram (1 us bins, like the host's latency) covers every batch
+    assert sum(st["lag_us"]["histogram"].values()) == st["lag_us"]["batches"] > 0
     assert st["release_s"] is not None
     assert "lag behind real time" in pty_session["serve_out"]
 
 
 def test_units_go_safe_when_the_host_is_killed(pty_session: dict[str, Any]) -> None:
-    entries = pty_session["serve"]["safe_state_entries"]
+    st = pty_session["serve"]
+    # the first host's run, back on the stand, the second host's run (killed)
+    assert len(st["releases_s"]) == 2 and len(st["restands_s"]) >= 1, st
+    assert st["releases_s"][0] < st["restands_s"][0] < st["releases_s"][1]
+    victim_start = st["releases_s"][1]
     joints = ["stance_ankle", "stance_knee", "stance_hip", "swing_hip", "swing_knee",
               "swing_ankle"]
     for joint in joints:
-        last = [e for e in entries if e["unit"] == joint][-1]  # after the kill
-        assert last["since_last_request_ms"] is not None
-        # Safe no later than the timeout after the host's last request. (How long a unit
-        # held before that is wall-clock dependent here: on a loaded machine the served
-        # robot lags and a unit can already be stale before the kill; the exact 10 ms
-        # hold is tested in virtual time by tests/firmware and hil_tests/scripts.)
-        assert 0.0 <= last["since_last_request_ms"] <= SAFE_WITHIN_MS, last
+        entries = [e for e in st["safe_state_entries"]
+                   if e["unit"] == joint and e["t_s"] > victim_start]
+        assert entries, f"{joint} never went safe after the kill"
+        first = entries[0]  # the kill's: a restand later power-cycles it again
+        assert first["since_last_request_ms"] is not None
+        # Safe no later than the timeout after the host's last request (the exact 10 ms
+        # hold is tested in virtual time by tests/firmware and hil_tests/scripts).
+        assert 0.0 <= first["since_last_request_ms"] <= SAFE_WITHIN_MS, first
     assert "safe-state entries:" in pty_session["serve_out"]
 
 
@@ -181,26 +191,25 @@ def test_serve_log_is_valid_after_sigint(pty_session: dict[str, Any]) -> None:
     assert n > 1000
 
 
-def test_figures_match_the_in_process_run(pty_session: dict[str, Any], tmp_path: Path) -> None:
+def test_paper_scenario_passes_over_the_pty_like_the_in_process_run(
+        pty_session: dict[str, Any]) -> None:
     host = pty_session["host"].summary
     st = pty_session["serve"]
     rt = host["realtime"]
-    kept_up = (rt["deadline_misses"] == 0 and st["lag_us"]["max"] < 500
-               and host["link"]["stale_periods"] == 0)
-    if not kept_up:
-        pytest.skip(
-            f"real-time pacing did not hold 2 kHz on this machine: host deadline misses "
-            f"{rt['deadline_misses']} ({rt['periods_skipped']} periods skipped), wake-up "
-            f"latency p99 {rt['latency_us']['p99']:.0f} us max {rt['latency_us']['max']:.0f} "
-            f"us; serve lag p99 {st['lag_us']['p99']:.0f} us max {st['lag_us']['max']:.0f} "
-            f"us, {st['lag_us']['batches_later_than_period']} batches > 1 period late, "
-            f"stale periods {host['link']['stale_periods']}: the figures are not comparable")
+    figures = (f"host deadline misses {rt['deadline_misses']} ({rt['periods_skipped']} periods "
+               f"skipped), wake-up latency p99 {rt['latency_us']['p99']:.0f} us, max "
+               f"{rt['latency_us']['max']:.0f} us; serve lag p99 {st['lag_us']['p99']:.0f} us, "
+               f"max {st['lag_us']['max']:.0f} us; stale joint-periods "
+               f"{host['link']['stale_periods']}, periods without telemetry "
+               f"{host['link']['periods_without_telemetry']}")
+    failed = [v for v in host["criteria"] if v["passed"] is False]
+    assert host["passed"], f"{failed}; {figures}"
     ref = run_scenario(load_scenario(PAPER), None, plots=False).summary
     for joint, fig in ref["joints"].items():
         got = host["joints"][joint]["max_abs_tracking_error_deg"]
-        assert abs(got - fig["max_abs_tracking_error_deg"]) < TRACKING_TOL_DEG, joint
-    assert abs(host["zmp_x_m"]["min"] - ref["zmp_x_m"]["min"]) < ZMP_TOL_M
-    assert host["passed"]
+        assert abs(got - fig["max_abs_tracking_error_deg"]) < TRACKING_TOL_DEG, (joint, figures)
+    for end in ("min", "max"):
+        assert abs(host["zmp_x_m"][end] - ref["zmp_x_m"][end]) < ZMP_TOL_M, (end, figures)
 
 
 # --- CAN: python-can's virtual bus, serve in a thread, the host in this one ------------------
