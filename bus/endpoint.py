@@ -169,7 +169,7 @@ class Endpoint:
         st = self.stats
         st.frames_sent += 1
         st.wire_frames_sent += len(units)
-        st.bytes_sent += sum(self.framing.unit_bytes(u) for u in units)
+        st.bytes_sent += sum(map(self.framing.unit_bytes, units))
         if not mtype & 0x80:
             self.last_request_seq = seq
 

@@ -58,6 +58,8 @@ MAX_TRANSFER = 8 * params.HS_BULK_PACKET
 def packetize(transfer: bytes, max_packet: int = params.HS_BULK_PACKET) -> list[bytes]:
     """The bulk packets of one transfer: full packets, then a short packet, or a
     zero-length packet when the length is a multiple of ``max_packet``."""
+    if 0 < len(transfer) < max_packet:
+        return [transfer]  # the usual case (every frame fits one packet): one short packet
     packets = [transfer[i:i + max_packet] for i in range(0, len(transfer), max_packet)]
     if len(transfer) % max_packet == 0:
         packets.append(b"")
@@ -151,6 +153,8 @@ class Fx2Channel:
     def _take_out_transfer(self) -> tuple[bytes, int] | None:
         """Remove the first complete transfer from EP2: ``(bytes, t of its end)``."""
         ep = self.ep_out
+        if ep and len(ep[0][0]) < params.HS_BULK_PACKET:
+            return ep.popleft()  # the usual case: a transfer of one short packet
         full = self.timing.fifo_buffers
         for i, (pkt, _t) in enumerate(ep):
             if len(pkt) < params.HS_BULK_PACKET or i + 1 == full:

@@ -67,8 +67,12 @@ _TM_RUNS = tuple(_runs(SENSOR_TM_REGS) if u == regmap.SENSOR_UNIT_INDEX else _ru
                  for u in range(regmap.N_UNITS))
 _TM_LEN = tuple(sum(n for _, n in r) for r in _TM_RUNS)
 _SP_BEGIN = regmap.SP_SEQ_BEGIN
+_SP_DATA = _SP_RUN[0][0]
 _SP_END = regmap.SP_SEQ
-assert _SP_RUN[0] == (_SP_BEGIN + 1, 4)  # the fast path writes SP_SEQ_BEGIN and data as one run
+_CFG_DATA = _CFG_RUN[0][0]
+assert regmap.SENSOR_UNIT_INDEX == regmap.N_JOINT_UNITS  # the sensor's block comes last
+#: A unit's telemetry words after a bus error.
+_TM_ZEROS = tuple((0,) * n for n in _TM_LEN)
 
 
 class GatewayCore:
@@ -89,52 +93,55 @@ class GatewayCore:
                endpoint: Endpoint) -> tuple[MsgType, list[int], int]:
         """Carry out one request at ``t_ns``: ``(reply type, reply image, t_end_ns)``.
 
-        Written for speed: it runs every period of the closed loop."""
+        Written for speed: it runs every period of the closed loop. A SETPOINTS
+        or CONFIG request is one :meth:`ParallelBus.exchange_seqlocked` (all the
+        seqlocked writes, then every unit's telemetry; one compiled call when
+        the ports are the firmware's DPRAMs)."""
         msg = frame.msg
         seq = frame.seq & 0xFFFF
         errors0 = bus.stats.bus_errors
         bus.begin(t_ns)
         t = t_ns
-        status = [0] * regmap.N_UNITS
-        if type(msg) is Setpoints:
-            write_runs = bus.write_runs
-            for u, (f, th, pm, dp) in enumerate(msg.units):
-                # SP_SEQ_BEGIN and the data are adjacent: one run, then SP_SEQ last
-                ok, t = write_runs(u, ((_SP_BEGIN, (seq, f & 0xFFFF, th & 0xFFFF, pm & 0xFFFF,
-                                                    dp & 0xFFFF)), (_SP_END, (seq,))), t)
-                status[u] = BS_WRITTEN if ok else BS_BUS_ERROR
-            u = regmap.SENSOR_UNIT_INDEX  # the sensor unit takes its flags only
-            ok, t = write_runs(u, ((_SP_BEGIN, (seq, msg.sensor.flags & 0xFFFF)),
-                                   (_SP_END, (seq,))), t)
-            status[u] = BS_WRITTEN if ok else BS_BUS_ERROR
-            rtype = MsgType.TELEMETRY
-        elif type(msg) is Config:
-            t = self._write_blocks(bus, t, seq, msg.units, regmap.CFG_SEQ_BEGIN,
-                                   _CFG_RUN[0][0], regmap.CFG_SEQ, status)
-            rtype = MsgType.TELEMETRY
-        else:
-            rtype = MsgType.IDENTITY
         image: list[int] = [seq, 0]
-        if rtype == MsgType.TELEMETRY:
-            read_runs = bus.read_runs
+        if type(msg) is Setpoints:
+            units = msg.units
+            if len(units) != regmap.N_JOINT_UNITS:
+                raise ValueError(f"SETPOINTS carries {regmap.N_JOINT_UNITS} joint units, "
+                                 f"got {len(units)}")
+            # the sensor unit (the last window) takes its flags only
+            oks, passes, t = bus.exchange_seqlocked(
+                (*units, msg.sensor), seq, _SP_BEGIN, _SP_DATA, _SP_END, _TM_READ_RUNS,
+                self.seqlock_retries, t)
+        elif type(msg) is Config:
+            oks, passes, t = bus.exchange_seqlocked(
+                msg.units, seq, regmap.CFG_SEQ_BEGIN, _CFG_DATA, regmap.CFG_SEQ, _TM_READ_RUNS,
+                self.seqlock_retries, t)
+        else:
+            oks = passes = None
+        if passes is not None:
+            rtype = MsgType.TELEMETRY
             tm_seq = self._tm_seq
             tm_last = self._tm_last
-            for u in range(regmap.N_UNITS):
-                values, t = read_runs(u, _TM_READ_RUNS[u], t)
-                if values is not None and values[0] == values[-1]:
-                    st = status[u] | (BS_PRESENT | BS_FRESH if values[0] != tm_seq[u]
-                                      else BS_PRESENT)
+            for u, values in enumerate(passes):
+                st = (BS_WRITTEN if oks[u] else BS_BUS_ERROR) if u < len(oks) else 0
+                if values is None:
+                    image.append(u | (st | BS_BUS_ERROR) << 8)
+                    image += _TM_ZEROS[u]
+                elif values[0] == values[-1]:
+                    st |= BS_PRESENT | BS_FRESH if values[0] != tm_seq[u] else BS_PRESENT
                     tm_seq[u] = values[0]
                     del values[-1]
                     values[0] = u | st << 8  # the list is ours: its seq slot takes the head
                     tm_last[u] = values
                     image += values
-                else:
-                    words, t = self._read_telemetry_again(bus, u, t, status, values is None)
-                    image.append(u | status[u] << 8)
-                    image += words
+                else:  # the seqlock never held: the last good copy
+                    self.torn_reads += 1
+                    image.append(u | (st | BS_PRESENT | BS_TORN) << 8)
+                    image += tm_last[u][1:]
         else:
+            rtype = MsgType.IDENTITY
             off, n = _ID_RUN[0]
+            status = [0] * regmap.N_UNITS
             for u in range(regmap.N_UNITS):
                 ident, t = bus.read_words(u, off, n, t)
                 if ident is None:
@@ -157,40 +164,6 @@ class GatewayCore:
             flags |= GW_BUS_ERROR
         image[1] = flags
         return rtype, image, t
-
-    @staticmethod
-    def _write_blocks(bus: ParallelBus, t: int, seq: int, blocks: Sequence[Sequence[int]],
-                      seq_begin: int, data: int, seq_end: int, status: list[int]) -> int:
-        """Seqlock writer: ``seq_begin`` (with the data when they are adjacent, one
-        run), then ``seq_end`` last."""
-        adjacent = data == seq_begin + 1
-        for u, block in enumerate(blocks):
-            words = [v & 0xFFFF for v in block]
-            runs = (((seq_begin, [seq, *words]), (seq_end, (seq,))) if adjacent else
-                    ((seq_begin, (seq,)), (data, words), (seq_end, (seq,))))
-            ok, t = bus.write_runs(u, runs, t)
-            status[u] |= BS_WRITTEN if ok else BS_BUS_ERROR
-        return t
-
-    def _read_telemetry_again(self, bus: ParallelBus, u: int, t: int, status: list[int],
-                              bus_error: bool) -> tuple[list[int], int]:
-        """After a first seqlock pass that failed: a bus error (zeros), or a block
-        that changed under the read (read again; then the last good copy, torn)."""
-        if bus_error:
-            status[u] |= BS_BUS_ERROR
-            return [0] * _TM_LEN[u], t
-        for _attempt in range(self.seqlock_retries):
-            values, t = bus.read_runs(u, _TM_READ_RUNS[u], t)
-            if values is not None and values[0] == values[-1]:
-                status[u] |= BS_PRESENT | BS_FRESH if values[0] != self._tm_seq[u] \
-                    else BS_PRESENT
-                self._tm_seq[u] = values[0]
-                words = values[1:-1]
-                self._tm_last[u] = [0, *words]
-                return words, t
-        self.torn_reads += 1
-        status[u] |= BS_PRESENT | BS_TORN
-        return self._tm_last[u][1:], t
 
 
 #: Per unit, the read runs of one seqlocked telemetry pass: TM_SEQ, data, TM_SEQ_BEGIN.

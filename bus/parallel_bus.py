@@ -14,6 +14,12 @@ the same word (contention); a word cycle lasts ``cycle_ns + busy_wait_ns`` and
 the next cycle starts when it ends. This module never imports the firmware: any
 object with those two methods is a port.
 
+A gateway request's seqlocked block writes and reads over all windows go
+through :meth:`ParallelBus.write_seqlocked` and :meth:`ParallelBus.read_seqlocked`:
+run by run through the ports (the reference path), or, when the ports offer it
+(:class:`SeqlockGroupPort`, the firmware's DPRAM), in one call for all units
+with the same cycles, times and counters.
+
 All times are virtual ns. :meth:`ParallelBus.begin` / :meth:`ParallelBus.end`
 bracket one period's transfers; :class:`BusStats` keeps the longest one and
 its margin against the period.
@@ -62,6 +68,35 @@ class BlockWordPort(WordPort, Protocol):
         ...
 
 
+class SeqlockGroup(Protocol):
+    """Optional whole-request fast path over all of a bus's ports at once (see
+    :class:`SeqlockGroupPort`)."""
+
+    def exchange_seqlocked(self, blocks: Sequence[Sequence[int]], seq: int, seq_begin: int,
+                           data: int, seq_end: int, runs: Sequence[Sequence[tuple[int, int]]],
+                           retries: int, t_ns: int, cycle_ns: int, error_ns: int,
+                           ) -> tuple[list[list[int] | None],
+                                      tuple[int, int, int, int, int, int]]:
+        """Exactly what :meth:`ParallelBus.write_seqlocked` of ``blocks`` and then
+        :meth:`ParallelBus.read_seqlocked` of ``runs`` give run by run on block
+        ports (:class:`BlockWordPort`: a run with any busy wait counts one wait;
+        an unpopulated window costs one bus-error cycle of ``error_ns``): the
+        passes read, and the counters ``(t_end_ns, words_written, words_read,
+        bus_errors, runs_that_waited, busy_wait_ns)``. Either part may be empty."""
+        ...
+
+
+@runtime_checkable
+class SeqlockGroupPort(BlockWordPort, Protocol):
+    """A block port whose kind can serve all windows of a bus in one call."""
+
+    @staticmethod
+    def host_group(ports: Sequence[object | None]) -> SeqlockGroup | None:
+        """The group over ``ports`` (index = window, None = unpopulated), or None
+        when it cannot serve them all (e.g. another kind of port among them)."""
+        ...
+
+
 @dataclass(slots=True)
 class BusStats:
     """Counters of the parallel bus; times in ns."""
@@ -86,11 +121,13 @@ class ParallelBus:
 
     ``ports`` maps a unit index (0..6) to its port; a missing index is an
     unpopulated window. ``timing`` sets the word cycle, the bus-error cycle and
-    the period the margin is reported against.
+    the period the margin is reported against. ``group=False`` keeps the
+    seqlocked block transfers on the run-by-run path even when the ports offer
+    a :class:`SeqlockGroup` (for tests that compare the two).
     """
 
     def __init__(self, ports: Mapping[int, WordPort] | Sequence[WordPort | None],
-                 timing: BusTiming | None = None) -> None:
+                 timing: BusTiming | None = None, *, group: bool = True) -> None:
         self.timing = timing or BusTiming()
         items = ports.items() if isinstance(ports, Mapping) else enumerate(ports)
         self._ports: list[WordPort | None] = [None] * regmap.N_UNITS
@@ -107,6 +144,12 @@ class ParallelBus:
             self._block[unit] = isinstance(port, BlockWordPort)
         self.stats = BusStats()
         self._t_begin: int | None = None
+        self._present = [p is not None for p in self._ports]
+        #: The whole-request fast path, when the ports offer one.
+        self.group: SeqlockGroup | None = None
+        first = next((p for p in self._ports if p is not None), None)
+        if group and isinstance(first, SeqlockGroupPort):
+            self.group = first.host_group(self._ports)
 
     # --- decode -------------------------------------------------------------------------
     def present(self, unit: int) -> bool:
@@ -249,6 +292,93 @@ class ParallelBus:
         st.busy_waits += waited
         return True, t
 
+    # --- seqlocked blocks on every unit: what a gateway request does ---------------------------
+    def exchange_seqlocked(self, blocks: Sequence[Sequence[int]], seq: int, seq_begin: int,
+                           data: int, seq_end: int, runs: Sequence[Sequence[tuple[int, int]]],
+                           retries: int, t_ns: int,
+                           ) -> tuple[list[bool], list[list[int] | None], int]:
+        """:meth:`write_seqlocked` of ``blocks``, then :meth:`read_seqlocked` of
+        ``runs`` from its end (a SETPOINTS or CONFIG request): ``(ok per written
+        window, last pass per read window, t_end_ns)``.
+
+        With a :class:`SeqlockGroup` this is one call for all windows (the
+        firmware's DPRAMs: one compiled kernel); else the two methods run by run
+        (the reference: same cycles, times, values and counters)."""
+        group = self.group
+        if group is None:
+            oks, t = self.write_seqlocked(blocks, seq, seq_begin, data, seq_end, t_ns)
+            passes, t = self.read_seqlocked(runs, retries, t)
+            return oks, passes, t
+        _check_windows(len(blocks), len(runs))
+        timing = self.timing
+        passes, (t, written, read, errors, waited, busy_ns) = group.exchange_seqlocked(
+            blocks, seq, seq_begin, data, seq_end, runs, retries, t_ns, timing.cycle_ns,
+            timing.error_ns)
+        st = self.stats
+        st.word_writes += written
+        st.word_reads += read
+        st.bus_errors += errors
+        st.busy_waits += waited
+        st.busy_wait_ns += busy_ns
+        return self._present[:len(blocks)], passes, t
+
+    def write_seqlocked(self, blocks: Sequence[Sequence[int]], seq: int, seq_begin: int,
+                        data: int, seq_end: int, t_ns: int) -> tuple[list[bool], int]:
+        """Seqlock writer on windows ``0 .. len(blocks) - 1``, one after another:
+        in window ``u``, ``seq`` at ``seq_begin``, the words ``blocks[u]`` from
+        ``data``, ``seq`` at ``seq_end`` last (values taken mod 2**16). The runs
+        are ``(seq_begin, [seq, *words])`` and ``(seq_end, [seq])`` when the data
+        follow ``seq_begin``, else ``seq_begin``, the data and ``seq_end`` as three
+        runs. Returns ``(ok per window, t_end_ns)`` (not ok: unpopulated, one
+        bus-error cycle).
+
+        One :meth:`write_runs` per window (the reference path), or the
+        :class:`SeqlockGroup` when the ports offer one."""
+        if self.group is not None:
+            oks, _, t = self.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end, (), 0,
+                                                t_ns)
+            return oks, t
+        _check_windows(len(blocks), 0)
+        seq &= 0xFFFF
+        adjacent = data == seq_begin + 1
+        oks: list[bool] = []
+        t = t_ns
+        for u, block in enumerate(blocks):
+            words = [v & 0xFFFF for v in block]
+            runs = (((seq_begin, [seq, *words]), (seq_end, (seq,))) if adjacent else
+                    ((seq_begin, (seq,)), (data, words), (seq_end, (seq,))))
+            ok, t = self.write_runs(u, runs, t)
+            oks.append(ok)
+        return oks, t
+
+    def read_seqlocked(self, runs: Sequence[Sequence[tuple[int, int]]], retries: int,
+                       t_ns: int) -> tuple[list[list[int] | None], int]:
+        """Seqlock reader on windows ``0 .. len(runs) - 1``, one after another: a
+        pass of window ``u`` is ``read_runs(u, runs[u])``; it holds when its
+        first word equals its last (the runs start with ``*_SEQ`` and end with
+        ``*_SEQ_BEGIN``), else it is repeated at once, at most ``retries``
+        times. Returns ``(last pass per window, t_end_ns)``: a pass is the list
+        of all its words, None for an unpopulated window (one bus-error cycle).
+        Whether the last pass held is the caller's check.
+
+        :meth:`read_runs` pass by pass (the reference path), or the
+        :class:`SeqlockGroup` when the ports offer one."""
+        if self.group is not None:
+            _, passes, t = self.exchange_seqlocked((), 0, 0, 0, 0, runs, retries, t_ns)
+            return passes, t
+        _check_windows(0, len(runs))
+        out: list[list[int] | None] = []
+        t = t_ns
+        for u, unit_runs in enumerate(runs):
+            values, t = self.read_runs(u, unit_runs, t)
+            if values is not None:
+                for _attempt in range(retries):
+                    if not values or values[0] == values[-1]:
+                        break
+                    values, t = self.read_runs(u, unit_runs, t)
+            out.append(values)
+        return out, t
+
     # --- period accounting -----------------------------------------------------------------
     def begin(self, t_ns: int) -> None:
         """Start one period's transfers at ``t_ns``."""
@@ -272,6 +402,12 @@ class ParallelBus:
     def margin_ns(self) -> int:
         """Period minus the longest transaction so far, ns (negative: it overran)."""
         return self.timing.period_ns - self.stats.max_transaction_ns
+
+
+def _check_windows(n_blocks: int, n_runs: int) -> None:
+    if n_blocks > regmap.N_UNITS or n_runs > regmap.N_UNITS:
+        raise ValueError(f"seqlocked blocks for {max(n_blocks, n_runs)} windows; the bus has "
+                         f"{regmap.N_UNITS}")
 
 
 def _check_run(offset: int, count: int) -> None:

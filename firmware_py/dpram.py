@@ -36,6 +36,7 @@ implementation.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import chain
 
 import numba as nb
 import numpy as np
@@ -211,6 +212,18 @@ class DPRAM:
                 self._check_value(v)
         return self._write_block(HOST, start, values, t_ns, step_ns)
 
+    @staticmethod
+    def host_group(ports: Sequence[object | None]) -> HostGroup | None:
+        """The whole-request fast path of ``bus.parallel_bus.SeqlockGroup`` over a
+        bus's ports (``ports[k]`` in window ``k``, None when unpopulated): a
+        :class:`HostGroup`, or None unless every populated port is a plain DPRAM
+        (a subclass may change the host methods the group bypasses)."""
+        if not any(p is not None for p in ports):
+            return None
+        if any(p is not None and type(p) is not DPRAM for p in ports):
+            return None
+        return HostGroup(ports)  # type: ignore[arg-type]
+
     # --- the unit (CPU16) port: the firmware's own offsets ----------------------------
     def unit_read(self, offset: int, t_ns: int) -> tuple[int, int]:
         """The CPU reads word ``offset`` at ``t_ns``; returns ``(value, busy_wait_ns)``."""
@@ -323,3 +336,223 @@ def read_seqlocked(dpram: DPRAM, seq_off: int, begin_off: int, data_start: int, 
     outcome, seq, busy, n_read = read_seqlocked_into(dpram.mem, seq_off, begin_off, data_start,
                                                      count, last_seq, t_ns, step_ns, data)
     return outcome, seq, (data.tolist() if n_read > 1 else []), busy, n_read
+
+
+# --- The host ports of all units as one: the gateway's seqlocked exchange ------------
+# The parallel bus (bus.parallel_bus) reaches each DPRAM through host_read_block /
+# host_write_block, one call per run of consecutive words: a gateway request is
+# some 40 such calls over the seven DPRAMs. The kernels below carry out all of a
+# request's seqlocked writes and then all of its seqlocked reads (with the
+# retries) in one call, with the same word cycles in the same order at the same
+# times (they call write_word and read_word exactly as write_block and read_block
+# do) and the same counters. HostGroup is the object the bus calls
+# (ParallelBus.exchange_seqlocked, write_seqlocked, read_seqlocked); the
+# run-by-run path stays the reference (tests/bus/test_seqlock_group.py).
+
+@nb.njit(cache=True)
+def host_write_seqlocked(mems: tuple[np.ndarray, ...], present: np.ndarray, seq: int,
+                         values: np.ndarray, widths: np.ndarray, seq_begin: int, data: int,
+                         seq_end: int, t_ns: int, cycle_ns: int, error_ns: int,
+                         n_words_max: int) -> tuple[int, int, int, int, int]:
+    """Seqlock writer on units ``0 .. len(widths) - 1``: unit ``u`` takes the next
+    ``widths[u]`` words of ``values`` (each mod 2**16); per unit ``seq`` at
+    ``seq_begin``, the words from ``data``, ``seq`` at ``seq_end``, as runs of
+    consecutive cycles (``seq_begin`` and the data are one run when adjacent).
+
+    Equivalent to one ``ParallelBus.write_runs`` per unit on DPRAM block ports
+    (a run with any busy wait counts one wait); an absent unit (``present[u]``
+    False) costs one bus-error cycle of ``error_ns``. Every offset must be below
+    ``n_words_max`` (IndexError before any cycle otherwise). Returns ``(t_end_ns,
+    words_written, bus_errors, runs_that_waited, busy_wait_ns)``."""
+    w_max = 0
+    for u in range(widths.shape[0]):
+        w_max = max(w_max, widths[u])
+    if (widths.shape[0] > len(mems) or min(seq_begin, seq_end, data) < 0
+            or max(seq_begin, seq_end, data + w_max - 1) >= n_words_max):
+        raise IndexError("seqlocked write outside the DPRAM windows")
+    t = t_ns
+    pos = 0
+    n_words = 0
+    n_err = 0
+    waited = 0
+    busy_ns = 0
+    seq = seq & 0xFFFF
+    adjacent = data == seq_begin + 1
+    for u in range(widths.shape[0]):
+        w = widths[u]
+        if not present[u]:
+            n_err += 1
+            t += error_ns
+            pos += w
+            continue
+        mem = mems[u]
+        b = write_word(mem, HOST, seq_begin, seq, t)
+        t += cycle_ns + b
+        run_busy = b
+        if not adjacent:  # SEQ_BEGIN is a run of its own
+            waited += 1 if run_busy else 0
+            busy_ns += run_busy
+            run_busy = 0
+        for i in range(w):
+            b = write_word(mem, HOST, data + i, values[pos + i] & 0xFFFF, t)
+            t += cycle_ns + b
+            run_busy += b
+        waited += 1 if run_busy else 0
+        busy_ns += run_busy
+        b = write_word(mem, HOST, seq_end, seq, t)  # SEQ last, a run of its own
+        t += cycle_ns + b
+        waited += 1 if b else 0
+        busy_ns += b
+        n_words += w + 2
+        pos += w
+    return t, n_words, n_err, waited, busy_ns
+
+
+@nb.njit(cache=True)
+def host_read_seqlocked(mems: tuple[np.ndarray, ...], present: np.ndarray, runs: np.ndarray,
+                        n_runs: np.ndarray, retries: int, t_ns: int, cycle_ns: int,
+                        error_ns: int, out: np.ndarray) -> tuple[int, int, int, int, int]:
+    """Seqlock reader on units ``0 .. len(n_runs) - 1``: one pass of unit ``u`` reads
+    its runs ``runs[u, :n_runs[u]]`` (``(offset, count)`` rows) into ``out[u]``;
+    the pass holds when its first word equals its last; a pass that does not
+    is repeated, at most ``retries`` times. ``out[u]`` keeps unit ``u``'s last
+    pass.
+
+    Equivalent to ``ParallelBus.read_runs`` per pass on DPRAM block ports (a
+    run with any busy wait counts one wait); an absent unit costs one bus-error
+    cycle and is not read. Returns ``(t_end_ns, words_read, bus_errors,
+    runs_that_waited, busy_wait_ns)``."""
+    t = t_ns
+    n_words = 0
+    n_err = 0
+    waited = 0
+    busy_ns = 0
+    for u in range(n_runs.shape[0]):
+        if not present[u]:
+            n_err += 1
+            t += error_ns
+            continue
+        mem = mems[u]
+        for _attempt in range(retries + 1):
+            pos = 0
+            for k in range(n_runs[u]):
+                off = runs[u, k, 0]
+                count = runs[u, k, 1]
+                run_busy = 0
+                for i in range(count):
+                    v, b = read_word(mem, HOST, off + i, t)
+                    out[u, pos + i] = v
+                    t += cycle_ns + b
+                    run_busy += b
+                pos += count
+                n_words += count
+                waited += 1 if run_busy else 0
+                busy_ns += run_busy
+            if pos == 0 or out[u, 0] == out[u, pos - 1]:
+                break
+    return t, n_words, n_err, waited, busy_ns
+
+
+@nb.njit(cache=True)
+def host_exchange_seqlocked(mems: tuple[np.ndarray, ...], present: np.ndarray, seq: int,
+                            values: np.ndarray, widths: np.ndarray, seq_begin: int, data: int,
+                            seq_end: int, runs: np.ndarray, n_runs: np.ndarray,
+                            retries: int, t_ns: int, cycle_ns: int,
+                            error_ns: int, n_words_max: int,
+                            out: np.ndarray) -> tuple[int, int, int, int, int, int]:
+    """:func:`host_write_seqlocked`, then from its end :func:`host_read_seqlocked`
+    (a gateway request: the blocks to every unit, then every unit's telemetry).
+    Returns ``(t_end_ns, words_written, words_read, bus_errors, runs_that_waited,
+    busy_wait_ns)``."""
+    t, n_w, err_w, waited_w, busy_w = host_write_seqlocked(
+        mems, present, seq, values, widths, seq_begin, data, seq_end, t_ns, cycle_ns,
+        error_ns, n_words_max)
+    t, n_r, err_r, waited_r, busy_r = host_read_seqlocked(
+        mems, present, runs, n_runs, retries, t, cycle_ns, error_ns, out)
+    return t, n_w, n_r, err_w + err_r, waited_w + waited_r, busy_w + busy_r
+
+
+class _ReadPlan:
+    """The arrays of one read plan (``runs[u]``: the ``(offset, count)`` runs of one
+    pass of unit ``u``) for :func:`host_read_seqlocked`: the runs, their number
+    per unit, and the output buffer (a row per unit, as wide as the longest
+    pass); ``short`` lists the units whose pass is shorter than a row."""
+
+    __slots__ = ("runs", "rows", "n_runs", "out", "short")
+
+    def __init__(self, runs: Sequence[Sequence[tuple[int, int]]], n_units: int,
+                 n_words: int) -> None:
+        n = len(runs)
+        if n > n_units:
+            raise IndexError(f"a read plan for {n} units on {n_units} windows")
+        for unit_runs in runs:
+            for off, count in unit_runs:
+                if count < 0 or off < 0 or off + count > n_words:
+                    raise IndexError(f"DPRAM access {off}+{count} outside 0..{n_words - 1}")
+        self.runs = runs  # held: the plan is found by the identity of this object
+        self.rows = np.zeros((n, max(max((len(r) for r in runs), default=0), 1), 2),
+                             dtype=np.int64)
+        for u, unit_runs in enumerate(runs):
+            for k, (off, count) in enumerate(unit_runs):
+                self.rows[u, k] = off, count
+        self.n_runs = np.array([len(r) for r in runs], dtype=np.int64)
+        sizes = [sum(count for _, count in unit_runs) for unit_runs in runs]
+        width = max(sizes, default=0)
+        self.out = np.zeros((n, width), dtype=np.int64)
+        self.short = tuple((u, size) for u, size in enumerate(sizes) if size < width)
+
+
+class HostGroup:
+    """The host ports of the DPRAMs behind one parallel bus, as one object: the
+    ``bus.parallel_bus.SeqlockGroup`` fast path (one compiled call per request).
+
+    ``drams[k]`` is the DPRAM in bus window ``k`` (None: unpopulated).
+    :meth:`DPRAM.host_group` builds one when every populated port is a plain
+    :class:`DPRAM`."""
+
+    __slots__ = ("_mems", "_present", "_absent", "_n_words", "_plans", "_shapes")
+
+    def __init__(self, drams: Sequence[DPRAM | None]) -> None:
+        n_words = min(d.n_words for d in drams if d is not None)
+        # an unpopulated window's slot: never accessed (present False), as wide as the others
+        spare = np.zeros((REG + 1, max(n_words, _REG_SIZE)), dtype=np.int64)
+        self._mems = tuple(d.mem if d is not None else spare for d in drams)
+        self._present = np.array([d is not None for d in drams], dtype=np.bool_)
+        self._absent = tuple(k for k, d in enumerate(drams) if d is None)
+        self._n_words = n_words
+        # read plans by the identity of their runs object (a gateway passes a constant)
+        self._plans: dict[int, _ReadPlan] = {}
+        # the widths array and the total of each shape of write seen (by block lengths)
+        self._shapes: dict[tuple[int, ...], tuple[np.ndarray, int]] = {}
+
+    def exchange_seqlocked(self, blocks: Sequence[Sequence[int]], seq: int, seq_begin: int,
+                           data: int, seq_end: int, runs: Sequence[Sequence[tuple[int, int]]],
+                           retries: int, t_ns: int, cycle_ns: int, error_ns: int,
+                           ) -> tuple[list[list[int] | None],
+                                      tuple[int, int, int, int, int, int]]:
+        """:func:`host_exchange_seqlocked` with ``blocks[u]`` the words written to unit
+        ``u`` and ``runs[u]`` the runs of one read pass of unit ``u`` (either may
+        be empty): ``(passes, counters)``, ``passes[u]`` the words of unit ``u``'s
+        last pass as a list (None when it is absent)."""
+        lens = tuple(map(len, blocks))
+        shape = self._shapes.get(lens)
+        if shape is None:
+            shape = self._shapes[lens] = np.array(lens, dtype=np.int64), sum(lens)
+        widths, total = shape
+        values = np.fromiter(chain.from_iterable(blocks), np.int64, total)
+        plan = self._plans.get(id(runs))
+        if plan is None or plan.runs is not runs:
+            if len(self._plans) >= 16:  # plans made afresh per call: keep the cache small
+                self._plans.clear()
+            plan = self._plans[id(runs)] = _ReadPlan(runs, len(self._mems), self._n_words)
+        out = plan.out
+        counters = host_exchange_seqlocked(
+            self._mems, self._present, seq, values, widths, seq_begin, data, seq_end,
+            plan.rows, plan.n_runs, retries, t_ns, cycle_ns, error_ns, self._n_words, out)
+        passes: list[list[int] | None] = out.tolist()
+        for u, size in plan.short:
+            passes[u] = passes[u][:size]  # type: ignore[index]
+        for u in self._absent:
+            if u < len(passes):
+                passes[u] = None
+        return passes, counters
