@@ -21,12 +21,29 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import numba as nb
 import numpy as np
 
 from firmware_py.fixed import sat16
 from firmware_py.params import AdcParams, PressureCalibration
 
-_NOISE_BLOCK = 4096
+#: Noise samples drawn from the generator at a time (``standard_normal(NOISE_BLOCK)``).
+NOISE_BLOCK = 4096
+
+
+def code_of(p_abs_pa: float, codes_per_pa: float, offset_codes: float, max_code: int) -> int:
+    """The converter's transfer: the code of ``p_abs_pa`` (absolute Pa, noise included),
+    floor and saturated to ``0..max_code``; NaN (an open input) reads the bottom rail."""
+    x = codes_per_pa * p_abs_pa + offset_codes
+    if x >= max_code:
+        return max_code
+    if x > 0.0:
+        return int(x)
+    return 0
+
+
+#: :func:`code_of` compiled (numba) from the same source, for the compiled joint-unit ISR.
+code_of_jit = nb.njit(cache=True)(code_of)
 
 
 class PressureAdc:
@@ -49,15 +66,10 @@ class PressureAdc:
             try:
                 p_abs_pa += next(self._noise)
             except StopIteration:
-                block = self._rng.standard_normal(_NOISE_BLOCK) * self._sigma
+                block = self._rng.standard_normal(NOISE_BLOCK) * self._sigma
                 self._noise = iter(block.tolist())
                 p_abs_pa += next(self._noise)
-        x = self._k * p_abs_pa + self._b
-        if x >= self.max_code:
-            return self.max_code
-        if x > 0.0:
-            return int(x)
-        return 0  # and NaN: an open input reads the bottom rail
+        return code_of(p_abs_pa, self._k, self._b, self.max_code)
 
     @property
     def lsb_pa(self) -> float:

@@ -6,6 +6,11 @@ encoder, the two muscles' absolute pressures for the ADC) and its DPRAM
 :meth:`JointUnit.next_isr_ns` and applies the returned valve lines from the
 returned time on.
 
+The hardware at the ISR's start (no cycles): the converters sample both
+pressures (seeded noise, the transfer of :func:`firmware_py.adc.code_of`), the
+TPU counts the encoder flanks since the last ISR (:mod:`firmware_py.qdec`);
+fault injection (stuck codes, glitches) acts here.
+
 ISR sequence (each step charges the cycles of :class:`~firmware_py.params.CostTable`):
 
 1. entry; start the QSPI queue: both pressures are sampled now, the codes are
@@ -35,13 +40,14 @@ reset request (its encoder count restarted, so the host must re-home).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 
 from bus import regmap
-from firmware_py.adc import PressureAdc, calibration_table
+from firmware_py.adc import NOISE_BLOCK, calibration_table, code_of_jit
 from firmware_py.control import bang_bang_jit, desired_pressures_jit, pi_step_jit
 from firmware_py.cpu import CpuClock, UnitStats, cycles_to_ns, isr_done, wait_cycles
 from firmware_py.dpram import (
@@ -57,7 +63,7 @@ from firmware_py.dpram import (
 from firmware_py.faults import JointFaults
 from firmware_py.fixed import sat16_jit, sat_u16_jit
 from firmware_py.params import JointUnitParams
-from firmware_py.qdec import QuadratureDecoder, extend_jit
+from firmware_py.qdec import counts_per_rad, disc_position_jit, extend_jit
 from firmware_py.valves import SAFE_PORT_OF_ACTIONS
 from lucy_hil.errors import ParameterError
 
@@ -102,19 +108,29 @@ _PORT_OF_ACTIONS = np.array(SAFE_PORT_OF_ACTIONS, dtype=np.int64)
 _to_int16 = nb.njit(cache=True)(regmap.to_int16)
 
 # The unit's state: one int64 array, ``JointUnit._s``. First the firmware's RAM
-# (cleared by a reset), then the emulator's statistics (kept), then constants
-# from the parameters, then the ADC calibration table (gauge mbar of each code).
+# (cleared by a reset), then the emulator's statistics (kept), then the TPU
+# decoder's registers (hardware, cleared by a reset), then constants from the
+# parameters, then the ADC calibration table (gauge mbar of each code).
 (S_POS, S_LAST_COUNT, S_KP, S_KI, S_BB_CLOSE, S_BB_ONE, S_BB_ALL, S_TIMEOUT, S_ENC_OFFSET,
  S_P_MAX, S_LAST_CFG_SEQ, S_LAST_SP_SEQ, S_SP_FLAGS, S_SP_THETA, S_SP_PM, S_SP_DP, S_STALE,
  S_LATCHED, S_STATUS, S_RAIL1, S_RAIL2, S_INTEG, S_ACT1, S_ACT2, S_PORT, S_TICK, S_TM_SEQ,
  S_OVERRUN_COUNT, S_LAST_CYCLES, S_LAST_OVERRUN,
  S_STALE_TOTAL, S_TORN, S_SAFE_ENTRIES,
+ H_TPU_COUNT, H_TPU_EDGE, H_TPU_VALID,
  K_MAX_CODE, K_RAIL_N, K_ENC_MAX_STEP, K_I_LIMIT_Q12, K_P_MAX_LIMIT, K_ADC_LATENCY_CYCLES,
  K_RD_NS, K_WR_NS, K_CY_ENTRY, K_CY_QDEC, K_CY_SEQ_SAME, K_CY_CFG_READ, K_CY_SP_READ,
  K_CY_CONFIG_APPLY, K_CY_SETPOINT_UNPACK, K_CY_ADC, K_CY_SUPERVISOR, K_CY_PI,
  K_CY_PRESSURE_BB, K_CY_PORT, K_CY_PACK, K_CY_TM_EXIT,
- K_CAL) = range(56)
+ K_CAL) = range(59)
 _N_FIRMWARE_RAM = S_STALE_TOTAL
+
+# The hardware's float constants, ``JointUnit._hw``: decoder counts per rad and
+# phase (qdec.disc_position), converter codes per Pa and offset (adc.code_of).
+HW_CPR, HW_PHASE, HW_ADC_K, HW_ADC_B = range(4)
+#: ``stuck`` argument of the kernel for a channel without a stuck code.
+_NOT_STUCK = -(1 << 62)
+if NOISE_BLOCK % 2:
+    raise ImportError("the joint unit draws its noise in pairs: NOISE_BLOCK must be even")
 
 
 @dataclass(slots=True)
@@ -176,12 +192,42 @@ def _apply_config(s: np.ndarray, words: np.ndarray) -> bool:
 
 
 @nb.njit(cache=True)
-def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int,
-                code1: int, code2: int, count: int, extra_cycles: int, stuck_open_mask: int,
-                ) -> tuple[int, int]:
-    """Steps 1-9 of the ISR (module doc) on the unit's state ``s``, its DPRAM's
-    arrays and its clock's state, with the sampled ADC codes and TPU count.
+def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, hw: np.ndarray,
+                noise: np.ndarray, noise_ix: int, t_ns: int, angle_rad: float,
+                p1_abs_pa: float, p2_abs_pa: float, glitch: int, stuck1: int, stuck2: int,
+                extra_cycles: int, stuck_open_mask: int) -> tuple[int, int]:
+    """One ISR (module doc) on the unit's state ``s``, its DPRAM's arrays, its
+    clock's state and the hardware constants ``hw``, with the pins as sampled
+    now: the hardware (converters, TPU, injected faults), then steps 1-9.
+
+    ``noise[noise_ix]``, ``noise[noise_ix + 1]``: the two channels' input noise
+    (Pa; ``noise_ix`` < 0: none). ``glitch``: spurious TPU flanks; ``stuck1``,
+    ``stuck2``: codes replacing the conversions (or ``_NOT_STUCK``).
     Returns ``(valve_pins, port_t_ns)``."""
+    # 0. the hardware: QSPI sample-and-hold of both pressures (PressureAdc.convert),
+    # the TPU count register (QuadratureDecoder.track, .glitch).
+    if noise_ix >= 0:
+        p1_abs_pa += noise[noise_ix]
+        p2_abs_pa += noise[noise_ix + 1]
+    max_code = s[K_MAX_CODE]
+    code1 = code_of_jit(p1_abs_pa, hw[HW_ADC_K], hw[HW_ADC_B], max_code)
+    code2 = code_of_jit(p2_abs_pa, hw[HW_ADC_K], hw[HW_ADC_B], max_code)
+    if not math.isfinite(angle_rad):
+        raise ValueError("encoder angle is not finite")
+    edge = disc_position_jit(angle_rad, hw[HW_CPR], hw[HW_PHASE])
+    count = s[H_TPU_COUNT]
+    if s[H_TPU_VALID]:
+        count = (count + edge - s[H_TPU_EDGE]) & 0xFFFF
+    s[H_TPU_EDGE] = edge
+    s[H_TPU_VALID] = 1
+    if glitch:
+        count = (count + glitch) & 0xFFFF
+    s[H_TPU_COUNT] = count
+    if stuck1 != _NOT_STUCK:
+        code1 = stuck1
+    if stuck2 != _NOT_STUCK:
+        code2 = stuck2
+
     # 1. entry, QSPI start: both pressures were sampled now (the codes).
     cyc = s[K_CY_ENTRY] + extra_cycles
     adc_ready = cyc + s[K_ADC_LATENCY_CYCLES]
@@ -239,7 +285,6 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int,
     if cyc < adc_ready:
         cyc = adc_ready
     cyc += s[K_CY_ADC]
-    max_code = s[K_MAX_CODE]
     if not (0 <= code1 <= max_code and 0 <= code2 <= max_code):
         raise IndexError("ADC code outside 0..max_code")
     s[S_RAIL1] = s[S_RAIL1] + 1 if code1 == 0 or code1 == max_code else 0
@@ -344,16 +389,19 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int,
 class JointUnit:
     """One joint unit. Construct, then call :meth:`isr` at :meth:`next_isr_ns`.
 
-    The ADC and the TPU decoder (hardware with their own state: the noise
-    stream, the count register) run here in Python; the firmware's part of
-    each ISR runs compiled (:func:`_isr_kernel`) on the unit's state array,
-    its DPRAM's arrays and its clock's state, with integer arithmetic that is
-    the Python functions' of :mod:`firmware_py.control`, :mod:`firmware_py.qdec`
-    and :mod:`firmware_py.fixed`, compiled from the same source.
+    Each ISR is one compiled call (:func:`_isr_kernel`) on the unit's state
+    array, its DPRAM's arrays and its clock's state: the hardware (the ADC of
+    :class:`firmware_py.adc.PressureAdc`, the TPU of
+    :class:`firmware_py.qdec.QuadratureDecoder`, with the same noise stream and
+    count register) and the firmware, with arithmetic that is the Python
+    functions' of :mod:`firmware_py.adc`, :mod:`firmware_py.control`,
+    :mod:`firmware_py.qdec` and :mod:`firmware_py.fixed`, compiled from the same
+    source. Only the noise stream's blocks are drawn here, in Python.
     """
 
-    __slots__ = ("_adc", "_clk", "_convert", "_mem", "_qdec", "_resets", "_s", "_track",
-                 "clock", "dpram", "faults", "params", "port_t_ns", "unit", "valve_pins")
+    __slots__ = ("_clk", "_hw", "_mem", "_noise", "_noise_ix", "_resets", "_rng", "_s",
+                 "_sigma", "clock", "dpram", "faults", "params", "port_t_ns", "unit",
+                 "valve_pins")
 
     def __init__(self, params: JointUnitParams, unit: int, rng: np.random.Generator, *,
                  dpram: DPRAM | None = None, first_isr_ns: int = 0) -> None:
@@ -370,10 +418,15 @@ class JointUnit:
             raise ParameterError(f"a joint unit needs a {regmap.UNIT_WINDOW_WORDS}-word DPRAM")
         self.faults = JointFaults()
         self.clock = CpuClock(params.cpu, first_isr_ns)
-        self._adc = PressureAdc(params.adc, rng)
-        self._qdec = QuadratureDecoder(params.encoder)
-        self._convert = self._adc.convert
-        self._track = self._qdec.track
+        adc, enc = params.adc, params.encoder
+        self._hw = np.array([counts_per_rad(enc), enc.phase_counts, adc.codes_per_pa,
+                             adc.offset_codes], dtype=np.float64)
+        # The converters' noise stream (PressureAdc's): blocks of NOISE_BLOCK draws
+        # scaled to Pa, two per ISR (channel 1, channel 2); index -1: no noise.
+        self._rng = rng
+        self._sigma = adc.noise_sigma_pa
+        self._noise = np.zeros(2)
+        self._noise_ix = NOISE_BLOCK if self._sigma else -1
         self._mem = self.dpram.mem
         self._clk = self.clock.state
         cal = calibration_table(params.calibration, params.adc.max_code)
@@ -451,6 +504,11 @@ class JointUnit:
         return int(self._s[S_STATUS])
 
     @property
+    def tpu_count(self) -> int:
+        """The TPU decoder's 16-bit position-count register (hardware)."""
+        return int(self._s[H_TPU_COUNT])
+
+    @property
     def position_counts(self) -> int:
         """The firmware's 32-bit extended encoder position (counts since reset)."""
         return int(self._s[S_POS])
@@ -467,9 +525,10 @@ class JointUnit:
         first = t_ns if boot_ns is None else t_ns + boot_ns
         self._resets += 1
         self.clock.restart(first)
-        self._qdec.reset()
         s = self._s
         s[:_N_FIRMWARE_RAM] = 0
+        # TPU reset: the count clears; the next ISR only learns the disc's position.
+        s[H_TPU_COUNT] = s[H_TPU_EDGE] = s[H_TPU_VALID] = 0
         ctl = self.params.control
         s[S_KP] = ctl.kp_q8
         s[S_KI] = ctl.ki_q12
@@ -498,25 +557,21 @@ class JointUnit:
         the port was written.
         """
         faults = self.faults
-        # The hardware: QSPI sample-and-hold of both pressures, the TPU count.
-        convert = self._convert
-        code1 = convert(pins.p1_abs_pa)
-        code2 = convert(pins.p2_abs_pa)
-        count = self._track(pins.angle_rad)
-        if faults.encoder_glitch_counts:
-            qdec = self._qdec
-            qdec.glitch(faults.encoder_glitch_counts)
+        glitch = faults.encoder_glitch_counts  # one-shot
+        if glitch:
             faults.encoder_glitch_counts = 0
-            count = qdec.count
-        stuck = faults.adc_stuck_code
-        if stuck[0] is not None:
-            code1 = stuck[0]
-        if stuck[1] is not None:
-            code2 = stuck[1]
-        # The firmware.
-        valve_pins, port_t = _isr_kernel(self._s, self._mem, self._clk, t_ns, code1,
-                                         code2, count, faults.extra_isr_cycles,
-                                         faults.valve_stuck_open_mask)
+        stuck1, stuck2 = faults.adc_stuck_code
+        ix = self._noise_ix
+        if ix >= 0:
+            if ix == NOISE_BLOCK:  # the block is used up: the next one
+                self._noise = self._rng.standard_normal(NOISE_BLOCK) * self._sigma
+                ix = 0
+            self._noise_ix = ix + 2
+        valve_pins, port_t = _isr_kernel(
+            self._s, self._mem, self._clk, self._hw, self._noise, ix, t_ns, pins.angle_rad,
+            pins.p1_abs_pa, pins.p2_abs_pa, glitch, _NOT_STUCK if stuck1 is None else stuck1,
+            _NOT_STUCK if stuck2 is None else stuck2, faults.extra_isr_cycles,
+            faults.valve_stuck_open_mask)
         self.valve_pins = valve_pins
         self.port_t_ns = port_t
         return valve_pins, port_t

@@ -40,13 +40,18 @@ STEP_OF_TRANSITION: dict[tuple[int, int], int | None] = {
 }
 
 
+def counts_per_rad(encoder: EncoderParams) -> float:
+    """Decoder counts per radian of the joint (all four flanks of A and B)."""
+    return encoder.counts_per_rev / (2.0 * math.pi)
+
+
 class QuadratureDecoder:
     """The TPU QDEC channel pair of one joint: A/B from the shaft, a 16-bit count."""
 
     __slots__ = ("_counts_per_rad", "_phase", "_edge", "count")
 
     def __init__(self, encoder: EncoderParams) -> None:
-        self._counts_per_rad = encoder.counts_per_rev / (2.0 * math.pi)
+        self._counts_per_rad = counts_per_rad(encoder)
         self._phase = encoder.phase_counts
         self._edge: int | None = None
         #: The TPU position-count register, 16 bits.
@@ -60,7 +65,7 @@ class QuadratureDecoder:
 
     def disc_position(self, angle_rad: float) -> int:
         """``floor(x)``: the number of the count the disc is in at ``angle_rad``."""
-        return math.floor(angle_rad * self._counts_per_rad + self._phase)
+        return disc_position(angle_rad, self._counts_per_rad, self._phase)
 
     def ab(self, angle_rad: float) -> tuple[int, int]:
         """The A and B line levels at ``angle_rad``."""
@@ -69,7 +74,7 @@ class QuadratureDecoder:
     def track(self, angle_rad: float) -> int:
         """Follow the shaft to ``angle_rad``, counting every A/B flank on the way;
         returns the 16-bit count register."""
-        n = math.floor(angle_rad * self._counts_per_rad + self._phase)
+        n = disc_position(angle_rad, self._counts_per_rad, self._phase)
         edge = self._edge
         if edge is not None:
             self.count = (self.count + n - edge) & 0xFFFF
@@ -79,6 +84,16 @@ class QuadratureDecoder:
     def glitch(self, counts: int) -> None:
         """Spurious (or missed, if negative) flanks: the count register slips."""
         self.count = (self.count + counts) & 0xFFFF
+
+
+def disc_position(angle_rad: float, counts_per_rad: float, phase_counts: float) -> int:
+    """``floor(x)`` with ``x = angle_rad * counts_per_rad + phase_counts``: the number
+    of the count the disc is in (module doc)."""
+    return math.floor(angle_rad * counts_per_rad + phase_counts)
+
+
+#: :func:`disc_position` compiled (numba) from the same source, for the compiled ISR.
+disc_position_jit = nb.njit(cache=True)(disc_position)
 
 
 def extend(position: int, last_count: int, count: int) -> tuple[int, int]:

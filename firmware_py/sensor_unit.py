@@ -21,7 +21,6 @@ other setpoint words are ignored) with SPF_RESET_FAULTS into this window.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numba as nb
@@ -45,6 +44,10 @@ from lucy_hil.errors import ParameterError
 _N_CHANNELS = 4
 _TM_WORDS = regmap.TM_SEQ - regmap.TM_SEQ_BEGIN + 1
 _NOISE_BLOCK = 4096
+#: Register of each channel, in sampling order (the noise stream's order too).
+_CHANNEL_REGS = (regmap.SN_FY, regmap.SN_FX, regmap.SN_COP_X, regmap.SN_BODY_ANGLE)
+_N_PER_FORCE_LSB, _M_PER_COP_LSB = regmap.N_PER_FORCE_LSB, regmap.M_PER_COP_LSB
+_RAD_PER_BODY_ANGLE_LSB = regmap.RAD_PER_BODY_ANGLE_LSB
 
 # Word indices inside the telemetry block, and regmap numbers for the kernel.
 _TM_BASE = regmap.TM_SEQ_BEGIN
@@ -74,6 +77,50 @@ class SensorPins:
     fy_n: float = 0.0
     cop_x_m: float = 0.0
     body_angle_rad: float = 0.0
+
+
+def quantise(x_lsb: float) -> int:
+    """A channel value in register LSBs (noise included), rounded to the nearest
+    LSB (halves up) and saturated to int16; NaN (no reading) gives 0."""
+    if x_lsb >= INT16_MAX:
+        return INT16_MAX
+    if x_lsb <= INT16_MIN:
+        return INT16_MIN
+    if x_lsb == x_lsb:
+        return math.floor(x_lsb + 0.5)
+    return 0
+
+
+#: :func:`quantise` compiled (numba) from the same source, for the compiled ISR.
+quantise_jit = nb.njit(cache=True)(quantise)
+
+
+@nb.njit(cache=True)
+def _sample_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int, fx_n: float,
+                   fy_n: float, cop_x_m: float, body_angle_rad: float, sigma_lsb: np.ndarray,
+                   noise: np.ndarray, noise_ix: int, stuck_mask: int, stuck: np.ndarray,
+                   cop_min_fy_n: float, extra_cycles: int) -> None:
+    """The channels' quantisation, then the firmware's part (:func:`_isr_kernel`).
+
+    Channel c (order Fy, Fx, CoP, body angle) in LSBs plus ``noise[i] *
+    sigma_lsb[c]`` (the next draw of the stream, only for a channel with
+    noise), :func:`quantise`; where bit c of ``stuck_mask`` is set, ``stuck[c]``
+    replaces it (a stuck channel)."""
+    x = np.empty(_N_CHANNELS)
+    x[0] = fy_n / _N_PER_FORCE_LSB
+    x[1] = fx_n / _N_PER_FORCE_LSB
+    x[2] = cop_x_m / _M_PER_COP_LSB
+    x[3] = body_angle_rad / _RAD_PER_BODY_ANGLE_LSB
+    q = np.empty(_N_CHANNELS, dtype=np.int64)
+    for c in range(_N_CHANNELS):
+        v = x[c]
+        if sigma_lsb[c] != 0.0:
+            v += noise[noise_ix] * sigma_lsb[c]
+            noise_ix += 1
+        q[c] = stuck[c] if stuck_mask >> c & 1 else quantise_jit(v)
+    fy = q[0]
+    cop_invalid = abs(fy) * _N_PER_FORCE_LSB < cop_min_fy_n or not math.isfinite(cop_x_m)
+    _isr_kernel(s, mem, clk, t_ns, fy, q[1], q[2], q[3], cop_invalid, extra_cycles)
 
 
 @nb.njit(cache=True)
@@ -127,10 +174,11 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int,
 class SensorUnit:
     """The sensor unit. Call :meth:`isr` at :meth:`next_isr_ns`.
 
-    The channels' quantisation (noise, rounding, saturation) runs here in
-    Python with the unit's noise stream; the firmware's part of the ISR runs
-    compiled (:func:`_isr_kernel`) on the unit's state array, its DPRAM's and
-    its clock's, like a joint unit's.
+    Each ISR is one compiled call (:func:`_sample_kernel`): the channels'
+    quantisation (noise, rounding, saturation) with the unit's noise stream,
+    then the firmware's part (:func:`_isr_kernel`) on the unit's state array,
+    its DPRAM's and its clock's, like a joint unit's. Only the noise stream's
+    blocks are drawn here, in Python.
     """
 
     def __init__(self, params: SensorUnitParams, rng: np.random.Generator, *,
@@ -143,13 +191,18 @@ class SensorUnit:
         self.faults = SensorFaults()
         self.clock = CpuClock(params.cpu, first_isr_ns)
         self._rng = rng
-        self._noise: Iterator[float] = iter(())
         n = params.noise
         # Noise sigma of each channel in register LSBs (Fy, Fx, CoP, body angle).
-        self._sigma_lsb = (n.force_sigma_n / regmap.N_PER_FORCE_LSB,
-                           n.force_sigma_n / regmap.N_PER_FORCE_LSB,
-                           n.cop_sigma_m / regmap.M_PER_COP_LSB,
-                           n.body_angle_sigma_rad / regmap.RAD_PER_BODY_ANGLE_LSB)
+        self._sigma_lsb = np.array([n.force_sigma_n / regmap.N_PER_FORCE_LSB,
+                                    n.force_sigma_n / regmap.N_PER_FORCE_LSB,
+                                    n.cop_sigma_m / regmap.M_PER_COP_LSB,
+                                    n.body_angle_sigma_rad / regmap.RAD_PER_BODY_ANGLE_LSB])
+        # The noise stream: standard normal draws in blocks of _NOISE_BLOCK, one per
+        # noisy channel and ISR, in channel order; _noise[_noise_ix] is the next.
+        self._draws_per_isr = int(np.count_nonzero(self._sigma_lsb))
+        self._noise = np.zeros(0)
+        self._noise_ix = 0
+        self._stuck = np.zeros(_N_CHANNELS, dtype=np.int64)
         c = params.cost
         s = np.zeros(K_WR_NS + 1, dtype=np.int64)
         s[K_CY_ENTRY] = c.isr_entry
@@ -193,36 +246,23 @@ class SensorUnit:
                                     regmap.REGMAP_VERSION, self.params.fw_version & 0xFFFF],
                        t_ns, boot_ns, int(s[K_WR_NS]))
 
-    def _noisy(self, x_lsb: float, sigma_lsb: float) -> int:
-        """``x_lsb`` plus noise, rounded to the nearest LSB and saturated."""
-        if sigma_lsb:
-            try:
-                x_lsb += next(self._noise) * sigma_lsb
-            except StopIteration:
-                self._noise = iter(self._rng.standard_normal(_NOISE_BLOCK).tolist())
-                x_lsb += next(self._noise) * sigma_lsb
-        if x_lsb >= INT16_MAX:
-            return INT16_MAX
-        if x_lsb <= INT16_MIN:
-            return INT16_MIN
-        if x_lsb == x_lsb:
-            return math.floor(x_lsb + 0.5)
-        return 0  # NaN: no reading
-
     def isr(self, t_ns: int, pins: SensorPins) -> None:
         """Sample ``pins`` and publish them; one ISR starting at ``t_ns``."""
-        s_fy, s_fx, s_cop, s_ang = self._sigma_lsb
-        fy = self._noisy(pins.fy_n / regmap.N_PER_FORCE_LSB, s_fy)
-        fx = self._noisy(pins.fx_n / regmap.N_PER_FORCE_LSB, s_fx)
-        cop = self._noisy(pins.cop_x_m / regmap.M_PER_COP_LSB, s_cop)
-        ang = self._noisy(pins.body_angle_rad / regmap.RAD_PER_BODY_ANGLE_LSB, s_ang)
-        stuck = self.faults.stuck_words
-        if stuck:
-            fy = stuck.get(regmap.SN_FY, fy)
-            fx = stuck.get(regmap.SN_FX, fx)
-            cop = stuck.get(regmap.SN_COP_X, cop)
-            ang = stuck.get(regmap.SN_BODY_ANGLE, ang)
-        cop_invalid = abs(fy) * regmap.N_PER_FORCE_LSB < self._cop_min_fy_n \
-            or not math.isfinite(pins.cop_x_m)
-        _isr_kernel(self._s, self.dpram.mem, self.clock.state, t_ns, fy, fx,
-                    cop, ang, cop_invalid, self.faults.extra_isr_cycles)
+        ix = self._noise_ix
+        n = self._draws_per_isr
+        if ix + n > self._noise.shape[0]:  # the stream goes on in the next block
+            self._noise = np.concatenate((self._noise[ix:],
+                                          self._rng.standard_normal(_NOISE_BLOCK)))
+            ix = 0
+        self._noise_ix = ix + n
+        faults = self.faults
+        stuck_words = faults.stuck_words
+        mask = 0
+        if stuck_words:
+            for c, reg in enumerate(_CHANNEL_REGS):
+                if reg in stuck_words:
+                    self._stuck[c] = stuck_words[reg]
+                    mask |= 1 << c
+        _sample_kernel(self._s, self.dpram.mem, self.clock.state, t_ns, pins.fx_n, pins.fy_n,
+                       pins.cop_x_m, pins.body_angle_rad, self._sigma_lsb, self._noise, ix,
+                       mask, self._stuck, self._cop_min_fy_n, faults.extra_isr_cycles)

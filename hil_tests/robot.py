@@ -118,30 +118,51 @@ class EmulatedRobot:
         s = self.sched
         for unit, pins in zip(self.units, self._pins, strict=True):
             s.at(unit.next_isr_ns(), self._make_isr(unit, pins), PRIO_UNIT_ISR)
-        s.at(self.sensor.next_isr_ns(), self._sensor_isr, PRIO_UNIT_ISR)
-        s.every(0, MICROFRAME_NS, lambda t: self.poll(t, self.bus), PRIO_BUS)
+        s.at(self.sensor.next_isr_ns(), self._make_sensor_isr(), PRIO_UNIT_ISR)
+        bus, poll = self.bus, self.poll
+        s.every(0, MICROFRAME_NS, lambda t: poll(t, bus), PRIO_BUS)
 
     def _make_isr(self, unit: JointUnit, pins: JointPins) -> Callable[[int], None]:
+        """Joint unit ``unit``'s ISR event: bring the plant to ``t``, set the pins
+        (encoder angle, absolute pressures), run the unit, hand its port to the
+        plant, re-arm at the unit's next interrupt. Runs ~12 000 times per
+        simulated second: everything it needs is bound here, once."""
         plant = self.plant
         k = unit.unit
         atm = self._atm
+        x = plant.x  # the plant's state, updated in place
+        i1, i2 = 12 + 2 * k, 13 + 2 * k  # gauge pressures of muscles 2k, 2k+1 (IX_P)
+        advance_to, joint_angle_rad = plant.advance_to, plant.joint_angle_rad
+        command_valves, unit_isr, clock = plant.command_valves, unit.isr, unit.clock
+        push = self.sched.push
 
         def isr(t: int) -> None:
-            plant.advance_to(t)
-            pins.angle_rad = plant.joint_angle_rad(k)
-            p = plant.x[12 + 2 * k: 14 + 2 * k]
-            pins.p1_abs_pa = float(p[0]) + atm
-            pins.p2_abs_pa = float(p[1]) + atm
-            port, t_port = unit.isr(t, pins)
-            plant.command_valves(max(t_port, plant.t_ns), k, port)
-            self.sched.at(unit.next_isr_ns(), isr, PRIO_UNIT_ISR)
+            advance_to(t)
+            pins.angle_rad = joint_angle_rad(k)
+            pins.p1_abs_pa = x.item(i1) + atm
+            pins.p2_abs_pa = x.item(i2) + atm
+            port, t_port = unit_isr(t, pins)
+            t_plant = plant.t_ns
+            command_valves(t_port if t_port > t_plant else t_plant, k, port)
+            push(clock.next_isr_ns, isr, PRIO_UNIT_ISR)
 
         return isr
 
-    def _sensor_isr(self, t: int) -> None:
-        self.plant.advance_to(t)
-        self.sensor.isr(t, SensorPins(*self.plant.sensor_values()))
-        self.sched.at(self.sensor.next_isr_ns(), self._sensor_isr, PRIO_UNIT_ISR)
+    def _make_sensor_isr(self) -> Callable[[int], None]:
+        """The sensor unit's ISR event (as :meth:`_make_isr`)."""
+        plant, sensor = self.plant, self.sensor
+        advance_to, sensor_values, sensor_isr = plant.advance_to, plant.sensor_values, sensor.isr
+        clock = sensor.clock
+        push = self.sched.push
+        pins = SensorPins()
+
+        def isr(t: int) -> None:
+            advance_to(t)
+            pins.fx_n, pins.fy_n, pins.cop_x_m, pins.body_angle_rad = sensor_values()
+            sensor_isr(t, pins)
+            push(clock.next_isr_ns, isr, PRIO_UNIT_ISR)
+
+        return isr
 
     def release(self, t: int) -> None:
         """The stand lets the robot go at ``t`` (now); pending faults are scheduled."""

@@ -66,6 +66,19 @@ class Scheduler:
         heapq.heappush(self._queue, event)
         return EventHandle(event)
 
+    def push(self, t_ns: int, callback: Callable[[int], None], priority: int) -> None:
+        """:meth:`at` for the hot path: no handle, ``t_ns`` trusted to be an ``int``.
+
+        For callbacks that re-arm themselves every period (unit ISRs, the
+        gateway's turn): same ordering as :meth:`at` (the event takes the next
+        insertion number), only the type check and the handle are spared.
+        """
+        if t_ns < self.now_ns:
+            raise ParameterError(f"event at {t_ns} ns lies in the past (now {self.now_ns} ns)")
+        seq = self._seq
+        self._seq = seq + 1
+        heapq.heappush(self._queue, [t_ns, priority, seq, callback])
+
     def after(self, delay_ns: int, callback: Callable[[int], None],
               priority: int = PRIO_PROBE) -> EventHandle:
         """Run ``callback`` ``delay_ns`` after now."""
@@ -78,11 +91,23 @@ class Scheduler:
         ``period_ns`` is a fixed period or a function giving the next event time
         from the current one (e.g. a unit's crystal with a ppm error).
         """
-        next_time = period_ns if callable(period_ns) else (lambda t: t + period_ns)
+        if callable(period_ns):
+            next_time = period_ns
+            at = self.at
 
-        def tick(t: int) -> None:
-            callback(t)
-            self.at(next_time(t), tick, priority)
+            def tick(t: int) -> None:
+                callback(t)
+                at(next_time(t), tick, priority)
+        else:
+            if not isinstance(period_ns, int):
+                raise ParameterError(f"event period must be an integer number of ns, "
+                                     f"got {period_ns!r}")
+            period = period_ns
+            push = self.push
+
+            def tick(t: int) -> None:
+                callback(t)
+                push(t + period, tick, priority)
 
         self.at(first_ns, tick, priority)
 
@@ -92,13 +117,17 @@ class Scheduler:
             raise ParameterError(f"cannot run back to {t_end_ns} ns (now {self.now_ns} ns)")
         queue = self._queue
         pop = heapq.heappop
-        while queue and queue[0][0] <= t_end_ns:
-            t, _prio, _seq, callback = pop(queue)
-            if callback is None:
-                continue
-            self.now_ns = t
-            callback(t)
-            self.events_run += 1
+        n = 0  # events run (added to events_run at the end, also when a callback raises)
+        try:
+            while queue and queue[0][0] <= t_end_ns:
+                t, _prio, _seq, callback = pop(queue)
+                if callback is None:
+                    continue
+                self.now_ns = t
+                callback(t)
+                n += 1
+        finally:
+            self.events_run += n
         self.now_ns = t_end_ns
 
     def next_event_ns(self) -> int | None:

@@ -24,7 +24,17 @@ import math
 import numba as nb
 import numpy as np
 
-from plant.joints import G_COS1, G_COS2, G_D, G_R, G_ROD, G_SIN1, G_SIN2, contractions
+from plant.joints import (
+    G_COS1,
+    G_COS2,
+    G_D,
+    G_R,
+    G_ROD,
+    G_SIN1,
+    G_SIN2,
+    GEOMETRY_WIDTH,
+    contractions,
+)
 from plant.mechanics import bias_gravity_into, mass_matrix_into
 from plant.muscle import (
     M_A,
@@ -254,6 +264,72 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int, M: np.nda
         t = t_next
         steps += 1
     return steps
+
+
+# --- the packed entry: few arguments, cheap to call ------------------------------------------
+# Calling a compiled function costs about 55 ns per array argument; LucyPlant calls
+# the RK4 ~20 000 times per simulated second, mostly for one step or less. So the
+# plant keeps its constant inputs in two packed vectors (and its valve counts in
+# one 2 x 12 array) and calls :func:`rk4_advance_packed`, which takes views of them
+# and runs :func:`rk4_advance` (the same compiled code, the same arithmetic).
+#
+# Float vector: inertias (6), g, B = rel_matrix (6 x 6), rel_offset (6), geometry
+# rows (6 x GEOMETRY_WIDTH), muscle vector, pneumatic vector, flags (2).
+# Complex vector: M (6 x 6), Kg (6).
+MUSCLE_WIDTH = M_HYST_RATE + 1  # plant.muscle.muscle_vector
+PNEUMATIC_WIDTH = P_TREF + 1  # plant.pneumatics.pneumatic_vector
+PK_INERTIA = 0
+PK_G = PK_INERTIA + N_Q
+PK_B = PK_G + 1
+PK_REL_OFF = PK_B + N_Q * N_Q
+PK_GEOM = PK_REL_OFF + N_Q
+PK_MV = PK_GEOM + N_Q * GEOMETRY_WIDTH
+PK_PV = PK_MV + MUSCLE_WIDTH
+PK_FLAGS = PK_PV + PNEUMATIC_WIDTH
+PACKED_SIZE = PK_FLAGS + 2
+PKC_M = 0
+PKC_KG = N_Q * N_Q
+PACKED_COMPLEX_SIZE = PKC_KG + N_Q
+
+
+def pack_model(M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float, B: np.ndarray,
+               rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray, pv: np.ndarray,
+               flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The (float, complex) packed vectors of :func:`rk4_advance_packed` (copies)."""
+    shapes = ((M, (N_Q, N_Q)), (inertia, (N_Q,)), (Kg, (N_Q,)), (B, (N_Q, N_Q)),
+              (rel_off, (N_Q,)), (geom, (N_Q, GEOMETRY_WIDTH)), (mv, (MUSCLE_WIDTH,)),
+              (pv, (PNEUMATIC_WIDTH,)), (flags, (2,)))
+    for a, shape in shapes:
+        if np.shape(a) != shape:
+            raise ValueError(f"packed model: expected shape {shape}, got {np.shape(a)}")
+    packed = np.concatenate([np.asarray(inertia, np.float64), [float(g)],
+                             np.asarray(B, np.float64).ravel(), np.asarray(rel_off, np.float64),
+                             np.asarray(geom, np.float64).ravel(), np.asarray(mv, np.float64),
+                             np.asarray(pv, np.float64), np.asarray(flags, np.float64)])
+    packed_c = np.concatenate([np.asarray(M, np.complex128).ravel(),
+                               np.asarray(Kg, np.complex128)])
+    assert packed.shape == (PACKED_SIZE,) and packed_c.shape == (PACKED_COMPLEX_SIZE,)
+    return packed, packed_c
+
+
+@nb.njit(cache=True)
+def rk4_advance_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
+                       packed: np.ndarray, packed_c: np.ndarray, valves: np.ndarray,
+                       p_supply_abs: float) -> int:
+    """:func:`rk4_advance` with the constant inputs packed (:func:`pack_model`) and
+    ``valves`` = [n_in, n_out] (2 x 12): same steps, same arithmetic."""
+    M = packed_c[PKC_M:PKC_KG].reshape((N_Q, N_Q))
+    Kg = packed_c[PKC_KG:PACKED_COMPLEX_SIZE]
+    inertia = packed[PK_INERTIA:PK_G]
+    g = packed[PK_G]
+    B = packed[PK_B:PK_REL_OFF].reshape((N_Q, N_Q))
+    rel_off = packed[PK_REL_OFF:PK_GEOM]
+    geom = packed[PK_GEOM:PK_MV].reshape((N_Q, GEOMETRY_WIDTH))
+    mv = packed[PK_MV:PK_PV]
+    pv = packed[PK_PV:PK_FLAGS]
+    flags = packed[PK_FLAGS:PACKED_SIZE]
+    return rk4_advance(x, t_ns, t_end_ns, step_ns, M, inertia, Kg, g, B, rel_off, geom, mv, pv,
+                       valves[0], valves[1], p_supply_abs, flags)
 
 
 def evaluate(x: np.ndarray, *args: object) -> tuple[np.ndarray, np.ndarray]:

@@ -29,9 +29,11 @@ from plant.integrator import (
     IX_SUPPLY,
     IX_W,
     N_MUSCLES,
+    PK_FLAGS,
     STATE_SIZE,
     evaluate,
-    rk4_advance,
+    pack_model,
+    rk4_advance_packed,
 )
 from plant.joints import GEOMETRY_WIDTH, AntagonisticJoint, geometry_row
 from plant.mechanics import Configuration, Mechanics
@@ -45,12 +47,16 @@ _INLET_BITS = 0b000011
 _OUTLET_BITS = 0b111100
 
 
+#: (inlets open, outlets open) of one muscle's 6-bit valve group, by group value.
+_GROUP_COUNTS = tuple(((g & _INLET_BITS).bit_count(), (g & _OUTLET_BITS).bit_count())
+                      for g in range(1 << VALVE_GROUP_BITS))
+
+
 def valve_counts(port: int) -> tuple[int, int, int, int]:
     """(inlets open, outlets open) of muscle 1 then muscle 2, from a 12-bit port value."""
-    g1 = port & 0x3F
-    g2 = (port >> VALVE_GROUP_BITS) & 0x3F
-    return (bin(g1 & _INLET_BITS).count("1"), bin(g1 & _OUTLET_BITS).count("1"),
-            bin(g2 & _INLET_BITS).count("1"), bin(g2 & _OUTLET_BITS).count("1"))
+    i1, o1 = _GROUP_COUNTS[port & 0x3F]
+    i2, o2 = _GROUP_COUNTS[(port >> VALVE_GROUP_BITS) & 0x3F]
+    return i1, o1, i2, o2
 
 
 @dataclass(frozen=True)
@@ -85,7 +91,7 @@ class LucyPlant:
         assert self._geom.shape == (6, GEOMETRY_WIDTH)
         self._mv = muscle_vector(p.muscle)
         self._pv = pneumatic_vector(p.pneumatics, p.valves)
-        self._flags = np.array([1.0 if muscles_attached else 0.0, 1.0 if frozen else 0.0])
+        flags = np.array([1.0 if muscles_attached else 0.0, 1.0 if frozen else 0.0])
         self._step_ns = int(p.integrator.step_ns)
         self._delay_ns = int(p.valves.delay_ns)
         if self._step_ns <= 0 or self._delay_ns < 0:
@@ -93,13 +99,18 @@ class LucyPlant:
         m = self.mechanics
         self._mech_args = (m.M, m.inertias_kgm2, m.Kg, float(m.gravity_mps2), m.rel_matrix,
                            m.rel_offset, self._geom, self._mv, self._pv)
-        self._rel_rows = [[(j, float(b)) for j, b in enumerate(row) if b != 0.0]
+        # The same inputs packed for the RK4 (plant.integrator.rk4_advance_packed); the
+        # flags [muscles attached, mechanism frozen] live in the packed vector.
+        self._packed, self._packed_c = pack_model(*self._mech_args, flags)
+        self._flags = self._packed[PK_FLAGS:PK_FLAGS + 2]
+        self._rel_rows = [tuple((j, float(b)) for j, b in enumerate(row) if b != 0.0)
                           for row in m.rel_matrix]
         self._rel_off = [float(v) for v in m.rel_offset]
         self.t_ns = 0
         self.x = np.zeros(STATE_SIZE)
-        self._n_in = np.zeros(N_MUSCLES, dtype=np.int64)
-        self._n_out = np.zeros(N_MUSCLES, dtype=np.int64)
+        self._valves = np.zeros((2, N_MUSCLES), dtype=np.int64)  # [n_in, n_out] per muscle
+        self._n_in = self._valves[0]  # inlets open per muscle (a view)
+        self._n_out = self._valves[1]  # outlets open per muscle (a view)
         self._commanded = [0] * 6  # last commanded port per joint (before delay)
         self._ports = [0] * 6  # port in effect per joint (after delay)
         self._effective = [0] * 6  # after delay and faults
@@ -108,6 +119,9 @@ class LucyPlant:
         self._pending: list[tuple[int, int, int, int]] = []  # (t_eff, seq, joint, port)
         self._seq = 0
         self._supply_gauge_pa = float(p.pneumatics.supply_gauge_pa)
+        self._atm_pa = float(p.pneumatics.atmosphere_pa)
+        #: Absolute supply pressure in force (the RK4 input), kept with _supply_gauge_pa.
+        self._supply_abs_pa = self._supply_gauge_pa + self._atm_pa
         self._supply_events: list[tuple[int, int, float]] = []
         self.steps = 0
         self.valve_switches = np.zeros(6, dtype=np.int64)  # individual valve toggles per joint
@@ -192,7 +206,7 @@ class LucyPlant:
 
     def _apply_port(self, joint: int, port: int) -> None:
         effective = (port | self._force_open[joint]) & ~self._force_closed[joint]
-        self.valve_switches[joint] += bin(effective ^ self._effective[joint]).count("1")
+        self.valve_switches[joint] += (effective ^ self._effective[joint]).bit_count()
         self._effective[joint] = effective
         self._ports[joint] = port
         i1, o1, i2, o2 = valve_counts(effective)
@@ -211,20 +225,31 @@ class LucyPlant:
     def advance_to(self, t_end_ns: int) -> None:
         """Integrate to ``t_end_ns`` (integer ns), applying delayed valve commands and
         supply changes exactly at their instants."""
-        if t_end_ns < self.t_ns:
-            raise ParameterError(f"cannot go back in time: {t_end_ns} < {self.t_ns} ns")
+        t_ns = self.t_ns
+        pending = self._pending
+        supply = self._supply_events
+        if (t_end_ns > t_ns and (not pending or pending[0][0] > t_end_ns)
+                and (not supply or supply[0][0] > t_end_ns)):
+            # The common case (every unit ISR): no input changes up to t_end_ns
+            # (none is due now either, since t_ns < t_end_ns): one RK4 call.
+            self.steps += rk4_advance_packed(self.x, t_ns, t_end_ns, self._step_ns,
+                                             self._packed, self._packed_c, self._valves,
+                                             self._supply_abs_pa)
+            self.t_ns = t_end_ns
+            return
+        if t_end_ns < t_ns:
+            raise ParameterError(f"cannot go back in time: {t_end_ns} < {t_ns} ns")
         while True:
             self._apply_due()
             t_next = t_end_ns
-            if self._pending and self._pending[0][0] < t_next:
-                t_next = self._pending[0][0]
-            if self._supply_events and self._supply_events[0][0] < t_next:
-                t_next = self._supply_events[0][0]
+            if pending and pending[0][0] < t_next:
+                t_next = pending[0][0]
+            if supply and supply[0][0] < t_next:
+                t_next = supply[0][0]
             if t_next > self.t_ns:
-                self.steps += rk4_advance(
-                    self.x, self.t_ns, t_next, self._step_ns, *self._mech_args, self._n_in,
-                    self._n_out, self._supply_gauge_pa + self.params.pneumatics.atmosphere_pa,
-                    self._flags)
+                self.steps += rk4_advance_packed(self.x, self.t_ns, t_next, self._step_ns,
+                                                 self._packed, self._packed_c, self._valves,
+                                                 self._supply_abs_pa)
                 self.t_ns = t_next
             if t_next >= t_end_ns:
                 self._apply_due()
@@ -236,12 +261,13 @@ class LucyPlant:
             self._apply_port(joint, port)
         while self._supply_events and self._supply_events[0][0] <= self.t_ns:
             self._supply_gauge_pa = heapq.heappop(self._supply_events)[2]
+            self._supply_abs_pa = self._supply_gauge_pa + self._atm_pa
 
     # --- outputs ----------------------------------------------------------------------------
     def derivatives(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(dx/dt, joint torques in N m) at the current state and inputs."""
         return evaluate(self.x, *self._mech_args, self._n_in, self._n_out,
-                        self._supply_gauge_pa + self.params.pneumatics.atmosphere_pa, self._flags)
+                        self._supply_abs_pa, self._flags)
 
     @property
     def supply_gauge_pa(self) -> float:
@@ -262,7 +288,10 @@ class LucyPlant:
     def joint_angle_rad(self, joint: int) -> float:
         """One joint's angle (rad), cheaply: what one unit's encoder sees at its ISR."""
         x = self.x
-        return self._rel_off[joint] + sum(b * float(x[j]) for j, b in self._rel_rows[joint])
+        s = 0.0  # the same sum, term by term, as rel_matrix @ q (eq. 9)
+        for j, b in self._rel_rows[joint]:
+            s += b * x.item(j)
+        return self._rel_off[joint] + s
 
     def joint_rates_rad_s(self) -> NDArray[np.float64]:
         return self.mechanics.joint_rates(self.x[IX_W])

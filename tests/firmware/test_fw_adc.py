@@ -129,3 +129,18 @@ def test_stuck_code_fault_injection() -> None:
     assert tm(unit, regmap.TM_P2_CODE) == 4095
     assert unit.status & regmap.ST_SENSOR_FAULT_2
     assert not unit.status & regmap.ST_SENSOR_FAULT_1
+
+
+def test_unit_converts_like_the_reference_adc_with_the_same_noise_stream() -> None:
+    """The joint unit's compiled ISR samples its pressures with PressureAdc's
+    transfer and noise stream (same seed: same codes, across block refills)."""
+    params = JointUnitParams()
+    unit = JointUnit(params, 0, np.random.default_rng(7))
+    ref = PressureAdc(params.adc, np.random.default_rng(7))
+    rng = np.random.default_rng(1)
+    for _ in range(2100):  # 4200 draws: crosses a block of NOISE_BLOCK
+        p1, p2 = rng.uniform(0.9e5, 5e5, 2)
+        pins = JointPins(0.0, float(p1), float(p2))
+        step(unit, pins)
+        assert (tm(unit, regmap.TM_P1_CODE), tm(unit, regmap.TM_P2_CODE)) == (
+            ref.convert(float(p1)), ref.convert(float(p2)))

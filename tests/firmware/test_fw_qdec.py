@@ -95,16 +95,16 @@ def test_wrap_and_extension_over_several_revolutions() -> None:
     for k in range(1, 3201):
         pins.angle_rad = 25 * k * RPC
         step(unit, pins)
-        wrapped |= unit._qdec.count < 25 * k - 65536 + 25
+        wrapped |= unit.tpu_count < 25 * k - 65536 + 25
         assert unit.position_counts == 25 * k
-    assert wrapped and unit._qdec.count == 80_000 - 65_536
+    assert wrapped and unit.tpu_count == 80_000 - 65_536
     assert not unit.status & regmap.ST_ENCODER_FAULT
     # 20 revolutions back: the register wraps below 0, the position goes negative.
     for k in range(1, 6401):
         pins.angle_rad = (80_000 - 25 * k) * RPC
         step(unit, pins)
     assert unit.position_counts == -80_000
-    assert unit._qdec.count == (-80_000) & 0xFFFF
+    assert unit.tpu_count == (-80_000) & 0xFFFF
     # The telemetry angle is int16: it saturates beyond +/-4 revolutions.
     assert tm(unit, regmap.TM_ANGLE, signed=True) == -32768
     for k in range(1, 3300):  # come back at 25 counts per period
@@ -146,3 +146,15 @@ def test_small_glitch_slips_the_count_large_one_latches_a_fault() -> None:
     step(unit, pins)
     assert unit.status & regmap.ST_ENCODER_FAULT
     assert unit.status & regmap.ST_SAFE
+
+
+@given(st.lists(st.floats(-20.0, 20.0), min_size=1, max_size=40))
+def test_unit_tpu_counts_like_the_reference_decoder(angles: list[float]) -> None:
+    """The compiled ISR's TPU register follows QuadratureDecoder.track."""
+    unit = JointUnit(quiet_params(), 0, np.random.default_rng(0))
+    dec = QuadratureDecoder(ENC)
+    pins = JointPins()
+    for a in angles:
+        pins.angle_rad = a
+        step(unit, pins)
+        assert unit.tpu_count == dec.track(a)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil_tests.scheduler import PRIO_HOST, PRIO_UNIT_ISR, Scheduler
+from hil_tests.scheduler import PRIO_FAULT, PRIO_HOST, PRIO_UNIT_ISR, Scheduler
 from lucy_hil.errors import ParameterError, SimTimeoutError
 
 
@@ -54,3 +54,22 @@ def test_cancel_and_virtual_time_timeout() -> None:
     assert 3_000_000 <= seen < 3_100_000
     with pytest.raises(SimTimeoutError, match="virtual time"):
         s.run_until_true(lambda: False, timeout_ns=1_000_000)
+
+
+def test_push_orders_like_at_and_checks_the_past() -> None:
+    s = Scheduler()
+    order: list[str] = []
+    s.at(100, lambda t: order.append("at-a"), PRIO_UNIT_ISR)
+    s.push(100, lambda t: order.append("push-b"), PRIO_UNIT_ISR)
+    s.at(100, lambda t: order.append("at-c"), PRIO_UNIT_ISR)
+    s.push(100, lambda t: order.append("push-fault"), PRIO_FAULT)
+    s.run_until(100)
+    assert order == ["push-fault", "at-a", "push-b", "at-c"]
+    assert s.events_run == 4
+    with pytest.raises(ParameterError):
+        s.push(99, lambda t: None, PRIO_UNIT_ISR)
+
+
+def test_every_needs_an_integer_period() -> None:
+    with pytest.raises(ParameterError):
+        Scheduler().every(0, 1.5e3, lambda t: None)  # type: ignore[arg-type]
