@@ -8,6 +8,11 @@ host loop's deadline misses, wake-up latency and compute time (p50/p99/max,
 like cyclictest), and how far the served robot fell behind the wall clock.
 
     .venv/bin/python bench/bench_served_loop.py [--duration 10] [--scenario air_walk]
+    .venv/bin/python bench/bench_served_loop.py --repeat 10 --scenario paper_single_support
+
+``--repeat N`` runs the scenario's own duration N times against one serve (the robot
+back on its stand in between) and prints, per run, whether its criteria passed, the
+ZMP range, the worst tracking error, the deadline misses, and the pass rate.
 
 Both processes share this machine's two cores; the figures say what this
 machine keeps, not what the protocol could.
@@ -50,22 +55,53 @@ def _wait_for_line(proc: subprocess.Popen[bytes], marker: str, timeout_s: float)
     raise SystemExit(f"serve did not print {marker!r}: {seen.decode(errors='replace')}")
 
 
+def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, int]) -> int:
+    passed = 0
+    for i in range(n):
+        time.sleep(0.5)  # the units' safe timeout and serve's restand (200 ms)
+        s = run_host_over_link(load_scenario(path, link=url), out / f"host{i}", **rt_host).summary
+        passed += bool(s["passed"])
+        worst = max(j["max_abs_tracking_error_deg"] for j in s["joints"].values())
+        rt = s["realtime"]
+        print(f"run {i + 1}: {'PASS' if s['passed'] else 'FAIL'}  ZMP "
+              f"{s['zmp_x_m']['min'] * 100:+.2f}..{s['zmp_x_m']['max'] * 100:+.2f} cm  "
+              f"max tracking error {worst:.2f} deg  deadline misses {rt['deadline_misses']} "
+              f"({rt['periods_skipped']} periods skipped) of {rt['periods_run']}  periods "
+              f"without telemetry {s['link']['periods_without_telemetry']}", flush=True)
+    print(f"passed {passed} of {n} runs ({passed / n:.0%})")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=10.0, help="host loop, seconds")
     ap.add_argument("--scenario", default="air_walk", help="shipped scenario or TOML path")
+    ap.add_argument("--repeat", type=int, default=0, metavar="N",
+                    help="run the scenario (its own duration) N times; print the pass rate")
+    ap.add_argument("--cpu-pair", default="0,1", metavar="S,H",
+                    help="CPUs for serve and the host (SCHED_FIFO 20 each); 'none' to leave "
+                    "affinity and scheduling alone")
     args = ap.parse_args()
+    rt_serve: list[str] = []
+    rt_host: dict[str, int] = {}
+    if args.cpu_pair != "none":
+        cs, ch = (int(c) for c in args.cpu_pair.split(","))
+        rt_serve = ["--cpu", str(cs), "--rt-priority", "20"]
+        rt_host = {"cpu": ch, "rt_priority": 20}
     path = scenario_path(args.scenario)
     out = Path(tempfile.mkdtemp(prefix="lucy-served-"))
     serve = subprocess.Popen(
         [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", "serial://pty",
-         "--duration", str(args.duration + 20), "--out", str(out / "serve")],
+         "--duration", str(max(args.duration, 2.0 * max(args.repeat, 1)) + 30), "--out",
+         str(out / "serve"), *rt_serve],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         url = _wait_for_line(serve, "host URL:", 60).split("host URL:")[1].strip()
         print(f"runs against: lucy-hil serve (pid {serve.pid}) at {url}")
+        if args.repeat:
+            return _repeat(path, url, args.repeat, out, rt_host)
         scenario = load_scenario(path, duration_s=args.duration, link=url)
-        result = run_host_over_link(scenario, out / "host")
+        result = run_host_over_link(scenario, out / "host", **rt_host)
     finally:
         if serve.poll() is None:
             os.kill(serve.pid, signal.SIGINT)

@@ -9,11 +9,12 @@ command exits with status 2, never with a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 
 from lucy_hil import __version__
-from lucy_hil.errors import LucyHilError
+from lucy_hil.errors import LucyHilError, ParameterError
 
 #: name -> (help, add-arguments, run); filled by :func:`command`.
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
@@ -93,6 +94,22 @@ def _conformance(args: argparse.Namespace) -> int:
     return EXIT_BAD_INPUT
 
 
+def _realtime_arguments(parser: argparse.ArgumentParser, who: str) -> None:
+    parser.add_argument("--cpu", type=int, metavar="N", default=None,
+                        help=f"pin {who} to CPU N (default: leave the affinity alone)")
+    parser.add_argument("--rt-priority", type=int, metavar="P", default=None,
+                        help=f"run {who} SCHED_FIFO at priority 1..99 when permitted "
+                        "(default: SCHED_OTHER); reported either way")
+
+
+def _check_realtime(args: argparse.Namespace) -> None:
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        raise ParameterError(f"--rt-priority must be 1..99, got {args.rt_priority}")
+    if args.cpu is not None and args.cpu not in os.sched_getaffinity(0):
+        raise ParameterError(f"--cpu {args.cpu}: this process may run on CPUs "
+                             f"{sorted(os.sched_getaffinity(0))}")
+
+
 def _run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file "
                         "(hil_tests/scenarios/*.toml)")
@@ -105,6 +122,7 @@ def _run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="output folder (default: out/<scenario name>)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    _realtime_arguments(parser, "the host's real-time loop (--link to an external robot)")
 
 
 @command("run", "run a scenario: emulated robot + host stack, summary.json, MCAP log, "
@@ -125,7 +143,7 @@ def _run(args: argparse.Namespace) -> int:
     from hil_tests.host_run import needs_external_robot
 
     if needs_external_robot(scenario.link):
-        return _run_over_link(scenario, out)
+        return _run_over_link(scenario, out, args)
     bar = tqdm(total=None, unit="ms", desc=f"{scenario.name} (virtual time)", delay=2.0,
                leave=False, file=sys.stderr, mininterval=0.5)
 
@@ -146,18 +164,20 @@ def _run(args: argparse.Namespace) -> int:
     return EXIT_OK if result.passed else EXIT_FAILED
 
 
-def _run_over_link(scenario: object, out: str) -> int:
+def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
     """``run --link URL`` with a robot on the other end: the host in real time."""
     from hil_tests.host_run import run_host_over_link
     from hil_tests.scenario import Scenario
     from hil_tests.summary import format_summary
 
     assert isinstance(scenario, Scenario)
+    _check_realtime(args)
     print(f"lucy-hil run: host in real time over {scenario.link}; identifying the robot...",
           flush=True)
     result = run_host_over_link(
-        scenario, out, on_start=lambda: print("lucy-hil run: robot identified, configured; "
-                                              "real-time loop started", flush=True))
+        scenario, out, cpu=args.cpu, rt_priority=args.rt_priority,
+        on_start=lambda: print("lucy-hil run: robot identified, configured; real-time loop "
+                               "started", flush=True))
     print(format_summary(result.summary))
     rt = result.summary["realtime"]
     lat = rt["latency_us"]
@@ -189,6 +209,7 @@ def _serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="log folder: run.mcap, serve.json, bus.candump for CAN "
                         "(default: out/serve-<scenario name>)")
+    _realtime_arguments(parser, "the serving loop")
 
 
 @command("serve", "serve the emulated robot (plant, seven units, parallel bus, gateway) "
@@ -201,6 +222,7 @@ def _serve(args: argparse.Namespace) -> int:
     from hil_tests.scenario import load_scenario
     from hil_tests.serve import ServedRobot
 
+    _check_realtime(args)
     scenario = load_scenario(args.scenario, seed=args.seed)
     out = args.out or f"out/serve-{scenario.name}"
     robot = ServedRobot(scenario, args.link, bind=args.bind)
@@ -221,7 +243,8 @@ def _serve(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        report = robot.serve(args.duration, stop, out)
+        report = robot.serve(args.duration, stop, out, cpu=args.cpu,
+                             rt_priority=args.rt_priority)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)

@@ -56,7 +56,8 @@ from hil_tests.testbench import (
     spec_from_scenario,
     startup_config,
 )
-from host_pc.link_io import LinkCycle
+from host_pc.cycle import HostController, telemetry_from_angles
+from host_pc.link_io import LinkCycle, setpoints_message
 from host_pc.realtime import LoopReport, RealTimeLoop, histogram_dict
 from host_pc.startup import start_up
 from lucy_hil.errors import LinkError, WallTimeoutError
@@ -106,13 +107,21 @@ class _TapLink:
         self.link = link
         self.last: Any = None
         self._first = first
+        #: Sequence number of the first request sent through it (period 0's).
+        self.first_seq: int | None = None
+        self._stand_tick: int | None = None
 
     @property
     def stats(self) -> Any:
         return self.link.stats
 
     def recv_latest(self) -> Any:
-        self.last = self.link.recv_latest()
+        frames = self.link.recv_all()
+        for f in frames:  # period 0's reply may come with a newer one: note its sample
+            if (self.first_seq is not None and isinstance(f.msg, messages.Telemetry)
+                    and f.msg.ack == self.first_seq):
+                self._stand_tick = f.msg.sensor.tick
+        self.last = frames[-1] if frames else None
         if self._first is not None:
             if self.last is None:
                 self.last = self._first
@@ -120,7 +129,21 @@ class _TapLink:
         return self.last
 
     def send(self, msg: Any) -> int:
-        return self.link.send(msg)
+        seq = self.link.send(msg)
+        if self.first_seq is None:
+            self.first_seq = seq
+        return seq
+
+    def on_stand(self, msg: Any) -> bool:
+        """Whether a reply was measured while the stand held the robot: it answers a
+        request from before period 1 (``serve`` lets go when period 0's setpoints
+        arrive, after their reply's telemetry was read), or it carries the same sensor
+        sample as period 0's reply (a lagging robot served later requests at the same
+        instant, before any sensor interrupt)."""
+        if self.first_seq is None or not isinstance(msg, messages.Telemetry):
+            return True
+        d = (msg.ack - self.first_seq) % (1 << 16)
+        return d == 0 or d >= 1 << 15 or msg.sensor.tick == self._stand_tick
 
 
 def identify(link: Link, timeout_s: float = IDENTIFY_TIMEOUT_S) -> messages.Identity:
@@ -169,7 +192,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     finally:
         if gc_was_enabled:
             gc.enable()
-    missed = sum(1 for k, _msg, tau, _a in rows if tau is None and k in skip)
+    missed = sum(1 for k, _msg, tau, _a, _s in rows if tau is None and k in skip)
     arrays, recorder = _recording(scenario, spec, host, rows)
     for t_ev, text in faults:
         recorder.event(t_ev, FAULT_EVENT, "host", text=text)
@@ -201,12 +224,9 @@ def _host_session(url: str, spec: Any, host: Any, duration_ns: int, skip: set[in
         ident = identify(link)
         q0 = host.trajectory.sample(0)[0]
         cfg = startup_config(spec, host.mechanics.joint_angles(q0))
-        # One throw-away period on a copy first: lazy set-up and first-call compilation
-        # in the host stack must not fall between the start-up and period 0.
-        copy.deepcopy(host).step(None, 0)
+        _warm_up(host)
         started = start_up(link, host, cfg)
         tap = _TapLink(link, started.reply)
-        rows.append((-1, started.telemetry, None, None))  # the telemetry in force at period 0
         cycle = LinkCycle(host, tap)  # type: ignore[arg-type]
         observer = host.observer
 
@@ -216,11 +236,11 @@ def _host_session(url: str, spec: Any, host: Any, duration_ns: int, skip: set[in
 
         def work(k: int) -> None:
             if k in skip:
-                rows.append((k, None, None, observed()))
+                rows.append((k, None, None, observed(), False))
                 return
             stats = cycle(k)  # re-homing configuration included
             msg = tap.last.msg if tap.last is not None else None
-            rows.append((k, msg, stats.tau_nm, observed()))
+            rows.append((k, msg, stats.tau_nm, observed(), tap.on_stand(msg)))
 
         loop = RealTimeLoop(PERIOD_NS, cpu=cpu, rt_priority=rt_priority, pause_gc=False)
         if on_start is not None:
@@ -229,7 +249,25 @@ def _host_session(url: str, spec: Any, host: Any, duration_ns: int, skip: set[in
         return ident, report, link.stats
 
 
-Row = tuple[int, Any, Any, "np.ndarray | None"]  #: (period, telemetry, torques, angles)
+#: (period, telemetry, torques, joint angles, telemetry measured while the stand held the
+#: robot: the start-up's replies and the reply to period 0's request)
+Row = tuple[int, Any, Any, "np.ndarray | None", bool]
+
+
+def _warm_up(host: HostController) -> None:
+    """Run a copy of the controller through its first periods on made-up telemetry
+    (the stand's angles, as from a running robot) and throw it away: every first call
+    (lazy set-up, numba kernels loaded from their cache) happens here, not in the
+    real-time loop (a 3 ms first period made it skip six). The link's framing is
+    warmed by the identify and start-up exchanges.
+    """
+    trial = copy.deepcopy(host)
+    angles0 = trial.mechanics.joint_angles(trial.trajectory.sample(0)[0])
+    trial.step(None, 0)
+    for k in range(1, 4):
+        setpoints, _stats = trial.step(telemetry_from_angles(angles0, seq=k), k)
+        setpoints_message(setpoints)
+    trial.pending_config()
 
 
 def _recording(scenario: Scenario, spec: Any, host: Any,
@@ -243,13 +281,7 @@ def _recording(scenario: Scenario, spec: Any, host: Any,
     status = np.zeros(regmap.N_UNITS, np.int64)
     p_des, p_meas = nan12.copy(), nan12.copy()
     zmp = body = np.nan
-    rows_status: Any = None
-    for k, msg, tau_cmd, angle in rows:
-        if k < 0:  # the start-up reply: the telemetry in force at period 0
-            rows_status = msg
-            continue
-        if msg is None:
-            msg, rows_status = rows_status, None
+    for k, msg, tau_cmd, angle, on_stand in rows:
         q_des, w_des, wd_des = host.trajectory.sample(k)
         tau_ff = true.joint_torques(true.inverse_dynamics(q_des, w_des, wd_des))
         if isinstance(msg, messages.Telemetry):
@@ -260,7 +292,8 @@ def _recording(scenario: Scenario, spec: Any, host: Any,
             s = msg.sensor
             status[regmap.SENSOR_UNIT_INDEX] = s.status & 0xFFFF
             body = regmap.to_int16(s.body_angle) * 1e-4
-            zmp = (np.nan if s.status & regmap.ST_COP_INVALID
+            # on the stand, the stand carries part of the weight: no ZMP
+            zmp = (np.nan if s.status & regmap.ST_COP_INVALID or on_stand
                    else regmap.to_int16(s.cop_x) * 1e-4)
         q_meas = angle if angle is not None else nan6
         rec.record(
@@ -306,7 +339,7 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
                        else 0.0},
         "histogram_us": histogram_dict(report.histogram),
         "setup": {"affinity": report.setup.affinity, "scheduler": report.setup.scheduler,
-                  "gc": report.setup.gc},
+                  "gc": report.setup.gc, "timer_slack": report.setup.timer_slack},
     }
     summary = build_summary(
         arrays, scenario, sim_time_ns=duration_ns, wall_time_s=report.wall_ns / 1e9,
@@ -326,7 +359,7 @@ def _unit_figures(scenario: Scenario, arrays: dict[str, Any],
     """Per unit: mean CPU load from TM_ISR_CYCLES, overruns from TM_OVERRUN_COUNT."""
     cycles: list[list[int]] = [[] for _ in range(regmap.N_UNITS)]
     overruns = [0] * regmap.N_UNITS
-    for _k, msg, _tau, _a in rows:
+    for _k, msg, _tau, _a, _s in rows:
         if isinstance(msg, messages.Telemetry):
             blocks: list[Any] = [*msg.joints, msg.sensor]
             for u, j in enumerate(blocks):

@@ -66,6 +66,7 @@ from bus.link import check_url, parse_url
 from bus.link_can import CanLink, open_can_bus
 from bus.link_serial import FdPort, SerialLink
 from bus.parallel_bus import ParallelBus
+from firmware_py.dpram import VAL
 from hil_tests.recorder import FAULT_EVENT, Recorder
 from hil_tests.robot import PERIOD_NS, ROBOT_FAULTS, EmulatedRobot
 from hil_tests.runlog import atomic_output, write_candump, write_run_log
@@ -81,7 +82,7 @@ from hil_tests.testbench import (
     spec_from_scenario,
     through_medium_fault,
 )
-from host_pc.realtime import histogram_dict, latency_histogram
+from host_pc.realtime import apply_realtime, histogram_dict, latency_histogram
 from host_pc.trajectory import TabulatedTrajectory
 from lucy_hil.errors import LinkError, ParameterError
 
@@ -93,9 +94,18 @@ _UP_MASK = regmap.ST_ENABLED | regmap.ST_RESET | regmap.ST_SAFE
 RESTAND_AFTER_NS = 200_000_000
 #: Virtual time the warm-up run covers after its release (every first-call path), ns.
 WARM_UP_NS = 20_000_000
-#: Below this wait the loop spins on the clock instead of sleeping (the kernel's wake-up
-#: is late by tens of microseconds).
-SPIN_BELOW_NS = 150_000
+#: Below this wait the loop spins on the clock instead of sleeping. With the timer slack
+#: at 1 us a sleep ends 40 us late (p50; p99 140 us) on the development VM, which the
+#: host does not notice (the gateway's poll grid is 125 us); sleeping instead of spinning
+#: leaves the core to the rest of the machine (spinning below 150 us, the robot fell
+#: behind more often: the criteria failed in 1 of 3 two-process runs, against 1 of 6).
+SPIN_BELOW_NS = 20_000
+#: The four telemetry words the log takes from each joint unit: p1, p2, p1_des, p2_des.
+_TM_P_FIRST = regmap.TM_P1_MBAR
+assert (regmap.TM_P2_MBAR, regmap.TM_P1_DES_MBAR, regmap.TM_P2_DES_MBAR) == tuple(
+    _TM_P_FIRST + i for i in (1, 2, 3))
+#: Rows per block of the recorder: a new block is allocated while serving (~0.3 ms).
+RECORDER_BLOCK_ROWS = 500
 #: Default listen address of ``tcp://``: loopback only.
 DEFAULT_BIND = "127.0.0.1"
 SERVE_SCHEMES = "serial://pty, serial:///dev/DEVICE?baud=N, tcp://:PORT, can://INTERFACE/CHANNEL"
@@ -366,6 +376,8 @@ class ServeReport:
     wall_ns: int = 0
     batches: int = 0
     lag_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: Virtual time of each lag's batch.
+    lag_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     requests_served: int = 0
     frames_received: int = 0
     frames_sent: int = 0
@@ -394,6 +406,23 @@ class ServeReport:
         """Virtual time over wall time (1.0: kept up; below: fell behind)."""
         return self.virtual_ns / self.wall_ns if self.wall_ns else None
 
+    def sessions(self) -> list[dict[str, Any]]:
+        """Per host session (a release to the next restand, or the end): its times and
+        the lag while it ran (p50/p99/max, us; batches more than a period late)."""
+        out = []
+        for t0 in self.releases_ns:
+            restand = next((t for t in self.restands_ns if t > t0), None)
+            t1 = self.virtual_ns if restand is None else restand
+            lag = self.lag_ns[(self.lag_t_ns >= t0) & (self.lag_t_ns < t1)]
+            out.append({
+                "release_s": t0 * 1e-9, "end_s": t1 * 1e-9,
+                "ended_by": "stop" if restand is None else "restand",
+                "lag_us": {"p50": float(np.percentile(lag, 50)) / 1e3 if lag.size else 0.0,
+                           "p99": float(np.percentile(lag, 99)) / 1e3 if lag.size else 0.0,
+                           "max": float(lag.max()) / 1e3 if lag.size else 0.0,
+                           "batches_later_than_period": int((lag > PERIOD_NS).sum())}})
+        return out
+
     def as_dict(self) -> dict[str, Any]:
         late = int((self.lag_ns > PERIOD_NS).sum()) if self.lag_ns.size else 0
         return {
@@ -411,6 +440,7 @@ class ServeReport:
             "release_s": None if self.t_release_ns is None else self.t_release_ns * 1e-9,
             "releases_s": [t * 1e-9 for t in self.releases_ns],
             "restands_s": [t * 1e-9 for t in self.restands_ns],
+            "sessions": self.sessions(),
             "safe_state_entries": [e.as_dict() for e in self.safe_entries],
             "faults": self.faults, "notes": self.notes,
         }
@@ -432,6 +462,12 @@ class ServeReport:
             + ("; back on the stand at " + ", ".join(f"{t:.4f} s" for t in d["restands_s"])
                if self.restands_ns else ""),
         ]
+        for i, ses in enumerate(d["sessions"], 1):
+            lag = ses["lag_us"]
+            lines.append(f"host session {i}: {ses['release_s']:.4f}..{ses['end_s']:.4f} s "
+                         f"(ended by {ses['ended_by']}), lag p50 {lag['p50']:.0f} us, p99 "
+                         f"{lag['p99']:.0f} us, max {lag['max']:.0f} us, "
+                         f"{lag['batches_later_than_period']} batches more than a period late")
         if self.safe_entries:
             lines.append("safe-state entries: " + "; ".join(
                 f"{e.unit} at {e.t_ns * 1e-9:.4f} s"
@@ -469,9 +505,13 @@ class ServedRobot:
             self.port.close()
             raise
         self._warm_up()
-        self.recorder = Recorder(scenario.joint_names)
+        self.recorder = Recorder(scenario.joint_names, capacity=RECORDER_BLOCK_ROWS)
         self._names = [*self.robot.plant.mechanics.joint_names, "sensor"]
-        self._safe = [False] * regmap.N_UNITS
+        self._safe = np.zeros(regmap.N_UNITS, bool)
+        self._all_units = self.robot.all_units
+        self._mems = [u.dpram.mem for u in self.robot.units]
+        self._words = np.empty((regmap.N_JOINT_UNITS, 4), np.int64)
+        self._single = self.spec.configuration == "single_support"
         self._last_request_ns: int | None = None
         self._all_safe_since: int | None = None
         self._nan6 = np.full(6, np.nan)
@@ -540,17 +580,19 @@ class ServedRobot:
                 self.sched.at(t, robot.release, PRIO_FAULT)
 
     def _probe(self, t: int) -> None:
+        """Once per period: safe-state entries, the stand, one row of the log (the
+        units' pressure words read straight from their DPRAM arrays: this runs 2000
+        times a second on the wall clock)."""
         robot = self.robot
         plant = robot.plant
         plant.advance_to(t)
-        units = robot.all_units
-        status = np.array([u.status for u in units], np.int64)
+        status = np.array([u.status for u in self._all_units], np.int64)
         safe = (status & regmap.ST_SAFE) != 0
-        for u in range(regmap.N_UNITS):
-            if safe[u] and not self._safe[u]:
+        if (safe != self._safe).any():
+            for u in np.flatnonzero(safe & ~self._safe):
                 since = None if self._last_request_ns is None else t - self._last_request_ns
                 self.report.safe_entries.append(SafeEntry(self._names[u], t, since))
-            self._safe[u] = bool(safe[u])
+            self._safe = safe
         if robot.released and safe[:regmap.N_JOINT_UNITS].all():
             if self._all_safe_since is None:
                 self._all_safe_since = t
@@ -560,24 +602,20 @@ class ServedRobot:
                 self._all_safe_since = None
         else:
             self._all_safe_since = None
-        p_des = np.empty(12)
-        p_meas = np.empty(12)
-        for i, unit in enumerate(robot.units):
-            dp = unit.dpram
-            p_des[2 * i] = regmap.to_int16(dp.peek(regmap.TM_P1_DES_MBAR))
-            p_des[2 * i + 1] = regmap.to_int16(dp.peek(regmap.TM_P2_DES_MBAR))
-            p_meas[2 * i] = regmap.to_int16(dp.peek(regmap.TM_P1_MBAR))
-            p_meas[2 * i + 1] = regmap.to_int16(dp.peek(regmap.TM_P2_MBAR))
+        words = self._words
+        for i, m in enumerate(self._mems):
+            words[i] = m[VAL, _TM_P_FIRST:_TM_P_FIRST + 4]
+        mbar = ((words + 0x8000) & 0xFFFF) - 0x8000  # int16 two's complement
         mech = plant.mechanics
         dx, tau = plant.derivatives()
         q, w = plant.x[0:6], plant.x[6:12]
-        single = self.spec.configuration == "single_support"
-        zmp = mech.ground_reaction_fast(q, w, dx[6:12])[2] if single else np.nan
+        zmp = mech.ground_reaction_fast(q, w, dx[6:12])[2] if self._single else np.nan
         n_in, n_out = plant.valve_counts_open()
         nan6 = self._nan6
         self.recorder.record(
             t, q_des_rad=nan6, qd_des_rad_s=nan6, q_meas_rad=nan6, tau_ff_nm=nan6,
-            p_des_pa=p_des * regmap.PA_PER_MBAR, p_meas_pa=p_meas * regmap.PA_PER_MBAR,
+            p_des_pa=mbar[:, 2:].ravel() * regmap.PA_PER_MBAR,
+            p_meas_pa=mbar[:, :2].ravel() * regmap.PA_PER_MBAR,
             unit_status=status, safe=safe,
             q_rad=mech.rel_matrix @ q + mech.rel_offset, qd_rad_s=mech.rel_matrix @ w,
             tau_nm=tau, p_pa=plant.x[12:24], valves=n_in - n_out, zmp_x_m=zmp,
@@ -586,19 +624,28 @@ class ServedRobot:
     # --- serving -------------------------------------------------------------------------------
     def serve(self, duration_s: float | None = None, stop: threading.Event | None = None,
               out_dir: str | Path | None = None,
-              clock_ns: Callable[[], int] = time.monotonic_ns) -> ServeReport:
+              clock_ns: Callable[[], int] = time.monotonic_ns, *, cpu: int | None = None,
+              rt_priority: int | None = None) -> ServeReport:
         """Serve until ``stop`` is set, ``duration_s`` of wall time passed, or Ctrl-C;
-        then close the port, write the logs and return the report."""
+        then close the port, write the logs and return the report.
+
+        ``cpu``, ``rt_priority``: pin the loop and run it SCHED_FIFO, when permitted
+        (:func:`host_pc.realtime.apply_realtime`; what was applied is in the notes).
+        """
         if duration_s is not None and duration_s <= 0:
             raise ParameterError(f"duration must be > 0 s, got {duration_s}")
         end_ns = None if duration_s is None else int(duration_s * 1e9)
         sched = self.sched
         lags = array("q")
+        lag_at = array("q")  # virtual time of each batch's first event
         report = self.report
         # Long-lived set-up objects leave the collector's generations: a full collection
         # then walks only what serving allocates (milliseconds, not tens).
         gc.collect()
         gc.freeze()
+        setup, restore_setup = apply_realtime(cpu, rt_priority)
+        report.notes.append(f"affinity: {setup.affinity}; scheduler: {setup.scheduler}; "
+                            f"{setup.timer_slack}")
         t0 = clock_ns()
         try:
             while stop is None or not stop.is_set():
@@ -608,6 +655,7 @@ class ServedRobot:
                 nxt = sched.next_event_ns()
                 if nxt is not None and nxt <= now:
                     lags.append(now - nxt)
+                    lag_at.append(nxt)
                     sched.run_until(now)
                 if end_ns is not None and now >= end_ns:
                     break
@@ -625,10 +673,11 @@ class ServedRobot:
         finally:
             report.wall_ns = clock_ns() - t0
             report.virtual_ns = sched.now_ns
-            report.lag_ns = np.frombuffer(lags, np.int64).copy() if lags else np.zeros(0,
-                                                                                        np.int64)
+            report.lag_ns = np.array(lags, np.int64)
+            report.lag_t_ns = np.array(lag_at, np.int64)
             report.batches = len(lags)
             gc.unfreeze()
+            restore_setup()
             self._finish(out_dir)
         return report
 

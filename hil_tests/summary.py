@@ -399,6 +399,9 @@ def _single_support_time_s(arrays: Mapping[str, NDArray[Any]], configuration: st
     t = np.asarray(arrays[TIME_COLUMN], np.int64)
     zmp = column(arrays, "zmp_x_m")
     outside = ~((zmp >= -body.foot_heel_m) & (zmp <= body.foot_toe_m))  # NaN is outside
+    # ... except before the first measurement (over a link: the replies read while the
+    # stand still held the robot carry no ZMP)
+    outside[:int(np.argmax(np.isfinite(zmp))) if np.isfinite(zmp).any() else zmp.size] = False
     if not outside.any():
         return sim_time_s
     return float((t[int(np.argmax(outside))] - (t[0] if t.size else 0)) * 1e-9)

@@ -37,6 +37,31 @@ from lucy_hil.errors import ParameterError
 HISTOGRAM_MAX_US = 1000
 
 
+#: ``prctl(PR_SET_TIMERSLACK, ...)``: how late the kernel may wake a sleeping thread.
+PR_SET_TIMERSLACK = 29
+PR_GET_TIMERSLACK = 30
+#: Timer slack asked for by the real-time loops, ns (Linux's default is 50 us).
+TIMER_SLACK_NS = 1_000
+
+
+def set_timer_slack(slack_ns: int = TIMER_SLACK_NS) -> tuple[str, Callable[[], None]]:
+    """Set this thread's timer slack (Linux ``prctl``) so that sleeps end within about
+    ``slack_ns`` of their deadline instead of up to 50 us late; returns a sentence
+    saying what happened and a function restoring the old value (a no-op elsewhere)."""
+    try:
+        import ctypes
+        import ctypes.util
+
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        old = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+        if old < 0 or libc.prctl(PR_SET_TIMERSLACK, int(slack_ns), 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_TIMERSLACK) failed")
+    except (OSError, AttributeError, TypeError) as exc:
+        return f"timer slack unchanged ({type(exc).__name__}: {exc})", lambda: None
+    return (f"timer slack {slack_ns / 1e3:g} us (was {old / 1e3:g} us)",
+            lambda: libc.prctl(PR_SET_TIMERSLACK, old, 0, 0, 0) and None)
+
+
 def latency_histogram(latency_ns: NDArray[np.int64]) -> NDArray[np.int64]:
     """Counts per 1 us bin of ``latency_ns`` (negative values in bin 0); the last
     bin, :data:`HISTOGRAM_MAX_US`, holds everything from 1 ms on."""
@@ -56,6 +81,7 @@ class RealTimeSetup:
     affinity: str
     scheduler: str
     gc: str
+    timer_slack: str = "not requested"
 
 
 @dataclass
@@ -93,7 +119,7 @@ class LoopReport:
             f"compute us: p50 {self.compute_percentile_us(50):.1f}  p99 "
             f"{self.compute_percentile_us(99):.1f}  max {comp.max() / 1e3:.1f}",
             f"affinity: {self.setup.affinity}; scheduler: {self.setup.scheduler}; "
-            f"gc: {self.setup.gc}",
+            f"gc: {self.setup.gc}; {self.setup.timer_slack}",
         ]) if len(lat) else "no periods run"
 
 
@@ -129,7 +155,7 @@ class RealTimeLoop:
         n = int(duration_ns // self.period_ns)
         if n <= 0:
             raise ParameterError(f"duration_ns {duration_ns} is shorter than one period")
-        setup, restore = self._apply()
+        setup, restore = apply_realtime(self.cpu, self.rt_priority, self.pause_gc)
         lat = np.zeros(n, np.int64)
         comp = np.zeros(n, np.int64)
         clock, sleep, period, spin = self._clock, self._sleep, self.period_ns, self.spin_ns
@@ -165,42 +191,51 @@ class RealTimeLoop:
         return LoopReport(period, ran, misses, skipped, lat, comp, setup, wall,
                           latency_histogram(lat))
 
-    def _apply(self) -> tuple[RealTimeSetup, Callable[[], None]]:
-        undo: list[Callable[[], None]] = []
-        affinity = "not requested"
-        if self.cpu is not None:
-            try:
-                old = os.sched_getaffinity(0)
-                os.sched_setaffinity(0, {self.cpu})
-                undo.append(lambda: os.sched_setaffinity(0, old))
-                affinity = f"pinned to CPU {self.cpu}"
-            except (OSError, AttributeError, ValueError) as exc:
-                affinity = f"not permitted ({type(exc).__name__}: {exc})"
-        scheduler = "not requested (SCHED_OTHER)"
-        if self.rt_priority is not None:
-            try:
-                old_policy = os.sched_getscheduler(0)
-                old_param = os.sched_getparam(0)
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
-                undo.append(lambda: os.sched_setscheduler(0, old_policy, old_param))
-                scheduler = f"SCHED_FIFO priority {self.rt_priority}"
-            except (OSError, AttributeError) as exc:
-                scheduler = (f"SCHED_FIFO not permitted ({type(exc).__name__}: {exc}); "
-                             "running SCHED_OTHER")
-        gc_text = "running"
-        if self.pause_gc:
-            gc.collect()
-            was_enabled = gc.isenabled()
-            gc.disable()
-            if was_enabled:
-                undo.append(gc.enable)
-            gc_text = "paused during the loop"
 
-        def restore() -> None:
-            for fn in reversed(undo):
-                try:
-                    fn()
-                except OSError:
-                    pass
+def apply_realtime(cpu: int | None = None, rt_priority: int | None = None,
+                   pause_gc: bool = False) -> tuple[RealTimeSetup, Callable[[], None]]:
+    """Pin to ``cpu``, raise to SCHED_FIFO ``rt_priority``, pause the collector and set
+    the timer slack, each when asked and permitted (else said why); returns what was
+    applied and a function undoing it. For any wall-clock loop (the host's, ``serve``'s).
+    """
+    undo: list[Callable[[], None]] = []
+    affinity = "not requested"
+    if cpu is not None:
+        try:
+            old = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {cpu})
+            undo.append(lambda: os.sched_setaffinity(0, old))
+            affinity = f"pinned to CPU {cpu}"
+        except (OSError, AttributeError, ValueError) as exc:
+            affinity = f"not permitted ({type(exc).__name__}: {exc})"
+    scheduler = "not requested (SCHED_OTHER)"
+    if rt_priority is not None:
+        try:
+            old_policy = os.sched_getscheduler(0)
+            old_param = os.sched_getparam(0)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            undo.append(lambda: os.sched_setscheduler(0, old_policy, old_param))
+            scheduler = f"SCHED_FIFO priority {rt_priority}"
+        except (OSError, AttributeError) as exc:
+            scheduler = (f"SCHED_FIFO not permitted ({type(exc).__name__}: {exc}); "
+                         "running SCHED_OTHER")
+    gc_text = "running"
+    if pause_gc:
+        gc.collect()
+        was_enabled = gc.isenabled()
+        gc.disable()
+        if was_enabled:
+            undo.append(gc.enable)
+        gc_text = "paused during the loop"
 
-        return RealTimeSetup(affinity, scheduler, gc_text), restore
+    slack, undo_slack = set_timer_slack()
+    undo.append(undo_slack)
+
+    def restore() -> None:
+        for fn in reversed(undo):
+            try:
+                fn()
+            except OSError:
+                pass
+
+    return RealTimeSetup(affinity, scheduler, gc_text, slack), restore

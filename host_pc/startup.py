@@ -11,9 +11,14 @@ setpoints for 10 ms) to running pressure control, without ever leaving them
    pressures (delta-p at the initial torques, eqs. 4-7) with SPF_RESET_FAULTS,
    the sensor unit's reset cleared too;
 3. until two replies in a row show every joint unit ENABLED, neither reset
-   nor safe, no latched fault and its encoder reading the stand's angle
-   within a tolerance, and the sensor unit out of reset
-   (:func:`startup_problems` says what is still wrong).
+   nor safe, no latched fault, its encoder reading the stand's angle within
+   a tolerance and both muscles within :data:`PRESSURE_SETTLED_MBAR` of the
+   pressures it holds, and the sensor unit out of reset
+   (:func:`startup_problems` says what is still wrong). Waiting for the
+   pressures matters: a robot that waited in its safe state (valves closed)
+   holds whatever air it had, and the trajectory must not start while the
+   muscles still fill towards the host's pressures (over the pty the stance
+   ankle started 0.25 bar short and the ZMP went 2 cm back for 20 ms).
 
 A unit takes a DPRAM block only when its sequence word differs from the last
 one it took, and a new host session numbers its requests from the start again:
@@ -41,8 +46,12 @@ from host_pc.cycle import HostController
 from host_pc.state import counts_to_rad
 from lucy_hil.errors import LinkError, WallTimeoutError
 
-#: How long the whole start-up may take, s (the units answer within two periods).
-STARTUP_TIMEOUT_S = 0.25
+#: How long the whole start-up may take, s (the units answer within two periods; filling
+#: a muscle by 1 bar takes tens of ms).
+STARTUP_TIMEOUT_S = 1.0
+#: A muscle's pressure has settled when within this of the unit's p_des, mbar (the
+#: bang-bang's outer level is 25 mbar, firmware_py).
+PRESSURE_SETTLED_MBAR = 50
 #: Wait for one reply, s.
 REPLY_TIMEOUT_S = 0.05
 #: Consecutive replies with every unit up before the start-up is done.
@@ -106,6 +115,10 @@ def startup_problems(telemetry: messages.Telemetry, angles0_rad: np.ndarray,
         if not st & regmap.ST_ENABLED:
             what.append("pressure control not enabled")
         what += [text for bit, text in _FAULT_NAMES if st & bit]
+        for m, (p, p_des) in enumerate(((j.p1_mbar, j.p1_des_mbar),
+                                        (j.p2_mbar, j.p2_des_mbar)), 1):
+            if st & regmap.ST_ENABLED and abs(p - p_des) > PRESSURE_SETTLED_MBAR:
+                what.append(f"muscle {m} at {p / 1e3:.3f} bar, holding {p_des / 1e3:.3f} bar")
         if i in unhomed:
             what.append(f"encoder reads {np.degrees(angles[i]):.2f} deg at the stand's "
                         f"{np.degrees(angles0_rad[i]):.2f} deg (homing offset wrong?)")

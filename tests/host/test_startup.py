@@ -157,3 +157,37 @@ def test_start_up_resends_a_configuration_the_units_ignored(plan) -> None:  # no
                                                           for _ in range(6))),
                       clock_ns=clock, sleep_s=sleep)
     assert report.config_sends == 2 == len(configs)
+
+
+def test_start_up_waits_for_the_muscles_to_reach_the_held_pressures(plan) -> None:  # noqa: ANN001
+    """A robot that waited with its valves closed starts off the host's pressures: the
+    start-up holds until every muscle is within PRESSURE_SETTLED_MBAR."""
+    from host_pc.startup import PRESSURE_SETTLED_MBAR
+
+    host = HostController(plan, NOMINAL)
+    robot = ScriptedRobot(_stand_counts(host))
+    exchange = robot.exchange
+    gap = [400]  # mbar below the held pressure, falling by 100 per period
+
+    def filling(msg: object, timeout_s: float) -> messages.Frame:
+        frame = exchange(msg, timeout_s)
+        tm = frame.msg
+        joints = tuple(j._replace(p1_des_mbar=2900, p1_mbar=2900 - gap[0], p2_des_mbar=800,
+                                  p2_mbar=800) for j in tm.joints)
+        if isinstance(msg, messages.Setpoints):
+            gap[0] = max(0, gap[0] - 100)
+        return frame._replace(msg=tm._replace(joints=joints))
+    robot.exchange = filling  # type: ignore[method-assign]
+    clock, sleep = _fake_clock()
+    report = start_up(robot, host, messages.Config(tuple(messages.JointConfig()  # type: ignore[arg-type]
+                                                          for _ in range(6))),
+                      clock_ns=clock, sleep_s=sleep)
+    assert all(abs(j.p1_mbar - j.p1_des_mbar) <= PRESSURE_SETTLED_MBAR
+               for j in report.telemetry.joints)
+    # replies 400, 300, 200, 100, 0 mbar short: settled at the 5th, then one more
+    assert report.exchanges == 5 + READY_REPLIES - 1
+    gap[0] = 10_000  # never settles: the error names the muscle
+    with pytest.raises(LinkError, match=r"muscle 1 at -?[0-9.]+ bar, holding 2\.900 bar"):
+        start_up(robot, HostController(plan, NOMINAL),  # type: ignore[arg-type]
+                 messages.Config(tuple(messages.JointConfig() for _ in range(6))),
+                 clock_ns=clock, sleep_s=sleep, timeout_s=0.002)
