@@ -116,8 +116,13 @@ def main() -> int:
     serve_json = out / "serve" / "serve.json"
     if serve_json.exists():
         s = json.loads(serve_json.read_text())
-        print("served robot: " + json.dumps({k: s[k] for k in s if "lag" in k or "late" in k
-                                            or k == "real_time_factor"}))
+        lag = dict(s["lag_us"])
+        hist = {int(k): v for k, v in lag.pop("histogram").items()}
+        total = max(sum(hist.values()), 1)
+        lag["share_up_to_100us"] = round(sum(v for k, v in hist.items() if k <= 100) / total, 4)
+        lag["share_from_1ms"] = round(hist.get(1000, 0) / total, 5)
+        print("served robot: " + json.dumps({"real_time_factor": s["real_time_factor"],
+                                             "lag_us": lag}))
     else:
         print("served robot (its output):\n" + tail[-2000:])
     print(f"figures and logs in {out}")

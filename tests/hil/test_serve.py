@@ -68,8 +68,8 @@ HOST_REALTIME: dict[str, Any] = ({"cpu": _CPUS[1], "rt_priority": RT_PRIORITY}
 #: about 5 of 6 tries; a stall of a few ms at the wrong moment pushes the ZMP past
 #: 3 cm. The host therefore runs up to MAX_ATTEMPTS times against the same serve
 #: (the robot back on its stand in between): the first run that passes is compared
-#: with the in-process run. No passing run fails the test, unless no run kept real
-#: time (kept_real_time): then it is skipped with every attempt's figures.
+#: with the in-process run. If none passes the test fails, unless no attempt kept
+#: real time (kept_real_time): then it is skipped with every attempt's figures.
 MAX_ATTEMPTS = 3
 #: A run kept real time when at most this share of its periods were skipped and no
 #: overrun, wake-up or robot lag reached STALL_MS.
