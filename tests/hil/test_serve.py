@@ -40,6 +40,7 @@ from hil_tests.serve import ServedRobot, open_served_port
 from lucy_hil.errors import LinkError
 
 PAPER = SCENARIOS / "paper_single_support.toml"
+HOST_MISS = SCENARIOS / "fault_host_miss_100.toml"
 DBC = Path(__file__).parents[2] / "bus" / "lucy.dbc"
 #: The units' safe timeout (20 periods) plus the serve probe's 0.5 ms resolution and
 #: the ISR phase within a period.
@@ -162,6 +163,10 @@ def pty_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, 
             if attempts[-1].passed:
                 break
         time.sleep(RESTAND_WAIT_S)
+        # the host stops for 50 ms mid-run (the scenario's host_miss fault)
+        missed = run_host_over_link(load_scenario(HOST_MISS), out / "miss", url=url,
+                                    **HOST_REALTIME)
+        time.sleep(RESTAND_WAIT_S)
         # a second host, killed (SIGKILL, by PID) 0.2 s into its loop
         victim = _cli("run", str(PAPER), "--link", url, "--out", str(out / "victim"),
                       "--no-plots")
@@ -175,7 +180,8 @@ def pty_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, 
     finally:
         if serve.poll() is None:
             _stop(serve, signal.SIGKILL)
-    yield {"url": url, "host": attempts[-1], "attempts": attempts, "serve_out": head + tail,
+    yield {"url": url, "host": attempts[-1], "attempts": attempts, "missed": missed,
+           "serve_out": head + tail,
            "serve_rc": serve.returncode,
            "serve": json.loads((out / "serve" / "serve.json").read_text()),
            "mcap": out / "serve" / "run.mcap", "out": out}
@@ -217,9 +223,10 @@ def test_serve_reports_its_statistics(pty_session: dict[str, Any]) -> None:
 
 def test_units_go_safe_when_the_host_is_killed(pty_session: dict[str, Any]) -> None:
     st = pty_session["serve"]
-    # the first hosts' runs, each followed by a restand, then the second host's (killed)
+    # the paper runs and the host-miss run, each followed by a restand, then the second
+    # host's (killed)
     releases, restands = st["releases_s"], st["restands_s"]
-    assert len(releases) == len(pty_session["attempts"]) + 1, st
+    assert len(releases) == len(pty_session["attempts"]) + 2, st
     for i in range(len(releases) - 1):
         assert releases[i] < restands[i] < releases[i + 1], st
     victim_start = releases[-1]
@@ -235,6 +242,31 @@ def test_units_go_safe_when_the_host_is_killed(pty_session: dict[str, Any]) -> N
         # hold is tested in virtual time by tests/firmware and hil_tests/scripts).
         assert 0.0 <= first["since_last_request_ms"] <= SAFE_WITHIN_MS, first
     assert "safe-state entries:" in pty_session["serve_out"]
+
+
+def test_units_hold_then_go_safe_while_the_host_stops_and_recover(
+        pty_session: dict[str, Any]) -> None:
+    """fault_host_miss_100 over the pty: the host sends nothing for 100 periods; the
+    units hold, go safe 10 ms after the last setpoints, and the host brings them back."""
+    s = pty_session["missed"].summary
+    st = pty_session["serve"]
+    figures = _figures(s)
+    assert s["link"]["host_missed_periods"] == 100, figures
+    joints = list(s["joints"])
+    for joint in joints:
+        unit = s["units"][joint]
+        assert unit["safe_state_entries"] >= 1, (joint, figures)  # the host saw it
+        assert unit["safe_at_end"] is False, (joint, figures)  # and brought it back
+    # serve's side: every joint unit safe within the timeout of the host's last request
+    t0 = st["releases_s"][len(pty_session["attempts"])]
+    t1 = st["restands_s"][len(pty_session["attempts"])]
+    for joint in joints:
+        entries = [e for e in st["safe_state_entries"]
+                   if e["unit"] == joint and t0 < e["t_s"] < t1]
+        assert entries, (joint, figures)
+        assert 10.0 <= entries[0]["since_last_request_ms"] <= SAFE_WITHIN_MS, entries
+    judged = {v["name"]: v["passed"] for v in s["criteria"]}
+    assert judged["recovered"] is True and judged["stance_units_safe"] is True, judged
 
 
 def test_serve_log_is_valid_after_sigint(pty_session: dict[str, Any]) -> None:
