@@ -57,6 +57,7 @@ TRACKING_TOL_DEG = 0.5
 ZMP_TOL_M = 0.02
 #: Each process on its own CPU, SCHED_FIFO (both fall back, and say so, where not
 #: permitted): a normal task must not preempt either loop for milliseconds.
+#: LUCY_TEST_RT=0 runs both SCHED_OTHER and unpinned.
 _CPUS = sorted(os.sched_getaffinity(0))
 RT_PRIORITY = int(os.environ.get("LUCY_TEST_RT", "20"))
 SERVE_REALTIME = (("--cpu", str(_CPUS[0]), "--rt-priority", str(RT_PRIORITY))
