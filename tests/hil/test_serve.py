@@ -21,7 +21,6 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -146,46 +145,82 @@ def _cli(*args: str) -> subprocess.Popen[bytes]:
                             cwd=Path(__file__).parents[2])
 
 
-@pytest.fixture(scope="module")
-def pty_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    out = tmp_path_factory.mktemp("serve_pty")
-    serve = _cli("serve", str(PAPER), "--link", "serial://pty", "--duration", "120",
+def two_process_session(out: Path, link: str, *, faults: bool = True) -> dict[str, Any]:
+    """``lucy-hil serve --link LINK`` in a subprocess and the host in this process: the
+    paper scenario up to MAX_ATTEMPTS times, then (``faults``) the host-miss scenario
+    and a second host killed mid-run; serve is stopped with SIGINT. Returns what the
+    tests look at."""
+    serve = _cli("serve", str(PAPER), "--link", link, "--duration", "120",
                  "--out", str(out / "serve"), *SERVE_REALTIME)
+    missed = None
     try:
         head, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
         url = line.split("host URL:")[1].strip()
         attempts: list[HostRunResult] = []
-        while len(attempts) < MAX_ATTEMPTS:
-            if attempts:
-                time.sleep(RESTAND_WAIT_S)  # the robot goes back on its stand
-            attempts.append(run_host_over_link(load_scenario(PAPER),
-                                               out / f"host{len(attempts)}", url=url,
-                                               **HOST_REALTIME))
-            if attempts[-1].passed:
-                break
-        time.sleep(RESTAND_WAIT_S)
-        # the host stops for 50 ms mid-run (the scenario's host_miss fault)
-        missed = run_host_over_link(load_scenario(HOST_MISS), out / "miss", url=url,
-                                    **HOST_REALTIME)
-        time.sleep(RESTAND_WAIT_S)
-        # a second host, killed (SIGKILL, by PID) 0.2 s into its loop
-        victim = _cli("run", str(PAPER), "--link", url, "--out", str(out / "victim"),
-                      "--no-plots")
-        try:
-            _read_until(victim, "real-time loop started", START_TIMEOUT_S)
-            time.sleep(0.2)
-        finally:
-            _stop(victim, signal.SIGKILL)
-        time.sleep(0.3)  # the units' 10 ms, and the serve loop's lag, with room
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", BusLoadWarning)  # CAN FD at 10 Mbit/s: > 70 %
+            while len(attempts) < MAX_ATTEMPTS:
+                if attempts:
+                    time.sleep(RESTAND_WAIT_S)  # the robot goes back on its stand
+                attempts.append(run_host_over_link(load_scenario(PAPER),
+                                                   out / f"host{len(attempts)}", url=url,
+                                                   **HOST_REALTIME))
+                if attempts[-1].passed:
+                    break
+            time.sleep(RESTAND_WAIT_S)
+            if faults:
+                # the host stops for 50 ms mid-run (the scenario's host_miss fault)
+                missed = run_host_over_link(load_scenario(HOST_MISS), out / "miss", url=url,
+                                            **HOST_REALTIME)
+                time.sleep(RESTAND_WAIT_S)
+        if faults:
+            # a second host, killed (SIGKILL, by PID) 0.2 s into its loop
+            victim = _cli("run", str(PAPER), "--link", url, "--out", str(out / "victim"),
+                          "--no-plots")
+            try:
+                _read_until(victim, "real-time loop started", START_TIMEOUT_S)
+                time.sleep(0.2)
+            finally:
+                _stop(victim, signal.SIGKILL)
+            time.sleep(0.3)  # the units' 10 ms, and the serve loop's lag, with room
         tail = _stop(serve, signal.SIGINT)
     finally:
         if serve.poll() is None:
             _stop(serve, signal.SIGKILL)
-    yield {"url": url, "host": attempts[-1], "attempts": attempts, "missed": missed,
-           "serve_out": head + tail,
-           "serve_rc": serve.returncode,
-           "serve": json.loads((out / "serve" / "serve.json").read_text()),
-           "mcap": out / "serve" / "run.mcap", "out": out}
+    return {"url": url, "host": attempts[-1], "attempts": attempts, "missed": missed,
+            "serve_out": head + tail, "serve_rc": serve.returncode,
+            "serve": json.loads((out / "serve" / "serve.json").read_text()),
+            "mcap": out / "serve" / "run.mcap", "out": out}
+
+
+@pytest.fixture(scope="module")
+def pty_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return two_process_session(tmp_path_factory.mktemp("serve_pty"), "serial://pty")
+
+
+def assert_paper_passes_like_in_process(session: dict[str, Any]) -> None:
+    """The paper scenario passed in one of the attempts, with figures within the stated
+    tolerance of the in-process run (MAX_ATTEMPTS, TRACKING_TOL_DEG, ZMP_TOL_M)."""
+    attempts = [a.summary for a in session["attempts"]]
+    sessions = session["serve"]["sessions"]
+    assert len(sessions) >= len(attempts)
+    report = "; ".join(f"attempt {i + 1}: {_figures(a)}; serve lag {ses['lag_us']}"
+                       for i, (a, ses) in enumerate(zip(attempts, sessions, strict=False)))
+    passing = [a for a in attempts if a["passed"]]
+    if not passing:
+        if not any(kept_real_time(a, ses) for a, ses in zip(attempts, sessions, strict=False)):
+            pytest.skip(f"no host run kept real time in {len(attempts)} attempts on this "
+                        f"machine: {report}")
+        failed = [v for v in attempts[-1]["criteria"] if v["passed"] is False]
+        raise AssertionError(f"the paper scenario failed over {session['url']} in "
+                             f"{len(attempts)} attempts (last: {failed}): {report}")
+    host = passing[0]
+    ref = run_scenario(load_scenario(PAPER), None, plots=False).summary
+    for joint, fig in ref["joints"].items():
+        got = host["joints"][joint]["max_abs_tracking_error_deg"]
+        assert abs(got - fig["max_abs_tracking_error_deg"]) < TRACKING_TOL_DEG, (joint, report)
+    for end in ("min", "max"):
+        assert abs(host["zmp_x_m"][end] - ref["zmp_x_m"][end]) < ZMP_TOL_M, (end, report)
 
 
 def test_host_identifies_the_served_robot_and_frames_flow(pty_session: dict[str, Any]) -> None:
@@ -285,26 +320,7 @@ def test_serve_log_is_valid_after_sigint(pty_session: dict[str, Any]) -> None:
 
 def test_paper_scenario_passes_over_the_pty_like_the_in_process_run(
         pty_session: dict[str, Any]) -> None:
-    attempts = [a.summary for a in pty_session["attempts"]]
-    sessions = pty_session["serve"]["sessions"]
-    assert len(sessions) >= len(attempts)
-    report = "; ".join(f"attempt {i + 1}: {_figures(a)}; serve lag {ses['lag_us']}"
-                       for i, (a, ses) in enumerate(zip(attempts, sessions, strict=False)))
-    passing = [a for a in attempts if a["passed"]]
-    if not passing:
-        if not any(kept_real_time(a, ses) for a, ses in zip(attempts, sessions, strict=False)):
-            pytest.skip(f"no host run kept real time in {len(attempts)} attempts on this "
-                        f"machine: {report}")
-        failed = [v for v in attempts[-1]["criteria"] if v["passed"] is False]
-        raise AssertionError(f"the paper scenario failed over the pty in {len(attempts)} "
-                             f"attempts (last: {failed}): {report}")
-    host = passing[0]
-    ref = run_scenario(load_scenario(PAPER), None, plots=False).summary
-    for joint, fig in ref["joints"].items():
-        got = host["joints"][joint]["max_abs_tracking_error_deg"]
-        assert abs(got - fig["max_abs_tracking_error_deg"]) < TRACKING_TOL_DEG, (joint, report)
-    for end in ("min", "max"):
-        assert abs(host["zmp_x_m"][end] - ref["zmp_x_m"][end]) < ZMP_TOL_M, (end, report)
+    assert_paper_passes_like_in_process(pty_session)
 
 
 # --- CAN: python-can's virtual bus, serve in a thread, the host in this one ------------------
@@ -340,24 +356,22 @@ def test_serve_and_host_over_virtual_can_in_two_threads(tmp_path: Path) -> None:
 
 
 @pytest.mark.hardware
-def test_serve_over_socketcan(tmp_path: Path) -> None:
+def test_paper_scenario_passes_over_socketcan_in_two_processes(tmp_path: Path) -> None:
+    """Where a SocketCAN interface exists: serve on vcan0 in a subprocess, the host here,
+    CAN FD with a 10 Mbit/s data phase (the 2 kHz load needs >= 9.3 Mbit/s)."""
     if not Path("/sys/class/net/vcan0").exists():
         pytest.skip("no SocketCAN interface vcan0 (this kernel has no vcan module: "
                     "`ip link add vcan0 type vcan` is not available)")
-    url = "can://socketcan/vcan0?fd=1&data_bitrate=10000000"
-    scenario = load_scenario(PAPER, duration_s=0.1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", BusLoadWarning)
-        robot = ServedRobot(scenario, url)
-        stop = threading.Event()
-        thread = threading.Thread(target=lambda: robot.serve(30.0, stop, tmp_path))
-        thread.start()
-        try:
-            host = run_host_over_link(scenario, None, url=url)
-        finally:
-            stop.set()
-            thread.join(STOP_TIMEOUT_S)
-    assert host.summary["link"]["frames_received"] > 0
+    session = two_process_session(tmp_path, "can://socketcan/vcan0?fd=1&data_bitrate=10000000",
+                                  faults=False)
+    assert session["serve_rc"] == 0, session["serve_out"]
+    assert_paper_passes_like_in_process(session)
+    trace = tmp_path / "serve" / "bus.candump"
+    db = cantools.database.load_file(str(DBC))
+    frames = list(can.CanutilsLogReader(str(trace)))
+    assert frames
+    for msg in frames:
+        db.decode_message(msg.arbitration_id, bytes(msg.data))
 
 
 # --- start-up checks and the TCP endpoint ---------------------------------------------------
