@@ -9,12 +9,11 @@ command exits with status 2, never with a traceback.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Callable, Sequence
 
 from lucy_hil import __version__
-from lucy_hil.errors import LucyHilError, ParameterError
+from lucy_hil.errors import LucyHilError
 
 #: name -> (help, add-arguments, run); filled by :func:`command`.
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
@@ -103,11 +102,10 @@ def _realtime_arguments(parser: argparse.ArgumentParser, who: str) -> None:
 
 
 def _check_realtime(args: argparse.Namespace) -> None:
-    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
-        raise ParameterError(f"--rt-priority must be 1..99, got {args.rt_priority}")
-    if args.cpu is not None and args.cpu not in os.sched_getaffinity(0):
-        raise ParameterError(f"--cpu {args.cpu}: this process may run on CPUs "
-                             f"{sorted(os.sched_getaffinity(0))}")
+    """--cpu / --rt-priority checked before anything is built."""
+    from host_pc.realtime import check_realtime_request
+
+    check_realtime_request(args.cpu, args.rt_priority)
 
 
 def _run_arguments(parser: argparse.ArgumentParser) -> None:

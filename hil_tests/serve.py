@@ -97,8 +97,9 @@ WARM_UP_NS = 20_000_000
 #: Below this wait the loop spins on the clock instead of sleeping. With the timer slack
 #: at 1 us a sleep ends 40 us late (p50; p99 140 us) on the development VM, which the
 #: host does not notice (the gateway's poll grid is 125 us); sleeping instead of spinning
-#: leaves the core to the rest of the machine (spinning below 150 us, the robot fell
-#: behind more often: the criteria failed in 1 of 3 two-process runs, against 1 of 6).
+#: leaves the core to the rest of the machine (two-process test runs here without
+#: SCHED_FIFO, a small sample: spinning below 150 us, 1 of 3 failed; sleeping, 3 of 3
+#: passed).
 SPIN_BELOW_NS = 20_000
 #: The four telemetry words the log takes from each joint unit: p1, p2, p1_des, p2_des.
 _TM_P_FIRST = regmap.TM_P1_MBAR

@@ -58,8 +58,23 @@ def set_timer_slack(slack_ns: int = TIMER_SLACK_NS) -> tuple[str, Callable[[], N
             raise OSError(ctypes.get_errno(), "prctl(PR_SET_TIMERSLACK) failed")
     except (OSError, AttributeError, TypeError) as exc:
         return f"timer slack unchanged ({type(exc).__name__}: {exc})", lambda: None
-    return (f"timer slack {slack_ns / 1e3:g} us (was {old / 1e3:g} us)",
-            lambda: libc.prctl(PR_SET_TIMERSLACK, old, 0, 0, 0) and None)
+
+    def restore() -> None:
+        libc.prctl(PR_SET_TIMERSLACK, old, 0, 0, 0)
+
+    return f"timer slack {slack_ns / 1e3:g} us (was {old / 1e3:g} us)", restore
+
+
+def check_realtime_request(cpu: int | None, rt_priority: int | None) -> None:
+    """A :class:`ParameterError` for a CPU this process may not run on or a SCHED_FIFO
+    priority outside 1..99 (what :func:`apply_realtime` would otherwise report as
+    "not permitted")."""
+    if rt_priority is not None and not 1 <= rt_priority <= 99:
+        raise ParameterError(f"real-time priority must be 1..99, got {rt_priority}")
+    if cpu is not None:
+        allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        if allowed and cpu not in allowed:
+            raise ParameterError(f"CPU {cpu}: this process may run on CPUs {allowed}")
 
 
 def latency_histogram(latency_ns: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -140,8 +155,7 @@ class RealTimeLoop:
             raise ParameterError(f"RealTimeLoop.period_ns must be > 0, got {period_ns}")
         if not 0 <= spin_ns <= period_ns:
             raise ParameterError(f"RealTimeLoop.spin_ns must be in 0..period_ns, got {spin_ns}")
-        if rt_priority is not None and not 1 <= rt_priority <= 99:
-            raise ParameterError(f"RealTimeLoop.rt_priority must be 1..99, got {rt_priority}")
+        check_realtime_request(cpu, rt_priority)
         self.period_ns = period_ns
         self.spin_ns = spin_ns
         self.cpu = cpu
@@ -197,7 +211,9 @@ def apply_realtime(cpu: int | None = None, rt_priority: int | None = None,
     """Pin to ``cpu``, raise to SCHED_FIFO ``rt_priority``, pause the collector and set
     the timer slack, each when asked and permitted (else said why); returns what was
     applied and a function undoing it. For any wall-clock loop (the host's, ``serve``'s).
+    A request that can never be met raises (:func:`check_realtime_request`).
     """
+    check_realtime_request(cpu, rt_priority)
     undo: list[Callable[[], None]] = []
     affinity = "not requested"
     if cpu is not None:

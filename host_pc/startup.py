@@ -14,11 +14,11 @@ setpoints for 10 ms) to running pressure control, without ever leaving them
    nor safe, no latched fault, its encoder reading the stand's angle within
    a tolerance and both muscles within :data:`PRESSURE_SETTLED_MBAR` of the
    pressures it holds, and the sensor unit out of reset
-   (:func:`startup_problems` says what is still wrong). Waiting for the
-   pressures matters: a robot that waited in its safe state (valves closed)
-   holds whatever air it had, and the trajectory must not start while the
-   muscles still fill towards the host's pressures (over the pty the stance
-   ankle started 0.25 bar short and the ZMP went 2 cm back for 20 ms).
+   (:func:`startup_problems` says what is still wrong). The pressure check
+   is a safeguard: a robot that waited in its safe state (valves closed) holds
+   whatever air it had, and the trajectory must not start while its muscles
+   still fill towards the host's pressures. (The emulated robot starts within
+   about 25 mbar of them: over the pty the start-up takes 3 exchanges, 2 ms.)
 
 A unit takes a DPRAM block only when its sequence word differs from the last
 one it took, and a new host session numbers its requests from the start again:
@@ -118,7 +118,8 @@ def startup_problems(telemetry: messages.Telemetry, angles0_rad: np.ndarray,
         for m, (p, p_des) in enumerate(((j.p1_mbar, j.p1_des_mbar),
                                         (j.p2_mbar, j.p2_des_mbar)), 1):
             if st & regmap.ST_ENABLED and abs(p - p_des) > PRESSURE_SETTLED_MBAR:
-                what.append(f"muscle {m} at {p / 1e3:.3f} bar, holding {p_des / 1e3:.3f} bar")
+                what.append(f"muscle {m} at {p / 1e3:.3f} bar gauge, holding "
+                            f"{p_des / 1e3:.3f} bar")
         if i in unhomed:
             what.append(f"encoder reads {np.degrees(angles[i]):.2f} deg at the stand's "
                         f"{np.degrees(angles0_rad[i]):.2f} deg (homing offset wrong?)")

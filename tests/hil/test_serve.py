@@ -51,7 +51,8 @@ SAFE_WITHIN_MS = 10.0 + 1.5
 #: a period late and misses a few periods. In process, the ZMP's extremes move by
 #: 1.2 cm between seeds (min -0.87..-2.07 cm over seeds 1..8) and by 0.7 cm with the
 #: host's latency (min -1.23 cm at 100 us, -1.91 cm at 250 and 350 us; over the pty
-#: setpoints reach the units 250..450 us after the host's period starts).
+#: the host sends its setpoints after its compute, p50 150..280 us into the period,
+#: and serve's 125 us poll grid and wake-up add to that).
 TRACKING_TOL_DEG = 0.5
 ZMP_TOL_M = 0.02
 #: Each process on its own CPU, SCHED_FIFO (both fall back, and say so, where not

@@ -58,3 +58,15 @@ def test_bad_settings_are_parameter_errors(period_ns: int, spin_ns: int,
                                            rt_priority: int | None) -> None:
     with pytest.raises(ParameterError):
         RealTimeLoop(period_ns=period_ns, spin_ns=spin_ns, rt_priority=rt_priority)
+
+
+def test_impossible_real_time_requests_are_refused_up_front() -> None:
+    import os
+
+    from host_pc.realtime import check_realtime_request
+
+    with pytest.raises(ParameterError, match="1..99"):
+        check_realtime_request(None, 0)
+    with pytest.raises(ParameterError, match="may run on CPUs"):
+        check_realtime_request(max(os.sched_getaffinity(0)) + 1, None)
+    check_realtime_request(min(os.sched_getaffinity(0)), 50)  # possible: no error

@@ -187,7 +187,7 @@ def test_start_up_waits_for_the_muscles_to_reach_the_held_pressures(plan) -> Non
     # replies 400, 300, 200, 100, 0 mbar short: settled at the 5th, then one more
     assert report.exchanges == 5 + READY_REPLIES - 1
     gap[0] = 10_000  # never settles: the error names the muscle
-    with pytest.raises(LinkError, match=r"muscle 1 at -?[0-9.]+ bar, holding 2\.900 bar"):
+    with pytest.raises(LinkError, match=r"muscle 1 at -?[0-9.]+ bar gauge, holding 2\.900 bar"):
         start_up(robot, HostController(plan, NOMINAL),  # type: ignore[arg-type]
                  messages.Config(tuple(messages.JointConfig() for _ in range(6))),
                  clock_ns=clock, sleep_s=sleep, timeout_s=0.002)
