@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import heapq
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -85,7 +86,8 @@ class LucyPlant:
         self.params = params or PlantParams.default()
         p = self.params
         self.mechanics = Mechanics(p, configuration)
-        self.configuration = configuration
+        self.configuration: str = configuration
+        self.joint_names: tuple[str, ...] = tuple(self.mechanics.joint_names)
         self.joints = tuple(AntagonisticJoint(g, p.muscle) for g in p.joint_geometries())
         self._geom = np.array([geometry_row(g, p.muscle) for g in p.joint_geometries()])
         assert self._geom.shape == (6, GEOMETRY_WIDTH)
@@ -336,6 +338,49 @@ class LucyPlant:
         if self.configuration == "single_support":
             return float(self.x[2])
         return self.params.body.suspended_body_angle_rad
+
+    # --- the plant port (plant.port.PlantPort) ----------------------------------------------
+    def joint_pins(self, joint: int) -> tuple[float, float, float]:
+        """Joint unit ``joint``'s pins now: (joint angle rad, muscle 1 and muscle 2
+        absolute pressure Pa)."""
+        x = self.x
+        atm = self._atm_pa
+        return (self.joint_angle_rad(joint), x.item(12 + 2 * joint) + atm,
+                x.item(13 + 2 * joint) + atm)
+
+    def sensor_pins(self) -> tuple[float, float, float, float]:
+        """The sensor unit's pins now (:meth:`sensor_values`)."""
+        return self.sensor_values()
+
+    def put_on_stand(self, joint_angles_rad: NDArray[np.float64],
+                     gauge_pressures_pa: NDArray[np.float64],
+                     joint_rates_rad_s: NDArray[np.float64]) -> None:
+        """Set pose, pressures and rates (:meth:`reset`) and hold the mechanism there."""
+        self.reset(joint_angles_rad, gauge_pressures_pa, joint_rates_rad_s)
+        self._flags[1] = 1.0
+
+    def release(self) -> None:
+        """The stand lets go: the mechanism moves from now on."""
+        self._flags[1] = 0.0
+
+    @property
+    def held(self) -> bool:
+        """Whether the mechanism is held (frozen: a test stand)."""
+        return bool(self._flags[1])
+
+    def signals(self) -> dict[str, Any]:
+        """The recorder's plant signals now (:data:`plant.port.PLANT_SIGNALS`)."""
+        mech = self.mechanics
+        dx, tau = self.derivatives()
+        q, w = self.x[IX_Q], self.x[IX_W]
+        if self.configuration == "single_support":
+            zmp = mech.ground_reaction_fast(q, w, dx[IX_W])[2]
+        else:
+            zmp = float("nan")
+        return {"q_rad": mech.rel_matrix @ q + mech.rel_offset, "qd_rad_s": mech.rel_matrix @ w,
+                "tau_nm": tau, "p_pa": self.x[IX_P].copy(), "valves": self._n_in - self._n_out,
+                "zmp_x_m": zmp, "body_angle_rad": self.sensor_body_angle(),
+                "air_drawn_kg": self.air_drawn_kg}
 
     def mechanical_energy_j(self) -> float:
         """Kinetic + gravitational potential energy of the moving links, J."""
