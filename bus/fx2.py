@@ -237,6 +237,18 @@ class Fx2Gateway:
             if taken is not None:
                 self._process(taken[0], taken[1], t_ns, bus)
 
+    def poll(self, t_ns: int, bus: ParallelBus) -> int:
+        """The gateway's turn (:class:`bus.gateway.Gateway`): one :meth:`microframe`;
+        returns the requests it served."""
+        served0 = self.requests_served
+        self.microframe(t_ns, bus)
+        return self.requests_served - served0
+
+    def send_unit(self, transfer: bytes) -> None:
+        """Put a raw IN transfer at the host as if it had just crossed the cable
+        (conformance tests of the host's decoder)."""
+        self.channel.host_in.append((transfer, self.channel.now_ns))
+
     def _process(self, transfer: bytes, t_request: int, t_ns: int, bus: ParallelBus) -> None:
         ch = self.channel
         tm = ch.timing

@@ -19,7 +19,7 @@ BUS_ERROR; WRITTEN when this request's block reached the unit.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from bus import params, regmap
 from bus.endpoint import Endpoint, Framing
@@ -43,6 +43,7 @@ from bus.messages import (
     Setpoints,
 )
 from bus.parallel_bus import ParallelBus
+from bus.ports import BytePort, FramePort
 
 if TYPE_CHECKING:  # python-can is imported only by the CAN link and gateway
     import can
@@ -170,6 +171,24 @@ class GatewayCore:
 _TM_READ_RUNS = tuple(((regmap.TM_SEQ, 1), *runs, (regmap.TM_SEQ_BEGIN, 1)) for runs in _TM_RUNS)
 
 
+class Gateway(Protocol):
+    """What the robot end of any link is: served every 125 us by :meth:`poll`."""
+
+    endpoint: Endpoint
+    core: GatewayCore
+    requests_served: int
+
+    @property
+    def stats(self) -> Any:
+        """The robot side's :class:`bus.stats.LinkStats`."""
+
+    def poll(self, t_ns: int, bus: ParallelBus) -> int:
+        """Serve every request that has arrived by ``t_ns``; returns how many."""
+
+    def send_unit(self, unit: Any) -> None:
+        """Put one raw unit on the medium towards the host (fault injection, tests)."""
+
+
 class RobotGateway:
     """A gateway on a byte or frame transport: an :class:`Endpoint` (role robot)
     and a :class:`GatewayCore`. Subclasses move units; :meth:`poll` serves every
@@ -205,6 +224,10 @@ class RobotGateway:
                 self._write_unit(reply)
         return self.requests_served - served0
 
+    def send_unit(self, unit: Any) -> None:
+        """Put one raw unit on the medium towards the host (fault injection, tests)."""
+        self._write_unit(unit)
+
     def _read_unit(self) -> Any:  # pragma: no cover - overridden
         raise NotImplementedError
 
@@ -219,12 +242,11 @@ class RobotGateway:
 class SerialGateway(RobotGateway):
     """Robot side of ``serial://``: COBS frames on a byte stream.
 
-    ``port`` is anything with pyserial's ``read(n)``, ``write(b)`` and
-    ``in_waiting`` (a :class:`serial.Serial`, or :class:`bus.link_serial.FdPort`
-    for the master side of a pty).
+    ``port`` is a :class:`bus.ports.BytePort` (a :class:`serial.Serial`, the master
+    side of a pty, a TCP server, or one of these behind a :class:`bus.medium.Medium`).
     """
 
-    def __init__(self, port: Any, core: GatewayCore | None = None) -> None:
+    def __init__(self, port: BytePort, core: GatewayCore | None = None) -> None:
         from bus.cobs_framing import CobsFraming
 
         super().__init__(CobsFraming(), core)
@@ -244,7 +266,7 @@ class SerialGateway(RobotGateway):
 class CanGateway(RobotGateway):
     """Robot side of ``can://``: the CAN layout (classic or FD) on a python-can bus."""
 
-    def __init__(self, can_bus: can.BusABC, fd: bool, core: GatewayCore | None = None) -> None:
+    def __init__(self, can_bus: FramePort, fd: bool, core: GatewayCore | None = None) -> None:
         from bus.can_framing import CanFraming
 
         super().__init__(CanFraming(fd=fd), core)

@@ -8,6 +8,8 @@ URL                                            link
 ``serial://PATH?baud=N``                       COBS frames on a pyserial port; PATH may be
                                                any pyserial URL (``serial://loop://``)
 ``can://INTERFACE/CHANNEL?fd=1``               python-can, classic or FD CAN
+``tcp://HOST:PORT``                            COBS frames over TCP (``lucy-hil serve
+                                               --link tcp://:PORT`` listens)
 =============================================  ==========================================
 
 Every link takes ``rate_hz`` (the schedule it must carry, default 2000): a
@@ -18,13 +20,17 @@ listing the valid ones; nothing is silently ignored.
 :class:`Link` owns numbering, decoding, CRC and sequence checks, statistics and
 timeouts (through :class:`bus.endpoint.Endpoint`); a subclass only moves
 units (``_write_unit``, ``_read_unit``). A bad frame from the robot is counted
-and dropped, never raised. Back-ends are imported lazily from :data:`SCHEMES`,
-so a missing optional library breaks only its own link.
+and dropped, never raised. Back-ends are imported lazily from the link registry
+(:data:`bus.scheme.SCHEMES`, where each scheme also owns its robot end and its
+in-process pairing), so a missing optional library breaks only its own link.
+
+A link runs on the wall clock, or on a virtual one (:meth:`Link.use_clock`: an
+in-process pair on the testbench's clock, where it never waits on the wall
+clock and a timeout is a :class:`lucy_hil.errors.SimTimeoutError`).
 """
 
 from __future__ import annotations
 
-import importlib
 import threading
 import time
 import weakref
@@ -49,15 +55,10 @@ from bus.messages import (
     Message,
     spec_of,
 )
+from bus.scheme import SCHEMES, link_scheme
 from bus.stats import LinkStats
-from lucy_hil.errors import LinkError, LucyHilError, WallTimeoutError
+from lucy_hil.errors import LinkError, LucyHilError, SimTimeoutError, WallTimeoutError
 
-#: scheme -> (module, class); imported on first use.
-SCHEMES: dict[str, tuple[str, str]] = {
-    "emu": ("bus.link_emu", "EmuLink"),
-    "serial": ("bus.link_serial", "SerialLink"),
-    "can": ("bus.link_can", "CanLink"),
-}
 DEFAULT_URL = "emu://"
 
 _OPEN: weakref.WeakSet[Link] = weakref.WeakSet()
@@ -157,6 +158,8 @@ class Link(ABC):
         self.endpoint = Endpoint(framing, "host")
         self._ready: deque[Frame] = deque()
         self._closed = False
+        #: The virtual clock (:meth:`use_clock`), None on the wall clock.
+        self._clock: Callable[[], int] | None = None
         _OPEN.add(self)
 
     @classmethod
@@ -183,18 +186,25 @@ class Link(ABC):
         """Release the medium."""
 
     def _now_ns(self) -> int:
-        """The clock timeouts are measured on (wall clock; ``emu://``: virtual)."""
-        return time.monotonic_ns()
+        """The clock timeouts are measured on (the wall clock, or :meth:`use_clock`'s)."""
+        clock = self._clock
+        return time.monotonic_ns() if clock is None else clock()
 
     def _timeout(self, what: str) -> LucyHilError:
+        if self._clock is not None:
+            return SimTimeoutError(what + " (virtual time)")
         return WallTimeoutError(what)
 
     def _unit_t_ns(self) -> int:
         """Arrival time stamped on frames from the unit just read."""
         return self._now_ns()
 
-    #: False when waiting cannot make anything arrive (``emu://`` without a driver).
-    _can_wait = True
+    @property
+    def _can_wait(self) -> bool:
+        """False when waiting cannot make anything arrive (a virtual clock without a
+        driver: nobody moves time)."""
+        return self._clock is None or self._driver is not None
+
     #: Called while ``recv`` waits (see :meth:`attach_driver`).
     _driver: Callable[[], Any] | None = None
     #: Longest single wait on the medium between two driver calls, ns.
@@ -203,8 +213,14 @@ class Link(ABC):
     def attach_driver(self, step: Callable[[], Any] | None) -> None:
         """Run ``step()`` whenever ``recv`` or ``exchange`` wait, so that a robot
         served by the same thread (a gateway polled in-process) can answer.
-        ``None`` detaches it."""
+        ``None`` detaches it. On a virtual clock the driver must move that clock."""
         self._driver = step
+
+    def use_clock(self, clock: Callable[[], int]) -> None:
+        """Run on the virtual clock ``clock`` (integer ns): frames are stamped and
+        timeouts measured on it, the medium is never waited on in wall time (a
+        receive looks once), and a timeout is a :class:`SimTimeoutError`."""
+        self._clock = clock
 
     # --- public -------------------------------------------------------------------------------
     @property
@@ -246,13 +262,14 @@ class Link(ABC):
         deadline = self._now_ns() + int(timeout_s * 1e9)
         while True:
             remaining = deadline - self._now_ns()
+            wait = 0 if self._clock is not None else remaining
             if self._driver is not None and remaining > 0:
-                unit = self._read_unit(min(remaining, self.DRIVER_SLICE_NS))
+                unit = self._read_unit(min(wait, self.DRIVER_SLICE_NS))
                 if unit is None:
                     self._driver()
                     continue
             else:
-                unit = self._read_unit(max(remaining, 0))
+                unit = self._read_unit(max(wait, 0))
             if unit is None:
                 if remaining <= 0 or not self._can_wait:
                     if timeout_s > 0:
@@ -348,16 +365,7 @@ def identity_problems(ident: Identity) -> list[str]:
 
 def link_class(scheme: str) -> type[Link]:
     """The :class:`Link` subclass of a scheme (imported on demand)."""
-    try:
-        module, name = SCHEMES[scheme]
-    except KeyError:
-        raise LinkError(f"unknown link scheme {scheme!r}; valid: "
-                        + ", ".join(SCHEMES)) from None
-    try:
-        cls: type[Link] = getattr(importlib.import_module(module), name)
-    except ImportError as exc:
-        raise LinkError(f"{scheme}:// needs a library that is not installed: {exc}") from None
-    return cls
+    return link_scheme(scheme).host
 
 
 def check_url(url: str) -> LoadReport:

@@ -2,7 +2,8 @@
 
 ``open_link("emu://")`` makes an :class:`EmuLink` and the robot side that goes
 with it: :attr:`EmuLink.gateway`, an :class:`bus.fx2.Fx2Gateway` on the same
-:class:`bus.fx2.Fx2Channel`. The testbench owns time: it calls
+:class:`bus.fx2.Fx2Channel` (:data:`SCHEME`'s pairing hands both out as a
+:class:`bus.scheme.LinkPair`). The testbench owns time: it calls
 ``link.gateway.microframe(t_ns, parallel_bus)`` every 125 us of virtual time,
 runs the units' ISRs and the host cycle at their own times, and nothing moves
 in between. ``send`` queues an OUT transfer in the host controller; the reply
@@ -16,16 +17,15 @@ URL parameters: ``buffers`` (EP2/EP6 buffers, 2-4) and ``rate_hz``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
-
 from bus import fx2, params
 from bus.frame import CoreFraming
 from bus.gateway import GatewayCore
 from bus.link import RATE_PARAM, Link, LinkUrl, UrlParams, rate_param
 from bus.load import LoadReport, max_rate
+from bus.medium import Clock, Medium, MediumFault
 from bus.params import Fx2Timing
-from lucy_hil.errors import LinkError, LucyHilError, SimTimeoutError
+from bus.scheme import LinkPair, LinkScheme, RobotEnd
+from lucy_hil.errors import LinkError
 
 
 class EmuLink(Link):
@@ -43,6 +43,8 @@ class EmuLink(Link):
         self.channel = fx2.Fx2Channel(timing)
         self.gateway = fx2.Fx2Gateway(self.channel, core)
         self._rx_t_ns = 0
+        channel = self.channel
+        self.use_clock(lambda: channel.now_ns)  # time moves only with the microframes
 
     @classmethod
     def _parse(cls, u: LinkUrl) -> tuple[Fx2Timing, int]:
@@ -68,16 +70,6 @@ class EmuLink(Link):
     def load(self) -> LoadReport:
         return fx2_load_report(self.channel.timing, self.rate_hz)
 
-    def attach_driver(self, step: Callable[[], Any] | None) -> None:
-        """Let ``recv``/``exchange`` wait: ``step()`` advances the emulated robot by
-        one microframe (it must call ``gateway.microframe``); timeouts then count
-        virtual time."""
-        self._driver = step
-
-    @property
-    def _can_wait(self) -> bool:  # type: ignore[override]
-        return self._driver is not None
-
     def _write_unit(self, unit: bytes) -> None:
         self.channel.host_submit(unit)
 
@@ -89,14 +81,8 @@ class EmuLink(Link):
         self._rx_t_ns = item[1]
         return item[0]
 
-    def _now_ns(self) -> int:
-        return self.channel.now_ns
-
     def _unit_t_ns(self) -> int:
         return self._rx_t_ns
-
-    def _timeout(self, what: str) -> LucyHilError:
-        return SimTimeoutError(what + " (virtual time)")
 
 
 def fx2_load_report(timing: Fx2Timing, rate_hz: int) -> LoadReport:
@@ -109,3 +95,45 @@ def fx2_load_report(timing: Fx2Timing, rate_hz: int) -> LoadReport:
         f"{b['turnaround_ns'] / 1e3:.1f} us of FX2 time in each {1e6 / rate_hz:.0f} us period",
         f"8051 {b['fx2_cpu_ns']} ns + {b['bus_words']} word cycles {b['bus_ns']} ns; the "
         f"reply reaches the host {b['round_trip_ns']} ns after the request reached the FX2")
+
+
+class UsbMedium(Medium):
+    """The medium of ``emu://``: the FX2 channel's cable, whose fault hook sees each
+    USB packet in the microframe that moves it (:class:`bus.fx2.Fx2Channel`)."""
+
+    def __init__(self, channel: fx2.Fx2Channel, clock: Clock) -> None:
+        self.channel = channel
+        super().__init__(clock, "usb", "USB packets")
+
+    @property  # type: ignore[override]
+    def fault(self) -> MediumFault | None:
+        return self.channel.fault
+
+    @fault.setter
+    def fault(self, hook: MediumFault | None) -> None:
+        self.channel.fault = hook
+
+    @property  # type: ignore[override]
+    def lost_units(self) -> int:
+        return self.channel.stats.lost_packets
+
+    @lost_units.setter
+    def lost_units(self, value: int) -> None:
+        pass  # counted by the channel
+
+    def figures(self) -> dict[str, int]:
+        usb = self.channel.stats
+        return {**super().figures(), "usb_out_naks": usb.out_naks,
+                "usb_lost_packets": usb.lost_packets}
+
+
+def _pair(u: LinkUrl, clock: Clock | None, deterministic: bool) -> LinkPair:
+    """The host's EmuLink and the FX2 gateway on one emulated USB channel; the channel's
+    time is the microframes' (``clock`` only stamps the medium's events)."""
+    link = EmuLink.from_url(u)
+    medium = UsbMedium(link.channel, clock or (lambda: link.channel.now_ns))
+    robot = RobotEnd("usb", "emulated FX2 (in process)", u.url, link.gateway, medium)
+    return LinkPair(link, robot)
+
+
+SCHEME = LinkScheme("emu", EmuLink, "emu://", pair=_pair)

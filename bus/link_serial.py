@@ -9,24 +9,27 @@ and refuses, with the highest rate it can carry, when it does not. pyserial
 URL options (``loop://?logging=debug``) cannot be passed through: a ``?``
 starts this link's parameters.
 
-:class:`FdPort` gives a raw file descriptor (the master side of a pty) the few
-pyserial methods a :class:`bus.gateway.SerialGateway` uses.
+Its :data:`SCHEME` (the link registry, :mod:`bus.scheme`) also owns the robot
+end ``lucy-hil serve`` answers on (``serial://pty``: a new pty pair whose slave
+device the host opens; ``serial:///dev/ttyX``: a device) and the in-process
+pairing (``serial://pty``: a pty pair made here, both ends read exactly what
+the other wrote before, :class:`bus.medium.SettledPort`).
 """
 
 from __future__ import annotations
 
-import errno
-import fcntl
-import os
 import select
-import struct
-import termios
+from typing import Any
 
 import serial
 
 from bus import cobs_framing, params
+from bus.gateway import SerialGateway
 from bus.link import RATE_PARAM, Link, LinkUrl, UrlParams, rate_param
 from bus.load import LoadReport
+from bus.medium import Clock, Medium, MediumBytePort, SettledPort
+from bus.ports import BytePort, fileno_of, open_pty
+from bus.scheme import LinkPair, LinkScheme, RobotEnd, no_options
 from lucy_hil.errors import LinkError
 
 
@@ -39,19 +42,17 @@ class SerialLink(Link):
     TARGET_HELP = ("a device path (/dev/ttyUSB0, COM3) or a pyserial URL (loop://, "
                    "socket://HOST:PORT, rfc2217://HOST:PORT)")
 
-    def __init__(self, url: str, port: serial.SerialBase, baud: int,
+    def __init__(self, url: str, port: BytePort, baud: int,
                  rate_hz: int = params.RATE_HZ) -> None:
         super().__init__(url, cobs_framing.CobsFraming(), rate_hz)
-        self.port = port
+        self.port: Any = port
         self.baud = baud
-        self._timeout_s: float | None = port.timeout
-        try:
-            self._fd: int | None = port.fileno()
-        except Exception:  # loop://, socket:// and friends have no usable descriptor
-            self._fd = None
+        self._timeout_s: float | None = getattr(port, "timeout", 0.0)
+        self._fd = fileno_of(port)
 
     @classmethod
-    def _parse(cls, u: LinkUrl) -> tuple[int, int]:
+    def parse(cls, u: LinkUrl) -> tuple[int, int]:
+        """``(baud, rate_hz)`` of a URL (:class:`LinkError` when wrong)."""
         if not u.target:
             raise LinkError(f"{u.url!r}: serial:// needs {cls.TARGET_HELP}")
         p = UrlParams(u, cls.URL_PARAMS)
@@ -59,7 +60,7 @@ class SerialLink(Link):
 
     @classmethod
     def check(cls, u: LinkUrl) -> LoadReport:
-        baud, rate = cls._parse(u)
+        baud, rate = cls.parse(u)
         report = cobs_framing.load_report(baud, rate)
         report.check(u.url)
         return report
@@ -67,12 +68,8 @@ class SerialLink(Link):
     @classmethod
     def from_url(cls, u: LinkUrl) -> SerialLink:
         cls.check(u)
-        baud, rate = cls._parse(u)
-        try:
-            port = serial.serial_for_url(u.target, baudrate=baud, timeout=0, write_timeout=0.5)
-        except (serial.SerialException, ValueError, OSError) as exc:
-            raise LinkError(f"{u.url!r}: cannot open {u.target!r}: {exc}") from None
-        return cls(u.url, port, baud, rate)
+        baud, rate = cls.parse(u)
+        return cls(u.url, open_serial_port(u.url, u.target, baud), baud, rate)
 
     def load(self) -> LoadReport:
         return cobs_framing.load_report(self.baud, self.rate_hz)
@@ -113,51 +110,64 @@ class SerialLink(Link):
         self.port.close()
 
 
-class FdPort:
-    """A non-blocking file descriptor with pyserial's ``read``/``write``/``in_waiting``.
+def open_serial_port(url: str, target: str, baud: int) -> serial.SerialBase:
+    """A pyserial port on ``target`` (a device or a pyserial URL), raw 8N1 at ``baud``,
+    never blocking on reads (:class:`LinkError` naming ``url`` when it cannot open)."""
+    try:
+        return serial.serial_for_url(target, baudrate=baud, timeout=0, write_timeout=0.5)
+    except (serial.SerialException, ValueError, OSError) as exc:
+        raise LinkError(f"{url!r}: cannot open {target!r}: {exc}") from None
 
-    Writes that the other side does not drain are dropped (``dropped_bytes``)
-    rather than block the caller. The descriptor is closed by :meth:`close` only
-    when ``owns`` is true.
-    """
 
-    def __init__(self, fd: int, owns: bool = True) -> None:
-        self.fd = fd
-        self.owns = owns
-        self.dropped_bytes = 0
-        os.set_blocking(fd, False)
+def _robot(u: LinkUrl, clock: Clock, options: dict[str, Any]) -> RobotEnd:
+    """``serve``'s end: a new pty pair (``serial://pty``) or a device."""
+    no_options(u, options)
+    SerialLink.check(u)  # baud and bus load
+    baud, _rate = SerialLink.parse(u)
+    medium = Medium(clock, "serial", "serial frames")
+    if u.target == "pty":
+        pty = open_pty(u.url, keep_slave=True)  # the slave stays open for hosts to come and go
+        host_url = f"serial://{pty.path}" + (f"?baud={baud}" if "baud" in u.params else "")
+        return RobotEnd("serial", f"pty {pty.path} (raw 8N1)", host_url,
+                        SerialGateway(MediumBytePort(pty.master, medium)), medium,
+                        _close=pty.close)
+    if "://" in u.target:
+        raise LinkError(f"{u.url!r}: serve answers on a device (serial:///dev/ttyX), a pty "
+                        f"(serial://pty) or a TCP port (tcp://:PORT), not on the pyserial "
+                        f"URL {u.target!r}")
+    port = open_serial_port(u.url, u.target, baud)
+    return RobotEnd("serial", f"serial device {u.target} at {baud} baud",
+                    f"serial://{u.target}?baud={baud}",
+                    SerialGateway(MediumBytePort(port, medium)), medium, _close=port.close)
 
-    @property
-    def in_waiting(self) -> int:
-        buf = fcntl.ioctl(self.fd, termios.FIONREAD, b"\0\0\0\0")
-        return int(struct.unpack("i", buf)[0])
 
-    def read(self, n: int) -> bytes:
-        try:
-            return os.read(self.fd, n)
-        except BlockingIOError:
-            return b""
-        except OSError as exc:  # EIO: the other side of a pty closed
-            if exc.errno == errno.EIO:
-                return b""
-            raise
+def _pair(u: LinkUrl, clock: Clock | None, deterministic: bool) -> LinkPair:
+    """``serial://pty``: a pty pair made here; the host's SerialLink opens the slave
+    device with pyserial (raw 8N1 at ``baud``), a SerialGateway serves the master."""
+    if u.target.startswith("loop://"):
+        raise LinkError(f"{u.url!r}: loop:// sends the host's bytes back to the host, so no "
+                        f"robot can answer; an in-process pair needs serial://pty "
+                        f"(a pty pair, the robot's gateway on the other end)")
+    if u.target != "pty":
+        raise LinkError(f"{u.url!r}: an in-process pair makes its own serial line: use "
+                        f"serial://pty[?baud=N]; {u.target!r} needs a robot on that port")
+    baud, rate = SerialLink.parse(u)
+    pty = open_pty(u.url)
+    try:
+        host_port = open_serial_port(u.url, pty.path, baud)
+    except BaseException:
+        pty.close()
+        raise
+    host_end, robot_end = SettledPort.pair(host_port, pty.master, u.url)
+    link = SerialLink(u.url, host_end, baud, rate)
+    if clock is not None:
+        link.use_clock(clock)
+    medium = Medium(clock or link._now_ns, "serial", "serial frames")
+    robot = RobotEnd("serial", f"pty pair {pty.path}", u.url,
+                     SerialGateway(MediumBytePort(robot_end, medium)), medium,
+                     _close=robot_end.close)
+    return LinkPair(link, robot)
 
-    def write(self, data: bytes) -> int:
-        view = memoryview(data)
-        done = 0
-        while done < len(view):
-            try:
-                done += os.write(self.fd, view[done:])
-            except BlockingIOError:
-                if not select.select([], [self.fd], [], 0.01)[1]:
-                    self.dropped_bytes += len(view) - done
-                    break
-        return done
 
-    def fileno(self) -> int:
-        return self.fd
-
-    def close(self) -> None:
-        if self.owns and self.fd >= 0:
-            os.close(self.fd)
-        self.fd = -1
+SCHEME = LinkScheme("serial", SerialLink, "serial://pty, serial:///dev/DEVICE?baud=N",
+                    robot=_robot, pair=_pair)

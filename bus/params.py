@@ -132,3 +132,16 @@ class BusTiming:
             raise ParameterError(
                 f"bus timing must be positive: cycle_ns={self.cycle_ns}, "
                 f"error_ns={self.error_ns}, period_ns={self.period_ns}")
+
+
+@dataclass(frozen=True)
+class DpramParams:
+    """The dual-ported RAM between a unit and the parallel bus (:mod:`bus.dpram`)."""
+
+    #: One access cycle, ns: two accesses to the same word closer than this
+    #: contend and the later side waits on BUSY (substitute: a 120 ns cycle).
+    cycle_ns: int = 120
+
+    def __post_init__(self) -> None:
+        if self.cycle_ns < 1:
+            raise ParameterError(f"DpramParams.cycle_ns must be >= 1, got {self.cycle_ns}")

@@ -47,17 +47,15 @@ import numba as nb
 import numpy as np
 
 from bus import regmap
+from bus.dpram import DPRAM, UNIT, write_block
 from firmware_py.adc import NOISE_BLOCK, calibration_table, code_of_jit
 from firmware_py.control import bang_bang_jit, desired_pressures_jit, pi_step_jit
 from firmware_py.cpu import CpuClock, UnitStats, cycles_to_ns, isr_done, wait_cycles
 from firmware_py.dpram import (
-    DPRAM,
     SEQ_FRESH,
     SEQ_SAME,
     SEQ_TORN,
-    UNIT,
     read_seqlocked_into,
-    write_block,
     write_identity,
 )
 from firmware_py.faults import JointFaults

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from bus import regmap
+from bus.params import DpramParams
 from firmware_py.fixed import INT16_MAX, INT16_MIN
 from lucy_hil.errors import ParameterError
 
@@ -276,18 +277,6 @@ class ControlParams:
         _check(0 < self.p_max_limit_mbar <= INT16_MAX, "p_max_limit_mbar must be 1..32767")
         _check(0 < self.p_max_mbar <= self.p_max_limit_mbar, "p_max_mbar must be 1..limit")
         _check(1 <= self.safe_timeout_periods <= 0xFFFF, "safe_timeout_periods must be 1..65535")
-
-
-@dataclass(frozen=True)
-class DpramParams:
-    """The dual-ported RAM between the unit and the parallel bus."""
-
-    #: One access cycle, ns: two accesses to the same word closer than this
-    #: contend and the later side waits on BUSY (substitute: a 120 ns cycle).
-    cycle_ns: int = 120
-
-    def __post_init__(self) -> None:
-        _check(self.cycle_ns >= 1, "cycle_ns must be >= 1")
 
 
 @dataclass(frozen=True)

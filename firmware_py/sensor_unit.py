@@ -27,15 +27,9 @@ import numba as nb
 import numpy as np
 
 from bus import regmap
+from bus.dpram import DPRAM, UNIT, write_block
 from firmware_py.cpu import CpuClock, UnitStats, cycles_to_ns, isr_done, wait_cycles
-from firmware_py.dpram import (
-    DPRAM,
-    SEQ_FRESH,
-    UNIT,
-    read_seqlocked_into,
-    write_block,
-    write_identity,
-)
+from firmware_py.dpram import SEQ_FRESH, read_seqlocked_into, write_identity
 from firmware_py.faults import SensorFaults
 from firmware_py.fixed import INT16_MAX, INT16_MIN, sat_u16_jit
 from firmware_py.params import SensorUnitParams

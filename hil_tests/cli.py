@@ -120,6 +120,11 @@ def _run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="output folder (default: out/<scenario name>)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--controller", metavar="MODULE:FACTORY", default=None,
+                        help="the host's controller: a factory taking a "
+                        "host_pc.port.HostContext, as package.module:factory or "
+                        "path/to/file.py:factory (default: the scenario's, normally the "
+                        "paper's computed torque + delta-p)")
     _realtime_arguments(parser, "the host's real-time loop (--link to an external robot)")
 
 
@@ -137,6 +142,10 @@ def _run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration,
                              link=args.link)
+    if args.controller is not None:
+        from host_pc.port import load_controller
+
+        load_controller(args.controller)  # a bad name is one line, before anything runs
     out = args.out or f"out/{scenario.name}"
     from hil_tests.host_run import needs_external_robot
 
@@ -151,7 +160,8 @@ def _run(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     try:
-        result = run_scenario(scenario, out, progress, plots=not args.no_plots)
+        result = run_scenario(scenario, out, progress, plots=not args.no_plots,
+                              controller=args.controller)
     finally:
         bar.close()
     print(format_summary(result.summary))
@@ -174,6 +184,7 @@ def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
           flush=True)
     result = run_host_over_link(
         scenario, out, cpu=args.cpu, rt_priority=args.rt_priority,
+        controller=args.controller,
         on_start=lambda: print("lucy-hil run: robot identified, configured; real-time loop "
                                "started", flush=True))
     print(format_summary(result.summary))
@@ -189,15 +200,21 @@ def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
     return EXIT_OK if result.passed else EXIT_FAILED
 
 
+def _shipped(name: str) -> object:
+    from hil_tests.scenario import SCENARIO_DIR
+
+    return SCENARIO_DIR / f"{name}.toml"
+
+
 def _serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", metavar="SCENARIO", nargs="?",
-                        default="hil_tests/scenarios/paper_single_support.toml",
+                        default=str(_shipped("paper_single_support")),
                         help="scenario TOML file: the robot's parameters, seed and robot-side "
                         "faults (default: the paper's single-support scenario)")
     parser.add_argument("--link", metavar="URL", required=True,
                         help="where the robot answers: serial://pty (a new pty pair; its "
                         "device is printed), serial:///dev/ttyX?baud=N, tcp://:PORT "
-                        "(for serial://socket://HOST:PORT hosts), can://INTERFACE/CHANNEL")
+                        "(hosts open tcp://HOST:PORT), can://INTERFACE/CHANNEL")
     parser.add_argument("--duration", type=float, metavar="S", default=None,
                         help="stop after S seconds of wall time (default: until Ctrl-C)")
     parser.add_argument("--bind", metavar="ADDR", default=None,

@@ -34,7 +34,6 @@ wake-up latency (p50/p99/max, histogram) and compute time.
 
 from __future__ import annotations
 
-import copy
 import gc
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -45,23 +44,28 @@ import numpy as np
 
 from bus import messages, regmap
 from bus.link import Link, open_link, parse_url
+from firmware_py.params import AdcParams
 from hil_tests.recorder import FAULT_EVENT, Recorder
-from hil_tests.robot import PERIOD_NS
+from hil_tests.recording import HostSignals, RunRecording, TelemetrySignals
 from hil_tests.runlog import write_run_log
-from hil_tests.scenario import HostMiss, Scenario
-from hil_tests.summary import build_summary, write_summary
-from hil_tests.testbench import (
+from hil_tests.runner import host_link_figures
+from hil_tests.scenario import Scenario
+from hil_tests.spec import (
+    PERIOD_NS,
+    BenchSpec,
     build_host,
     duration_ns_of,
     spec_from_scenario,
+    stand_angles_rad,
     startup_config,
 )
-from host_pc.cycle import HostController, telemetry_from_angles
+from hil_tests.summary import build_summary, evaluate_criteria, write_summary
+from host_pc.cycle import telemetry_from_angles
 from host_pc.link_io import LinkCycle, setpoints_message
+from host_pc.port import HostContext, HostPort, make_controller
 from host_pc.realtime import LoopReport, RealTimeLoop, histogram_dict
 from host_pc.startup import start_up
 from lucy_hil.errors import LinkError, WallTimeoutError
-from plant.mechanics import Mechanics
 
 #: How long the host waits for the robot's identity, s.
 IDENTIFY_TIMEOUT_S = 0.5
@@ -156,29 +160,55 @@ def identify(link: Link, timeout_s: float = IDENTIFY_TIMEOUT_S) -> messages.Iden
                         f"other end, or check the cable, baud rate and power") from None
 
 
+class _HostFaults:
+    """The :class:`~hil_tests.faults.FaultTarget` of a host over a link: host faults
+    only (the periods to skip, known before the loop starts); robot and link faults
+    are serve's (a note says so)."""
+
+    robot = None
+    medium = None
+
+    def __init__(self, spec: BenchSpec) -> None:
+        self.seed = spec.seed
+        self.adc: AdcParams = spec.unit.adc
+        self.skip: set[int] = set()
+        self.events: list[tuple[int, str]] = []
+
+    def at(self, t_ns: int, action: Callable[[int], None]) -> None:  # pragma: no cover
+        raise LinkError("a host over a link runs no timed actions")
+
+    def event(self, t_ns: int, text: str) -> None:
+        self.events.append((t_ns, text))
+
+    def skip_host_periods(self, t_ns: int, periods: int, text: str = "") -> bool:
+        k0 = t_ns // PERIOD_NS
+        self.skip.update(range(k0, k0 + periods))
+        self.event(t_ns, text or f"host misses {periods} periods")
+        return True
+
+
 def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
                        url: str | None = None, cpu: int | None = None,
                        rt_priority: int | None = None,
                        stop_after_s: float | None = None,
-                       on_start: Callable[[], None] | None = None) -> HostRunResult:
+                       on_start: Callable[[], None] | None = None,
+                       controller: str | None = None) -> HostRunResult:
     """Run the scenario's host in real time over ``url`` (default: the scenario's link).
 
     ``stop_after_s``: end the loop early (wall time), as a host that dies would.
-    ``on_start`` is called when the real-time loop is about to start.
+    ``on_start`` is called when the real-time loop is about to start. ``controller``:
+    the host's controller factory instead of the scenario's (host_pc.port).
     """
-    spec = spec_from_scenario(scenario)
+    spec = spec_from_scenario(scenario, controller)
     url = url or spec.link_url
-    _estimated, _trajectory, host = build_host(spec)
-    duration_ns = duration_ns_of(spec, host.trajectory)
+    context, host = build_host(spec)
+    duration_ns = duration_ns_of(spec, context.trajectory)
     if stop_after_s is not None:
         duration_ns = min(duration_ns, int(stop_after_s * 1e9))
-    skip: set[int] = set()
-    faults: list[tuple[int, str]] = []
-    for fault in scenario.timed_faults():
-        if isinstance(fault, HostMiss):
-            k0 = fault.at_ns // PERIOD_NS
-            skip.update(range(k0, k0 + fault.periods))
-            faults.append((fault.at_ns, f"host misses {fault.periods} periods"))
+    target = _HostFaults(spec)
+    notes = [note for fault in scenario.timed_faults()
+             if (note := fault.schedule(target)) is not None]
+    skip = target.skip
     rows: list[Row] = []
     # The garbage collector is paused from before the start-up on (the loop would pause
     # it only after a full collection, which can outlast the units' 10 ms safe timeout
@@ -187,14 +217,14 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        ident, report, link_stats = _host_session(url, spec, host, duration_ns, skip, rows,
-                                                  cpu, rt_priority, on_start)
+        ident, report, link_stats = _host_session(url, spec, context, host, duration_ns, skip,
+                                                  rows, cpu, rt_priority, on_start)
     finally:
         if gc_was_enabled:
             gc.enable()
     missed = sum(1 for k, _msg, tau, _a, _s in rows if tau is None and k in skip)
-    arrays, recorder = _recording(scenario, spec, host, rows)
-    for t_ev, text in faults:
+    arrays, recorder = _recording(scenario, spec, context, rows)
+    for t_ev, text in target.events:
         recorder.event(t_ev, FAULT_EVENT, "host", text=text)
     files: list[Path] = []
     sha = ""
@@ -209,30 +239,32 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
         files.append(log)
     summary = _summary(scenario, spec, host, arrays, recorder, rows, report, link_stats, url,
                        sha, missed, duration_ns)
+    summary["notes"] = notes
     if out_dir is not None:
         write_summary(Path(out_dir) / "summary.json", summary)
         files.append(Path(out_dir) / "summary.json")
     return HostRunResult(summary, arrays, report, ident, files)
 
 
-def _host_session(url: str, spec: Any, host: Any, duration_ns: int, skip: set[int],
-                  rows: list[Row], cpu: int | None,
+def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPort,
+                  duration_ns: int, skip: set[int], rows: list[Row], cpu: int | None,
                   rt_priority: int | None, on_start: Callable[[], None] | None,
                   ) -> tuple[messages.Identity, LoopReport, Any]:
     """Identify, start up, run the loop; the link is closed when it returns."""
     with open_link(url) as link:
         ident = identify(link)
-        q0 = host.trajectory.sample(0)[0]
-        cfg = startup_config(spec, host.mechanics.joint_angles(q0))
-        _warm_up(host)
-        started = start_up(link, host, cfg)
+        angles0 = stand_angles_rad(context.trajectory, context.estimated)
+        cfg = startup_config(spec, angles0)
+        _warm_up(spec, context, angles0)
+        started = start_up(link, host, cfg, stand_angles_rad=angles0,
+                           joint_names=spec_joint_names(spec), period_ns=PERIOD_NS)
         tap = _TapLink(link, started.reply)
         cycle = LinkCycle(host, tap)  # type: ignore[arg-type]
-        observer = host.observer
 
         def observed() -> np.ndarray | None:
             """The host's joint angles this period (None before it heard the robot)."""
-            return observer.angle.copy() if observer.initialised else None
+            angles = host.measured_angles_rad()
+            return None if angles is None else np.array(angles, float)
 
         def work(k: int) -> None:
             if k in skip:
@@ -240,7 +272,8 @@ def _host_session(url: str, spec: Any, host: Any, duration_ns: int, skip: set[in
                 return
             stats = cycle(k)  # re-homing configuration included
             msg = tap.last.msg if tap.last is not None else None
-            rows.append((k, msg, stats.tau_nm, observed(), tap.on_stand(msg)))
+            rows.append((k, msg, stats.tau_nm if stats is not None else None, observed(),
+                         tap.on_stand(msg)))
 
         loop = RealTimeLoop(PERIOD_NS, cpu=cpu, rt_priority=rt_priority, pause_gc=False)
         if on_start is not None:
@@ -254,15 +287,21 @@ def _host_session(url: str, spec: Any, host: Any, duration_ns: int, skip: set[in
 Row = tuple[int, Any, Any, "np.ndarray | None", bool]
 
 
-def _warm_up(host: HostController) -> None:
-    """Run a copy of the controller through its first periods on made-up telemetry
-    (the stand's angles, as from a running robot) and throw it away: every first call
-    (lazy set-up, numba kernels loaded from their cache) happens here, not in the
-    real-time loop (a 3 ms first period made it skip six). The link's framing is
-    warmed by the identify and start-up exchanges.
+def spec_joint_names(spec: BenchSpec) -> tuple[str, ...]:
+    """The six joints of the spec's configuration, in unit order."""
+    from plant.mechanics import JOINT_NAMES
+
+    return JOINT_NAMES[spec.configuration]
+
+
+def _warm_up(spec: BenchSpec, context: HostContext, angles0: np.ndarray) -> None:
+    """Run a second controller of the same factory through its first periods on
+    made-up telemetry (the stand's angles, as from a running robot) and throw it
+    away: every first call (lazy set-up, numba kernels loaded from their cache)
+    happens here, not in the real-time loop (a 3 ms first period made it skip six).
+    The link's framing is warmed by the identify and start-up exchanges.
     """
-    trial = copy.deepcopy(host)
-    angles0 = trial.mechanics.joint_angles(trial.trajectory.sample(0)[0])
+    trial = make_controller(spec.controller, context)
     trial.step(None, 0)
     for k in range(1, 4):
         setpoints, _stats = trial.step(telemetry_from_angles(angles0, seq=k), k)
@@ -270,60 +309,31 @@ def _warm_up(host: HostController) -> None:
     trial.pending_config()
 
 
-def _recording(scenario: Scenario, spec: Any, host: Any,
+def _recording(scenario: Scenario, spec: BenchSpec, context: HostContext,
                rows: list[Row]) -> tuple[dict[str, Any], Recorder]:
-    """The recorder's arrays from the kept periods (after the loop: not real time)."""
-    rec = Recorder(scenario.joint_names, capacity=max(1, len(rows)))
-    true = Mechanics(spec.plant, spec.configuration)
-    B, off = true.rel_matrix, true.rel_offset
+    """The recording from the kept periods (after the loop: not real time)."""
+    rec = RunRecording(scenario.joint_names, capacity=max(1, len(rows)))
+    host_signals = HostSignals(context.trajectory, spec.plant, spec.configuration)
+    telemetry = TelemetrySignals()
     single = spec.configuration == "single_support"
-    nan6, nan12 = np.full(6, np.nan), np.full(12, np.nan)
-    status = np.zeros(regmap.N_UNITS, np.int64)
-    p_des, p_meas = nan12.copy(), nan12.copy()
-    zmp = body = np.nan
     for k, msg, tau_cmd, angle, on_stand in rows:
-        q_des, w_des, wd_des = host.trajectory.sample(k)
-        tau_ff = true.joint_torques(true.inverse_dynamics(q_des, w_des, wd_des))
-        if isinstance(msg, messages.Telemetry):
-            for i, j in enumerate(msg.joints):
-                p_des[2 * i], p_des[2 * i + 1] = j.p1_des_mbar, j.p2_des_mbar
-                p_meas[2 * i], p_meas[2 * i + 1] = j.p1_mbar, j.p2_mbar
-                status[i] = j.status & 0xFFFF
-            s = msg.sensor
-            status[regmap.SENSOR_UNIT_INDEX] = s.status & 0xFFFF
-            body = regmap.to_int16(s.body_angle) * 1e-4
-            # on the stand, the stand carries part of the weight: no ZMP
-            zmp = (np.nan if s.status & regmap.ST_COP_INVALID or on_stand
-                   else regmap.to_int16(s.cop_x) * 1e-4)
-        q_meas = angle if angle is not None else nan6
-        rec.record(
-            k * PERIOD_NS, q_des_rad=B @ q_des + off, qd_des_rad_s=B @ w_des,
-            q_meas_rad=q_meas, tau_ff_nm=tau_ff,
-            tau_cmd_nm=np.asarray(tau_cmd) if tau_cmd is not None else nan6,
-            zmp_des_x_m=true.zmp_x(q_des, w_des, wd_des) if single else np.nan,
-            p_des_pa=p_des * regmap.PA_PER_MBAR, p_meas_pa=p_meas * regmap.PA_PER_MBAR,
-            unit_status=status, safe=(status & regmap.ST_SAFE) != 0,
-            # measured values stand in for the plant's (module docstring)
-            q_rad=q_meas, qd_rad_s=nan6, tau_nm=nan6, p_pa=p_meas * regmap.PA_PER_MBAR,
-            valves=np.zeros(12), zmp_x_m=zmp if single else np.nan, body_angle_rad=body,
-            air_drawn_kg=np.nan)
-    return rec.as_arrays(), rec
+        telemetry.update(msg, on_stand)
+        host = host_signals(k, angle, None)
+        if tau_cmd is not None:
+            host["tau_cmd_nm"] = np.asarray(tau_cmd)
+        plant = telemetry.plant_stand_ins(host["q_meas_rad"], single)
+        rec.row(k * PERIOD_NS, host, telemetry.units(), plant)
+    return rec.recorder.as_arrays(), rec.recorder
 
 
 def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], recorder: Recorder,
              rows: list[Row], report: LoopReport, st: Any,
              url: str, sha: str, missed: int, duration_ns: int) -> dict[str, Any]:
     link = {
-        "frames_sent": st.frames_sent, "frames_received": st.frames_received,
-        "crc_errors": st.crc_errors, "decode_errors": st.decode_errors,
-        "sequence_gaps": st.sequence_gaps,
-        "stale_periods": int(sum(host.stats.stale_counts)),
+        **host_link_figures(st, host.stats),
         "deadline_misses": report.deadline_misses,
         "periods_skipped": report.periods_skipped,
-        "host_missed_periods": missed,
-        "periods_without_telemetry": host.stats.periods_without_telemetry,
-        "wire_frames_sent": st.wire_frames_sent,
-        "wire_frames_received": st.wire_frames_received, "timeouts": st.timeouts,
+        "host_missed_periods": missed, "timeouts": st.timeouts,
     }
     units = _unit_figures(scenario, arrays, rows, spec.unit.cpu.budget_cycles)
     lat_us = report.latency_ns / 1e3
@@ -377,8 +387,6 @@ def _null_unobservable(summary: dict[str, Any], scenario: Scenario) -> dict[str,
     for joint in summary["joints"].values():
         for key in NULL_PER_JOINT_OVER_LINK:
             joint[key] = {"min": None, "max": None} if isinstance(joint[key], dict) else None
-    from hil_tests.summary import evaluate_criteria
-
     verdicts = evaluate_criteria(summary, scenario.criteria)
     for v in verdicts:
         if v["value"] is None or (isinstance(v["value"], dict) and None in v["value"].values()):

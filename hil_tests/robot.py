@@ -17,11 +17,13 @@ Events it schedules (``hil_tests/scheduler.py``):
 * every 125 us, ``poll(t_ns, bus)``: the gateway's turn (the caller's), which
   performs the parallel-bus word cycles into the DPRAMs.
 
-The plant starts held at the trajectory's initial state (a test stand);
-:meth:`release` lets it go. Robot-side faults (stuck valve, stuck sensor,
-supply drop, encoder glitch, unit reset) are scheduled with times relative
-to the release; before the release is known (``serve``: the host decides
-when it starts) they wait and are scheduled when it happens.
+The plant is any :class:`plant.port.PlantPort` (``spec.plant_model``): the robot
+side reaches it only through that port. It starts held at the trajectory's
+initial state (a test stand); :meth:`release` lets it go. Robot-side faults
+(:mod:`hil_tests.faults`: stuck valve, stuck sensor, supply drop, encoder
+glitch, unit reset) are scheduled with :meth:`at`, times relative to the
+release; before the release is known (``serve``: the host decides when it
+starts) they wait and are scheduled when it happens.
 
 Randomness: every unit's noise and the ISR phases come from
 ``numpy.random.SeedSequence(spec.seed)``, so the same spec and seed give the
@@ -32,7 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -41,22 +43,18 @@ from bus.parallel_bus import ParallelBus
 from firmware_py.joint_unit import JointPins, JointUnit
 from firmware_py.sensor_unit import SensorPins, SensorUnit
 from hil_tests.scheduler import PRIO_BUS, PRIO_FAULT, PRIO_UNIT_ISR, Scheduler
+from hil_tests.spec import PERIOD_NS, BenchSpec
 from host_pc.delta_p import DeltaPUnit
 from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
-from plant.plant import LucyPlant
+from plant.port import PlantPort, make_plant
 
-if TYPE_CHECKING:
-    from hil_tests.testbench import BenchSpec
+__all__ = ["MICROFRAME_NS", "PERIOD_NS", "EmulatedRobot", "Poll"]
 
-PERIOD_NS = 500_000
 MICROFRAME_NS = params.MICROFRAME_NS
 
 #: ``poll(t_ns, bus)``: the gateway's turn every :data:`MICROFRAME_NS`.
 Poll = Callable[[int, ParallelBus], Any]
-#: Robot-side fault kinds of a scenario (:mod:`hil_tests.scenario`).
-ROBOT_FAULTS = frozenset({"valve_stuck_open", "sensor_stuck", "supply_drop",
-                          "encoder_glitch", "unit_reset", "crystal_error"})
 
 
 class EmulatedRobot:
@@ -77,18 +75,15 @@ class EmulatedRobot:
         self.poll = poll
         seeds = np.random.SeedSequence(spec.seed).spawn(regmap.N_UNITS + 2)
         # --- plant, held at the trajectory's initial state ----------------------------
-        q0, w0, wd0 = initial
-        self.plant = LucyPlant(spec.plant, spec.configuration)  # type: ignore[arg-type]
-        mech = self.plant.mechanics
-        self.angles0 = mech.joint_angles(q0)
-        tau0 = mech.joint_torques(mech.inverse_dynamics(q0, w0, wd0))
+        self.plant: PlantPort = make_plant(spec.plant_model, spec.plant, spec.configuration)
+        angles0, rates0, tau0 = self.plant.stand_pose(*initial)
+        self.angles0 = angles0
         pre = DeltaPUnit(lucy_joints(spec.plant), spec.pm_pa,
-                         spec.plant.muscle.max_gauge_pa).compute(self.angles0, tau0)
+                         spec.plant.muscle.max_gauge_pa).compute(angles0, tau0)
         p0 = np.empty(12)
         p0[0::2], p0[1::2] = pre.p1_des_pa, pre.p2_des_pa
-        self._stand_state = (self.angles0, p0, mech.joint_rates(w0))
-        self.plant.reset(*self._stand_state)
-        self.plant._flags[1] = 1.0  # held (frozen mechanics) until the release
+        self._stand_state = (angles0, p0, rates0)
+        self.plant.put_on_stand(*self._stand_state)  # held until the release
         # --- units and bus ------------------------------------------------------------
         phase_rng = np.random.default_rng(seeds[-1])
         self.units: list[JointUnit] = []
@@ -103,7 +98,6 @@ class EmulatedRobot:
                                  first_isr_ns=int(phase_rng.integers(0, PERIOD_NS)))
         self.bus = ParallelBus([u.dpram for u in self.units] + [self.sensor.dpram])
         self._pins = [JointPins() for _ in self.units]
-        self._atm = spec.plant.pneumatics.atmosphere_pa
         #: Release instant (virtual ns), None while the stand holds the robot.
         self.t_release_ns: int | None = None
         self._pending: list[tuple[int, Callable[[int], None]]] = []
@@ -130,18 +124,13 @@ class EmulatedRobot:
         simulated second: everything it needs is bound here, once."""
         plant = self.plant
         k = unit.unit
-        atm = self._atm
-        x = plant.x  # the plant's state, updated in place
-        i1, i2 = 12 + 2 * k, 13 + 2 * k  # gauge pressures of muscles 2k, 2k+1 (IX_P)
-        advance_to, joint_angle_rad = plant.advance_to, plant.joint_angle_rad
+        advance_to, joint_pins = plant.advance_to, plant.joint_pins
         command_valves, unit_isr, clock = plant.command_valves, unit.isr, unit.clock
         push = self.sched.push
 
         def isr(t: int) -> None:
             advance_to(t)
-            pins.angle_rad = joint_angle_rad(k)
-            pins.p1_abs_pa = x.item(i1) + atm
-            pins.p2_abs_pa = x.item(i2) + atm
+            pins.angle_rad, pins.p1_abs_pa, pins.p2_abs_pa = joint_pins(k)
             port, t_port = unit_isr(t, pins)
             t_plant = plant.t_ns
             command_valves(t_port if t_port > t_plant else t_plant, k, port)
@@ -152,14 +141,14 @@ class EmulatedRobot:
     def _make_sensor_isr(self) -> Callable[[int], None]:
         """The sensor unit's ISR event (as :meth:`_make_isr`)."""
         plant, sensor = self.plant, self.sensor
-        advance_to, sensor_values, sensor_isr = plant.advance_to, plant.sensor_values, sensor.isr
+        advance_to, sensor_pins, sensor_isr = plant.advance_to, plant.sensor_pins, sensor.isr
         clock = sensor.clock
         push = self.sched.push
         pins = SensorPins()
 
         def isr(t: int) -> None:
             advance_to(t)
-            pins.fx_n, pins.fy_n, pins.cop_x_m, pins.body_angle_rad = sensor_values()
+            pins.fx_n, pins.fy_n, pins.cop_x_m, pins.body_angle_rad = sensor_pins()
             sensor_isr(t, pins)
             push(clock.next_isr_ns, isr, PRIO_UNIT_ISR)
 
@@ -168,7 +157,7 @@ class EmulatedRobot:
     def release(self, t: int) -> None:
         """The stand lets the robot go at ``t`` (now); pending faults are scheduled."""
         self.plant.advance_to(t)
-        self.plant._flags[1] = 0.0
+        self.plant.release()
         if self.t_release_ns is None or self.t_release_ns != t:
             self.t_release_ns = t
         self.events.append((t - self.t_release_ns, "release"))
@@ -183,8 +172,7 @@ class EmulatedRobot:
         pose again, so the start-up's homing holds). A later :meth:`release` starts
         it as the first did; the scenario's faults belonged to the first run."""
         self.plant.advance_to(t)
-        self.plant.reset(*self._stand_state)
-        self.plant._flags[1] = 1.0
+        self.plant.put_on_stand(*self._stand_state)
         for unit in self.all_units:
             unit.reset(t)
         self.t_release_ns = None
@@ -197,7 +185,16 @@ class EmulatedRobot:
     def all_units(self) -> list[JointUnit | SensorUnit]:
         return [*self.units, self.sensor]
 
-    # --- faults (times relative to the release) ---------------------------------------------
+    @property
+    def now_ns(self) -> int:
+        """The robot's virtual time (the scheduler's), ns."""
+        return self.sched.now_ns
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.plant.joint_names
+
+    # --- faults and events (times relative to the release) ------------------------------------
     def at(self, t_ns: int, action: Callable[[int], None]) -> None:
         """Run ``action(t)`` at ``t_ns`` after the release (before anyone samples);
         before the release is known it waits for it."""
@@ -207,103 +204,18 @@ class EmulatedRobot:
         t0 = self.t_release_ns
         self.sched.at(t_ns + t0, lambda t: action(t - t0), PRIO_FAULT)
 
-    def _event(self, t_ns: int, text: str) -> None:
+    def event(self, t_ns: int, text: str) -> None:
+        """Note what happened at ``t_ns`` after the release (:attr:`events`)."""
         self.events.append((t_ns, text))
 
     def joint_index(self, joint: str | int) -> int:
         """Unit index of a joint named as in the reports (or an index 0..5)."""
-        names = self.plant.mechanics.joint_names
-        if isinstance(joint, int) and 0 <= joint < len(names):
+        names = self.plant.joint_names
+        if isinstance(joint, int) and not isinstance(joint, bool) and 0 <= joint < len(names):
             return joint
         if joint in names:
             return names.index(joint)  # type: ignore[arg-type]
-        raise ParameterError(f"unknown joint {joint!r}; valid: {', '.join(names)}")
+        raise ParameterError(f"unknown joint {joint!r}; valid: {', '.join(names)} "
+                             f"(or an index 0..{len(names) - 1})")
 
-    def valve_stuck_open(self, t_ns: int, joint: str | int, port_mask: int,
-                         duration_ns: int | None = None) -> None:
-        """Valves of a joint unit's port (``port_mask``, bus.regmap layout) stuck open."""
-        k = self.joint_index(joint)
-        name = self.plant.mechanics.joint_names[k]
 
-        def act(t: int) -> None:
-            self.units[k].faults.valve_stuck_open_mask |= port_mask
-            self._event(t, f"{name} valves 0x{port_mask:03x} stuck open")
-
-        def release(t: int) -> None:
-            self.units[k].faults.valve_stuck_open_mask &= ~port_mask
-            self._event(t, f"{name} valves 0x{port_mask:03x} free again")
-        self.at(t_ns, act)
-        if duration_ns is not None:
-            self.at(t_ns + duration_ns, release)
-
-    def sensor_stuck(self, t_ns: int, joint: str | int, channel: int, code: int,
-                     duration_ns: int | None = None) -> None:
-        """Pressure channel ``channel`` (0: muscle 1, 1: muscle 2) stuck at ADC ``code``."""
-        k = self.joint_index(joint)
-        name = self.plant.mechanics.joint_names[k]
-
-        def act(t: int) -> None:
-            self.units[k].faults.stick_sensor(channel, code)
-            self._event(t, f"{name} pressure sensor {channel + 1} stuck at code {code}")
-
-        def release(t: int) -> None:
-            self.units[k].faults.stick_sensor(channel, None)
-            self._event(t, f"{name} pressure sensor {channel + 1} released")
-        self.at(t_ns, act)
-        if duration_ns is not None:
-            self.at(t_ns + duration_ns, release)
-
-    def supply_drop(self, t_ns: int, to_pa: float, ramp_ns: int = 0) -> None:
-        """The supply pressure falls to ``to_pa`` gauge (linearly over ``ramp_ns``, 1 ms steps)."""
-        def act(t: int) -> None:
-            start = self.plant.supply_gauge_pa
-            steps = max(1, ramp_ns // 1_000_000)
-            for i in range(1, steps + 1):
-                when = self.sched.now_ns + (ramp_ns * i) // steps
-                self.plant.set_supply_pressure(when, start + (to_pa - start) * i / steps)
-            self._event(t, f"supply falls to {to_pa / 1e5:.2f} bar")
-        self.at(t_ns, act)
-
-    def encoder_glitch(self, t_ns: int, joint: str | int, counts: int) -> None:
-        """``counts`` spurious encoder flanks on a joint."""
-        k = self.joint_index(joint)
-
-        def act(t: int) -> None:
-            self.units[k].faults.glitch_encoder(counts)
-            self._event(t, f"{self.plant.mechanics.joint_names[k]} encoder glitch {counts:+d}")
-        self.at(t_ns, act)
-
-    def unit_reset(self, t_ns: int, unit: str | int) -> None:
-        """A unit resets (hardware reset, reboot, ST_RESET); ``unit``: joint or "sensor"."""
-        target: JointUnit | SensorUnit
-        if unit in ("sensor", regmap.SENSOR_UNIT_INDEX):
-            target, name = self.sensor, "sensor"
-        else:
-            k = self.joint_index(unit)
-            target, name = self.units[k], self.plant.mechanics.joint_names[k]
-
-        def act(t: int) -> None:
-            target.reset(self.sched.now_ns)
-            self._event(t, f"{name} unit reset")
-        self.at(t_ns, act)
-
-    def apply(self, fault: Any) -> None:
-        """Schedule a robot-side scenario fault (:data:`ROBOT_FAULTS`)."""
-        kind = fault.kind
-        if kind == "valve_stuck_open":
-            self.valve_stuck_open(fault.at_ns, fault.joint_index, fault.port_mask,
-                                  fault.duration_ns)
-        elif kind == "sensor_stuck":
-            self.sensor_stuck(fault.at_ns, fault.joint_index, fault.muscle_channel,
-                              fault.adc_code(self.spec.unit.adc), fault.duration_ns)
-        elif kind == "supply_drop":
-            self.supply_drop(fault.at_ns, fault.to_gauge_pa, fault.ramp_ns)
-        elif kind == "encoder_glitch":
-            self.encoder_glitch(fault.at_ns, fault.joint_index, fault.counts)
-        elif kind == "unit_reset":
-            self.unit_reset(fault.at_ns, fault.unit_index)
-        elif kind == "crystal_error":
-            pass  # built into the unit's clock (BenchSpec.crystal_ppm)
-        else:
-            raise ParameterError(f"{kind!r} is not a robot-side fault; robot-side: "
-                                 f"{', '.join(sorted(ROBOT_FAULTS))}")

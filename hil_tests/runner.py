@@ -2,11 +2,13 @@
 
 :func:`run_scenario` is what ``lucy-hil run`` and the scenario tests call. It
 builds the :class:`~hil_tests.testbench.Testbench` from a validated
-:class:`~hil_tests.scenario.Scenario`, schedules its faults, records every
-signal once per host period (:class:`~hil_tests.recorder.Recorder`), and, when
-given an output folder, writes ``summary.json``, the MCAP run log and the
-paper's figures there. Everything that enters the recording and the log comes
-from the virtual clock, so the same scenario and seed give the same bytes.
+:class:`~hil_tests.scenario.Scenario` (:func:`build_bench`: its faults
+scheduled), runs it, and :func:`bench_result` turns what the bench recorded
+(:class:`~hil_tests.recording.RunRecording`) into the summary and, given an
+output folder, writes ``summary.json``, the MCAP run log and the paper's figures
+there (``Testbench.save`` is the same for scripts). Everything that enters the
+recording and the log comes from the virtual clock, so the same scenario and
+seed give the same bytes.
 """
 
 from __future__ import annotations
@@ -18,13 +20,15 @@ from typing import Any
 
 import numpy as np
 
-from bus import regmap
-from hil_tests.recorder import FAULT_EVENT, Recorder
+from bus.stats import LinkStats
+from hil_tests.recorder import FAULT_EVENT, Recorder, RunEvent
 from hil_tests.runlog import write_candump, write_run_log
 from hil_tests.scenario import Scenario
+from hil_tests.spec import spec_from_scenario
 from hil_tests.summary import build_summary, write_summary
-from hil_tests.testbench import PERIOD_NS, CanWiring, Testbench, spec_from_scenario
+from hil_tests.testbench import Testbench
 from host_pc.errors import GaitInfeasibleError
+from lucy_hil.errors import ParameterError
 
 #: The CAN trace of a run over ``can://`` (candump log format, virtual time).
 CANDUMP_NAME = "bus.candump"
@@ -47,73 +51,11 @@ class RunResult:
         return bool(self.summary["passed"])
 
 
-class Probe:
-    """Records one row per host period from the host, the units and the plant."""
-
-    def __init__(self, bench: Testbench, recorder: Recorder) -> None:
-        self.bench = bench
-        self.recorder = recorder
-        plant = bench.plant
-        self._B = plant.mechanics.rel_matrix
-        self._off = plant.mechanics.rel_offset
-        self._single = bench.spec.configuration == "single_support"
-        self._units = bench.units
-        self._status = np.zeros(regmap.N_UNITS, np.int64)
-        self._safe = np.zeros(regmap.N_UNITS, bool)
-        self._p_des = np.zeros(12)
-        self._p_meas = np.zeros(12)
-        self._last_safe = [False] * regmap.N_UNITS
-        self._unit_names = [*plant.mechanics.joint_names, "sensor"]
-
-    def __call__(self, bench: Testbench, t_ns: int) -> None:
-        if t_ns < 0:
-            return  # start-up hold: recording starts at the release
-        plant = bench.plant
-        host = bench.host
-        mech = plant.mechanics
-        k = t_ns // PERIOD_NS
-        q_des, w_des, wd_des = host.trajectory.sample(k)
-        dx, tau = plant.derivatives()
-        q, w = plant.x[0:6], plant.x[6:12]
-        zmp = mech.ground_reaction_fast(q, w, dx[6:12])[2] if self._single else np.nan
-        # perfect-tracking reference: the true model's torques for the desired motion
-        tau_ff = mech.joint_torques(mech.inverse_dynamics(q_des, w_des, wd_des))
-        zmp_des = mech.zmp_x(q_des, w_des, wd_des) if self._single else np.nan
-        for i, unit in enumerate(self._units):
-            dp = unit.dpram
-            self._p_des[2 * i] = regmap.to_int16(dp.peek(regmap.TM_P1_DES_MBAR))
-            self._p_des[2 * i + 1] = regmap.to_int16(dp.peek(regmap.TM_P2_DES_MBAR))
-            self._p_meas[2 * i] = regmap.to_int16(dp.peek(regmap.TM_P1_MBAR))
-            self._p_meas[2 * i + 1] = regmap.to_int16(dp.peek(regmap.TM_P2_MBAR))
-            self._status[i] = unit.status
-        self._status[6] = bench.sensor.status
-        for u in range(regmap.N_UNITS):
-            safe = bool(self._status[u] & regmap.ST_SAFE)
-            self._safe[u] = safe
-            if safe != self._last_safe[u]:
-                self.recorder.event(t_ns, "safe_state_entry" if safe else "safe_state_exit",
-                                    self._unit_names[u])
-                self._last_safe[u] = safe
-        n_in, n_out = plant.valve_counts_open()
-        obs = host.observer
-        q_meas = obs.angle if obs.initialised else np.full(6, np.nan)
-        stats = bench.last_cycle_stats
-        tau_cmd = np.array(stats.tau_nm) if stats is not None else np.full(6, np.nan)
-        self.recorder.record(
-            t_ns, q_des_rad=self._B @ q_des + self._off, qd_des_rad_s=self._B @ w_des,
-            q_meas_rad=q_meas, tau_ff_nm=tau_ff, tau_cmd_nm=tau_cmd, zmp_des_x_m=zmp_des,
-            p_des_pa=self._p_des * regmap.PA_PER_MBAR,
-            p_meas_pa=self._p_meas * regmap.PA_PER_MBAR,
-            unit_status=self._status, safe=self._safe,
-            q_rad=self._B @ q + self._off, qd_rad_s=self._B @ w, tau_nm=tau,
-            p_pa=plant.x[12:24], valves=n_in - n_out, zmp_x_m=zmp,
-            body_angle_rad=plant.sensor_body_angle(), air_drawn_kg=plant.air_drawn_kg)
-
-
-def build_bench(scenario: Scenario) -> Testbench:
-    """The testbench of a scenario (a gait it cannot plan is a ScenarioError)."""
+def build_bench(scenario: Scenario, controller: str | None = None) -> Testbench:
+    """The testbench of a scenario, its faults scheduled (a gait it cannot plan is a
+    ScenarioError); ``controller``: the command line's ``--controller``."""
     try:
-        bench = Testbench(spec_from_scenario(scenario))
+        bench = Testbench(spec_from_scenario(scenario, controller), scenario=scenario)
     except GaitInfeasibleError as exc:
         raise scenario.error("gait." + exc.parameter, str(exc)) from None
     if scenario.duration_ns is None:
@@ -123,28 +65,43 @@ def build_bench(scenario: Scenario) -> Testbench:
     return bench
 
 
-def link_figures(bench: Testbench) -> dict[str, int | float]:
-    """The summary's link statistics, the same keys on every link: the host side's
-    counters plus the robot gateway's (CRC and decode errors, sequence gaps, frames
-    dropped), the medium's (units lost or corrupted by a fault; ``emu://`` adds the
-    USB counters) and the parallel bus's."""
-    st = bench.link.stats
-    gw = bench.gateway.stats
+def host_link_figures(st: LinkStats, host_stats: Any) -> dict[str, int]:
+    """The summary's link statistics the host side can count (every run has them)."""
     return {
         "frames_sent": st.frames_sent, "frames_received": st.frames_received,
-        "crc_errors": st.crc_errors + gw.crc_errors,
-        "decode_errors": st.decode_errors + gw.decode_errors,
-        "sequence_gaps": st.sequence_gaps + gw.sequence_gaps,
-        "stale_periods": int(sum(bench.host.stats.stale_counts)),
-        "deadline_misses": bench.host_missed,
-        "periods_without_telemetry": bench.host.stats.periods_without_telemetry,
+        "crc_errors": st.crc_errors, "decode_errors": st.decode_errors,
+        "sequence_gaps": st.sequence_gaps,
+        "stale_periods": int(sum(host_stats.stale_counts)),
+        "periods_without_telemetry": host_stats.periods_without_telemetry,
         "wire_frames_sent": st.wire_frames_sent,
         "wire_frames_received": st.wire_frames_received,
-        "lost_units": bench.wiring.lost_units,
-        "corrupted_packets": bench.corrupted_packets,
+    }
+
+
+def link_figures(bench: Testbench) -> dict[str, int | float]:
+    """The summary's link statistics, the same keys on every link: the host side's
+    counters (:func:`host_link_figures`) plus the robot gateway's (CRC and decode
+    errors, sequence gaps, frames dropped), the medium's (units lost or corrupted by
+    a fault; ``emu://`` adds the USB counters) and the parallel bus's."""
+    gw = bench.gateway.stats
+    out: dict[str, int | float] = {**host_link_figures(bench.link.stats, bench.host.stats)}
+    out["crc_errors"] += gw.crc_errors
+    out["decode_errors"] += gw.decode_errors
+    out["sequence_gaps"] += gw.sequence_gaps
+    medium = bench.pair.figures()
+    return {
+        "frames_sent": out["frames_sent"], "frames_received": out["frames_received"],
+        "crc_errors": out["crc_errors"], "decode_errors": out["decode_errors"],
+        "sequence_gaps": out["sequence_gaps"], "stale_periods": out["stale_periods"],
+        "deadline_misses": bench.host_missed,
+        "periods_without_telemetry": out["periods_without_telemetry"],
+        "wire_frames_sent": out["wire_frames_sent"],
+        "wire_frames_received": out["wire_frames_received"],
+        "lost_units": medium.pop("lost_units"),
+        "corrupted_packets": medium.pop("corrupted_packets"),
         "bus_errors": bench.bus.stats.bus_errors,
         "robot_dropped_frames": gw.dropped,
-        **bench.wiring.figures(),
+        **medium,
     }
 
 
@@ -159,49 +116,43 @@ def unit_figures(bench: Testbench) -> dict[str, dict[str, int | float]]:
     return out
 
 
-def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
-                 progress: Callable[[int, int], None] | None = None,
+def bench_result(bench: Testbench, out_dir: str | Path | None = None,
                  plots: bool = True) -> RunResult:
-    """Run ``scenario``; write summary, log and plots to ``out_dir`` when given.
-
-    ``progress(t_ns, end_ns)`` is called every 10 ms of virtual time.
-    """
-    bench = build_bench(scenario)
-    try:
-        recorder = Recorder(scenario.joint_names)
-        bench.on_period = Probe(bench, recorder)
-        end = bench.duration_ns
-        t = 0
-        while t < end:
-            t = min(t + PROGRESS_CHUNK_NS, end)
-            bench.run_until(t)
-            if progress is not None:
-                progress(t, end)
-    finally:
-        bench.close()  # the link's medium; every figure stays readable
-    for t_ev, text in bench.events:
-        if t_ev >= 0 and text != "release":
-            recorder.event(t_ev, FAULT_EVENT, "testbench", text=text)
+    """What ``bench`` recorded, as a :class:`RunResult` (summary with the scenario's
+    criteria); with ``out_dir``: summary.json, run.mcap, bus.candump on CAN, figures."""
+    scenario = bench.scenario
+    if scenario is None:
+        raise ParameterError("this bench was built from a BenchSpec, not a scenario: build it "
+                             "with hil_tests.runner.build_bench(scenario) (or the bench "
+                             "fixture) to summarise or save it")
+    if bench.recording is None:
+        raise ParameterError("this bench records nothing (Testbench(..., record=False))")
+    recorder = bench.recording.recorder
+    events = [*recorder.events, *(RunEvent(t_ev, FAULT_EVENT, "testbench", {"text": text})
+                                  for t_ev, text in bench.events
+                                  if t_ev >= 0 and text != "release")]
     arrays = recorder.as_arrays()
+    end = bench.t_ns
     files: list[Path] = []
     sha = ""
-    extra: dict[str, Any] = {"link_url": bench.spec.link_url, "link_kind": bench.wiring.kind}
+    extra: dict[str, Any] = {"link_url": bench.spec.link_url, "link_kind": bench.pair.kind}
+    trace = bench.medium.trace
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         log_path = out / "run.mcap"
-        sha = write_run_log(log_path, arrays, scenario.joint_names, events=recorder.events,
+        sha = write_run_log(log_path, arrays, scenario.joint_names, events=events,
                             metadata={"scenario": scenario.name, "seed": str(scenario.seed)})
         files.append(log_path)
-        if isinstance(bench.wiring, CanWiring):
+        if trace is not None:
             trace_path = out / CANDUMP_NAME
-            extra["candump_sha256"] = write_candump(trace_path, bench.wiring.trace,
-                                                    bench.wiring.candump_interface)
+            extra["candump_sha256"] = write_candump(trace_path, trace,
+                                                    bench.medium.trace_name or "can0")
             files.append(trace_path)
     summary = build_summary(
         arrays, scenario, sim_time_ns=end, wall_time_s=bench.wall_s,
         link_stats=link_figures(bench), unit_stats=unit_figures(bench), log_sha256=sha,
-        events=recorder.events,
+        events=events,
         host_stats={"saturations": int(sum(bench.host.stats.saturation_counts)),
                     "compute_ns_max": bench.host.stats.compute_ns_max},
         extra={"planned_single_support_time_s": getattr(bench.trajectory, "duration_s", None),
@@ -216,3 +167,25 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         if plots:
             files += plot_run(arrays, scenario.configuration, out, title=scenario.name)
     return RunResult(summary, arrays, bench, recorder, files)
+
+
+def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
+                 progress: Callable[[int, int], None] | None = None,
+                 plots: bool = True, controller: str | None = None) -> RunResult:
+    """Run ``scenario``; write summary, log and plots to ``out_dir`` when given.
+
+    ``progress(t_ns, end_ns)`` is called every 10 ms of virtual time; ``controller``
+    names the host's controller factory instead of the scenario's (host_pc.port).
+    """
+    bench = build_bench(scenario, controller)
+    try:
+        end = bench.duration_ns
+        t = 0
+        while t < end:
+            t = min(t + PROGRESS_CHUNK_NS, end)
+            bench.run_until(t)
+            if progress is not None:
+                progress(t, end)
+    finally:
+        bench.close()  # the link's medium; every figure stays readable
+    return bench_result(bench, out_dir, plots)

@@ -34,6 +34,12 @@ faults are scheduled relative to the first release; link faults
 (``link_loss``, ``usb_corrupt``) act on the units the robot's port reads and
 writes; ``host_miss`` is the host's (``lucy-hil run --link`` applies it).
 
+The robot's end of the link comes from the link registry
+(:func:`bus.scheme.open_robot_end`): its gateway, and the medium at the robot's
+connector where link faults act. The scenario's faults schedule themselves
+(:mod:`hil_tests.faults`) on the served robot, which is their
+:class:`~hil_tests.faults.FaultTarget` (robot and medium; no host).
+
 Logs (``out_dir``): ``run.mcap`` with the units' and the plant's signals (no
 ``/host`` channel) stamped in virtual ns since serve started; ``bus.candump`` for
 CAN; ``serve.json`` with :meth:`ServeReport.as_dict`. Each is written atomically
@@ -46,45 +52,34 @@ from __future__ import annotations
 
 import gc
 import json
-import os
-import socket
 import threading
 import time
-import tty
 from array import array
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import serial
 
 from bus import regmap
-from bus.gateway import CanGateway, RobotGateway, SerialGateway
-from bus.link import check_url, parse_url
-from bus.link_can import CanLink, open_can_bus
-from bus.link_serial import FdPort, SerialLink
+from bus.medium import Medium
 from bus.parallel_bus import ParallelBus
-from firmware_py.dpram import VAL
-from hil_tests.recorder import FAULT_EVENT, Recorder
-from hil_tests.robot import PERIOD_NS, ROBOT_FAULTS, EmulatedRobot
+from bus.scheme import open_robot_end, pair_link, robot_forms
+from firmware_py.params import AdcParams
+from hil_tests.recorder import FAULT_EVENT
+from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
+from hil_tests.robot import PERIOD_NS, EmulatedRobot
 from hil_tests.runlog import atomic_output, write_candump, write_run_log
 from hil_tests.scenario import Scenario
-from hil_tests.scheduler import PRIO_FAULT, PRIO_PROBE, Scheduler
-from hil_tests.testbench import (
-    MediumFault,
-    Testbench,
-    corrupter,
-    estimated_params,
-    lose_all,
-    plan_trajectory,
-    spec_from_scenario,
-    through_medium_fault,
-)
+from hil_tests.scheduler import PRIO_FAULT, PRIO_HOST, PRIO_PROBE, Scheduler
+from hil_tests.spec import BenchSpec, plan_trajectory, spec_from_scenario, startup_config
+from host_pc.delta_p import DeltaPUnit
 from host_pc.realtime import apply_realtime, histogram_dict, latency_histogram
-from host_pc.trajectory import TabulatedTrajectory
-from lucy_hil.errors import LinkError, ParameterError
+from host_pc.startup import stand_setpoints
+from lucy_hil.errors import ParameterError
+from plant.joints import lucy_joints
+from plant.mechanics import Mechanics
 
 #: SP_FLAGS of the trajectory's setpoints, which make the stand let go (module docstring).
 _RUN_FLAGS, _RUN_MASK = regmap.SPF_ENABLE, regmap.SPF_ENABLE | regmap.SPF_RESET_FAULTS
@@ -101,255 +96,13 @@ WARM_UP_NS = 20_000_000
 #: SCHED_FIFO, a small sample: spinning below 150 us, 1 of 3 failed; sleeping, 3 of 3
 #: passed).
 SPIN_BELOW_NS = 20_000
-#: The four telemetry words the log takes from each joint unit: p1, p2, p1_des, p2_des.
-_TM_P_FIRST = regmap.TM_P1_MBAR
-assert (regmap.TM_P2_MBAR, regmap.TM_P1_DES_MBAR, regmap.TM_P2_DES_MBAR) == tuple(
-    _TM_P_FIRST + i for i in (1, 2, 3))
 #: Rows per block of the recorder: a new block is allocated while serving (~0.3 ms).
 RECORDER_BLOCK_ROWS = 500
-#: Default listen address of ``tcp://``: loopback only.
-DEFAULT_BIND = "127.0.0.1"
-SERVE_SCHEMES = "serial://pty, serial:///dev/DEVICE?baud=N, tcp://:PORT, can://INTERFACE/CHANNEL"
 
 
-# --- where the robot answers ------------------------------------------------------------
-class TcpServerPort:
-    """A listening TCP socket with pyserial's ``read``/``write``/``in_waiting`` for a
-    :class:`SerialGateway`: accepts one host at a time (``socket://`` URLs); while
-    none is connected nothing arrives and replies are dropped."""
-
-    def __init__(self, bind: str, port: int) -> None:
-        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        try:
-            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.listener.bind((bind, port))
-            self.listener.listen(1)
-        except OSError:
-            self.listener.close()
-            raise
-        self.listener.setblocking(False)
-        self.address: tuple[str, int] = self.listener.getsockname()[:2]
-        self.conn: socket.socket | None = None
-        self.connections = 0
-        self._buf = bytearray()
-
-    def _accept(self) -> None:
-        try:
-            conn, _ = self.listener.accept()
-        except (BlockingIOError, InterruptedError):
-            return
-        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.settimeout(0.05)  # sends; receives never block (MSG_DONTWAIT)
-        self.conn = conn
-        self.connections += 1
-
-    def _drop(self) -> None:
-        if self.conn is not None:
-            self.conn.close()
-            self.conn = None
-
-    @property
-    def in_waiting(self) -> int:
-        if self.conn is None:
-            self._accept()
-        if self.conn is not None:
-            try:
-                data = self.conn.recv(65536, socket.MSG_DONTWAIT)
-                if data:
-                    self._buf += data
-                else:
-                    self._drop()  # the host hung up
-            except (BlockingIOError, InterruptedError):
-                pass
-            except OSError:
-                self._drop()
-        return len(self._buf)
-
-    def read(self, n: int) -> bytes:
-        out = bytes(self._buf[:n])
-        del self._buf[:n]
-        return out
-
-    def write(self, data: bytes) -> int:
-        if self.conn is None:
-            return 0
-        try:
-            self.conn.sendall(data)
-        except OSError:
-            self._drop()
-            return 0
-        return len(data)
-
-    def close(self) -> None:
-        self._drop()
-        self.listener.close()
-
-
-class _FaultyStream:
-    """A byte port whose reads (``"out"``: host -> robot) and writes (``"in"``) pass a
-    :data:`MediumFault` hook first (units: the chunks the gateway reads and writes)."""
-
-    def __init__(self, port: Any, served: ServedPort) -> None:
-        self.port = port
-        self.served = served
-
-    @property
-    def in_waiting(self) -> int:
-        return int(self.port.in_waiting)
-
-    def read(self, n: int) -> bytes:
-        data = self.port.read(n)
-        return (self.served.pass_unit("out", data) or b"") if data else data
-
-    def write(self, data: bytes) -> int:
-        data = self.served.pass_unit("in", data)
-        return self.port.write(data) if data else 0
-
-    def close(self) -> None:
-        self.port.close()
-
-
-class _CanTap:
-    """A python-can bus as the served robot sees it: frames pass the fault hook and
-    are traced with the robot's virtual time."""
-
-    def __init__(self, bus: Any, served: ServedPort) -> None:
-        self.bus = bus
-        self.served = served
-
-    def send(self, msg: Any, timeout: float | None = None) -> None:
-        msg = self.served.pass_unit("in", msg)
-        if msg is not None:
-            self.served.trace.append((self.served.clock(), msg))
-            self.bus.send(msg)
-
-    def recv(self, timeout: float | None = None) -> Any:
-        while True:
-            msg = self.bus.recv(timeout=0)
-            if msg is None:
-                return None
-            self.served.trace.append((self.served.clock(), msg))
-            msg = self.served.pass_unit("out", msg)
-            if msg is not None:
-                return msg
-
-    def shutdown(self) -> None:
-        self.bus.shutdown()
-
-
-@dataclass
-class ServedPort:
-    """The robot's end of a link: its gateway and the port or bus it answers on."""
-
-    kind: str  #: "serial", "tcp" or "can"
-    description: str  #: what it is, for the start-up lines
-    host_url: str  #: the URL a host opens to reach it
-    clock: Callable[[], int]
-    gateway: RobotGateway | None = None
-    fault: MediumFault | None = None
-    lost_units: int = 0
-    corrupted_units: int = 0
-    trace: list[tuple[int, Any]] = field(default_factory=list)
-    candump_interface: str = "can0"
-    notes: list[str] = field(default_factory=list)
-    _close: Callable[[], None] = lambda: None
-
-    def pass_unit(self, direction: str, unit: Any) -> Any:
-        return through_medium_fault(self, direction, unit)
-
-    def close(self) -> None:
-        self._close()
-        self._close = lambda: None
-
-
-def open_served_port(url: str, clock: Callable[[], int], bind: str | None = None) -> ServedPort:
-    """The robot's end of ``url`` (see the module docstring; :class:`LinkError` when wrong)."""
-    if url.startswith("tcp://"):
-        return _open_tcp(url, clock, bind)
-    if bind is not None:
-        raise LinkError(f"--bind applies to tcp:// only, not {url!r}")
-    u = parse_url(url)
-    if u.scheme == "serial":
-        check_url(url)  # baud and bus load
-        baud, _rate = SerialLink._parse(u)
-        if u.target == "pty":
-            return _open_pty(url, clock, baud, "baud" in u.params)
-        if "://" in u.target:
-            raise LinkError(f"{url!r}: serve answers on a device (serial:///dev/ttyX), a pty "
-                            f"(serial://pty) or a TCP port (tcp://:PORT), not on the pyserial "
-                            f"URL {u.target!r}")
-        try:
-            port = serial.serial_for_url(u.target, baudrate=baud, timeout=0, write_timeout=0.5)
-        except (serial.SerialException, ValueError, OSError) as exc:
-            raise LinkError(f"{url!r}: cannot open {u.target!r}: {exc}") from None
-        served = ServedPort("serial", f"serial device {u.target} at {baud} baud",
-                            f"serial://{u.target}?baud={baud}", clock, _close=port.close)
-        served.gateway = SerialGateway(_FaultyStream(port, served))
-        return served
-    if u.scheme == "can":
-        check_url(url)
-        interface, channel, fd, bitrate, data_bitrate, _rate = CanLink.parse(u)
-        bus = open_can_bus(interface, channel, fd, bitrate, data_bitrate, url)
-        served = ServedPort("can", f"CAN bus {interface}/{channel}{' (FD)' if fd else ''}",
-                            url, clock, _close=bus.shutdown)
-        served.candump_interface = channel if channel.isidentifier() else "can0"
-        served.gateway = CanGateway(_CanTap(bus, served), fd)  # type: ignore[arg-type]
-        if interface == "virtual":
-            served.notes.append("python-can's virtual bus reaches hosts in this process only")
-        return served
-    raise LinkError(f"{url!r}: serve answers on {SERVE_SCHEMES}")
-
-
-def _open_pty(url: str, clock: Callable[[], int], baud: int, baud_given: bool) -> ServedPort:
-    master, slave = os.openpty()
-    try:
-        tty.setraw(slave)  # 8 bits, no echo, no line editing, before any host opens it
-        path = os.ttyname(slave)
-    except OSError as exc:
-        os.close(master)
-        os.close(slave)
-        raise LinkError(f"{url!r}: cannot set up a pty pair: {exc}") from None
-    port = FdPort(master)
-
-    def close() -> None:
-        port.close()
-        os.close(slave)  # held open so the pty survives a host that comes and goes
-
-    host_url = f"serial://{path}" + (f"?baud={baud}" if baud_given else "")
-    served = ServedPort("serial", f"pty {path} (raw 8N1)", host_url, clock, _close=close)
-    served.gateway = SerialGateway(_FaultyStream(port, served))
-    return served
-
-
-def _open_tcp(url: str, clock: Callable[[], int], bind: str | None) -> ServedPort:
-    rest = url[len("tcp://"):]
-    hostpart, sep, port_text = rest.rpartition(":")
-    if not sep or "?" in rest or "/" in rest:
-        raise LinkError(f"{url!r}: the TCP endpoint is tcp://:PORT (the address comes from "
-                        f"--bind, default {DEFAULT_BIND})")
-    if hostpart:
-        raise LinkError(f"{url!r}: give the listen address with --bind ADDR, not in the URL "
-                        f"(tcp://:PORT; default {DEFAULT_BIND}, loopback only)")
-    try:
-        port_no = int(port_text)
-        if not 0 <= port_no <= 65535:
-            raise ValueError
-    except ValueError:
-        raise LinkError(f"{url!r}: PORT must be 0..65535 (0: any free port)") from None
-    address = bind or DEFAULT_BIND
-    try:
-        port = TcpServerPort(address, port_no)
-    except OSError as exc:
-        raise LinkError(f"{url!r}: cannot listen on {address}:{port_no}: {exc}") from None
-    host, number = port.address
-    scope = ("loopback only; --bind ADDR to listen elsewhere" if bind is None
-             else f"--bind {bind}: reachable from other machines" if address not in
-             ("127.0.0.1", "localhost", "::1") else f"--bind {bind}")
-    served = ServedPort("tcp", f"TCP {host}:{number} ({scope})",
-                        f"serial://socket://{'127.0.0.1' if host == '0.0.0.0' else host}:"
-                        f"{number}", clock, _close=port.close)
-    served.gateway = SerialGateway(_FaultyStream(port, served))
-    return served
+def serve_schemes() -> str:
+    """The URL forms serve answers on (from the link registry)."""
+    return robot_forms()
 
 
 # --- the served robot -------------------------------------------------------------------
@@ -485,7 +238,9 @@ class ServedRobot:
     """An :class:`EmulatedRobot` answering on a real link, paced by the wall clock.
 
     Build it, print :attr:`port` ``.host_url``, then :meth:`serve`; it closes the
-    port and writes its logs when serving stops.
+    port and writes its logs when serving stops. It is the scenario faults'
+    :class:`~hil_tests.faults.FaultTarget` (robot and medium faults apply; a host
+    fault gets a note).
     """
 
     def __init__(self, scenario: Scenario, url: str, bind: str | None = None) -> None:
@@ -495,82 +250,55 @@ class ServedRobot:
         self.spec = spec
         self.sched = Scheduler()
         sched = self.sched
-        initial = TabulatedTrajectory(plan_trajectory(spec, estimated_params(spec)),
-                                      PERIOD_NS).sample(0)
-        self.port = open_served_port(url, lambda: sched.now_ns, bind)
+        trajectory = plan_trajectory(spec)
+        options = {} if bind is None else {"bind": bind}
+        #: The robot's end of the link (registry): gateway, medium, host URL.
+        self.port = open_robot_end(url, lambda: sched.now_ns, **options)
         try:
-            self.robot = EmulatedRobot(spec, sched, initial, self._poll)
+            self.robot = EmulatedRobot(spec, sched, trajectory.sample(0), self._poll)
             self.report = ServeReport(url, self.port.host_url, notes=list(self.port.notes))
-            self._apply_faults()
+            for fault in scenario.timed_faults():
+                note = fault.schedule(self)
+                if note is not None:
+                    self.report.notes.append(note)
         except BaseException:
             self.port.close()
             raise
-        self._warm_up()
-        self.recorder = Recorder(scenario.joint_names, capacity=RECORDER_BLOCK_ROWS)
-        self._names = [*self.robot.plant.mechanics.joint_names, "sensor"]
+        warm_up(spec, self.port.kind, url)
+        self.recording = RunRecording(scenario.joint_names, capacity=RECORDER_BLOCK_ROWS)
+        self._names = [*self.robot.plant.joint_names, "sensor"]
         self._safe = np.zeros(regmap.N_UNITS, bool)
-        self._all_units = self.robot.all_units
-        self._mems = [u.dpram.mem for u in self.robot.units]
-        self._words = np.empty((regmap.N_JOINT_UNITS, 4), np.int64)
-        self._single = self.spec.configuration == "single_support"
+        self._unit_signals = UnitSignals(self.robot.units, self.robot.sensor)
         self._last_request_ns: int | None = None
         self._all_safe_since: int | None = None
-        self._nan6 = np.full(6, np.nan)
         sched.every(0, PERIOD_NS, self._probe, PRIO_PROBE)
 
-    def _warm_up(self) -> None:
-        """Run the same robot in process, behind the same kind of gateway, through a
-        host's start-up and :data:`WARM_UP_NS` after the release, and throw it away.
+    # --- the FaultTarget of hil_tests.faults ---------------------------------------------------
+    @property
+    def seed(self) -> int:
+        return self.spec.seed
 
-        Every first call (numba kernels loaded from their cache, lazy imports and
-        set-up) then happens here and not while a host is served: a first CONFIG or
-        SETPOINTS would otherwise stall the wall-clock loop for tens of ms, long
-        enough for the units' 10 ms safe timeout to run out in virtual time.
-        """
-        if self.port.kind == "can":
-            query = self.url.partition("?")[2]
-            url = f"can://virtual/lucy-hil-warm-up-{os.getpid()}-{id(self)}" + (
-                f"?{query}" if query else "")
-        else:
-            url = "serial://pty"  # the serial gateway, as for tcp:// and devices
-        with Testbench(replace(self.spec, link_url=url, duration_s=None)) as bench:
-            bench.run_until(WARM_UP_NS)
+    @property
+    def adc(self) -> AdcParams:
+        return self.spec.unit.adc
 
-    def _apply_faults(self) -> None:
-        for fault in self.scenario.timed_faults():
-            if fault.kind in ROBOT_FAULTS:
-                self.robot.apply(fault)
-            elif fault.kind in ("link_loss", "usb_corrupt"):
-                self._medium_fault(fault)
-            else:
-                self.report.notes.append(f"{fault.kind} is a host fault: not applied by serve "
-                                         f"(lucy-hil run --link applies it)")
+    @property
+    def medium(self) -> Medium:
+        return self.port.medium
 
-    def _medium_fault(self, fault: Any) -> None:
-        hook: MediumFault
-        if fault.kind == "link_loss":
-            hook, text = lose_all, f"link lost for {fault.duration_ns / 1e6:g} ms"
-        else:
-            def count() -> None:
-                self.port.corrupted_units += 1
-            hook = corrupter(self.spec.seed, fault.fraction, count)
-            text = f"{fault.fraction:.1%} of the served {self.port.kind} units corrupted"
+    def at(self, t_ns: int, action: Callable[[int], None]) -> None:
+        """Run ``action`` ``t_ns`` after the first release (robot faults, link faults)."""
+        self.robot.at(t_ns, action)
 
-        def start(t: int) -> None:
-            self.port.fault = hook
-            self.robot.events.append((t, text))
+    def event(self, t_ns: int, text: str) -> None:
+        self.robot.event(t_ns, text)
 
-        def stop(t: int) -> None:
-            self.port.fault = None
-            self.robot.events.append((t, text + ": over"))
-        self.robot.at(fault.at_ns, start)
-        self.robot.at(fault.at_ns + fault.duration_ns, stop)
+    def skip_host_periods(self, t_ns: int, periods: int, text: str = "") -> bool:
+        return False  # the host is in another process
 
     # --- events on the robot's clock -------------------------------------------------------
     def _poll(self, t: int, bus: ParallelBus) -> None:
-        gw = self.port.gateway
-        assert gw is not None
-        if gw.poll(t, bus):
+        if self.port.poll(t, bus):
             self._last_request_ns = t
             robot = self.robot
             if robot.t_release_ns is None and all(
@@ -585,10 +313,9 @@ class ServedRobot:
         units' pressure words read straight from their DPRAM arrays: this runs 2000
         times a second on the wall clock)."""
         robot = self.robot
-        plant = robot.plant
-        plant.advance_to(t)
-        status = np.array([u.status for u in self._all_units], np.int64)
-        safe = (status & regmap.ST_SAFE) != 0
+        robot.plant.advance_to(t)
+        units = self._unit_signals()
+        safe = units["safe"]
         if (safe != self._safe).any():
             for u in np.flatnonzero(safe & ~self._safe):
                 since = None if self._last_request_ns is None else t - self._last_request_ns
@@ -603,24 +330,7 @@ class ServedRobot:
                 self._all_safe_since = None
         else:
             self._all_safe_since = None
-        words = self._words
-        for i, m in enumerate(self._mems):
-            words[i] = m[VAL, _TM_P_FIRST:_TM_P_FIRST + 4]
-        mbar = ((words + 0x8000) & 0xFFFF) - 0x8000  # int16 two's complement
-        mech = plant.mechanics
-        dx, tau = plant.derivatives()
-        q, w = plant.x[0:6], plant.x[6:12]
-        zmp = mech.ground_reaction_fast(q, w, dx[6:12])[2] if self._single else np.nan
-        n_in, n_out = plant.valve_counts_open()
-        nan6 = self._nan6
-        self.recorder.record(
-            t, q_des_rad=nan6, qd_des_rad_s=nan6, q_meas_rad=nan6, tau_ff_nm=nan6,
-            p_des_pa=mbar[:, 2:].ravel() * regmap.PA_PER_MBAR,
-            p_meas_pa=mbar[:, :2].ravel() * regmap.PA_PER_MBAR,
-            unit_status=status, safe=safe,
-            q_rad=mech.rel_matrix @ q + mech.rel_offset, qd_rad_s=mech.rel_matrix @ w,
-            tau_nm=tau, p_pa=plant.x[12:24], valves=n_in - n_out, zmp_x_m=zmp,
-            body_angle_rad=plant.sensor_body_angle(), air_drawn_kg=plant.air_drawn_kg)
+        self.recording.row(t, NAN_HOST, units, robot.plant.signals())
 
     # --- serving -------------------------------------------------------------------------------
     def serve(self, duration_s: float | None = None, stop: threading.Event | None = None,
@@ -686,38 +396,78 @@ class ServedRobot:
         self.port.close()
         r = self.report
         gw = self.port.gateway
-        assert gw is not None
         st = gw.stats
         r.requests_served = gw.requests_served
         r.frames_received, r.frames_sent = st.frames_received, st.frames_sent
         r.crc_errors, r.decode_errors = st.crc_errors, st.decode_errors
-        r.sequence_gaps, r.lost_units = st.sequence_gaps, self.port.lost_units
+        r.sequence_gaps, r.lost_units = st.sequence_gaps, self.port.medium.lost_units
         r.releases_ns = [t for t in r.releases_ns if t <= r.virtual_ns]
         r.t_release_ns = r.releases_ns[0] if r.releases_ns else None
         t_rel = r.t_release_ns or 0  # the scenario's faults belong to the first run
+        recorder = self.recording.recorder
         for t_ev, text in self.robot.events:
             if text != "release":
                 r.faults.append(f"{(t_ev + t_rel) * 1e-9:.4f} s: {text}")
-                self.recorder.event(t_ev + t_rel, FAULT_EVENT, "serve", text=text)
+                recorder.event(t_ev + t_rel, FAULT_EVENT, "serve", text=text)
         for t in r.releases_ns:
-            self.recorder.event(t, "release", "stand")
+            recorder.event(t, "release", "stand")
         for t in r.restands_ns:
-            self.recorder.event(t, "restand", "stand")
+            recorder.event(t, "restand", "stand")
         if out_dir is None:
             return
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         log = out / "run.mcap"
-        write_run_log(log, self.recorder.as_arrays(), self.scenario.joint_names,
-                      events=self.recorder.events, groups=("units", "plant"),
+        write_run_log(log, recorder.as_arrays(), self.scenario.joint_names,
+                      events=recorder.events, groups=("units", "plant"),
                       metadata={"scenario": self.scenario.name, "seed": str(self.scenario.seed),
                                 "side": "robot (lucy-hil serve)", "link": self.url})
         r.files.append(log)
-        if self.port.kind == "can":
-            trace = out / "bus.candump"
-            write_candump(trace, self.port.trace, self.port.candump_interface)
-            r.files.append(trace)
+        trace = self.port.medium.trace
+        if trace is not None:
+            path = out / "bus.candump"
+            write_candump(path, trace, self.port.medium.trace_name or "can0")
+            r.files.append(path)
         stats = out / "serve.json"
         with atomic_output(stats) as f:
             f.write(json.dumps(r.as_dict(), indent=2).encode())
         r.files.append(stats)
+
+
+def warm_up(spec: BenchSpec, kind: str, url: str) -> None:
+    """Run a throwaway robot of ``spec`` in process, behind the same kind of gateway,
+    through a host's start-up (CONFIG, the stand's hold setpoints) and
+    :data:`WARM_UP_NS` of setpoints after the release.
+
+    Every first call (numba kernels loaded from their cache, lazy imports and
+    set-up) then happens here and not while a host is served: a first CONFIG or
+    SETPOINTS would otherwise stall the wall-clock loop for tens of ms, long
+    enough for the units' 10 ms safe timeout to run out in virtual time.
+    """
+    if kind == "can":
+        query = url.partition("?")[2]
+        pair_url = f"can://virtual/lucy-hil-warm-up-{id(spec)}-{time.monotonic_ns()}" + (
+            f"?{query}" if query else "")
+    else:
+        pair_url = "serial://pty"  # the serial gateway, as for tcp:// and devices
+    sched = Scheduler()
+    pair = pair_link(pair_url, lambda: sched.now_ns)
+    try:
+        trajectory = plan_trajectory(spec)
+        robot = EmulatedRobot(spec, sched, trajectory.sample(0), pair.poll)
+        estimated = spec.estimated or spec.plant
+        delta_p = DeltaPUnit(lucy_joints(estimated), spec.pm_pa, estimated.muscle.max_gauge_pa)
+        hold = stand_setpoints(trajectory, Mechanics(estimated, spec.configuration),  # type: ignore[arg-type]
+                               delta_p)
+        run = hold._replace(units=tuple(u._replace(flags=u.flags & ~regmap.SPF_RESET_FAULTS)
+                                        for u in hold.units))
+        link = pair.link
+        sched.at(0, lambda t: link.send(startup_config(spec, robot.angles0)), PRIO_HOST)
+        sched.every(2 * PERIOD_NS, PERIOD_NS,
+                    lambda t: link.send(hold if t < 4 * PERIOD_NS else run), PRIO_HOST)
+        sched.at(4 * PERIOD_NS, robot.release, PRIO_FAULT)
+        sched.every(0, PERIOD_NS, lambda t: (robot.plant.advance_to(t), robot.plant.signals(),
+                                             link.recv_all()), PRIO_PROBE)
+        sched.run_until(4 * PERIOD_NS + WARM_UP_NS)
+    finally:
+        pair.close()

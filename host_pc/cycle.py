@@ -27,6 +27,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +50,7 @@ from bus.regmap import (
 from host_pc.computed_torque import ComputedTorque, Gains
 from host_pc.delta_p import DeltaPUnit
 from host_pc.gait import PM_SIMULATION_PA
+from host_pc.startup import stand_setpoints
 from host_pc.state import (
     DEFAULT_OBSERVER_BANDWIDTH_RAD_S,
     AlphaBetaObserver,
@@ -60,6 +62,9 @@ from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
 from plant.mechanics import Mechanics
 from plant.params import PlantParams
+
+if TYPE_CHECKING:
+    from host_pc.port import HostContext
 
 FloatArray = NDArray[np.float64]
 
@@ -276,6 +281,23 @@ class HostController:
             tracking_error_rad=tuple((angle - theta_des).tolist()))
         self.cycle = k + 1
         return setpoints, stats
+
+    @classmethod
+    def from_context(cls, context: HostContext) -> HostController:
+        """The controller factory of the host port (:data:`host_pc.port.DEFAULT_CONTROLLER`)."""
+        return cls(context.trajectory, context.estimated, context.config)
+
+    def configure(self, config: messages.Config) -> None:
+        """The CONFIG the start-up sent: kept for re-homing a unit that resets."""
+        self.unit_configs = list(config.units)
+
+    def hold_setpoints(self) -> messages.Setpoints:
+        """The start-up's setpoints (:func:`host_pc.startup.stand_setpoints`)."""
+        return stand_setpoints(self.trajectory, self.mechanics, self.delta_p)
+
+    def measured_angles_rad(self) -> FloatArray | None:
+        """The observer's joint angles (None before the host heard the robot)."""
+        return self.observer.angle if self.observer.initialised else None
 
     def pending_config(self) -> messages.Config | None:
         """A configuration message to send before this period's setpoints, or None.

@@ -35,16 +35,22 @@ on its virtual clock (``hil_tests.testbench``).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bus import messages, regmap
 from bus.link import Link
-from host_pc.cycle import HostController
 from host_pc.state import counts_to_rad
 from lucy_hil.errors import LinkError, WallTimeoutError
+
+if TYPE_CHECKING:
+    from host_pc.delta_p import DeltaPUnit
+    from host_pc.port import HostPort
+    from host_pc.trajectory import TabulatedTrajectory
+    from plant.mechanics import Mechanics
 
 #: How long the whole start-up may take, s (the units answer within two periods; filling
 #: a muscle by 1 bar takes tens of ms).
@@ -67,27 +73,32 @@ _FAULT_NAMES = ((regmap.ST_SENSOR_FAULT_1, "pressure sensor 1 fault"),
                 (regmap.ST_CONFIG_BAD, "configuration rejected"))
 
 
-def hold_setpoints(host: HostController) -> messages.Setpoints:
+def stand_setpoints(trajectory: TabulatedTrajectory, mechanics: Mechanics,
+                    delta_p: DeltaPUnit) -> messages.Setpoints:
     """Setpoints holding the trajectory's initial pose, clearing every unit's reset.
 
-    theta_des is the initial joint angle, p1/2 from the delta-p unit (eq. 7)
-    at the initial torques of the host's model (eq. 3 with the initial
+    theta_des is the initial joint angle, p1/2 from the delta-p unit (eq. 7) at the
+    initial torques of ``mechanics`` (the host's model; eq. 3 with the initial
     accelerations), pm per joint; flags ENABLE | PI_ENABLE | RESET_FAULTS, and
     RESET_FAULTS for the sensor unit.
     """
-    q0, w0, wd0 = host.trajectory.sample(0)
-    mech = host.mechanics
-    angles = mech.joint_angles(q0)
-    tau = mech.joint_torques(mech.inverse_dynamics(q0, w0, wd0))
-    out = host.delta_p.compute(angles, tau)
+    q0, w0, wd0 = trajectory.sample(0)
+    angles = mechanics.joint_angles(q0)
+    tau = mechanics.joint_torques(mechanics.inverse_dynamics(q0, w0, wd0))
+    out = delta_p.compute(angles, tau)
     flags = regmap.SPF_ENABLE | regmap.SPF_PI_ENABLE | regmap.SPF_RESET_FAULTS
     counts = np.rint(angles / regmap.RAD_PER_COUNT).astype(int)
     return messages.Setpoints(tuple(
         messages.JointSetpoint(flags, int(counts[i]),
-                               int(round(host.delta_p.pm_pa[i] / regmap.PA_PER_MBAR)),
+                               int(round(delta_p.pm_pa[i] / regmap.PA_PER_MBAR)),
                                int(round(out.dp_pa[i] / regmap.PA_PER_MBAR)))
         for i in range(regmap.N_JOINT_UNITS)),
         messages.SensorSetpoint(regmap.SPF_RESET_FAULTS))
+
+
+def hold_setpoints(host: HostPort) -> messages.Setpoints:
+    """The start-up setpoints of ``host`` (:meth:`host_pc.port.HostPort.hold_setpoints`)."""
+    return host.hold_setpoints()
 
 
 def _unhomed(telemetry: messages.Telemetry, angles0_rad: np.ndarray,
@@ -148,23 +159,26 @@ class StartupReport:
         return self.reply.msg
 
 
-def start_up(link: Link, host: HostController, config: messages.Config, *,
-             period_ns: int | None = None, timeout_s: float = STARTUP_TIMEOUT_S,
+def start_up(link: Link, host: HostPort, config: messages.Config, *,
+             stand_angles_rad: np.ndarray, joint_names: Sequence[str], period_ns: int,
+             timeout_s: float = STARTUP_TIMEOUT_S,
              reply_timeout_s: float = REPLY_TIMEOUT_S,
              tolerance_rad: float = HOMING_TOLERANCE_RAD,
              clock_ns: Callable[[], int] = time.monotonic_ns,
              sleep_s: Callable[[float], None] = time.sleep) -> StartupReport:
-    """Configure the units and bring them up (module docstring); the host's
-    :attr:`HostController.unit_configs` is set to ``config``'s blocks (for re-homing).
+    """Configure the units and bring them up (module docstring): the host is told
+    the CONFIG (:meth:`HostPort.configure`, for re-homing) and holds the stand's pose
+    (:meth:`HostPort.hold_setpoints`, angles ``stand_angles_rad`` of the joints
+    ``joint_names``) once every ``period_ns`` until every unit runs.
 
     Raises :class:`LinkError` when a reply does not come within
     ``reply_timeout_s`` or the units are not all up within ``timeout_s``.
     """
-    period = period_ns or host.config.period_ns
-    host.unit_configs = list(config.units)
-    names = host.mechanics.joint_names
-    angles0 = host.mechanics.joint_angles(host.trajectory.sample(0)[0])
-    hold = hold_setpoints(host)
+    period = period_ns
+    host.configure(config)
+    names = tuple(joint_names)
+    angles0 = np.asarray(stand_angles_rad, float)
+    hold = host.hold_setpoints()
     t0 = clock_ns()
     deadline = t0 + int(timeout_s * 1e9)
 

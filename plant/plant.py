@@ -352,6 +352,15 @@ class LucyPlant:
         """The sensor unit's pins now (:meth:`sensor_values`)."""
         return self.sensor_values()
 
+    def stand_pose(self, q: NDArray[np.float64], w: NDArray[np.float64],
+                   wdot: NDArray[np.float64],
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Joint angles, rates and the joint torques of inverse dynamics (eqs. 2, 11) at a
+        state of this configuration (absolute angles, eq. 9)."""
+        mech = self.mechanics
+        return (mech.joint_angles(q), mech.joint_rates(w),
+                mech.joint_torques(mech.inverse_dynamics(q, w, wdot)))
+
     def put_on_stand(self, joint_angles_rad: NDArray[np.float64],
                      gauge_pressures_pa: NDArray[np.float64],
                      joint_rates_rad_s: NDArray[np.float64]) -> None:

@@ -42,7 +42,8 @@ class PlantPort(Protocol):
       valves follow after their delay), :meth:`set_supply_pressure`;
     * the pins: :meth:`joint_pins` (what joint unit ``k``'s encoder and pressure
       converters see), :meth:`sensor_pins` (the sensor unit's);
-    * the test stand: :meth:`put_on_stand` (a pose, pressures and rates, held),
+    * the test stand: :meth:`stand_pose` (joint angles, rates and torques of a state of
+      the host's trajectory), :meth:`put_on_stand` (a pose, pressures and rates, held),
       :meth:`release`, :attr:`held`;
     * recording: :meth:`signals` (the recorder's plant signals, :data:`PLANT_SIGNALS`).
     """
@@ -74,6 +75,13 @@ class PlantPort(Protocol):
     def sensor_pins(self) -> tuple[float, float, float, float]:
         """The sensor unit's pins now: (ground force x N, ground force y N, centre of
         pressure x m (nan when undefined), upper-body angle rad)."""
+
+    def stand_pose(self, q: FloatArray, w: FloatArray, wdot: FloatArray,
+                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """For a state of the host's trajectory (this configuration's coordinates,
+        absolute angles eq. 9): the joint angles (rad), joint rates (rad/s) and the joint
+        torques the motion needs there (N m, inverse dynamics): what a stand holding the
+        robot in that state sets, and fills the muscles for."""
 
     def put_on_stand(self, joint_angles_rad: FloatArray, gauge_pressures_pa: FloatArray,
                      joint_rates_rad_s: FloatArray) -> None:

@@ -2,29 +2,32 @@
 
 :func:`make_robot` opens the host link a URL names and gives it a robot:
 
-* ``emu://...``: the in-process FX2 gateway with :class:`bus.fake_dpram.FakeRobot`
-  units, on a virtual clock (125 us microframes, unit ISRs at a 250 us phase).
-* ``serial://pty?...``: a pseudo-terminal pair; the host link opens the slave
-  device, a :class:`bus.gateway.SerialGateway` with fake units serves the master.
-* ``can://virtual/CHANNEL?...`` (or any ``can://`` URL with ``robot="emulated"``):
-  a :class:`bus.gateway.CanGateway` with fake units on a second bus of the same
-  channel.
-* anything else (``robot="external"``): whatever answers at the URL (``lucy-hil
-  serve`` in another process, or Lucy herself); only black-box tests run.
+Emulated robots are the link registry's in-process pairs
+(:func:`bus.scheme.pair_link`) with :class:`bus.fake_dpram.FakeRobot` units
+behind the robot end:
 
-Emulated robots are pumped by the test's own thread (no threads anywhere), so a
-run is repeatable. ``inside`` is True when the suite can look behind the link
-(gateway counters, DPRAM words, fake units).
+* ``emu://...``: the FX2 gateway on the emulated USB channel;
+* ``serial://pty?...``: a pseudo-terminal pair, a serial gateway on the master;
+* ``can://virtual/CHANNEL?...`` (or any ``can://`` URL with ``robot="emulated"``):
+  a CAN gateway on a second bus of the same channel.
+
+They run on a virtual clock the test's own thread moves (one 125 us microframe
+per step; no threads anywhere), so a run is repeatable: on ``emu://`` the fake
+units' ISRs run every 500 us at a 250 us phase, behind a serial or CAN gateway
+(which answers in the step a request arrives) after every step, so that two
+exchanges in a row see fresh telemetry; a real CAN interface paired in process (``--robot emulated``
+on ``can://socketcan/...``) runs on the wall clock, as its frames move in the
+kernel's time. Anything else (``robot="external"``): whatever answers at the
+URL (``lucy-hil serve`` in another process, or Lucy herself); only black-box
+tests run. ``inside`` is True when the suite can look behind the link (gateway
+counters, DPRAM words, fake units).
 """
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
 from typing import Any
-
-import can
 
 from bus import regmap
 from bus.can_framing import CanFraming
@@ -32,23 +35,25 @@ from bus.cobs_framing import CobsFraming
 from bus.endpoint import Endpoint, Framing
 from bus.fake_dpram import FakeRobot
 from bus.frame import CoreFraming
-from bus.gateway import CanGateway, RobotGateway, SerialGateway
 from bus.link import Link, check_url, open_link, parse_url
-from bus.link_can import CanLink, open_can_bus
-from bus.link_emu import EmuLink
-from bus.link_serial import FdPort
+from bus.link_can import CanLink
 from bus.load import LoadReport
 from bus.messages import Frame, Message
+from bus.scheme import LinkPair, pair_link
 from lucy_hil.errors import LinkError
 
 ROBOT_MODES = ("auto", "emulated", "external")
+#: The paired robots' virtual microframe and the fake units' ISR period and phase, ns.
+MICROFRAME_NS = 125_000
+ISR_PERIOD_NS = 500_000
+ISR_PHASE_NS = 250_000
 
 
 class Robot:
     """A host link and (when emulated) the robot behind it."""
 
     inside = False
-    #: What the suite waits for a reply (wall seconds; virtual on ``emu://``).
+    #: What the suite waits for a reply (wall seconds; virtual on an emulated robot).
     reply_timeout_s = 0.5
 
     def __init__(self, link: Link) -> None:
@@ -79,110 +84,54 @@ class Robot:
         self.link.close()
 
 
-class EmuRobot(Robot):
-    inside = True
-    MICROFRAME_NS = 125_000
+class PairedRobot(Robot):
+    """An in-process pair of the URL's scheme with fake units behind its robot end
+    (module docstring), pumped by the test's thread."""
 
-    def __init__(self, url: str) -> None:
-        link = open_link(url)
-        assert isinstance(link, EmuLink)
-        super().__init__(link)
-        self.emu = link
-        self.fake = FakeRobot()
+    inside = True
+
+    def __init__(self, url: str, virtual: bool = True) -> None:
         self.t_ns = 0
-        link.attach_driver(self.step)
+        self.virtual = virtual
+        self._isr_phased = parse_url(url).scheme == "emu"
+        self.pair: LinkPair = pair_link(url, (lambda: self.t_ns) if virtual else None,
+                                        deterministic=virtual)
+        super().__init__(self.pair.link)
+        self.fake = FakeRobot()
+        self.pair.link.attach_driver(self.step)
 
     @property
     def gateway_endpoint(self) -> Endpoint:
-        return self.emu.gateway.endpoint
+        return self.pair.gateway.endpoint
 
     def step(self) -> None:
-        """One microframe of virtual time; unit ISRs every 500 us at phase 250 us."""
+        """One microframe: the robot end's turn, the fake units' ISRs at their phase."""
         assert self.fake is not None
-        self.t_ns += self.MICROFRAME_NS
-        self.emu.gateway.microframe(self.t_ns, self.fake.bus)
-        if self.t_ns % 500_000 == 250_000:
-            self.fake.isr_all(self.t_ns)
+        if self.virtual:
+            self.t_ns += MICROFRAME_NS
+            self.pair.poll(self.t_ns, self.fake.bus)
+            if not self._isr_phased or self.t_ns % ISR_PERIOD_NS == ISR_PHASE_NS:
+                self.fake.isr_all(self.t_ns)
+        else:
+            self.pair.poll(time.monotonic_ns(), self.fake.bus)
+            self.fake.isr_all()
 
     def pump(self) -> None:
-        for _ in range(4):
+        for _ in range(ISR_PERIOD_NS // MICROFRAME_NS):
             self.step()
-
-    def inject_to_host(self, unit: bytes) -> None:
-        self.emu.channel.host_in.append((unit, self.t_ns))
-
-
-class _PumpedRobot(Robot):
-    """Serial/CAN robot with a gateway pumped by the test thread (wall clock)."""
-
-    inside = True
-
-    def __init__(self, link: Link, gateway: RobotGateway) -> None:
-        super().__init__(link)
-        self.gateway = gateway
-        self.fake = FakeRobot()
-        link.attach_driver(self.pump)
-
-    @property
-    def gateway_endpoint(self) -> Endpoint:
-        return self.gateway.endpoint
-
-    def pump(self) -> None:
-        assert self.fake is not None
-        self.gateway.poll(time.monotonic_ns(), self.fake.bus)
-        self.fake.isr_all()
 
     def settle(self, periods: int = 3) -> None:
         for _ in range(periods):
             self.pump()
-            time.sleep(0.002)
-            self.pump()
+            if not self.virtual:
+                time.sleep(0.002)
+                self.pump()
 
-
-class PtyRobot(_PumpedRobot):
-    def __init__(self, url: str) -> None:
-        u = parse_url(url)
-        master, slave = os.openpty()
-        path = os.ttyname(slave)
-        os.close(slave)
-        port = FdPort(master)
-        query = url.partition("?")[2]
-        try:
-            link = open_link(f"serial://{path}" + (f"?{query}" if query else ""))
-        except BaseException:
-            port.close()
-            raise
-        assert u.target == "pty"
-        super().__init__(link, SerialGateway(port))
-        self.port = port
-
-    def inject_to_host(self, unit: bytes) -> None:
-        self.port.write(unit)
-        time.sleep(0.002)
+    def inject_to_host(self, unit: Any) -> None:
+        self.pair.gateway.send_unit(unit)
 
     def close(self) -> None:
-        super().close()
-        self.port.close()
-
-
-class CanRobot(_PumpedRobot):
-    def __init__(self, url: str) -> None:
-        link = open_link(url)
-        assert isinstance(link, CanLink)
-        interface, channel, fd, bitrate, data_bitrate, _ = CanLink.parse(parse_url(url))
-        try:
-            self.robot_bus = open_can_bus(interface, channel, fd, bitrate, data_bitrate, url)
-        except BaseException:
-            link.close()
-            raise
-        super().__init__(link, CanGateway(self.robot_bus, fd))
-
-    def inject_to_host(self, unit: can.Message) -> None:
-        self.robot_bus.send(unit)
-
-    def close(self) -> None:
-        super().close()
-        self.robot_bus.shutdown()
+        self.pair.close()
 
 
 class ExternalRobot(Robot):
@@ -203,16 +152,19 @@ def robot_kind(url: str, mode: str = "auto") -> Callable[[str], Robot]:
     if u.scheme == "emu":
         if mode == "external":
             raise LinkError("emu:// is always the emulated robot")
-        return EmuRobot
+        return PairedRobot
     if u.scheme == "serial" and u.target == "pty":
         if mode == "external":
             raise LinkError("serial://pty makes its own pty pair: the robot is emulated")
-        return PtyRobot
+        return PairedRobot
     if mode == "emulated" or (mode == "auto" and u.scheme == "can"
                               and u.target.startswith("virtual/")):
-        if u.scheme == "serial":
-            raise LinkError(f"{url}: an emulated robot on serial needs serial://pty")
-        return CanRobot
+        if u.scheme != "can":
+            raise LinkError(f"{url}: an emulated robot on {u.scheme}:// needs "
+                            f"serial://pty or can://...")
+        if u.target.startswith("virtual/"):
+            return PairedRobot
+        return lambda url: PairedRobot(url, virtual=False)
     return ExternalRobot
 
 
@@ -228,7 +180,7 @@ def framing_for_url(url: str) -> Framing:
     u = parse_url(url)
     if u.scheme == "can":
         return CanFraming(CanLink.parse(u)[2])
-    if u.scheme == "serial":
+    if u.scheme in ("serial", "tcp"):
         return CobsFraming()
     return CoreFraming()
 
@@ -247,3 +199,5 @@ def make_robot(url: str, mode: str = "auto") -> Robot:
 
 def n_units() -> int:
     return regmap.N_UNITS
+
+

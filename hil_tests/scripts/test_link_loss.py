@@ -17,7 +17,7 @@ def test_safe_state_within_12_ms_and_recovery_within_5_ms(bench: Callable[..., T
     tb = bench("paper_single_support")
     tb.run_until_s(0.2)
     cut_s = tb.t_ns * 1e-9
-    tb.link_loss(tb.t_ns, 50_000_000)
+    tb.link_loss(at_s=tb.t_s, duration_s=0.050)
     safe_s = tb.wait_for(lambda b: b.in_safe_state(UNIT), timeout_s=0.012)
     assert 0.009 <= safe_s - cut_s <= 0.012  # the 10 ms timeout, give or take an ISR
     # the link is back after 50 ms: every unit must leave its safe state within 5 ms

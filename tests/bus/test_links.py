@@ -16,13 +16,17 @@ from bus.gateway import CanGateway, SerialGateway
 from bus.link import Link, check_url, open_link, open_links, parse_url
 from bus.link_can import CanLink
 from bus.link_emu import EmuLink
-from bus.link_serial import FdPort, SerialLink
+from bus.link_serial import SerialLink
 from bus.messages import Telemetry, setpoints
+from bus.ports import FdPort
 from lucy_hil.errors import LinkError, LucyHilError, SimTimeoutError, WallTimeoutError
 
 
 @pytest.mark.parametrize(("url", "says"), [
-    ("tcp://host", "valid schemes: emu://, serial://, can://"),
+    ("udp://host", "valid schemes: emu://, serial://, can://, tcp://"),
+    ("tcp://host", "the TCP form is tcp://HOST:PORT"),
+    ("tcp://:5555", "a host connects to tcp://HOST:PORT"),
+    ("tcp://localhost:99999", "PORT must be 1..65535"),
     ("emu", "unknown link scheme"),
     ("emu://usb", "emu:// takes nothing, or 'fx2'"),
     ("emu://?buffers=9", "buffers must be 2..4"),

@@ -1,5 +1,5 @@
 """The whole-request fast path (:class:`bus.parallel_bus.SeqlockGroup`, the
-firmware's :class:`firmware_py.dpram.HostGroup`) against the run-by-run
+DPRAM chip's :class:`bus.dpram.HostGroup`) against the run-by-run
 reference path: the same values, end times, bus counters and DPRAM state
 (values, timestamps, contention counters), over randomised requests with the
 unit side contending for the words (BUSY waits), writing telemetry during the
@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from bus import regmap
+from bus.dpram import DPRAM, HostGroup
 from bus.endpoint import Endpoint
 from bus.frame import CoreFraming
 from bus.gateway import _TM_READ_RUNS, GatewayCore
@@ -30,7 +31,6 @@ from bus.messages import (
     setpoints,
 )
 from bus.parallel_bus import ParallelBus
-from firmware_py.dpram import DPRAM, HostGroup
 
 _PERIOD = 500_000
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from bus import regmap
+from bus.params import DpramParams
 from firmware_py.dpram import DPRAM, SEQ_FRESH, SEQ_SAME, SEQ_TORN, read_seqlocked
-from firmware_py.params import DpramParams
 
 CYC = 120
 

@@ -23,12 +23,13 @@ from bus.cobs_framing import wire_bytes
 from bus.endpoint import Endpoint
 from bus.errors import BusLoadWarning
 from bus.messages import MsgType
+from bus.params import MICROFRAME_NS
 from hil_tests.cli import main
 from hil_tests.pytest_plugin import SCENARIOS
 from hil_tests.runlog import sha256_file
 from hil_tests.runner import CANDUMP_NAME, RunResult, run_scenario
 from hil_tests.scenario import load_scenario
-from hil_tests.testbench import BenchSpec, CanWiring, PtyWiring, Testbench
+from hil_tests.testbench import BenchSpec, Testbench
 from lucy_hil.errors import LinkError
 
 PAPER = SCENARIOS / "paper_single_support.toml"
@@ -146,11 +147,12 @@ def _decode_trace(frames: list[can.Message]) -> tuple[Endpoint, Endpoint]:
 def test_can_run_writes_a_candump_trace_that_decodes(runs: dict[str, RunResult]) -> None:
     result = runs["can"]
     bench = result.bench
-    assert isinstance(bench.wiring, CanWiring)
+    assert bench.pair.kind == "can"
     path = _out(result) / CANDUMP_NAME
     assert path in result.files
     back = _read_trace(path)
-    trace = bench.wiring.trace
+    trace = bench.medium.trace  # at the robot's connector, both directions
+    assert trace is not None
     assert len(back) == len(trace) > 0
     for (t_ns, sent), got in zip(trace, back, strict=True):
         assert got.timestamp == pytest.approx((t_ns // 1000) * 1e-6)
@@ -158,7 +160,8 @@ def test_can_run_writes_a_candump_trace_that_decodes(runs: dict[str, RunResult])
         assert bytes(got.data) == bytes(sent.data)
         assert got.channel == "bench-a"
     times = [m.timestamp for m in back]
-    assert times == sorted(times) and times[0] == 0.0  # t = 0: the bench starts
+    # the CONFIG the host sends at t = 0 reaches the robot at its next turn (125 us)
+    assert times == sorted(times) and times[0] == MICROFRAME_NS * 1e-9
     assert times[-1] <= (bench.t_release_ns + bench.duration_ns) * 1e-9
     # both directions, every frame named by the DBC, the setpoints' pm is the scenario's
     db = cantools.database.load_file(DBC)
@@ -174,10 +177,12 @@ def test_can_run_writes_a_candump_trace_that_decodes(runs: dict[str, RunResult])
     assert {"FD_CONFIG_U012", "FD_SETPOINTS_U0123456", "FD_TELEMETRY_U01",
             "FD_TELEMETRY_U6_GW"} <= names
     assert setpoints == bench.link.stats.frames_sent - 1  # all but the start-up CONFIG
-    # the trace holds every frame: decoding it again gives every message both ends sent
-    # (the last reply is still in flight when the run ends: the host never read it)
+    # the trace holds every frame the robot received and sent: decoding it again gives
+    # what both ends counted (the host's last request may still be on its way to the
+    # robot's next turn, the last reply on its way to the host's next period)
     host, robot = _decode_trace(back)
-    assert robot.stats.frames_received == bench.link.stats.frames_sent
+    assert robot.stats.frames_received == bench.gateway.stats.frames_received
+    assert bench.link.stats.frames_sent - bench.gateway.stats.frames_received in (0, 1)
     assert host.stats.frames_received == bench.gateway.stats.frames_sent
     assert bench.gateway.stats.frames_sent - bench.link.stats.frames_received in (0, 1)
     assert host.stats.decode_errors == robot.stats.decode_errors == 0
@@ -185,8 +190,8 @@ def test_can_run_writes_a_candump_trace_that_decodes(runs: dict[str, RunResult])
 
 def test_serial_run_uses_a_pty_pair(runs: dict[str, RunResult]) -> None:
     bench = runs["serial"].bench
-    assert isinstance(bench.wiring, PtyWiring)
-    assert bench.wiring.device.startswith("/dev/")
+    assert bench.pair.kind == "serial"
+    assert "/dev/" in bench.pair.robot.description
     assert bench.link.closed  # run_scenario releases the medium
     host, robot = bench.link.stats, bench.gateway.stats
     assert host.bytes_sent == robot.bytes_received > 0  # every byte crossed the pty

@@ -11,9 +11,8 @@ from hypothesis import strategies as st
 
 from bus import regmap
 from firmware_py.params import AdcParams, ControlParams, ki_q12, kp_q8
-from hil_tests.scenario import (
-    FAULT_KINDS,
-    SCENARIO_DIR,
+from hil_tests.faults import (
+    FAULTS,
     CrystalError,
     EncoderGlitch,
     HostMiss,
@@ -23,11 +22,14 @@ from hil_tests.scenario import (
     UnitReset,
     UsbCorrupt,
     ValveStuckOpen,
+)
+from hil_tests.scenario import (
+    SCENARIO_DIR,
     load_scenario,
     loads_scenario,
     shipped_scenarios,
-    split_unit,
 )
+from hil_tests.tables import split_unit
 from host_pc.gait import SUSPENDED_GAIT, GaitParameters
 from lucy_hil.errors import LucyHilError, ScenarioError
 from plant.mechanics import JOINT_NAMES
@@ -229,7 +231,7 @@ unit = "sensor"
 @pytest.mark.parametrize("valve,bit", [("inlet1", 0), ("inlet2", 1), ("outlet1", 2),
                                        ("outlet4", 5)])
 def test_valve_port_bits(valve: str, bit: int) -> None:
-    f = ValveStuckOpen(0, "stance_ankle", 0, "front", valve)  # ankle front = muscle 1
+    f = ValveStuckOpen(0, "stance_ankle", "front", valve)  # ankle front = muscle 1
     assert f.port_mask == 1 << bit
 
 
@@ -449,7 +451,7 @@ def test_split_unit() -> None:
 
 def test_every_fault_kind_has_a_shipped_or_tested_example() -> None:
     shipped = {type(f).kind for p in SHIPPED for f in load_scenario(p).faults}
-    assert shipped == set(FAULT_KINDS)
+    assert shipped == set(FAULTS)
 
 
 @settings(max_examples=40, deadline=None)

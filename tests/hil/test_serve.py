@@ -31,11 +31,12 @@ from mcap.reader import make_reader
 
 from bus.errors import BusLoadWarning
 from bus.link import open_link
+from bus.scheme import open_robot_end
 from hil_tests.host_run import HostRunResult, identify, run_host_over_link
 from hil_tests.pytest_plugin import SCENARIOS
 from hil_tests.runner import run_scenario
 from hil_tests.scenario import load_scenario
-from hil_tests.serve import ServedRobot, open_served_port
+from hil_tests.serve import ServedRobot
 from lucy_hil.errors import LinkError
 
 PAPER = SCENARIOS / "paper_single_support.toml"
@@ -388,13 +389,13 @@ def test_identify_says_nobody_answers() -> None:
 
 
 def test_tcp_endpoint_listens_on_loopback_unless_bound() -> None:
-    port = open_served_port("tcp://:0", lambda: 0)
+    port = open_robot_end("tcp://:0", lambda: 0)
     try:
         assert "127.0.0.1" in port.description and "loopback only" in port.description
-        assert port.host_url.startswith("serial://socket://127.0.0.1:")
+        assert port.host_url.startswith("tcp://127.0.0.1:")
     finally:
         port.close()
     with pytest.raises(LinkError, match="--bind"):
-        open_served_port("tcp://0.0.0.0:0", lambda: 0)
+        open_robot_end("tcp://0.0.0.0:0", lambda: 0)
     with pytest.raises(LinkError, match="tcp:// only"):
-        open_served_port("serial://pty", lambda: 0, bind="0.0.0.0")
+        open_robot_end("serial://pty", lambda: 0, bind="0.0.0.0")

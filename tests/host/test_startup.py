@@ -60,6 +60,16 @@ class ScriptedRobot:
         return messages.Frame(len(self.sent), tm, 0)
 
 
+#: A CONFIG of default blocks.
+BLANK_CONFIG = messages.Config(tuple(messages.JointConfig() for _ in range(6)))
+
+
+def _stand(host: HostController) -> dict[str, object]:
+    """start_up's keyword arguments for ``host``'s stand."""
+    return {"stand_angles_rad": host.mechanics.joint_angles(host.trajectory.sample(0)[0]),
+            "joint_names": host.mechanics.joint_names, "period_ns": host.config.period_ns}
+
+
 def _stand_counts(host: HostController) -> list[int]:
     angles = host.mechanics.joint_angles(host.trajectory.sample(0)[0])
     return np.rint(angles / regmap.RAD_PER_COUNT).astype(int).tolist()
@@ -94,7 +104,7 @@ def test_start_up_configures_then_waits_for_every_unit(plan) -> None:  # noqa: A
     robot = ScriptedRobot(_stand_counts(host), up_after=3)
     config = messages.Config(tuple(messages.JointConfig(enc_offset=i) for i in range(6)))
     clock, sleep = _fake_clock()
-    report = start_up(robot, host, config, clock_ns=clock, sleep_s=sleep)  # type: ignore[arg-type]
+    report = start_up(robot, host, config, **_stand(host), clock_ns=clock, sleep_s=sleep)  # type: ignore[arg-type]
     assert isinstance(robot.sent[0], messages.Config)
     assert all(isinstance(m, messages.Setpoints) for m in robot.sent[1:])
     # up at the 3rd setpoints, then READY_REPLIES clean replies in a row
@@ -109,7 +119,7 @@ def test_start_up_names_the_unit_that_does_not_come_up(plan) -> None:  # noqa: A
     robot = ScriptedRobot(_stand_counts(host), stuck=2)
     clock, sleep = _fake_clock()
     with pytest.raises(LinkError) as err:
-        start_up(robot, host, messages.Config(tuple(messages.JointConfig() for _ in range(6))),  # type: ignore[arg-type]
+        start_up(robot, host, **_stand(host), config=BLANK_CONFIG,  # type: ignore[arg-type]
                  clock_ns=clock, sleep_s=sleep, timeout_s=0.01)
     text = str(err.value)
     assert "within 10 ms" in text and f"{host.mechanics.joint_names[2]}: reset not cleared" in text
@@ -123,16 +133,16 @@ def test_start_up_reports_a_wrong_homing(plan) -> None:  # noqa: ANN001
     clock, sleep = _fake_clock()
     with pytest.raises(LinkError, match=rf"{host.mechanics.joint_names[4]}: encoder reads .* "
                                         r"\(homing offset wrong\?\)"):
-        start_up(ScriptedRobot(counts), host,  # type: ignore[arg-type]
-                 messages.Config(tuple(messages.JointConfig() for _ in range(6))),
+        start_up(ScriptedRobot(counts), host, **_stand(host),  # type: ignore[arg-type]
+                 config=BLANK_CONFIG,
                  clock_ns=clock, sleep_s=sleep, timeout_s=0.01)
 
 
 def test_start_up_says_when_nothing_answers(plan) -> None:  # noqa: ANN001
     host = HostController(plan, NOMINAL)
     with pytest.raises(LinkError, match="no reply to the configuration"):
-        start_up(ScriptedRobot([0] * 6, answer=False), host,  # type: ignore[arg-type]
-                 messages.Config(tuple(messages.JointConfig() for _ in range(6))))
+        start_up(ScriptedRobot([0] * 6, answer=False), host, **_stand(host),  # type: ignore[arg-type]
+                 config=BLANK_CONFIG)
 
 
 def test_start_up_resends_a_configuration_the_units_ignored(plan) -> None:  # noqa: ANN001
@@ -153,8 +163,7 @@ def test_start_up_resends_a_configuration_the_units_ignored(plan) -> None:  # no
         return exchange(msg, timeout_s)
     robot.exchange = ignoring_the_first  # type: ignore[method-assign]
     clock, sleep = _fake_clock()
-    report = start_up(robot, host, messages.Config(tuple(messages.JointConfig()  # type: ignore[arg-type]
-                                                          for _ in range(6))),
+    report = start_up(robot, host, **_stand(host), config=BLANK_CONFIG,  # type: ignore[arg-type]
                       clock_ns=clock, sleep_s=sleep)
     assert report.config_sends == 2 == len(configs)
 
@@ -179,8 +188,7 @@ def test_start_up_waits_for_the_muscles_to_reach_the_held_pressures(plan) -> Non
         return frame._replace(msg=tm._replace(joints=joints))
     robot.exchange = filling  # type: ignore[method-assign]
     clock, sleep = _fake_clock()
-    report = start_up(robot, host, messages.Config(tuple(messages.JointConfig()  # type: ignore[arg-type]
-                                                          for _ in range(6))),
+    report = start_up(robot, host, **_stand(host), config=BLANK_CONFIG,  # type: ignore[arg-type]
                       clock_ns=clock, sleep_s=sleep)
     assert all(abs(j.p1_mbar - j.p1_des_mbar) <= PRESSURE_SETTLED_MBAR
                for j in report.telemetry.joints)
@@ -188,6 +196,6 @@ def test_start_up_waits_for_the_muscles_to_reach_the_held_pressures(plan) -> Non
     assert report.exchanges == 5 + READY_REPLIES - 1
     gap[0] = 10_000  # never settles: the error names the muscle
     with pytest.raises(LinkError, match=r"muscle 1 at -?[0-9.]+ bar gauge, holding 2\.900 bar"):
-        start_up(robot, HostController(plan, NOMINAL),  # type: ignore[arg-type]
-                 messages.Config(tuple(messages.JointConfig() for _ in range(6))),
+        start_up(robot, (h := HostController(plan, NOMINAL)), **_stand(h),  # type: ignore[arg-type]
+                 config=BLANK_CONFIG,
                  clock_ns=clock, sleep_s=sleep, timeout_s=0.002)

@@ -1,0 +1,134 @@
+"""What a run is built from: :class:`BenchSpec`, and the builders every side shares.
+
+The in-process testbench (:mod:`hil_tests.testbench`), the served robot
+(:mod:`hil_tests.serve`) and the host over a link (:mod:`hil_tests.host_run`)
+build their parts from one spec with these functions, so the three agree on
+the trajectory, the host's model of the robot, the start-up configuration and
+the run's length: :func:`plan_trajectory`, :func:`estimated_params`,
+:func:`build_host` (the controller behind the host port, :mod:`host_pc.port`),
+:func:`startup_config`, :func:`duration_ns_of`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from bus import messages, regmap
+from firmware_py.params import JointUnitParams, SensorUnitParams
+from firmware_py.qdec import homing_offset
+from host_pc.cycle import HostConfig
+from host_pc.gait import GaitParameters
+from host_pc.port import DEFAULT_CONTROLLER, HostContext, HostPort, make_controller
+from host_pc.trajectory import GaitPlanner, TabulatedTrajectory
+from plant.params import PlantParams
+from plant.port import DEFAULT_PLANT
+
+if TYPE_CHECKING:
+    from hil_tests.scenario import Scenario
+
+#: The host period and the units' ISR period, ns (2 kHz, paper §3).
+PERIOD_NS = 500_000
+#: Start-up hold before the release (configuration, first telemetry, reset).
+PREROLL_NS = 5_000_000
+
+
+@dataclass(frozen=True)
+class BenchSpec:
+    """Everything a run is built from (:func:`spec_from_scenario` fills it from a file)."""
+
+    configuration: str = "single_support"
+    gait: GaitParameters = field(default_factory=GaitParameters)
+    cycles: int = 2  # suspended gait cycles
+    pm_pa: float | tuple[float, ...] = 2.0e5
+    plant: PlantParams = field(default_factory=PlantParams)
+    #: The host's model of the robot; default: the paper's errors on ``plant`` (§4.3).
+    estimated: PlantParams | None = None
+    unit: JointUnitParams = field(default_factory=JointUnitParams)
+    sensor: SensorUnitParams = field(default_factory=SensorUnitParams)
+    seed: int = 1
+    duration_s: float | None = None  # default: the trajectory's duration
+    link_url: str = "emu://"
+    #: Host compute + transfer latency modelled between its read and its send, ns.
+    host_latency_ns: int = 100_000
+    #: Crystal error per unit (7 values, ppm), e.g. a unit 100 ppm off.
+    crystal_ppm: tuple[float, ...] = (0.0,) * regmap.N_UNITS
+    host: HostConfig | None = None
+    #: The plant model (plant.port.PLANTS).
+    plant_model: str = DEFAULT_PLANT
+    #: The host's controller factory (host_pc.port.load_controller).
+    controller: str = DEFAULT_CONTROLLER
+
+
+def spec_from_scenario(scenario: Scenario, controller: str | None = None) -> BenchSpec:
+    """The bench spec of a validated scenario (hil_tests/scenario.py); ``controller``
+    overrides the scenario's (the command line's ``--controller``)."""
+    plant = scenario.plant_params()
+    unit = JointUnitParams()
+    unit = replace(unit, control=scenario.unit_control(unit.control))
+    return BenchSpec(configuration=scenario.configuration, gait=scenario.gait,
+                     cycles=scenario.cycles or 2, pm_pa=tuple(scenario.pm_pa), plant=plant,
+                     estimated=scenario.estimated_params(), unit=unit, seed=scenario.seed,
+                     duration_s=scenario.duration_s, link_url=scenario.link,
+                     crystal_ppm=scenario.crystal_ppm(), host=scenario.host_config(),
+                     plant_model=scenario.plant_model,
+                     controller=controller or scenario.controller)
+
+
+def estimated_params(spec: BenchSpec) -> PlantParams:
+    """The host's model of the robot: the spec's, or the paper's errors on the plant (§4.3)."""
+    return spec.estimated or spec.plant.with_errors(mass=0.05, com=0.05, inertia=0.10,
+                                                    force=0.05)
+
+
+def host_config(spec: BenchSpec) -> HostConfig:
+    """The host's settings: the spec's, or the defaults with the spec's pm."""
+    return spec.host or HostConfig(pm_pa=spec.pm_pa)
+
+
+def plan_trajectory(spec: BenchSpec, estimated: PlantParams | None = None,
+                    ) -> TabulatedTrajectory:
+    """The host's trajectory for ``spec``, planned on its model of the robot and
+    sampled once per host period."""
+    planner = GaitPlanner(estimated or estimated_params(spec))
+    if spec.configuration == "single_support":
+        plan = planner.single_support(spec.gait)
+    else:
+        pm = spec.pm_pa if isinstance(spec.pm_pa, float) else min(spec.pm_pa)
+        plan = planner.suspended(spec.gait, spec.cycles, pm)
+    return TabulatedTrajectory(plan, host_config(spec).period_ns)
+
+
+def build_host(spec: BenchSpec) -> tuple[HostContext, HostPort]:
+    """The host of ``spec``: what its controller is given, and the controller."""
+    estimated = estimated_params(spec)
+    context = HostContext(plan_trajectory(spec, estimated), estimated, host_config(spec))
+    return context, make_controller(spec.controller, context)
+
+
+def stand_angles_rad(trajectory: TabulatedTrajectory, plant: PlantParams) -> np.ndarray:
+    """The joint angles of the trajectory's first sample: where the stand holds the robot."""
+    from plant.mechanics import Mechanics
+
+    return Mechanics(plant, trajectory.configuration).joint_angles(  # type: ignore[arg-type]
+        trajectory.sample(0)[0])
+
+
+def startup_config(spec: BenchSpec, angles0: np.ndarray) -> messages.Config:
+    """The host's start-up CONFIG: the spec's gains and bang-bang levels, and the
+    homing offset of each encoder at the stand's initial angles."""
+    enc = spec.unit.encoder
+    ctrl = spec.unit.control
+    return messages.Config(tuple(
+        messages.JointConfig(ctrl.kp_q8, ctrl.ki_q12, ctrl.bb_close_mbar, ctrl.bb_one_mbar,
+                             ctrl.bb_all_mbar, ctrl.safe_timeout_periods,
+                             homing_offset(float(a), enc), ctrl.p_max_mbar)
+        for a in angles0))
+
+
+def duration_ns_of(spec: BenchSpec, trajectory: TabulatedTrajectory) -> int:
+    """A run's length after the release: the spec's, or the trajectory's."""
+    return int(round((spec.duration_s if spec.duration_s is not None
+                      else trajectory.duration_s) * 1e9))
