@@ -24,7 +24,7 @@ def build(scenario: str | None) -> Testbench:
     if scenario is None:
         return Testbench(BenchSpec())
     from hil_tests.scenario import load_scenario
-    from hil_tests.testbench import spec_from_scenario
+    from hil_tests.spec import spec_from_scenario
 
     return Testbench(spec_from_scenario(load_scenario(scenario)))
 

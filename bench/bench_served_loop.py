@@ -30,6 +30,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -55,7 +56,7 @@ def _wait_for_line(proc: subprocess.Popen[bytes], marker: str, timeout_s: float)
     raise SystemExit(f"serve did not print {marker!r}: {seen.decode(errors='replace')}")
 
 
-def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, int]) -> int:
+def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) -> int:
     passed = 0
     for i in range(n):
         time.sleep(0.5)  # the units' safe timeout and serve's restand (200 ms)
@@ -83,7 +84,7 @@ def main() -> int:
                     "affinity and scheduling alone")
     args = ap.parse_args()
     rt_serve: list[str] = []
-    rt_host: dict[str, int] = {}
+    rt_host: dict[str, Any] = {}
     if args.cpu_pair != "none":
         cs, ch = (int(c) for c in args.cpu_pair.split(","))
         rt_serve = ["--cpu", str(cs), "--rt-priority", "20"]

@@ -506,7 +506,7 @@ class HostGroup:
         counters = host_exchange_seqlocked(
             self._mems, self._present, seq, values, widths, seq_begin, data, seq_end,
             plan.rows, plan.n_runs, retries, t_ns, cycle_ns, error_ns, self._n_words, out)
-        passes: list[list[int] | None] = out.tolist()
+        passes: list[list[int] | None] = list(out.tolist())
         for u, size in plan.short:
             passes[u] = passes[u][:size]  # type: ignore[index]
         for u in self._absent:

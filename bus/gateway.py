@@ -118,7 +118,7 @@ class GatewayCore:
                 msg.units, seq, regmap.CFG_SEQ_BEGIN, _CFG_DATA, regmap.CFG_SEQ, _TM_READ_RUNS,
                 self.seqlock_retries, t)
         else:
-            oks = passes = None
+            oks, passes = [], None
         if passes is not None:
             rtype = MsgType.TELEMETRY
             tm_seq = self._tm_seq

@@ -38,10 +38,8 @@ from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, ClassVar, Self
-from urllib.parse import parse_qsl
 
 from bus import params, regmap
 from bus.endpoint import Endpoint, Framing
@@ -55,43 +53,17 @@ from bus.messages import (
     Message,
     spec_of,
 )
-from bus.scheme import SCHEMES, link_scheme
+from bus.scheme import LinkUrl, check_url, link_scheme, parse_url
 from bus.stats import LinkStats
 from lucy_hil.errors import LinkError, LucyHilError, SimTimeoutError, WallTimeoutError
+
+__all__ = ["DEFAULT_URL", "RATE_PARAM", "Link", "LinkUrl", "UrlParams", "check_url",
+           "identity_problems", "link_class", "no_leaks", "open_link", "open_links",
+           "parse_url", "rate_param"]
 
 DEFAULT_URL = "emu://"
 
 _OPEN: weakref.WeakSet[Link] = weakref.WeakSet()
-
-
-@dataclass(frozen=True)
-class LinkUrl:
-    """A parsed link URL: ``scheme://target?params``."""
-
-    url: str
-    scheme: str
-    target: str
-    params: Mapping[str, str]
-
-
-def parse_url(url: str) -> LinkUrl:
-    """Split a link URL; raises :class:`LinkError` naming the valid schemes."""
-    scheme, sep, rest = url.partition("://")
-    valid = ", ".join(f"{s}://" for s in SCHEMES)
-    if not sep or scheme not in SCHEMES:
-        raise LinkError(f"{url!r}: unknown link scheme {scheme + '://' if sep else ''!r}; "
-                        f"valid schemes: {valid}")
-    target, _, query = rest.partition("?")
-    try:
-        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
-    except ValueError:
-        raise LinkError(f"{url!r}: malformed query {query!r}") from None
-    out: dict[str, str] = {}
-    for k, v in pairs:
-        if k in out:
-            raise LinkError(f"{url!r}: parameter {k!r} given twice")
-        out[k] = v
-    return LinkUrl(url, scheme, target, out)
 
 
 class UrlParams:
@@ -366,13 +338,6 @@ def identity_problems(ident: Identity) -> list[str]:
 def link_class(scheme: str) -> type[Link]:
     """The :class:`Link` subclass of a scheme (imported on demand)."""
     return link_scheme(scheme).host
-
-
-def check_url(url: str) -> LoadReport:
-    """Validate a link URL and its bus load without opening it (:class:`LinkError`
-    if it is wrong or the medium cannot carry the schedule)."""
-    u = parse_url(url)
-    return link_class(u.scheme).check(u)
 
 
 def open_link(url: str = DEFAULT_URL) -> Link:

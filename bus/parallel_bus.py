@@ -335,9 +335,9 @@ class ParallelBus:
         One :meth:`write_runs` per window (the reference path), or the
         :class:`SeqlockGroup` when the ports offer one."""
         if self.group is not None:
-            oks, _, t = self.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end, (), 0,
-                                                t_ns)
-            return oks, t
+            group_oks, _, t = self.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end,
+                                                      (), 0, t_ns)
+            return group_oks, t
         _check_windows(len(blocks), 0)
         seq &= 0xFFFF
         adjacent = data == seq_begin + 1

@@ -21,15 +21,16 @@ gateway and a ``SCHEME = LinkScheme(...)`` line, plus one line here
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
+from urllib.parse import parse_qsl
 
 from lucy_hil.errors import LinkError
 
 if TYPE_CHECKING:
-    from bus.gateway import RobotGateway
-    from bus.link import Link, LinkUrl
+    from bus.gateway import Gateway as RobotGateway
+    from bus.link import Link
     from bus.load import LoadReport
     from bus.medium import Medium
     from bus.parallel_bus import ParallelBus
@@ -127,6 +128,43 @@ class LinkScheme:
         return self.host.check(u)
 
 
+@dataclass(frozen=True)
+class LinkUrl:
+    """A parsed link URL: ``scheme://target?params``."""
+
+    url: str
+    scheme: str
+    target: str
+    params: Mapping[str, str]
+
+
+def parse_url(url: str) -> LinkUrl:
+    """Split a link URL; raises :class:`LinkError` naming the valid schemes."""
+    scheme, sep, rest = url.partition("://")
+    valid = ", ".join(f"{s}://" for s in SCHEMES)
+    if not sep or scheme not in SCHEMES:
+        raise LinkError(f"{url!r}: unknown link scheme {scheme + '://' if sep else ''!r}; "
+                        f"valid schemes: {valid}")
+    target, _, query = rest.partition("?")
+    try:
+        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
+    except ValueError:
+        raise LinkError(f"{url!r}: malformed query {query!r}") from None
+    out: dict[str, str] = {}
+    for k, v in pairs:
+        if k in out:
+            raise LinkError(f"{url!r}: parameter {k!r} given twice")
+        out[k] = v
+    return LinkUrl(url, scheme, target, out)
+
+
+def check_url(url: str) -> LoadReport:
+    """Validate a link URL and its bus load without opening it (:class:`LinkError`
+    if it is wrong or the medium cannot carry the schedule)."""
+    u = parse_url(url)
+    return link_scheme(u.scheme).check(u)
+
+
 def link_scheme(name: str) -> LinkScheme:
     """The :class:`LinkScheme` of ``name`` (imported on demand; :class:`LinkError` when
     unknown or its library is missing)."""
@@ -151,8 +189,6 @@ def open_robot_end(url: str, clock: Clock, **options: Any) -> RobotEnd:
     """The robot's end of a real link at ``url`` (``lucy-hil serve``), its medium on
     ``clock``. ``options``: scheme-specific (``bind`` for ``tcp://``); one a scheme
     does not take is refused."""
-    from bus.link import parse_url
-
     u = parse_url(url)
     scheme = link_scheme(u.scheme)
     if scheme.robot is None:
@@ -165,8 +201,6 @@ def pair_link(url: str, clock: Clock | None, deterministic: bool = True) -> Link
     """Host end, robot end and the medium of ``url`` in this process, on ``clock``
     (None: the wall clock). ``deterministic``: refuse media whose timing is the
     kernel's (a real CAN interface), which would make a run depend on the wall clock."""
-    from bus.link import check_url, parse_url
-
     u = parse_url(url)
     scheme = link_scheme(u.scheme)
     if scheme.pair is None:

@@ -48,10 +48,13 @@ class FaultTarget(Protocol):
     ``robot`` / ``medium`` are None when the target has no such part (a host over a
     link has no robot; serve has no host)."""
 
-    #: The run's seed (the corruption stream is derived from it).
-    seed: int
-    #: The units' converter (the codes a stuck sensor reads).
-    adc: AdcParams
+    @property
+    def seed(self) -> int:
+        """The run's seed (the corruption stream is derived from it)."""
+
+    @property
+    def adc(self) -> AdcParams:
+        """The units' converter (the codes a stuck sensor reads)."""
 
     @property
     def robot(self) -> EmulatedRobot | None:
@@ -67,9 +70,9 @@ class FaultTarget(Protocol):
     def event(self, t_ns: int, text: str) -> None:
         """Note what happened at ``t_ns`` after the release (the run's events)."""
 
-    def skip_host_periods(self, t_ns: int, periods: int) -> bool:
-        """The host computes nothing for ``periods`` periods from ``t_ns``; False when
-        there is no host here."""
+    def skip_host_periods(self, t_ns: int, periods: int, text: str) -> bool:
+        """The host computes nothing for ``periods`` periods from ``t_ns`` (``text``: for
+        the events); False when there is no host here."""
 
 
 def _joint_index(name: str) -> int:
@@ -206,7 +209,7 @@ class HostMiss(Fault):
         return f"{self.text()} from {self.at_ns / 1e9:g} s"
 
     def schedule(self, target: FaultTarget) -> str | None:
-        if not target.skip_host_periods(self.at_ns, self.periods):
+        if not target.skip_host_periods(self.at_ns, self.periods, self.text()):
             return (f"{self.kind} is a host fault: not applied here (lucy-hil run --link "
                     f"applies it)")
         return None

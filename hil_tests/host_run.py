@@ -47,8 +47,8 @@ from bus.link import Link, open_link, parse_url
 from firmware_py.params import AdcParams
 from hil_tests.recorder import FAULT_EVENT, Recorder
 from hil_tests.recording import HostSignals, RunRecording, TelemetrySignals
+from hil_tests.results import host_link_figures
 from hil_tests.runlog import write_run_log
-from hil_tests.runner import host_link_figures
 from hil_tests.scenario import Scenario
 from hil_tests.spec import (
     PERIOD_NS,

@@ -85,7 +85,7 @@ class UnitSignals:
     times a second on the wall clock)."""
 
     def __init__(self, units: Sequence[JointUnit], sensor: SensorUnit) -> None:
-        self._all = [*units, sensor]
+        self._all: list[JointUnit | SensorUnit] = [*units, sensor]
         self._mems = [u.dpram.mem for u in units]
         self._words = np.empty((len(units), 4), np.int64)
 

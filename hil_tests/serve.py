@@ -462,12 +462,19 @@ def warm_up(spec: BenchSpec, kind: str, url: str) -> None:
         run = hold._replace(units=tuple(u._replace(flags=u.flags & ~regmap.SPF_RESET_FAULTS)
                                         for u in hold.units))
         link = pair.link
-        sched.at(0, lambda t: link.send(startup_config(spec, robot.angles0)), PRIO_HOST)
-        sched.every(2 * PERIOD_NS, PERIOD_NS,
-                    lambda t: link.send(hold if t < 4 * PERIOD_NS else run), PRIO_HOST)
+        config = startup_config(spec, robot.angles0)
+
+        def host(t: int) -> None:
+            link.send(config if t == 0 else hold if t < 4 * PERIOD_NS else run)
+
+        def probe(t: int) -> None:
+            robot.plant.advance_to(t)
+            robot.plant.signals()
+            link.recv_all()
+        sched.at(0, host, PRIO_HOST)
+        sched.every(2 * PERIOD_NS, PERIOD_NS, host, PRIO_HOST)
         sched.at(4 * PERIOD_NS, robot.release, PRIO_FAULT)
-        sched.every(0, PERIOD_NS, lambda t: (robot.plant.advance_to(t), robot.plant.signals(),
-                                             link.recv_all()), PRIO_PROBE)
+        sched.every(0, PERIOD_NS, probe, PRIO_PROBE)
         sched.run_until(4 * PERIOD_NS + WARM_UP_NS)
     finally:
         pair.close()

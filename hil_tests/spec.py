@@ -22,7 +22,7 @@ from firmware_py.qdec import homing_offset
 from host_pc.cycle import HostConfig
 from host_pc.gait import GaitParameters
 from host_pc.port import DEFAULT_CONTROLLER, HostContext, HostPort, make_controller
-from host_pc.trajectory import GaitPlanner, TabulatedTrajectory
+from host_pc.trajectory import GaitPlanner, TabulatedTrajectory, Trajectory
 from plant.params import PlantParams
 from plant.port import DEFAULT_PLANT
 
@@ -93,6 +93,7 @@ def plan_trajectory(spec: BenchSpec, estimated: PlantParams | None = None,
     """The host's trajectory for ``spec``, planned on its model of the robot and
     sampled once per host period."""
     planner = GaitPlanner(estimated or estimated_params(spec))
+    plan: Trajectory
     if spec.configuration == "single_support":
         plan = planner.single_support(spec.gait)
     else:

@@ -52,6 +52,7 @@ from firmware_py.joint_unit import JointUnit
 from firmware_py.params import AdcParams
 from hil_tests.faults import Fault, fault_from_keys
 from hil_tests.recording import HostSignals, RunRecording, UnitSignals
+from hil_tests.results import RunResult, bench_result
 from hil_tests.robot import EmulatedRobot
 from hil_tests.scheduler import PRIO_FAULT, PRIO_HOST, Scheduler
 from hil_tests.spec import (
@@ -67,7 +68,6 @@ from lucy_hil.errors import LinkError, ParameterError
 from plant.mechanics import Mechanics
 
 if TYPE_CHECKING:
-    from hil_tests.runner import RunResult
     from hil_tests.scenario import Scenario
 
 __all__ = ["BENCH_RATE_HZ", "PERIOD_NS", "PREROLL_NS", "BenchSpec", "Testbench",
@@ -382,8 +382,6 @@ class Testbench:
     def result(self, out_dir: str | Path | None = None, plots: bool = True) -> RunResult:
         """The run so far as a :class:`hil_tests.runner.RunResult` (summary, arrays,
         events), written to ``out_dir`` (run.mcap, summary.json, figures) when given."""
-        from hil_tests.runner import bench_result
-
         return bench_result(self, out_dir, plots)
 
     def save(self, out_dir: str | Path, plots: bool = True) -> RunResult:

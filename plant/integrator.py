@@ -336,5 +336,5 @@ def evaluate(x: np.ndarray, *args: object) -> tuple[np.ndarray, np.ndarray]:
     """dx/dt and joint torques at state ``x`` (Python entry, for outputs and tests)."""
     out = np.zeros(STATE_SIZE)
     tau = np.zeros(N_Q)
-    _rhs_into(x, *args, out, tau, np.empty(WORK_SIZE))  # type: ignore[call-arg]
+    _rhs_into(x, *args, out, tau, np.empty(WORK_SIZE))  # type: ignore[call-arg, arg-type]
     return out, tau

@@ -73,7 +73,8 @@ class AntagonisticJoint:
     def contractions(self, theta_rad: float) -> tuple[float, float, float, float]:
         """(eps1, deps1/dtheta, eps2, deps2/dtheta) at joint angle theta (rad)."""
         row = self._row  # type: ignore[attr-defined]
-        return contractions(math.cos(theta_rad), math.sin(theta_rad), *row, self.muscle.length_m)
+        return contractions(math.cos(theta_rad), math.sin(theta_rad), *row,  # type: ignore[call-arg]
+                            self.muscle.length_m)
 
     def torque_functions(self, theta_rad: float) -> tuple[float, float]:
         """(t1, t2) of eq. 4 in N m per Pa of gauge pressure; both >= 0 in range."""

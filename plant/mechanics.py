@@ -158,8 +158,8 @@ class Mechanics:
 
     def accelerations(self, q: FloatArray, w: FloatArray, Q: FloatArray) -> FloatArray:
         """Forward dynamics eq. 11: w_dot = D^-1 (Q - C w - G) for generalized forces Q."""
-        return np.linalg.solve(self.mass_matrix(q), np.asarray(Q, float) - self.bias(q, w)
-                               - self.gravity(q))
+        return np.asarray(np.linalg.solve(self.mass_matrix(q), np.asarray(Q, float)
+                                          - self.bias(q, w) - self.gravity(q)), np.float64)
 
     def inverse_dynamics(self, q: FloatArray, w: FloatArray, wdot: FloatArray) -> FloatArray:
         """Generalized forces D wdot + C w + G (eq. 2) for a given motion."""
@@ -207,7 +207,8 @@ class Mechanics:
         Single support: the stance foot is the ground, so the joint angles fix q.
         Suspended: the upper body's angle is the parameter ``suspended_body_angle_rad``.
         """
-        return np.linalg.solve(self.rel_matrix, np.asarray(joint, float) - self.rel_offset)
+        return np.asarray(np.linalg.solve(self.rel_matrix,
+                                          np.asarray(joint, float) - self.rel_offset), np.float64)
 
     def generalized_forces(self, tau_joint: FloatArray) -> FloatArray:
         """Q = B^T tau: generalized forces of the absolute coordinates from joint torques."""

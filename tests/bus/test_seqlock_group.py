@@ -204,12 +204,11 @@ def test_write_and_read_seqlocked_fast_path_equals_run_by_run(seed: int) -> None
         _apply(slow, ops)
         seq = rng.randrange(0x20000)
         if rng.random() < 0.5:
-            got = bus_fast.write_seqlocked(blocks, seq, seq_begin, data, seq_end, t0)
-            want = bus_slow.write_seqlocked(blocks, seq, seq_begin, data, seq_end, t0)
-            assert got == want
-            t = got[1]
-            got = bus_fast.read_seqlocked(runs, 1, t)
-            want = bus_slow.read_seqlocked(runs, 1, t)
+            wrote = bus_fast.write_seqlocked(blocks, seq, seq_begin, data, seq_end, t0)
+            assert wrote == bus_slow.write_seqlocked(blocks, seq, seq_begin, data, seq_end, t0)
+            t = wrote[1]
+            got: object = bus_fast.read_seqlocked(runs, 1, t)
+            want: object = bus_slow.read_seqlocked(runs, 1, t)
         else:
             retries = rng.randrange(3)
             got = bus_fast.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end, runs,

@@ -12,6 +12,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -165,12 +166,13 @@ def test_can_run_writes_a_candump_trace_that_decodes(runs: dict[str, RunResult])
     assert times[-1] <= (bench.t_release_ns + bench.duration_ns) * 1e-9
     # both directions, every frame named by the DBC, the setpoints' pm is the scenario's
     db = cantools.database.load_file(DBC)
+    assert isinstance(db, cantools.database.can.Database)
     names = set()
     setpoints = 0
     for m in back:
         message = db.get_message_by_frame_id(m.arbitration_id)
         names.add(message.name)
-        signals = db.decode_message(m.arbitration_id, m.data)
+        signals: Any = db.decode_message(m.arbitration_id, m.data)
         if message.name == "FD_SETPOINTS_U0123456" and signals["U0_SP_FLAGS"] & 1:
             setpoints += 1
             assert all(signals[f"U{u}_SP_PM_MBAR"] == 2000 for u in range(6))

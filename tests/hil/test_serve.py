@@ -351,6 +351,7 @@ def test_serve_and_host_over_virtual_can_in_two_threads(tmp_path: Path) -> None:
     assert report.requests_served >= host.summary["link"]["frames_sent"] - 5
     trace = tmp_path / "serve" / "bus.candump"
     db = cantools.database.load_file(str(DBC))
+    assert isinstance(db, cantools.database.can.Database)
     frames = list(can.CanutilsLogReader(str(trace)))
     assert len(frames) >= host.summary["link"]["frames_received"] > 0  # both directions
     for msg in frames:
@@ -370,6 +371,7 @@ def test_paper_scenario_passes_over_socketcan_in_two_processes(tmp_path: Path) -
     assert_paper_passes_like_in_process(session)
     trace = tmp_path / "serve" / "bus.candump"
     db = cantools.database.load_file(str(DBC))
+    assert isinstance(db, cantools.database.can.Database)
     frames = list(can.CanutilsLogReader(str(trace)))
     assert frames
     for msg in frames:

@@ -181,6 +181,7 @@ def test_start_up_waits_for_the_muscles_to_reach_the_held_pressures(plan) -> Non
     def filling(msg: object, timeout_s: float) -> messages.Frame:
         frame = exchange(msg, timeout_s)
         tm = frame.msg
+        assert isinstance(tm, messages.Telemetry)
         joints = tuple(j._replace(p1_des_mbar=2900, p1_mbar=2900 - gap[0], p2_des_mbar=800,
                                   p2_mbar=800) for j in tm.joints)
         if isinstance(msg, messages.Setpoints):
@@ -196,6 +197,7 @@ def test_start_up_waits_for_the_muscles_to_reach_the_held_pressures(plan) -> Non
     assert report.exchanges == 5 + READY_REPLIES - 1
     gap[0] = 10_000  # never settles: the error names the muscle
     with pytest.raises(LinkError, match=r"muscle 1 at -?[0-9.]+ bar gauge, holding 2\.900 bar"):
-        start_up(robot, (h := HostController(plan, NOMINAL)), **_stand(h),  # type: ignore[arg-type]
+        fresh = HostController(plan, NOMINAL)
+        start_up(robot, fresh, **_stand(fresh),  # type: ignore[arg-type]
                  config=BLANK_CONFIG,
                  clock_ns=clock, sleep_s=sleep, timeout_s=0.002)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plant.mechanics import Mechanics
+from plant.mechanics import Configuration, Mechanics
 from plant.params import PlantParams
 from plant.plant import LucyPlant
 from tests.plant import mujoco_model
 
-CONFIGS = ("single_support", "suspended")
+CONFIGS: tuple[Configuration, ...] = ("single_support", "suspended")
 
 
 def _random_states(n: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -19,7 +19,7 @@ def _random_states(n: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 @pytest.mark.parametrize("configuration", CONFIGS)
-def test_mass_matrix_symmetric_positive_definite(configuration: str) -> None:
+def test_mass_matrix_symmetric_positive_definite(configuration: Configuration) -> None:
     mech = Mechanics(configuration=configuration)
     for q, _ in _random_states(200, 1):
         D = mech.mass_matrix(q)
@@ -28,7 +28,7 @@ def test_mass_matrix_symmetric_positive_definite(configuration: str) -> None:
 
 
 @pytest.mark.parametrize("configuration", CONFIGS)
-def test_dynamics_agree_with_mujoco(configuration: str) -> None:
+def test_dynamics_agree_with_mujoco(configuration: Configuration) -> None:
     mech = Mechanics(configuration=configuration)
     model, T = mujoco_model.build(configuration)
     worst = {"D": 0.0, "bias": 0.0, "gravity": 0.0}
@@ -43,7 +43,7 @@ def test_dynamics_agree_with_mujoco(configuration: str) -> None:
 
 
 @pytest.mark.parametrize("configuration", CONFIGS)
-def test_kinematics_agree_with_mujoco(configuration: str) -> None:
+def test_kinematics_agree_with_mujoco(configuration: Configuration) -> None:
     import mujoco
 
     mech = Mechanics(configuration=configuration)
@@ -85,7 +85,7 @@ def test_joint_angle_map_inverts() -> None:
 
 
 @pytest.mark.parametrize("configuration", CONFIGS)
-def test_passive_chain_conserves_energy(configuration: str) -> None:
+def test_passive_chain_conserves_energy(configuration: Configuration) -> None:
     """No muscles, gravity on: total energy drift < 1e-6 relative over 2 s."""
     plant = LucyPlant(configuration=configuration, muscles_attached=False,
                       joint_angles_rad=np.radians([5.0, 30.0, -10.0, -25.0, 40.0, 3.0]))
@@ -141,7 +141,8 @@ def test_estimated_parameters_differ_as_asked() -> None:
 
 
 @pytest.mark.parametrize("configuration", CONFIGS)
-def test_integrator_right_hand_side_is_eq_11_with_muscle_torques(configuration: str) -> None:
+def test_integrator_right_hand_side_is_eq_11_with_muscle_torques(
+        configuration: Configuration) -> None:
     """The RK4 kernel's accelerations equal D^-1 (B^T tau - C w - G) of Mechanics."""
     rng = np.random.default_rng(5)
     for _ in range(20):
