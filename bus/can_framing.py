@@ -29,12 +29,15 @@ from __future__ import annotations
 import struct
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import can
+import numpy as np
+from numpy.typing import NDArray
 
 from bus import params, regmap
 from bus.crc import crc8, crc16
-from bus.endpoint import Decoder, DecodeResult, Framing
+from bus.endpoint import Decoder, DecodeResult, Framing, ImageResult
 from bus.errors import (
     BusProtocolError,
     CrcError,
@@ -226,7 +229,10 @@ class CanFraming(Framing):
         spec = spec_of(msg)
         return self.encode_image(spec.mtype, seq, spec.image(msg))
 
-    def encode_image(self, mtype: MsgType, seq: int, image: Sequence[int]) -> list[can.Message]:
+    def encode_image(self, mtype: MsgType, seq: int,
+                     image: Sequence[int] | NDArray[np.uint16]) -> list[can.Message]:
+        if isinstance(image, np.ndarray):
+            image = image.tolist()
         if SPECS[mtype].reply:
             image = (image[0], (image[1] & 0xFF) | params.PROTOCOL_VERSION << 8, *image[2:])
         out = []
@@ -252,15 +258,29 @@ class CanDecoder(Decoder):
     def __init__(self, framing: CanFraming, accept: frozenset[int]) -> None:
         self.f = framing
         self.accept = accept
-        self._pending: dict[MsgType, tuple[int, dict[int, tuple[int, ...]]]] = {}
+        # per type: (seq, data bytes of its frames in so far by frame index)
+        self._pending: dict[MsgType, tuple[int, dict[int, bytes]]] = {}
 
     def feed(self, unit: can.Message) -> list[DecodeResult]:
         try:
-            return self._feed(unit)
+            return [r if isinstance(r, BusProtocolError) else (r[0], r[2])
+                    for r in self._feed(unit, False)]
         except BusProtocolError as exc:
             return [exc]
 
-    def _feed(self, m: can.Message) -> list[DecodeResult]:
+    def feed_images(self, unit: can.Message) -> list[ImageResult]:
+        try:
+            return [r if isinstance(r, BusProtocolError)
+                    else (r[0], int(r[1]), np.array(r[2], np.uint16))
+                    for r in self._feed(unit, True)]
+        except BusProtocolError as exc:
+            return [exc]
+
+    def _feed(self, m: can.Message, raw: bool,
+              ) -> list[tuple[int, MsgType, Any] | BusProtocolError]:
+        """Check one CAN frame and file its words; a message it completes comes back
+        as ``(seq, type, image)`` when ``raw`` (its uint16 words), else as
+        ``(seq, type, message)``."""
         if m.is_error_frame or m.is_remote_frame or m.is_extended_id:
             raise ForeignFrame(f"not a data frame of this layout: 0x{m.arbitration_id:X}")
         c = self.f._by_id.get(m.arbitration_id)
@@ -284,8 +304,7 @@ class CanDecoder(Decoder):
             seq = data[1]
         if d.mtype not in self.accept:
             raise MessageTypeError(f"{d.name}: {d.mtype.name} is not received on this side")
-        values = c.typed.unpack_from(data, d.header)
-        out: list[DecodeResult] = []
+        out: list[tuple[int, MsgType, Any] | BusProtocolError] = []
         frames = self.f._by_type[d.mtype]
         pend = self._pending.get(d.mtype)
         if pend is None or pend[0] != seq:
@@ -294,22 +313,33 @@ class CanDecoder(Decoder):
                     f"{d.mtype.name} seq {pend[0]}: {len(pend[1])} of {len(frames)} frames"))
             pend = (seq, {})
             self._pending[d.mtype] = pend
-        pend[1][d.index] = values
+        pend[1][d.index] = data
         if len(pend[1]) == len(frames):
             del self._pending[d.mtype]
+            spec = SPECS[d.mtype]
             try:
-                out.append((seq, self._assemble(d.mtype, pend[1], frames)))
+                image = self._assemble(d.mtype, pend[1], frames, raw)
+                if raw:
+                    spec.check_units(image)
+                    out.append((seq, d.mtype, image))
+                else:
+                    out.append((seq, d.mtype, spec.build_image(image)))
             except BusProtocolError as exc:
                 out.append(exc)
         return out
 
     @staticmethod
-    def _assemble(mtype: MsgType, parts: dict[int, tuple[int, ...]],
-                  frames: Sequence[_Compiled]) -> Message:
+    def _assemble(mtype: MsgType, parts: dict[int, bytes], frames: Sequence[_Compiled],
+                  raw: bool) -> list[int]:
+        """The message's image from its frames' data (uint16 words if ``raw``, else
+        signed where the register is), the version checked and the gateway word
+        reduced to its flags."""
         spec = SPECS[mtype]
         image = list(spec.blank_image)
         for c in frames:
-            for w, v in zip(c.d.words, parts[c.d.index], strict=True):
+            d = c.d
+            values = (c.raw if raw else c.typed).unpack_from(parts[d.index], d.header)
+            for w, v in zip(d.words, values, strict=True):
                 image[w] = v
         if spec.reply:
             version = image[1] >> 8
@@ -318,7 +348,7 @@ class CanDecoder(Decoder):
                                    f"{version & 15}, this side speaks "
                                    f"{params.PROTOCOL_MAJOR}.x")
             image[1] &= 0xFF
-        return spec.build_image(image)
+        return image
 
 
 # --- Bus load (worst-case bit stuffing, 11-bit identifiers) ------------------------------------

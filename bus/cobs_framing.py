@@ -11,18 +11,22 @@ is discarded up to the next 0x00 and counted once as a length error.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
+from typing import TypeVar
 
+import numpy as np
 from cobs import cobs
+from numpy.typing import NDArray
 
 from bus import params
-from bus.endpoint import Decoder, DecodeResult, Framing
+from bus.endpoint import Decoder, DecodeResult, Framing, ImageResult
 from bus.errors import BusProtocolError, DelimitError, LengthError
-from bus.frame import FRAME_BYTES, MAX_FRAME_BYTES, decode, encode, encode_image
+from bus.frame import FRAME_BYTES, MAX_FRAME_BYTES, decode, decode_image, encode, encode_image
 from bus.load import LoadReport, max_rate
 from bus.messages import Message, MsgType
 
 DELIMITER = b"\x00"
+_R = TypeVar("_R")
 
 
 def encoded_len(n: int) -> int:
@@ -45,7 +49,14 @@ class CobsDecoder(Decoder):
         self._discarding = False
 
     def feed(self, unit: bytes) -> list[DecodeResult]:
-        out: list[DecodeResult] = []
+        return self._feed(unit, decode)
+
+    def feed_images(self, unit: bytes) -> list[ImageResult]:
+        return self._feed(unit, decode_image)
+
+    def _feed(self, unit: bytes, core: Callable[[bytes, Collection[int]], _R],
+              ) -> list[_R | BusProtocolError]:
+        out: list[_R | BusProtocolError] = []
         buf = self._buf
         start = 0
         while True:
@@ -63,7 +74,7 @@ class CobsDecoder(Decoder):
                 piece = bytes(buf)
                 buf.clear()
             if piece:
-                out.append(self._one(piece))
+                out.append(self._one(piece, core))
         rest = unit[start:]
         if rest and not self._discarding:
             buf += rest
@@ -73,7 +84,8 @@ class CobsDecoder(Decoder):
                 out.append(LengthError(f"no frame delimiter within {MAX_ENCODED} bytes"))
         return out
 
-    def _one(self, encoded: bytes) -> DecodeResult:
+    def _one(self, encoded: bytes, core: Callable[[bytes, Collection[int]], _R],
+             ) -> _R | BusProtocolError:
         if len(encoded) > MAX_ENCODED:
             return LengthError(f"oversized COBS frame: {len(encoded)} bytes")
         try:
@@ -81,7 +93,7 @@ class CobsDecoder(Decoder):
         except cobs.DecodeError as exc:
             return DelimitError(f"bad COBS frame: {exc}")
         try:
-            return decode(raw, self.accept)
+            return core(raw, self.accept)
         except BusProtocolError as exc:
             return exc
 
@@ -94,7 +106,8 @@ class CobsFraming(Framing):
     def encode(self, msg: Message, seq: int) -> list[bytes]:
         return [cobs.encode(encode(msg, seq)) + DELIMITER]
 
-    def encode_image(self, mtype: MsgType, seq: int, image: Sequence[int]) -> list[bytes]:
+    def encode_image(self, mtype: MsgType, seq: int,
+                     image: Sequence[int] | NDArray[np.uint16]) -> list[bytes]:
         return [cobs.encode(encode_image(mtype, seq, image)) + DELIMITER]
 
     def decoder(self, accept: Collection[int]) -> CobsDecoder:

@@ -27,16 +27,20 @@ from abc import ABC, abstractmethod
 from collections.abc import Collection, Sequence
 from typing import Any, ClassVar
 
+import numpy as np
+from numpy.typing import NDArray
+
 from bus import params
 from bus.errors import BusProtocolError
 from bus.messages import (
     BS_FRESH,
     BS_PRESENT,
+    REPLY_BIT,
     REPLY_TYPES,
     REQUEST_TYPES,
+    SPECS,
     Frame,
-    Identity,
-    IdentRequest,
+    ImageFrame,
     Message,
     MsgType,
     Telemetry,
@@ -44,11 +48,15 @@ from bus.messages import (
 )
 from bus.stats import LinkStats
 
-#: Message classes that start a session: always accepted, sequence tracking restarts.
-_SYNC_TYPES = (IdentRequest, Identity)
+#: Message types that start a session: always accepted, sequence tracking restarts.
+_SYNC_TYPES = frozenset((MsgType.IDENT_REQUEST, MsgType.IDENTITY))
+#: Image index of each block head of a TELEMETRY reply (its high byte: the block status).
+_TELEMETRY_HEADS = tuple(s for s, _, _ in SPECS[MsgType.TELEMETRY].image_slices)
 
 #: What a decoder hands back per frame it found: the frame, or why it was dropped.
 DecodeResult = tuple[int, Message] | BusProtocolError
+#: The same as a word image: ``(seq, message type, uint16 image)``, or why it was dropped.
+ImageResult = tuple[int, int, NDArray[np.uint16]] | BusProtocolError
 
 
 class Decoder(ABC):
@@ -57,6 +65,21 @@ class Decoder(ABC):
     @abstractmethod
     def feed(self, unit: Any) -> list[DecodeResult]:
         """Take one received unit; return every frame (or error) it completed."""
+
+    def feed_images(self, unit: Any) -> list[ImageResult]:
+        """:meth:`feed`, each frame as its word image (no message objects built).
+
+        This default converts :meth:`feed`'s messages; a framing overrides it to
+        skip them."""
+        out: list[ImageResult] = []
+        for result in self.feed(unit):
+            if isinstance(result, BusProtocolError):
+                out.append(result)
+            else:
+                spec = spec_of(result[1])
+                out.append((result[0], int(spec.mtype),
+                            np.array(spec.image(result[1]), np.uint16)))
+        return out
 
 
 class Framing(ABC):
@@ -72,8 +95,10 @@ class Framing(ABC):
         """The units that carry ``msg``."""
 
     @abstractmethod
-    def encode_image(self, mtype: MsgType, seq: int, image: Sequence[int]) -> list[Any]:
-        """The units that carry a message given as its word image."""
+    def encode_image(self, mtype: MsgType, seq: int,
+                     image: Sequence[int] | NDArray[np.uint16]) -> list[Any]:
+        """The units that carry a message given as its word image (a sequence of
+        ints, or a uint16 array)."""
 
     @abstractmethod
     def decoder(self, accept: Collection[int]) -> Decoder:
@@ -159,7 +184,9 @@ class Endpoint:
         self._count_sent(spec.mtype, seq, units)
         return seq, units
 
-    def encode_image(self, mtype: MsgType, image: Sequence[int]) -> tuple[int, list[Any]]:
+    def encode_image(self, mtype: MsgType, image: Sequence[int] | NDArray[np.uint16],
+                     ) -> tuple[int, list[Any]]:
+        """Number a message given as its word image; returns ``(seq, units)``."""
         seq = self.take_seq()
         units = self.framing.encode_image(mtype, seq, image)
         self._count_sent(mtype, seq, units)
@@ -176,33 +203,67 @@ class Endpoint:
     # --- receive ----------------------------------------------------------------------
     def feed(self, unit: Any, t_ns: int) -> list[Frame]:
         """Decode one received unit; return the frames accepted, in order."""
-        st = self.stats
-        st.wire_frames_received += 1
-        st.bytes_received += self.framing.unit_bytes(unit)
+        self._count_unit(unit)
         out: list[Frame] = []
         for result in self._decoder.feed(unit):
             if isinstance(result, BusProtocolError):
-                setattr(st, result.stat, getattr(st, result.stat) + 1)
+                self._count_error(result)
                 continue
             seq, msg = result
-            if not self._rx.check(seq, st, type(msg) in _SYNC_TYPES):
-                continue
-            st.frames_received += 1
-            if self.role == "host":
-                self._check_reply(msg)
-            out.append(Frame(seq, msg, t_ns))
+            if self._admit(seq, spec_of(msg).mtype, getattr(msg, "ack", None),
+                           msg.status if isinstance(msg, Telemetry) else ()):
+                out.append(Frame(seq, msg, t_ns))
         return out
 
-    def _check_reply(self, msg: Message) -> None:
+    def feed_images(self, unit: Any, t_ns: int) -> list[ImageFrame]:
+        """:meth:`feed` with each accepted frame as its word image (the same checks
+        and counters; no message objects built)."""
+        self._count_unit(unit)
+        out: list[ImageFrame] = []
+        for result in self._decoder.feed_images(unit):
+            if isinstance(result, BusProtocolError):
+                self._count_error(result)
+                continue
+            seq, mtype, image = result
+            ack: int | None = None
+            status: Sequence[int] = ()
+            if mtype & REPLY_BIT:
+                ack = int(image[0])
+                if mtype == MsgType.TELEMETRY and self.role == "host":
+                    words = image.tolist()
+                    status = [words[i] >> 8 for i in _TELEMETRY_HEADS]
+            if self._admit(seq, mtype, ack, status):
+                out.append(ImageFrame(seq, mtype, image, t_ns))
+        return out
+
+    def _count_unit(self, unit: Any) -> None:
+        st = self.stats
+        st.wire_frames_received += 1
+        st.bytes_received += self.framing.unit_bytes(unit)
+
+    def _count_error(self, error: BusProtocolError) -> None:
+        st = self.stats
+        setattr(st, error.stat, getattr(st, error.stat) + 1)
+
+    def _admit(self, seq: int, mtype: int, ack: int | None, status: Sequence[int]) -> bool:
+        """The sequence rules and the reply checks of one decoded frame: whether it
+        is accepted. ``status``: the block statuses of a TELEMETRY reply."""
+        st = self.stats
+        if not self._rx.check(seq, st, mtype in _SYNC_TYPES):
+            return False
+        st.frames_received += 1
+        if self.role == "host":
+            self._check_reply(ack, status)
+        return True
+
+    def _check_reply(self, ack: int | None, status: Sequence[int]) -> None:
         st = self.stats
         last = self.last_request_seq
-        ack = getattr(msg, "ack", None)
         if last is not None and ack is not None and (ack - last) % self.framing.seq_modulus:
             st.stale_replies += 1
-        if isinstance(msg, Telemetry):
-            for s in msg.status:
-                if s & BS_PRESENT and not s & BS_FRESH:
-                    st.stale_blocks += 1
+        for s in status:
+            if s & BS_PRESENT and not s & BS_FRESH:
+                st.stale_blocks += 1
 
     def reset_sequence(self) -> None:
         """Forget the peer's numbering (e.g. after the peer was replaced)."""

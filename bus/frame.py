@@ -31,9 +31,12 @@ from collections.abc import Callable, Collection, Sequence
 from operator import itemgetter
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from bus import params
 from bus.crc import crc16
-from bus.endpoint import Decoder, DecodeResult, Framing
+from bus.endpoint import Decoder, DecodeResult, Framing, ImageResult
 from bus.errors import (
     BusProtocolError,
     CrcError,
@@ -66,7 +69,7 @@ class _Layout:
     """Precompiled structs of one message type."""
 
     __slots__ = ("spec", "raw", "typed", "size", "slices", "status_idx", "uid_idx", "n",
-                 "get_uids", "get_status", "get_blocks")
+                 "get_uids", "get_status", "get_blocks", "get_uid_bytes", "image_words")
 
     def __init__(self, spec: MessageSpec) -> None:
         self.spec = spec
@@ -95,6 +98,10 @@ class _Layout:
         self.get_uids = _getter(self.uid_idx)
         self.get_status = _getter(self.status_idx)
         self.get_blocks = _getter(tuple(slice(a, b) for a, b in self.slices))
+        # the unit byte of each block head, read straight from the frame's bytes
+        self.get_uid_bytes = _getter(tuple(HEADER_BYTES + 2 * (s - 2)
+                                           for s, _, _ in spec.image_slices))
+        self.image_words = spec.image_len
         if self.size > MAX_FRAME_BYTES:
             raise AssertionError(f"{spec.mtype.name} frame of {self.size} B exceeds one packet")
 
@@ -105,11 +112,23 @@ FRAME_BYTES: dict[MsgType, int] = {t: LAYOUTS[int(t)].size for t in MsgType}
 LARGEST_FRAME_BYTES = max(FRAME_BYTES.values())
 
 
-def encode_image(mtype: MsgType, seq: int, image: Sequence[int]) -> bytes:
-    """The frame of a message given as its word image (see :class:`MessageSpec`)."""
+def encode_image(mtype: MsgType, seq: int, image: Sequence[int] | NDArray[np.uint16]) -> bytes:
+    """The frame of a message given as its word image (see :class:`MessageSpec`).
+
+    ``image`` may be a ``numpy`` uint16 array: its words after ``ack, flags`` are
+    then copied as they are (little-endian, the layout's ``raw`` format after the
+    header), without a Python int per word.
+    """
     lay = LAYOUTS[int(mtype)]
-    body = lay.raw.pack(params.PROTOCOL_VERSION, int(mtype), seq & 0xFFFF, image[0], lay.n,
-                        image[1], *image[2:])
+    if isinstance(image, np.ndarray):
+        if image.dtype != np.uint16 or image.shape != (lay.image_words,):
+            raise ValueError(f"{MsgType(mtype).name}: a word image is {lay.image_words} uint16 "
+                             f"words, got {image.dtype} {image.shape}")
+        body = HEADER.pack(params.PROTOCOL_VERSION, int(mtype), seq & 0xFFFF, int(image[0]),
+                           lay.n, int(image[1])) + image[2:].astype("<u2", copy=False).tobytes()
+    else:
+        body = lay.raw.pack(params.PROTOCOL_VERSION, int(mtype), seq & 0xFFFF, image[0], lay.n,
+                            image[1], *image[2:])
     return body + crc16(body).to_bytes(2, "big")
 
 
@@ -138,12 +157,9 @@ def encode(msg: Message, seq: int) -> bytes:
     return body + crc16(body).to_bytes(2, "big")
 
 
-def decode(data: bytes, accept: Collection[int] = _KNOWN_TYPES) -> tuple[int, Message]:
-    """Check a frame and return ``(seq, message)``.
-
-    Raises a :class:`bus.errors.BusProtocolError` subclass naming what is wrong;
-    ``accept`` is the set of types this side receives (others: type error).
-    """
+def _check(data: bytes, accept: Collection[int]) -> _Layout:
+    """The checks of a received frame up to its block count (see the module doc), in
+    their order; returns the frame type's layout."""
     n = len(data)
     if n < MIN_FRAME_BYTES:
         raise LengthError(f"truncated frame: {n} bytes, at least {MIN_FRAME_BYTES}")
@@ -163,16 +179,43 @@ def decode(data: bytes, accept: Collection[int] = _KNOWN_TYPES) -> tuple[int, Me
     lay = LAYOUTS[mtype]
     if n != lay.size:
         raise LengthError(f"{MsgType(mtype).name} frame is {lay.size} bytes, got {n}")
-    v = lay.typed.unpack_from(data)
-    if v[4] != lay.n:
-        raise LengthError(f"{MsgType(mtype).name} carries {lay.n} blocks, header says {v[4]}")
+    if data[6] != lay.n:
+        raise LengthError(f"{MsgType(mtype).name} carries {lay.n} blocks, header says {data[6]}")
+    return lay
+
+
+def _check_units(lay: _Layout, uids: tuple[int, ...]) -> None:
     units = lay.spec.units
-    uids = lay.get_uids(v)
     if uids != units:
         i = next(i for i, (a, b) in enumerate(zip(uids, units, strict=True)) if a != b)
-        raise UnitError(f"{MsgType(mtype).name} block {i} names unit {uids[i]}, "
+        raise UnitError(f"{lay.spec.mtype.name} block {i} names unit {uids[i]}, "
                         f"expected unit {units[i]}")
+
+
+def decode(data: bytes, accept: Collection[int] = _KNOWN_TYPES) -> tuple[int, Message]:
+    """Check a frame and return ``(seq, message)``.
+
+    Raises a :class:`bus.errors.BusProtocolError` subclass naming what is wrong;
+    ``accept`` is the set of types this side receives (others: type error).
+    """
+    lay = _check(data, accept)
+    v = lay.typed.unpack_from(data)
+    _check_units(lay, lay.get_uids(v))
     return v[2], lay.spec.build(v[3], v[5], lay.get_status(v), lay.get_blocks(v))
+
+
+def decode_image(data: bytes, accept: Collection[int] = _KNOWN_TYPES,
+                 ) -> tuple[int, int, NDArray[np.uint16]]:
+    """Check a frame as :func:`decode` does; return ``(seq, type, image)`` with the
+    message's word image (:class:`bus.messages.MessageSpec`) as a new uint16 array,
+    every word as it travels (signed registers in two's complement)."""
+    lay = _check(data, accept)
+    _check_units(lay, lay.get_uid_bytes(data))
+    # the frame's words from ``ack`` on are the image, but for the word holding
+    # n_blocks (low byte) and flags (high byte): the image holds flags alone there
+    image = np.frombuffer(data, "<u2", lay.image_words, 4).astype(np.uint16)
+    image[1] = data[7]
+    return int.from_bytes(data[2:4], "little"), data[1], image
 
 
 class CoreDecoder(Decoder):
@@ -189,6 +232,12 @@ class CoreDecoder(Decoder):
         except BusProtocolError as exc:
             return [exc]
 
+    def feed_images(self, unit: bytes) -> list[ImageResult]:
+        try:
+            return [decode_image(unit, self.accept)]
+        except BusProtocolError as exc:
+            return [exc]
+
 
 class CoreFraming(Framing):
     """Core frames as they are, one per unit: the FX2 USB transfer framing."""
@@ -198,7 +247,8 @@ class CoreFraming(Framing):
     def encode(self, msg: Message, seq: int) -> list[bytes]:
         return [encode(msg, seq)]
 
-    def encode_image(self, mtype: MsgType, seq: int, image: Sequence[int]) -> list[bytes]:
+    def encode_image(self, mtype: MsgType, seq: int,
+                     image: Sequence[int] | NDArray[np.uint16]) -> list[bytes]:
         return [encode_image(mtype, seq, image)]
 
     def decoder(self, accept: Collection[int]) -> CoreDecoder:

@@ -30,23 +30,29 @@ import time
 import weakref
 from abc import ABC, abstractmethod
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, ClassVar, Self
 from urllib.parse import parse_qsl
 
+import numpy as np
+from numpy.typing import NDArray
+
 from bus import params, regmap
 from bus.endpoint import Endpoint, Framing
 from bus.load import LoadReport
 from bus.messages import (
     BS_PRESENT,
+    REPLY_BIT,
     REPLY_OF,
     Frame,
     Identity,
     IdentRequest,
+    ImageFrame,
     Message,
+    MsgType,
     spec_of,
 )
 from bus.stats import LinkStats
@@ -230,6 +236,18 @@ class Link(ABC):
             self._write_unit(unit)
         return seq
 
+    def send_image(self, mtype: MsgType, image: Sequence[int] | NDArray[np.uint16]) -> int:
+        """Send a request given as its word image (:class:`bus.messages.MessageSpec`;
+        e.g. a uint16 array a controller filled); returns its sequence number. The
+        fast form of :meth:`send`: the same units, without a message object."""
+        self._check_open()
+        if mtype & REPLY_BIT:
+            raise TypeError(f"the host sends requests, not {MsgType(mtype).name}")
+        seq, units = self.endpoint.encode_image(mtype, image)
+        for unit in units:
+            self._write_unit(unit)
+        return seq
+
     def send_raw(self, unit: Any) -> None:
         """Put an arbitrary unit on the medium (fault injection, conformance tests);
         it is counted as a wire frame, not as a frame."""
@@ -274,6 +292,25 @@ class Link(ABC):
         """The newest reply already received (older ones are discarded)."""
         frames = self.recv_all()
         return frames[-1] if frames else None
+
+    def recv_latest_image(self) -> ImageFrame | None:
+        """:meth:`recv_latest` as a word image: the newest reply already received
+        (older ones are discarded, every one counted and checked as by :meth:`recv`),
+        its words in a uint16 array and no message objects built."""
+        self._check_open()
+        newest: ImageFrame | None = None
+        if self._ready:  # decoded by an earlier recv() and not taken
+            frame = self._ready[-1]
+            self._ready.clear()
+            spec = spec_of(frame.msg)
+            newest = ImageFrame(frame.seq, int(spec.mtype),
+                                np.array(spec.image(frame.msg), np.uint16), frame.t_ns)
+        feed = self.endpoint.feed_images
+        while (unit := self._read_unit(0)) is not None:
+            frames = feed(unit, self._unit_t_ns())
+            if frames:
+                newest = frames[-1]
+        return newest
 
     def exchange(self, msg: Message, timeout_s: float = 0.05) -> Frame:
         """Send ``msg`` and return the reply that answers it; older replies are

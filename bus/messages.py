@@ -225,6 +225,17 @@ class Frame(NamedTuple):
     t_ns: int
 
 
+class ImageFrame(NamedTuple):
+    """A message as received, as its word image (:class:`MessageSpec`): a uint16
+    ``numpy`` array, signed registers in two's complement. What the fast paths
+    (``Link.recv_latest_image``) hand on instead of building message objects."""
+
+    seq: int
+    mtype: int
+    image: Any
+    t_ns: int
+
+
 # --- The table every codec is driven by ------------------------------------------------------
 @dataclass(frozen=True)
 class MessageSpec:
@@ -267,14 +278,19 @@ class MessageSpec:
             pos += 1 + len(regs)
         return tuple(out)
 
-    def build_image(self, image: Sequence[int]) -> Message:
-        """The message from an image of typed values (signed where the register is);
-        raises :class:`bus.errors.UnitError` when a block head names another unit."""
-        sl = self.image_slices
-        for unit, (s, _, _) in zip(self.units, sl, strict=True):
+    def check_units(self, image: Sequence[int]) -> None:
+        """Raise :class:`bus.errors.UnitError` when a block head of ``image`` names
+        another unit than its place's."""
+        for unit, (s, _, _) in zip(self.units, self.image_slices, strict=True):
             if image[s] & 0xFF != unit:
                 raise UnitError(f"{self.mtype.name}: block of unit {unit} names unit "
                                 f"{image[s] & 0xFF}")
+
+    def build_image(self, image: Sequence[int]) -> Message:
+        """The message from an image of typed values (signed where the register is);
+        raises :class:`bus.errors.UnitError` when a block head names another unit."""
+        self.check_units(image)
+        sl = self.image_slices
         return self._builder(image[0], image[1], tuple(image[s] >> 8 for s, _, _ in sl),
                              [image[a:b] for _, a, b in sl])
 
