@@ -69,7 +69,8 @@ class _Layout:
     """Precompiled structs of one message type."""
 
     __slots__ = ("spec", "raw", "typed", "size", "slices", "status_idx", "uid_idx", "n",
-                 "get_uids", "get_status", "get_blocks", "get_uid_bytes", "image_words")
+                 "get_uids", "get_status", "get_blocks", "get_uid_bytes", "image_words",
+                 "heads")
 
     def __init__(self, spec: MessageSpec) -> None:
         self.spec = spec
@@ -102,6 +103,7 @@ class _Layout:
         self.get_uid_bytes = _getter(tuple(HEADER_BYTES + 2 * (s - 2)
                                            for s, _, _ in spec.image_slices))
         self.image_words = spec.image_len
+        self.heads = np.array([s for s, _, _ in spec.image_slices], np.intp)  # image indices
         if self.size > MAX_FRAME_BYTES:
             raise AssertionError(f"{spec.mtype.name} frame of {self.size} B exceeds one packet")
 
@@ -208,13 +210,18 @@ def decode_image(data: bytes, accept: Collection[int] = _KNOWN_TYPES,
                  ) -> tuple[int, int, NDArray[np.uint16]]:
     """Check a frame as :func:`decode` does; return ``(seq, type, image)`` with the
     message's word image (:class:`bus.messages.MessageSpec`) as a new uint16 array,
-    every word as it travels (signed registers in two's complement)."""
+    every word as it travels (signed registers in two's complement). As for the
+    message, a request's ack, flags and block statuses are 0 whatever the frame held."""
     lay = _check(data, accept)
     _check_units(lay, lay.get_uid_bytes(data))
     # the frame's words from ``ack`` on are the image, but for the word holding
     # n_blocks (low byte) and flags (high byte): the image holds flags alone there
     image = np.frombuffer(data, "<u2", lay.image_words, 4).astype(np.uint16)
-    image[1] = data[7]
+    if lay.spec.reply:
+        image[1] = data[7]
+    else:
+        image[:2] = 0
+        image[lay.heads] &= 0xFF
     return int.from_bytes(data[2:4], "little"), data[1], image
 
 

@@ -5,6 +5,10 @@ from __future__ import annotations
 import pytest
 
 from bus import messages
+from bus.cobs_framing import CobsFraming
+from bus.endpoint import Endpoint
+from bus.frame import CoreFraming
+from bus.link import Link
 from bus.stats import LinkStats
 from host_pc.cycle import HostController
 from host_pc.gait import GaitParameters
@@ -12,6 +16,7 @@ from host_pc.link_io import LinkCycle, link_error_count, setpoints_message, tele
 from host_pc.state import rad_to_counts
 from host_pc.trajectory import GaitPlanner
 from plant.params import PlantParams
+from tests.bus.test_images import QueueLink
 
 NOMINAL = PlantParams.default()
 
@@ -61,3 +66,44 @@ def test_link_cycle_runs_the_controller_over_a_link() -> None:
     assert len(link.sent) == 20
     msg = setpoints_message(host.step(None)[0])
     assert msg.units[0] == pytest.approx(link.sent[-1].units[0], abs=2)
+
+
+
+class MessagesOnly:
+    """A link seen through its message interface only (as a stand-in offers it)."""
+
+    def __init__(self, link: Link) -> None:
+        self.link = link
+        self.stats = link.stats
+
+    def recv_latest(self) -> messages.Frame | None:
+        return self.link.recv_latest()
+
+    def send(self, msg: messages.Message) -> int:
+        return self.link.send(msg)
+
+
+@pytest.mark.parametrize("framing", [CoreFraming, CobsFraming])
+def test_link_cycle_over_word_images_sends_what_the_message_path_sends(framing: type) -> None:
+    plan = GaitPlanner(NOMINAL).single_support(GaitParameters())
+    hosts = [HostController(plan, NOMINAL) for _ in range(2)]
+    links = [QueueLink(framing()) for _ in range(2)]
+    cycles = [LinkCycle(hosts[0], links[0]),
+              LinkCycle(hosts[1], MessagesOnly(links[1]))]  # type: ignore[arg-type]
+    robot = Endpoint(framing(), "robot")
+    q0 = hosts[0].trajectory.sample(0)[0]
+    counts = rad_to_counts(hosts[0].mechanics.joint_angles(q0)).tolist()
+    for k in range(60):
+        joints = tuple(messages.JointTelemetry(angle=c - 3, tick=k) for c in counts)
+        _seq, units = robot.encode(messages.Telemetry(k, 0, (3,) * 7, joints,
+                                                      messages.SensorTelemetry()))
+        if k % 9 != 4:  # now and then nothing arrives
+            for link in links:
+                link.inbox.extend(units)
+        stats = [c(k) for c in cycles]
+        assert stats[0].tau_nm == stats[1].tau_nm and stats[0].stale == stats[1].stale
+    assert links[0].sent == links[1].sent and len(links[0].sent) == 60
+    assert links[0].stats.as_dict() == links[1].stats.as_dict()
+    assert hosts[0].stats.stale_counts == hosts[1].stats.stale_counts == [7] * 6
+    for link in links:
+        link.close()
