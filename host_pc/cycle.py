@@ -313,11 +313,10 @@ def _cycle_kernel(k: int, has_tm: bool, tm: np.ndarray, tm_index: np.ndarray,
     # (1) the observer
     if has_tm:
         if not initialised:
-            angle[:] = measured
-            if state[_S_START_ON_PLAN]:
-                rate[:] = np.dot(B, w_des)
-            else:
-                rate[:] = 0.0
+            rate0 = np.dot(B, w_des) if state[_S_START_ON_PLAN] else np.zeros(n)
+            for i in range(n):
+                angle[i] = measured[i]
+                rate[i] = rate0[i]
             initialised = True
             state[_S_INITIALISED] = 1
         else:
@@ -331,7 +330,10 @@ def _cycle_kernel(k: int, has_tm: bool, tm: np.ndarray, tm_index: np.ndarray,
                            alpha, beta_over_t, angle, rate)
     state[_S_CYCLE] = k + 1
     if initialised:
-        q = np.dot(B_inv, angle - vecs[_V_OFFSET])  # eq. 9 from the joint angles
+        rel = np.empty(n)
+        for i in range(n):
+            rel[i] = angle[i] - vecs[_V_OFFSET, i]
+        q = np.dot(B_inv, rel)  # eq. 9 from the joint angles
         w = np.dot(B_inv, rate)
         theta = angle
     else:  # never heard from the robot: pure feed-forward on the plan
@@ -345,9 +347,14 @@ def _cycle_kernel(k: int, has_tm: bool, tm: np.ndarray, tm_index: np.ndarray,
     bias = np.empty(n)
     grav = np.empty(n)
     _model_terms(M, vecs[_V_INERTIA], Kg, scal[_C_G], q, w, D, bias, grav)
-    tau = np.dot(B_inv_T, np.dot(D, reference) + bias + grav)
+    forces = np.dot(D, reference)
+    for i in range(n):
+        forces[i] = forces[i] + bias[i] + grav[i]
+    tau = np.dot(B_inv_T, forces)
     # The observer's next prediction uses the acceleration eq. 3 asks for.
-    accel[:] = np.dot(B, reference)
+    acc_next = np.dot(B, reference)
+    for i in range(n):
+        accel[i] = acc_next[i]
     # (4) delta-p (eq. 7) at the estimated joint angles
     dp_out = np.empty((3, n))
     saturated = np.empty(n, np.bool_)
