@@ -18,7 +18,10 @@ it dropped plus its receive timeouts (:class:`bus.stats.LinkStats`).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
 
 from bus import messages
 from bus.link import Link
@@ -58,8 +61,18 @@ class LinkCycle:
     controller: HostController
     link: Link
     last: CycleStats | None = None
+    _pending: tuple[messages.Config | None, messages.Setpoints | NDArray[np.uint16]] | None = \
+        field(default=None, repr=False)
 
     def __call__(self, period: int) -> CycleStats:
+        stats = self.compute(period)
+        self.send_pending()
+        return stats
+
+    def compute(self, period: int) -> CycleStats:
+        """The period up to its requests: the newest reply in, the controller run;
+        the re-homing CONFIG (if any) and the SETPOINTS wait for :meth:`send_pending`
+        (a testbench sends them after its modelled host latency)."""
         link = self.link
         recv_image = getattr(link, "recv_latest_image", None)
         if recv_image is None:  # a stand-in that speaks messages only
@@ -68,19 +81,25 @@ class LinkCycle:
             if frame is not None and isinstance(frame.msg, messages.Telemetry):
                 telemetry = telemetry_from_message(frame.msg, link_error_count(link.stats))
             setpoints, stats = self.controller.step(telemetry, period)
-            self._send_config()
-            link.send(setpoints_message(setpoints))
+            out: messages.Setpoints | NDArray[np.uint16] = setpoints_message(setpoints)
         else:
             reply = recv_image()
             image = reply.image if reply is not None and reply.mtype == TELEMETRY else None
-            words, stats = self.controller.step_image(image, period,
-                                                      link_error_count(link.stats))
-            self._send_config()
-            link.send_image(SETPOINTS, words)
+            out, stats = self.controller.step_image(image, period, link_error_count(link.stats))
+        self._pending = (self.controller.pending_config(), out)
         self.last = stats
         return stats
 
-    def _send_config(self) -> None:
-        config = self.controller.pending_config()
-        if config is not None:  # before the setpoints: the unit re-homes, then runs on
+    def send_pending(self) -> None:
+        """Send what the last :meth:`compute` left: the CONFIG first (the unit
+        re-homes, then runs on), then the SETPOINTS."""
+        if self._pending is None:
+            return
+        config, out = self._pending
+        self._pending = None
+        if config is not None:
             self.link.send(config)
+        if isinstance(out, np.ndarray):
+            self.link.send_image(SETPOINTS, out)
+        else:
+            self.link.send(out)

@@ -107,3 +107,17 @@ def test_link_cycle_over_word_images_sends_what_the_message_path_sends(framing: 
     assert hosts[0].stats.stale_counts == hosts[1].stats.stale_counts == [7] * 6
     for link in links:
         link.close()
+
+
+def test_compute_leaves_the_requests_for_send_pending() -> None:
+    plan = GaitPlanner(NOMINAL).single_support(GaitParameters())
+    host = HostController(plan, NOMINAL)
+    link = QueueLink(CoreFraming())
+    cycle = LinkCycle(host, link)
+    stats = cycle.compute(0)
+    assert link.sent == [] and cycle.last is stats and all(stats.stale)
+    cycle.send_pending()
+    assert len(link.sent) == 1
+    cycle.send_pending()  # nothing left
+    assert len(link.sent) == 1 and link.stats.frames_sent == 1
+    link.close()
