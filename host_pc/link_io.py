@@ -6,7 +6,10 @@ out); this module converts to and from the link's protocol messages
 (:mod:`bus.messages`) and runs one period over a :class:`bus.link.Link`:
 take the newest telemetry reply that arrived, step the controller, send the
 configuration the controller asks for (re-homing a unit that reset,
-:meth:`HostController.pending_config`) and then the setpoints. Freshness
+:meth:`HostController.pending_config`) and then the setpoints. Over a
+:class:`bus.link.Link` the period moves word images
+(:meth:`bus.link.Link.recv_latest_image`, :meth:`HostController.step_image`,
+:meth:`bus.link.Link.send_image`): no message objects are built. Freshness
 of a joint's telemetry is its ISR tick (TM_TICK): a block whose tick did not
 advance is stale. The link's errors are the frames
 it dropped plus its receive timeouts (:class:`bus.stats.LinkStats`).
@@ -15,12 +18,18 @@ it dropped plus its receive timeouts (:class:`bus.stats.LinkStats`).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
 
 from bus import messages
 from bus.link import Link
 from bus.stats import LinkStats
 from host_pc.cycle import CycleStats, HostController, JointSetpoint, JointTelemetry, Telemetry
+
+TELEMETRY = messages.MsgType.TELEMETRY
+SETPOINTS = messages.MsgType.SETPOINTS
 
 
 def link_error_count(stats: LinkStats) -> int:
@@ -52,16 +61,45 @@ class LinkCycle:
     controller: HostController
     link: Link
     last: CycleStats | None = None
+    _pending: tuple[messages.Config | None, messages.Setpoints | NDArray[np.uint16]] | None = \
+        field(default=None, repr=False)
 
     def __call__(self, period: int) -> CycleStats:
-        frame = self.link.recv_latest()
-        telemetry = None
-        if frame is not None and isinstance(frame.msg, messages.Telemetry):
-            telemetry = telemetry_from_message(frame.msg, link_error_count(self.link.stats))
-        setpoints, stats = self.controller.step(telemetry, period)
-        config = self.controller.pending_config()
-        if config is not None:  # before the setpoints: the unit re-homes, then runs on
-            self.link.send(config)
-        self.link.send(setpoints_message(setpoints))
+        stats = self.compute(period)
+        self.send_pending()
+        return stats
+
+    def compute(self, period: int) -> CycleStats:
+        """The period up to its requests: the newest reply in, the controller run;
+        the re-homing CONFIG (if any) and the SETPOINTS wait for :meth:`send_pending`
+        (a testbench sends them after its modelled host latency)."""
+        link = self.link
+        recv_image = getattr(link, "recv_latest_image", None)
+        if recv_image is None:  # a stand-in that speaks messages only
+            frame = link.recv_latest()
+            telemetry = None
+            if frame is not None and isinstance(frame.msg, messages.Telemetry):
+                telemetry = telemetry_from_message(frame.msg, link_error_count(link.stats))
+            setpoints, stats = self.controller.step(telemetry, period)
+            out: messages.Setpoints | NDArray[np.uint16] = setpoints_message(setpoints)
+        else:
+            reply = recv_image()
+            image = reply.image if reply is not None and reply.mtype == TELEMETRY else None
+            out, stats = self.controller.step_image(image, period, link_error_count(link.stats))
+        self._pending = (self.controller.pending_config(), out)
         self.last = stats
         return stats
+
+    def send_pending(self) -> None:
+        """Send what the last :meth:`compute` left: the CONFIG first (the unit
+        re-homes, then runs on), then the SETPOINTS."""
+        if self._pending is None:
+            return
+        config, out = self._pending
+        self._pending = None
+        if config is not None:
+            self.link.send(config)
+        if isinstance(out, np.ndarray):
+            self.link.send_image(SETPOINTS, out)
+        else:
+            self.link.send(out)
