@@ -47,7 +47,9 @@ from bus.link import Link, LinkUrl  # noqa: E402
 from bus.load import LoadReport  # noqa: E402
 from bus.messages import SPECS, MsgType, spec_of  # noqa: E402
 from hil_tests.scenario import load_scenario  # noqa: E402
-from hil_tests.testbench import BenchSpec, Testbench, build_host, spec_from_scenario  # noqa: E402
+from hil_tests.spec import BenchSpec, build_host, spec_from_scenario  # noqa: E402
+from hil_tests.testbench import Testbench  # noqa: E402
+from host_pc.cycle import HostController  # noqa: E402
 from host_pc.link_io import LinkCycle  # noqa: E402
 
 DEFAULT_SCENARIO = "hil_tests/scenarios/paper_single_support.toml"
@@ -89,7 +91,7 @@ def _image(transfer: bytes) -> tuple[int, MsgType, list[int]]:
     return seq, spec.mtype, list(spec.image(msg))
 
 
-def record(scenario: str) -> tuple[BenchSpec, list[list[bytes]], list[np.ndarray]]:
+def record(scenario: str) -> tuple[BenchSpec, list[list[bytes]], list[list[int]]]:
     """Run the scenario on ``emu://``: per host period the FX2 transfers the host
     read, and the SETPOINTS images it sent after the release."""
     spec = spec_from_scenario(load_scenario(scenario))
@@ -99,7 +101,9 @@ def record(scenario: str) -> tuple[BenchSpec, list[list[bytes]], list[np.ndarray
     per_period: list[list[bytes]] = []
     pending: list[bytes] = []
     sent: list[list[int]] = []
-    take, submit, step = channel.host_take, channel.host_submit, tb.host.step
+    host = tb.host
+    assert isinstance(host, HostController)
+    take, submit, step = channel.host_take, channel.host_submit, host.step_image
 
     def host_take() -> tuple[bytes, int] | None:
         item = take()
@@ -120,7 +124,7 @@ def record(scenario: str) -> tuple[BenchSpec, list[list[bytes]], list[np.ndarray
         return step(*args, **kwargs)
 
     channel.host_take, channel.host_submit = host_take, host_submit  # type: ignore[method-assign]
-    tb.host.step = host_step  # type: ignore[method-assign]
+    host.step_image = host_step  # type: ignore[method-assign]
     tb.run()
     tb.close()
     return spec, per_period, sent
@@ -143,7 +147,7 @@ def replay_units(per_period: list[list[bytes]], framing: Framing) -> list[list[A
 def run_once(spec: BenchSpec, framing: Framing, units: list[list[Any]],
              ) -> tuple[np.ndarray, list[Any]]:
     """One replay with a new host: per-period ns, and the units it sent."""
-    _estimated, _trajectory, host = build_host(spec)
+    _context, host = build_host(spec)
     link = ReplayLink(framing)
     cycle = LinkCycle(host, link)
     times = np.empty(len(units), np.int64)

@@ -56,7 +56,7 @@ MAX_FRAME_BYTES = params.HS_BULK_PACKET
 _KNOWN_TYPES = frozenset(int(t) for t in MsgType)
 
 
-def _getter(keys: tuple[object, ...]) -> Callable[[tuple[int, ...]], tuple[Any, ...]]:
+def _getter(keys: tuple[object, ...]) -> Callable[[Sequence[int]], tuple[Any, ...]]:
     if not keys:
         return lambda v: ()
     if len(keys) == 1:
@@ -186,7 +186,7 @@ def _check(data: bytes, accept: Collection[int]) -> _Layout:
     return lay
 
 
-def _check_units(lay: _Layout, uids: tuple[int, ...]) -> None:
+def _check_units(lay: _Layout, uids: Sequence[int]) -> None:
     units = lay.spec.units
     if uids != units:
         i = next(i for i, (a, b) in enumerate(zip(uids, units, strict=True)) if a != b)

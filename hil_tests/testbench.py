@@ -44,7 +44,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
-from bus import messages, regmap
+from bus import regmap
 from bus.link import check_url, parse_url
 from bus.medium import Medium
 from bus.scheme import LinkPair, pair_link
@@ -63,7 +63,7 @@ from hil_tests.spec import (
     duration_ns_of,
     startup_config,
 )
-from host_pc.link_io import link_error_count, setpoints_message, telemetry_from_message
+from host_pc.link_io import LinkCycle
 from lucy_hil.errors import LinkError, ParameterError
 from plant.mechanics import Mechanics
 
@@ -129,6 +129,7 @@ class Testbench:
         self._finalizer = weakref.finalize(self, self.pair.close)
         self.link: Any = self.pair.link
         self.gateway: Any = self.pair.gateway
+        self._cycle = LinkCycle(self.host, self.link)
         self.on_period = on_period
         # --- host-side state ---------------------------------------------------------------
         self.host_skip_periods = 0  # fault: periods the host misses from now on
@@ -185,22 +186,14 @@ class Testbench:
             self.host_missed += 1
             self._probe(t)
             return
-        frame = self.link.recv_latest()
-        telemetry = None
-        if frame is not None and isinstance(frame.msg, messages.Telemetry):
-            telemetry = telemetry_from_message(frame.msg, link_error_count(self.link.stats))
-        k = (t - self.t_release_ns) // PERIOD_NS
-        setpoints, stats = self.host.step(telemetry, k)
-        self.last_cycle_stats = stats
-        config = self.host.pending_config()  # re-homing a unit that reset
-        msg = setpoints_message(setpoints)
-
-        def send(_t: int) -> None:
-            if config is not None:
-                self.link.send(config)
-            self.link.send(msg)
-        self.sched.at(t + self.spec.host_latency_ns, send, PRIO_HOST)
+        # the newest telemetry in, the controller, the re-homing CONFIG and the setpoints
+        # out after the modelled compute/transfer latency (host_pc.link_io.LinkCycle)
+        self.last_cycle_stats = self._cycle.compute((t - self.t_release_ns) // PERIOD_NS)
+        self.sched.at(t + self.spec.host_latency_ns, self._send_pending, PRIO_HOST)
         self._probe(t)
+
+    def _send_pending(self, t: int) -> None:
+        self._cycle.send_pending()
 
     def _probe(self, t: int) -> None:
         self.plant.advance_to(t)

@@ -491,12 +491,14 @@ class HostController:
             self._pack()
         obs = self.observer
         st = self._state
+        table = self.delta_p._table
+        assert table is not None  # packed with the model (_pack)
         st[_S_CYCLE] = self.cycle
         st[_S_INITIALISED] = obs.initialised
         out_i, out_f = self._out_i, self._out_f
         _cycle_kernel(k, has_tm, tm, tm_index, angle_signed, link_errors, self._traj,
                       self._counts, self._B, self._B_inv, self._B_inv_T, self._vecs,
-                      self._scal, self._M, self._Kg, self.delta_p._table, obs.angle, obs.rate,
+                      self._scal, self._M, self._Kg, table, obs.angle, obs.rate,
                       self._accel_joint, st, self.delta_p.saturation_counts, sp, _SP_INDEX,
                       _SP_RANGE, out_i, out_f)
         obs.initialised = bool(st[_S_INITIALISED])

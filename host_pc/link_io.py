@@ -26,7 +26,8 @@ from numpy.typing import NDArray
 from bus import messages
 from bus.link import Link
 from bus.stats import LinkStats
-from host_pc.cycle import CycleStats, HostController, JointSetpoint, JointTelemetry, Telemetry
+from host_pc.cycle import CycleStats, JointSetpoint, JointTelemetry, Telemetry
+from host_pc.port import HostPort
 
 TELEMETRY = messages.MsgType.TELEMETRY
 SETPOINTS = messages.MsgType.SETPOINTS
@@ -58,24 +59,26 @@ class LinkCycle:
     can pace it (``loop.run(LinkCycle(controller, link), duration_ns)``).
     """
 
-    controller: HostController
+    controller: HostPort
     link: Link
     last: CycleStats | None = None
     _pending: tuple[messages.Config | None, messages.Setpoints | NDArray[np.uint16]] | None = \
         field(default=None, repr=False)
 
-    def __call__(self, period: int) -> CycleStats:
+    def __call__(self, period: int) -> CycleStats | None:
         stats = self.compute(period)
         self.send_pending()
         return stats
 
-    def compute(self, period: int) -> CycleStats:
+    def compute(self, period: int) -> CycleStats | None:
         """The period up to its requests: the newest reply in, the controller run;
         the re-homing CONFIG (if any) and the SETPOINTS wait for :meth:`send_pending`
         (a testbench sends them after its modelled host latency)."""
         link = self.link
         recv_image = getattr(link, "recv_latest_image", None)
-        if recv_image is None:  # a stand-in that speaks messages only
+        step_image = getattr(self.controller, "step_image", None)
+        if recv_image is None or step_image is None:  # messages only (a stand-in, a
+            # user's controller behind the host port)
             frame = link.recv_latest()
             telemetry = None
             if frame is not None and isinstance(frame.msg, messages.Telemetry):
@@ -85,7 +88,7 @@ class LinkCycle:
         else:
             reply = recv_image()
             image = reply.image if reply is not None and reply.mtype == TELEMETRY else None
-            out, stats = self.controller.step_image(image, period, link_error_count(link.stats))
+            out, stats = step_image(image, period, link_error_count(link.stats))
         self._pending = (self.controller.pending_config(), out)
         self.last = stats
         return stats

@@ -62,7 +62,7 @@ def test_link_cycle_runs_the_controller_over_a_link() -> None:
     cycle = LinkCycle(host, link)  # type: ignore[arg-type]
     for k in range(20):
         stats = cycle(k)
-        assert not any(stats.stale)
+        assert stats is not None and not any(stats.stale)
     assert len(link.sent) == 20
     msg = setpoints_message(host.step(None)[0])
     assert msg.units[0] == pytest.approx(link.sent[-1].units[0], abs=2)
@@ -101,6 +101,7 @@ def test_link_cycle_over_word_images_sends_what_the_message_path_sends(framing: 
             for link in links:
                 link.inbox.extend(units)
         stats = [c(k) for c in cycles]
+        assert stats[0] is not None and stats[1] is not None
         assert stats[0].tau_nm == stats[1].tau_nm and stats[0].stale == stats[1].stale
     assert links[0].sent == links[1].sent and len(links[0].sent) == 60
     assert links[0].stats.as_dict() == links[1].stats.as_dict()
@@ -115,6 +116,7 @@ def test_compute_leaves_the_requests_for_send_pending() -> None:
     link = QueueLink(CoreFraming())
     cycle = LinkCycle(host, link)
     stats = cycle.compute(0)
+    assert stats is not None
     assert link.sent == [] and cycle.last is stats and all(stats.stale)
     cycle.send_pending()
     assert len(link.sent) == 1
