@@ -148,8 +148,6 @@ class Testbench:
             self.recording = RunRecording(self.plant.joint_names, capacity=max(1, n))
             self._host_signals = HostSignals(self.trajectory, spec.plant, spec.configuration)
             self._unit_signals = UnitSignals(self.units, self.sensor)
-            self._names = [*self.plant.joint_names, "sensor"]
-            self._last_safe = [False] * regmap.N_UNITS
         self._schedule(self.robot.angles0)
 
     def close(self) -> None:
@@ -204,14 +202,11 @@ class Testbench:
             self.on_period(self, t_rel)
 
     def _record(self, t_rel: int) -> None:
-        units = self._unit_signals()
+        # safe-state entries and exits are not events here: the run log derives them
+        # from the recorded ``safe`` column (hil_tests.runlog), once
         rec = self.recording
         assert rec is not None
-        for u, safe in enumerate(units["safe"].tolist()):
-            if safe != self._last_safe[u]:
-                rec.recorder.event(t_rel, "safe_state_entry" if safe else "safe_state_exit",
-                                   self._names[u])
-                self._last_safe[u] = safe
+        units = self._unit_signals()
         host = self._host_signals(t_rel // PERIOD_NS, self.host.measured_angles_rad(),
                                   self.last_cycle_stats)
         rec.row(t_rel, host, units, self.plant.signals())

@@ -238,3 +238,23 @@ def test_large_log_sizes_stay_reasonable(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     write(path, n=1160)
     assert path.stat().st_size < 2_000_000
+
+
+def test_a_runs_safe_state_changes_are_on_the_events_once(tmp_path: Path) -> None:
+    """fault_link_loss_50ms: every unit goes safe and comes back once; each change is one
+    message on /events and one on /log (the safe column is the one source)."""
+    from hil_tests.pytest_plugin import SCENARIOS
+    from hil_tests.runner import run_scenario
+    from hil_tests.scenario import load_scenario
+
+    run_scenario(load_scenario(SCENARIOS / "fault_link_loss_50ms.toml", seed=3), tmp_path,
+                 plots=False)
+    by_topic: dict[str, list[Any]] = {}
+    for topic, _schema, _log_t, _pub_t, payload in read(tmp_path / "run.mcap"):
+        by_topic.setdefault(topic, []).append(payload)
+    kinds = [p["kind"] for p in by_topic["/events"]]
+    assert kinds.count("safe_state_entry") == kinds.count("safe_state_exit") == 6
+    assert kinds.count(FAULT_EVENT) == 2  # the loss and its end
+    assert len(by_topic["/log"]) == len(kinds) == 14
+    keys = [json.dumps(p, sort_keys=True) for p in by_topic["/events"]]
+    assert len(set(keys)) == len(keys)  # no message twice
