@@ -75,6 +75,31 @@ class FaultTarget(Protocol):
         the events); False when there is no host here."""
 
 
+class RobotFaultTarget:
+    """The :class:`FaultTarget` parts a run with an :class:`EmulatedRobot` shares (the
+    testbench, serve): the spec's seed and converter, the robot's clock and events."""
+
+    spec: Any
+    robot: Any
+
+    @property
+    def seed(self) -> int:
+        return int(self.spec.seed)
+
+    @property
+    def adc(self) -> AdcParams:
+        adc: AdcParams = self.spec.unit.adc
+        return adc
+
+    def at(self, t_ns: int, action: Callable[[int], None]) -> None:
+        """Run ``action(t)`` at ``t_ns`` after the release (before anyone samples)."""
+        self.robot.at(t_ns, action)
+
+    def event(self, t_ns: int, text: str) -> None:
+        """Note what happened at ``t_ns`` after the release (the robot's events)."""
+        self.robot.event(t_ns, text)
+
+
 def _joint_index(name: str) -> int:
     for names in JOINT_NAMES.values():
         if name in names:
@@ -294,22 +319,19 @@ class LinkLoss(Fault):
 
 # --- the robot -------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class ValveStuckOpen(Fault):
-    """One valve of one muscle open whatever its driver is told, from ``at_ns``
-    (for ``duration_ns``, or to the end when None)."""
+class _MuscleFault(Fault):
+    """A fault on one muscle of one joint (its front or rear one) for ``duration_ns``
+    (None: to the end); a subclass adds what it acts on and ``duration_ns``."""
 
-    kind: ClassVar[str] = "valve_stuck_open"
     side: ClassVar[str] = "robot"
     joint: str
     muscle: str  #: "front" or "rear"
-    valve: str  #: one of :data:`VALVES`
-    duration_ns: int | None = None
 
     def __post_init__(self) -> None:
         _joint_index(self.joint)
-        if self.muscle not in SIDES or self.valve not in VALVES:
-            raise ParameterError(f"valve_stuck_open: muscle must be one of {SIDES} and valve "
-                                 f"one of {VALVES}, got {self.muscle!r}, {self.valve!r}")
+        if self.muscle not in SIDES:
+            raise ParameterError(f"{self.kind}: muscle must be one of {SIDES}, got "
+                                 f"{self.muscle!r}")
 
     @property
     def joint_index(self) -> int:
@@ -317,8 +339,29 @@ class ValveStuckOpen(Fault):
 
     @property
     def muscle_channel(self) -> int:
-        """0 = muscle 1, 1 = muscle 2 of the joint (plant and port order)."""
+        """0 = muscle 1, 1 = muscle 2 of the joint (plant, port and ADC order)."""
         return _muscle_channel(self.joint, self.muscle)
+
+    @property
+    def end_ns(self) -> int | None:
+        duration: int | None = getattr(self, "duration_ns", None)
+        return None if duration is None else self.at_ns + duration
+
+
+@dataclass(frozen=True)
+class ValveStuckOpen(_MuscleFault):
+    """One valve of one muscle open whatever its driver is told, from ``at_ns``
+    (for ``duration_ns``, or to the end when None)."""
+
+    kind: ClassVar[str] = "valve_stuck_open"
+    valve: str  #: one of :data:`VALVES`
+    duration_ns: int | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.valve not in VALVES:
+            raise ParameterError(f"valve_stuck_open: valve must be one of {VALVES}, got "
+                                 f"{self.valve!r}")
 
     @property
     def port_mask(self) -> int:
@@ -327,10 +370,6 @@ class ValveStuckOpen(Fault):
         bits = [b for b in range(regmap.VALVES_PER_MUSCLE) if group >> b & 1]
         bit = bits[int(self.valve[-1]) - 1]
         return 1 << (regmap.VALVES_PER_MUSCLE * self.muscle_channel + bit)
-
-    @property
-    def end_ns(self) -> int | None:
-        return None if self.duration_ns is None else self.at_ns + self.duration_ns
 
     @classmethod
     def read(cls, t: Table, ctx: Context) -> ValveStuckOpen:
@@ -364,39 +403,23 @@ def _for(duration_ns: int | None) -> str:
 
 
 @dataclass(frozen=True)
-class SensorStuck(Fault):
+class SensorStuck(_MuscleFault):
     """One muscle's pressure converter reads a rail code from ``at_ns`` (for
     ``duration_ns``, or to the end when None)."""
 
     kind: ClassVar[str] = "sensor_stuck"
-    side: ClassVar[str] = "robot"
-    joint: str
-    muscle: str  #: "front" or "rear"
     rail: str  #: "high" or "low"
     duration_ns: int | None = None
 
     def __post_init__(self) -> None:
-        _joint_index(self.joint)
-        if self.muscle not in SIDES or self.rail not in RAILS:
-            raise ParameterError(f"sensor_stuck: muscle must be one of {SIDES} and rail one "
-                                 f"of {RAILS}, got {self.muscle!r}, {self.rail!r}")
-
-    @property
-    def joint_index(self) -> int:
-        return _joint_index(self.joint)
-
-    @property
-    def muscle_channel(self) -> int:
-        """ADC channel: 0 = muscle 1, 1 = muscle 2 (``JointFaults.stick_sensor``)."""
-        return _muscle_channel(self.joint, self.muscle)
+        super().__post_init__()
+        if self.rail not in RAILS:
+            raise ParameterError(f"sensor_stuck: rail must be one of {RAILS}, got "
+                                 f"{self.rail!r}")
 
     def adc_code(self, adc: AdcParams | None = None) -> int:
         """The code the stuck converter returns: 0 or full scale."""
         return (adc or AdcParams()).max_code if self.rail == "high" else 0
-
-    @property
-    def end_ns(self) -> int | None:
-        return None if self.duration_ns is None else self.at_ns + self.duration_ns
 
     @classmethod
     def read(cls, t: Table, ctx: Context) -> SensorStuck:

@@ -66,7 +66,7 @@ from bus import regmap
 from bus.medium import Medium
 from bus.parallel_bus import ParallelBus
 from bus.scheme import open_robot_end, pair_link, robot_forms
-from firmware_py.params import AdcParams
+from hil_tests.faults import RobotFaultTarget
 from hil_tests.recorder import FAULT_EVENT
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
 from hil_tests.robot import PERIOD_NS, EmulatedRobot
@@ -234,7 +234,7 @@ class ServeReport:
         return "\n".join(lines)
 
 
-class ServedRobot:
+class ServedRobot(RobotFaultTarget):
     """An :class:`EmulatedRobot` answering on a real link, paced by the wall clock.
 
     Build it, print :attr:`port` ``.host_url``, then :meth:`serve`; it closes the
@@ -273,25 +273,10 @@ class ServedRobot:
         self._all_safe_since: int | None = None
         sched.every(0, PERIOD_NS, self._probe, PRIO_PROBE)
 
-    # --- the FaultTarget of hil_tests.faults ---------------------------------------------------
-    @property
-    def seed(self) -> int:
-        return self.spec.seed
-
-    @property
-    def adc(self) -> AdcParams:
-        return self.spec.unit.adc
-
+    # --- the FaultTarget of hil_tests.faults (seed, adc, at, event: shared) --------------
     @property
     def medium(self) -> Medium:
         return self.port.medium
-
-    def at(self, t_ns: int, action: Callable[[int], None]) -> None:
-        """Run ``action`` ``t_ns`` after the first release (robot faults, link faults)."""
-        self.robot.at(t_ns, action)
-
-    def event(self, t_ns: int, text: str) -> None:
-        self.robot.event(t_ns, text)
 
     def skip_host_periods(self, t_ns: int, periods: int, text: str = "") -> bool:
         return False  # the host is in another process

@@ -49,8 +49,7 @@ from bus.link import check_url, parse_url
 from bus.medium import Medium
 from bus.scheme import LinkPair, pair_link
 from firmware_py.joint_unit import JointUnit
-from firmware_py.params import AdcParams
-from hil_tests.faults import Fault, fault_from_keys
+from hil_tests.faults import Fault, RobotFaultTarget, fault_from_keys
 from hil_tests.recording import HostSignals, RunRecording, UnitSignals
 from hil_tests.results import RunResult, bench_result
 from hil_tests.robot import EmulatedRobot
@@ -91,7 +90,7 @@ def check_bench_url(url: str) -> None:
                         f"so its link must carry {BENCH_RATE_HZ} Hz, not rate_hz={rate}{hint}")
 
 
-class Testbench:
+class Testbench(RobotFaultTarget):
     """One wired, deterministic emulated robot + host; drive it with :meth:`run_for_s`.
 
     The robot side is an :class:`hil_tests.robot.EmulatedRobot` (:attr:`robot`;
@@ -259,22 +258,7 @@ class Testbench:
         self.wall_s += time.perf_counter() - start
         return (t - self.t_release_ns) * 1e-9
 
-    # --- faults: the FaultTarget of hil_tests.faults --------------------------------------------
-    @property
-    def seed(self) -> int:
-        return self.spec.seed
-
-    @property
-    def adc(self) -> AdcParams:
-        return self.spec.unit.adc
-
-    def at(self, t_ns: int, action: Callable[[int], None]) -> None:
-        """Run ``action(t)`` at ``t_ns`` after the release (before anyone samples)."""
-        self.robot.at(t_ns, action)
-
-    def event(self, t_ns: int, text: str) -> None:
-        self.robot.event(t_ns, text)
-
+    # --- faults: the FaultTarget of hil_tests.faults (seed, adc, at, event: shared) -----
     def skip_host_periods(self, t_ns: int, periods: int, text: str = "") -> bool:
         def act(t: int) -> None:
             self.host_skip_periods += periods
