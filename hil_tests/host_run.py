@@ -66,6 +66,7 @@ from host_pc.port import HostContext, HostPort, make_controller
 from host_pc.realtime import LoopReport, RealTimeLoop, histogram_dict
 from host_pc.startup import start_up
 from lucy_hil.errors import LinkError, WallTimeoutError
+from plant.mechanics import JOINT_NAMES
 
 #: How long the host waits for the robot's identity, s.
 IDENTIFY_TIMEOUT_S = 0.5
@@ -289,8 +290,6 @@ Row = tuple[int, Any, Any, "np.ndarray | None", bool]
 
 def spec_joint_names(spec: BenchSpec) -> tuple[str, ...]:
     """The six joints of the spec's configuration, in unit order."""
-    from plant.mechanics import JOINT_NAMES
-
     return JOINT_NAMES[spec.configuration]
 
 

@@ -23,6 +23,7 @@ from host_pc.cycle import HostConfig
 from host_pc.gait import GaitParameters
 from host_pc.port import DEFAULT_CONTROLLER, HostContext, HostPort, make_controller
 from host_pc.trajectory import GaitPlanner, TabulatedTrajectory, Trajectory
+from plant.mechanics import Mechanics
 from plant.params import PlantParams
 from plant.port import DEFAULT_PLANT
 
@@ -111,8 +112,6 @@ def build_host(spec: BenchSpec) -> tuple[HostContext, HostPort]:
 
 def stand_angles_rad(trajectory: TabulatedTrajectory, plant: PlantParams) -> np.ndarray:
     """The joint angles of the trajectory's first sample: where the stand holds the robot."""
-    from plant.mechanics import Mechanics
-
     return Mechanics(plant, trajectory.configuration).joint_angles(  # type: ignore[arg-type]
         trajectory.sample(0)[0])
 
