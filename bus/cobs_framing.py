@@ -11,6 +11,7 @@ is discarded up to the next 0x00 and counted once as a length error.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Collection, Sequence
 from typing import TypeVar
 
@@ -119,15 +120,17 @@ def wire_bytes(mtype: MsgType) -> int:
     return encoded_len(FRAME_BYTES[mtype]) + 1
 
 
-def load_report(baud: int, rate_hz: int) -> LoadReport:
+def load_report(baud: int, rate_hz: int,
+                bits_per_byte: float = params.SERIAL_BITS_PER_BYTE) -> LoadReport:
     """Serial load at ``rate_hz``: the busier direction (robot -> host, telemetry)
-    against ``baud`` with 10 bits per byte (8N1)."""
+    against ``baud`` with ``bits_per_byte`` on the wire (10 for 8N1: start, 8 data,
+    stop; a parity bit or a second stop bit add theirs)."""
     out_b = wire_bytes(MsgType.SETPOINTS)
     in_b = wire_bytes(MsgType.TELEMETRY)
-    bits = params.SERIAL_BITS_PER_BYTE * max(out_b, in_b)
+    bits = bits_per_byte * max(out_b, in_b)
     cost = bits / baud
     return LoadReport(
         f"serial {baud} baud", rate_hz, cost * rate_hz, max_rate(cost),
-        f"{bits * rate_hz} baud",
+        f"{math.ceil(bits * rate_hz)} baud",
         f"{in_b} B of telemetry up and {out_b} B of setpoints down per period, "
-        f"{params.SERIAL_BITS_PER_BYTE} bits a byte")
+        f"{bits_per_byte:g} bits a byte")

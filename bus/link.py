@@ -36,7 +36,7 @@ import time
 import weakref
 from abc import ABC, abstractmethod
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from types import TracebackType
 from typing import Any, ClassVar, Self
@@ -73,18 +73,43 @@ _OPEN: weakref.WeakSet[Link] = weakref.WeakSet()
 
 
 class UrlParams:
-    """Typed access to a URL's parameters; unknown names are refused up front."""
+    """Typed access to a URL's parameters; unknown names are refused up front.
 
-    def __init__(self, u: LinkUrl, allowed: Mapping[str, str]) -> None:
+    ``allowed``: the parameters this project owns (name -> help). ``passthrough``:
+    names a library takes (pyserial's, python-can's), handed on untouched in
+    :attr:`extra`; ``library`` names it in messages. ``aliases``: other spellings of
+    an owned name (``baud`` for ``baudrate``). A name neither list knows is a
+    :class:`LinkError` naming both lists.
+    """
+
+    def __init__(self, u: LinkUrl, allowed: Mapping[str, str], *,
+                 passthrough: Iterable[str] = (), library: str = "",
+                 aliases: Mapping[str, str] | None = None) -> None:
         self.u = u
-        unknown = sorted(set(u.params) - set(allowed))
+        values = dict(u.params)
+        for alias, name in (aliases or {}).items():
+            if alias in values:
+                if name in values:
+                    raise LinkError(f"{u.url!r}: {alias} and {name} are the same parameter; "
+                                    f"give one")
+                values[name] = values.pop(alias)
+        #: The parameters, aliases replaced by the names they stand for.
+        self.values: dict[str, str] = values
+        theirs = sorted(set(passthrough) - set(allowed))
+        unknown = sorted(set(values) - set(allowed) - set(theirs))
         if unknown:
-            valid = "; ".join(f"{k} ({h})" for k, h in allowed.items())
-            raise LinkError(f"{u.url!r}: unknown parameter{'s' if len(unknown) > 1 else ''} "
-                            f"{', '.join(unknown)}; valid for {u.scheme}://: {valid}")
+            own = "; ".join(f"{k} ({h})" for k, h in allowed.items())
+            message = (f"{u.url!r}: unknown parameter{'s' if len(unknown) > 1 else ''} "
+                       f"{', '.join(unknown)}; valid for {u.scheme}://: {own}")
+            if library:
+                message += (f"; passed to {library}: {', '.join(theirs)}" if theirs
+                            else f"; {library} takes none here")
+            raise LinkError(message)
+        #: The pass-through parameters (raw strings), for the library.
+        self.extra: dict[str, str] = {k: v for k, v in values.items() if k in theirs}
 
     def int(self, name: str, default: int, lo: int, hi: int) -> int:
-        raw = self.u.params.get(name)
+        raw = self.values.get(name)
         if raw is None:
             return default
         try:
@@ -96,7 +121,7 @@ class UrlParams:
         return value
 
     def flag(self, name: str, default: bool) -> bool:
-        raw = self.u.params.get(name)
+        raw = self.values.get(name)
         if raw is None:
             return default
         if raw.lower() in ("1", "true", "yes", "on"):

@@ -1,13 +1,30 @@
-"""``serial://PATH?baud=N``: COBS frames over a pyserial port.
+"""``serial://PATH?baudrate=N``: COBS frames over a pyserial port.
 
 PATH is a device (``/dev/ttyUSB0``, ``/dev/pts/3``, ``COM3``) or any pyserial
 URL (``loop://``, ``socket://host:port``, ``rfc2217://host:port``), opened
-with ``serial.serial_for_url``. Parameters: ``baud`` (default
-:data:`bus.params.SERIAL_DEFAULT_BAUD`) and ``rate_hz``. Before opening, the
-link checks the baud carries the schedule (:func:`bus.cobs_framing.load_report`)
-and refuses, with the highest rate it can carry, when it does not. pyserial
-URL options (``loop://?logging=debug``) cannot be passed through: a ``?``
-starts this link's parameters.
+with ``serial.serial_for_url``. The link's own parameters: ``baudrate``
+(pyserial's name; ``baud`` is the same, default
+:data:`bus.params.SERIAL_DEFAULT_BAUD`) and ``rate_hz``. Every other parameter
+is pyserial's and is handed to it:
+
+* port settings, ``serial.Serial``'s keyword arguments: ``parity`` (N, E, O, M,
+  S), ``stopbits`` (1, 1.5, 2), ``xonxoff``, ``rtscts``, ``dsrdtr``,
+  ``exclusive``, ``inter_byte_timeout``, ``bytesize`` (8 only: COBS frames are
+  bytes);
+* the options of the pyserial URL handler PATH names (:data:`PYSERIAL_URL_OPTIONS`:
+  ``socket://HOST:PORT`` and ``loop://`` take ``logging``, ``rfc2217://`` also
+  ``ign_set_control``, ``poll_modem``, ``timeout``; ``spy://`` ``file``,
+  ``color``, ``raw``, ``all``; ...), put back into that URL's own query:
+  ``serial://socket://127.0.0.1:5555?logging=debug`` opens
+  ``socket://127.0.0.1:5555?logging=debug``.
+
+A name neither the link nor pyserial takes is refused naming both lists;
+``timeout`` and ``write_timeout`` are the link's (it never blocks on a read).
+Before opening, the link checks, without opening anything, the settings
+(pyserial validates them on a port it does not open) and that the baud
+carries the schedule at the settings' bits per byte
+(:func:`bus.cobs_framing.load_report`), refusing with the highest rate it
+can carry when it does not.
 
 Its :data:`SCHEME` (the link registry, :mod:`bus.scheme`) also owns the robot
 end ``lucy-hil serve`` answers on (``serial://pty``: a new pty pair whose slave
@@ -19,7 +36,10 @@ the other wrote before, :class:`bus.medium.SettledPort`).
 from __future__ import annotations
 
 import select
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
+from urllib.parse import urlencode
 
 import serial
 
@@ -33,46 +53,162 @@ from bus.scheme import LinkPair, LinkScheme, RobotEnd, no_options
 from lucy_hil.errors import LinkError
 
 
+def _flag(name: str, raw: str) -> bool:
+    if raw.lower() in ("1", "true", "yes", "on"):
+        return True
+    if raw.lower() in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"{name} must be 0 or 1, got {raw!r}")
+
+
+def _number(name: str, raw: str) -> float:
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"{name} must be a number, got {raw!r}") from None
+    return int(value) if value.is_integer() else value
+
+
+#: pyserial's port settings a URL may hand on (``serial.Serial`` keyword arguments),
+#: each with how its text becomes the value pyserial takes (pyserial checks the value).
+PYSERIAL_SETTINGS: dict[str, Callable[[str, str], Any]] = {
+    "bytesize": _number, "parity": lambda name, raw: raw.upper(), "stopbits": _number,
+    "xonxoff": _flag, "rtscts": _flag, "dsrdtr": _flag, "exclusive": _flag,
+    "inter_byte_timeout": _number,
+}
+#: Options of pyserial's URL handlers (pyserial 3.5, ``serial/urlhandler/protocol_*.py``
+#: and ``serial/rfc2217.py``), handed on in the handler URL's own query.
+PYSERIAL_URL_OPTIONS: dict[str, tuple[str, ...]] = {
+    "loop": ("logging",), "socket": ("logging",),
+    "rfc2217": ("logging", "ign_set_control", "poll_modem", "timeout"),
+    "spy": ("file", "color", "raw", "all"), "hwgrep": ("n", "skip_busy"), "alt": ("class",),
+}
+#: pyserial settings the link sets itself, and why a URL may not.
+_LINK_OWNS = {"timeout": "the link reads without blocking (timeout 0)",
+              "write_timeout": "the link gives up a write after 0.5 s (a port nobody reads)"}
+_WRITE_TIMEOUT_S = 0.5
+
+
+@dataclass(frozen=True)
+class SerialSettings:
+    """What a ``serial://`` URL asks for: the port pyserial opens (``port``: the
+    device, or the pyserial URL with its handler's options), its baud and the other
+    pyserial settings, the schedule rate, and the bits each byte takes on the wire."""
+
+    port: str
+    baudrate: int
+    rate_hz: int
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def bits_per_byte(self) -> float:
+        """Start bit, 8 data bits, the parity bit if any, the stop bits."""
+        parity = self.settings.get("parity", serial.PARITY_NONE) != serial.PARITY_NONE
+        return 1 + 8 + int(parity) + float(self.settings.get("stopbits", 1))
+
+    def load(self) -> LoadReport:
+        return cobs_framing.load_report(self.baudrate, self.rate_hz, self.bits_per_byte)
+
+    def query(self) -> str:
+        """The URL query that asks for the same (baudrate, settings, rate)."""
+        out: dict[str, Any] = {"baudrate": self.baudrate, **self.settings}
+        if self.rate_hz != params.RATE_HZ:
+            out["rate_hz"] = self.rate_hz
+        return urlencode({k: int(v) if isinstance(v, bool) else v for k, v in out.items()})
+
+    def open(self, url: str, port: str | None = None) -> serial.SerialBase:
+        """Open the port (or ``port`` instead, with the same settings), never blocking on
+        reads (:class:`LinkError` naming ``url`` when it cannot open)."""
+        target = self.port if port is None else port
+        try:
+            return serial.serial_for_url(target, baudrate=self.baudrate, timeout=0,
+                                         write_timeout=_WRITE_TIMEOUT_S, **self.settings)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise LinkError(f"{url!r}: cannot open {target!r}: {exc}") from None
+
+
+def _handler(target: str) -> str:
+    """The pyserial URL scheme of a target (``socket``), '' for a device."""
+    scheme, sep, _ = target.partition("://")
+    return scheme.lower() if sep else ""
+
+
 class SerialLink(Link):
     """Host end of ``serial://``."""
 
     scheme = "serial"
     URL_PARAMS = {**RATE_PARAM,
-                  "baud": f"bit rate, 8N1 (default {params.SERIAL_DEFAULT_BAUD})"}
+                  "baudrate": f"bit rate (default {params.SERIAL_DEFAULT_BAUD}); "
+                              f"alias baud"}
+    ALIASES = {"baud": "baudrate"}
     TARGET_HELP = ("a device path (/dev/ttyUSB0, COM3) or a pyserial URL (loop://, "
                    "socket://HOST:PORT, rfc2217://HOST:PORT)")
 
     def __init__(self, url: str, port: BytePort, baud: int,
-                 rate_hz: int = params.RATE_HZ) -> None:
+                 rate_hz: int = params.RATE_HZ, bits_per_byte: float = 10.0) -> None:
         super().__init__(url, cobs_framing.CobsFraming(), rate_hz)
         self.port: Any = port
         self.baud = baud
+        self.bits_per_byte = bits_per_byte
         self._timeout_s: float | None = getattr(port, "timeout", 0.0)
         self._fd = fileno_of(port)
 
     @classmethod
-    def parse(cls, u: LinkUrl) -> tuple[int, int]:
-        """``(baud, rate_hz)`` of a URL (:class:`LinkError` when wrong)."""
+    def settings(cls, u: LinkUrl) -> SerialSettings:
+        """What the URL asks for, checked without opening anything (:class:`LinkError`
+        naming the parameter and what is valid)."""
         if not u.target:
             raise LinkError(f"{u.url!r}: serial:// needs {cls.TARGET_HELP}")
-        p = UrlParams(u, cls.URL_PARAMS)
-        return p.int("baud", params.SERIAL_DEFAULT_BAUD, 50, 100_000_000), rate_param(p)
+        owned = sorted(set(u.params) & set(_LINK_OWNS))
+        handler = _handler(u.target)
+        url_options = PYSERIAL_URL_OPTIONS.get(handler, ())
+        for name in owned:
+            if name not in url_options:
+                raise LinkError(f"{u.url!r}: {name} is the link's own: {_LINK_OWNS[name]}")
+        library = "pyserial" + (f" (its {handler}:// URL: {', '.join(url_options)})"
+                                if url_options else "")
+        p = UrlParams(u, cls.URL_PARAMS, passthrough=[*PYSERIAL_SETTINGS, *url_options],
+                      library=library, aliases=cls.ALIASES)
+        baud = p.int("baudrate", params.SERIAL_DEFAULT_BAUD, 50, 100_000_000)
+        handler_query = {k: v for k, v in p.extra.items() if k in url_options}
+        try:
+            values = {k: PYSERIAL_SETTINGS[k](k, v) for k, v in p.extra.items()
+                      if k not in url_options}
+        except ValueError as exc:
+            raise LinkError(f"{u.url!r}: {exc}") from None
+        if values.get("bytesize", 8) != 8:
+            raise LinkError(f"{u.url!r}: bytesize must be 8: COBS frames are 8-bit bytes")
+        port = u.target
+        if handler_query:
+            port += ("&" if "?" in port else "?") + urlencode(handler_query)
+        out = SerialSettings(port, baud, rate_param(p), values)
+        if u.target != "pty":
+            try:  # pyserial checks the values on a port it does not open
+                serial.serial_for_url(port, do_not_open=True, baudrate=baud, **values)
+            except (serial.SerialException, ValueError) as exc:
+                raise LinkError(f"{u.url!r}: pyserial refuses the settings: {exc}") from None
+        return out
+
+    @classmethod
+    def parse(cls, u: LinkUrl) -> tuple[int, int]:
+        """``(baudrate, rate_hz)`` of a URL (:class:`LinkError` when wrong)."""
+        s = cls.settings(u)
+        return s.baudrate, s.rate_hz
 
     @classmethod
     def check(cls, u: LinkUrl) -> LoadReport:
-        baud, rate = cls.parse(u)
-        report = cobs_framing.load_report(baud, rate)
+        report = cls.settings(u).load()
         report.check(u.url)
         return report
 
     @classmethod
     def from_url(cls, u: LinkUrl) -> SerialLink:
-        cls.check(u)
-        baud, rate = cls.parse(u)
-        return cls(u.url, open_serial_port(u.url, u.target, baud), baud, rate)
+        s = cls.settings(u)
+        s.load().check(u.url)
+        return cls(u.url, s.open(u.url), s.baudrate, s.rate_hz, s.bits_per_byte)
 
     def load(self) -> LoadReport:
-        return cobs_framing.load_report(self.baud, self.rate_hz)
+        return cobs_framing.load_report(self.baud, self.rate_hz, self.bits_per_byte)
 
     def _write_unit(self, unit: bytes) -> None:
         try:
@@ -113,21 +249,18 @@ class SerialLink(Link):
 def open_serial_port(url: str, target: str, baud: int) -> serial.SerialBase:
     """A pyserial port on ``target`` (a device or a pyserial URL), raw 8N1 at ``baud``,
     never blocking on reads (:class:`LinkError` naming ``url`` when it cannot open)."""
-    try:
-        return serial.serial_for_url(target, baudrate=baud, timeout=0, write_timeout=0.5)
-    except (serial.SerialException, ValueError, OSError) as exc:
-        raise LinkError(f"{url!r}: cannot open {target!r}: {exc}") from None
+    return SerialSettings(target, baud, params.RATE_HZ).open(url)
 
 
 def _robot(u: LinkUrl, clock: Clock, options: dict[str, Any]) -> RobotEnd:
     """``serve``'s end: a new pty pair (``serial://pty``) or a device."""
     no_options(u, options)
-    SerialLink.check(u)  # baud and bus load
-    baud, _rate = SerialLink.parse(u)
+    SerialLink.check(u)  # settings and bus load
+    s = SerialLink.settings(u)
     medium = Medium(clock, "serial", "serial frames")
     if u.target == "pty":
         pty = open_pty(u.url, keep_slave=True)  # the slave stays open for hosts to come and go
-        host_url = f"serial://{pty.path}" + (f"?baud={baud}" if "baud" in u.params else "")
+        host_url = f"serial://{pty.path}" + (f"?{s.query()}" if u.params else "")
         return RobotEnd("serial", f"pty {pty.path} (raw 8N1)", host_url,
                         SerialGateway(MediumBytePort(pty.master, medium)), medium,
                         _close=pty.close)
@@ -135,31 +268,32 @@ def _robot(u: LinkUrl, clock: Clock, options: dict[str, Any]) -> RobotEnd:
         raise LinkError(f"{u.url!r}: serve answers on a device (serial:///dev/ttyX), a pty "
                         f"(serial://pty) or a TCP port (tcp://:PORT), not on the pyserial "
                         f"URL {u.target!r}")
-    port = open_serial_port(u.url, u.target, baud)
-    return RobotEnd("serial", f"serial device {u.target} at {baud} baud",
-                    f"serial://{u.target}?baud={baud}",
+    port = s.open(u.url)
+    return RobotEnd("serial", f"serial device {u.target} at {s.baudrate} baud",
+                    f"serial://{u.target}?{s.query()}",
                     SerialGateway(MediumBytePort(port, medium)), medium, _close=port.close)
 
 
 def _pair(u: LinkUrl, clock: Clock | None, deterministic: bool) -> LinkPair:
     """``serial://pty``: a pty pair made here; the host's SerialLink opens the slave
-    device with pyserial (raw 8N1 at ``baud``), a SerialGateway serves the master."""
+    device with pyserial (raw, at the URL's baud and settings), a SerialGateway serves the
+    master."""
     if u.target.startswith("loop://"):
         raise LinkError(f"{u.url!r}: loop:// sends the host's bytes back to the host, so no "
                         f"robot can answer; an in-process pair needs serial://pty "
                         f"(a pty pair, the robot's gateway on the other end)")
     if u.target != "pty":
         raise LinkError(f"{u.url!r}: an in-process pair makes its own serial line: use "
-                        f"serial://pty[?baud=N]; {u.target!r} needs a robot on that port")
-    baud, rate = SerialLink.parse(u)
+                        f"serial://pty[?baudrate=N]; {u.target!r} needs a robot on that port")
+    s = SerialLink.settings(u)
     pty = open_pty(u.url)
     try:
-        host_port = open_serial_port(u.url, pty.path, baud)
+        host_port = s.open(u.url, pty.path)
     except BaseException:
         pty.close()
         raise
     host_end, robot_end = SettledPort.pair(host_port, pty.master, u.url)
-    link = SerialLink(u.url, host_end, baud, rate)
+    link = SerialLink(u.url, host_end, s.baudrate, s.rate_hz, s.bits_per_byte)
     if clock is not None:
         link.use_clock(clock)
     medium = Medium(clock or link._now_ns, "serial", "serial frames")
@@ -169,5 +303,6 @@ def _pair(u: LinkUrl, clock: Clock | None, deterministic: bool) -> LinkPair:
     return LinkPair(link, robot)
 
 
-SCHEME = LinkScheme("serial", SerialLink, "serial://pty, serial:///dev/DEVICE?baud=N",
+SCHEME = LinkScheme("serial", SerialLink,
+                    "serial://pty, serial:///dev/DEVICE?baudrate=N",
                     robot=_robot, pair=_pair)

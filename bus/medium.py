@@ -9,7 +9,9 @@ too, so both apply a fault the same way): every unit the robot reads (direction
 (in the FX2 channel's microframe), the bytes of one read or write on a byte
 stream, a ``can.Message`` on CAN. A CAN medium keeps a :attr:`Medium.trace` of
 every frame the robot received or sent, after the fault, stamped with the
-medium's clock (a sniffer at the robot's connector).
+medium's clock (a sniffer at the robot's connector), and hands each to its
+:attr:`Medium.taps` as it passes (python-can listeners, the in-process pair's
+repeater onto the user's virtual channel).
 
 :func:`lose_all` and :func:`corrupter` are the hooks the link faults use.
 """
@@ -28,6 +30,10 @@ from lucy_hil.errors import LinkError, ParameterError
 #: ``(direction, unit, t_ns) -> unit | None``: a fault on a link's medium. ``direction``
 #: is ``"out"`` (host -> robot) or ``"in"``; None loses the unit.
 MediumFault = Callable[[str, Any, int], Any]
+#: ``(t_ns, unit, direction) -> None``: called with every unit a traced medium passes.
+MediumTap = Callable[[int, Any, str], None]
+#: One entry of :attr:`Medium.trace`: ``(t_ns, unit, direction)``.
+TraceEntry = tuple[int, Any, str]
 Clock = Callable[[], int]
 
 
@@ -87,8 +93,11 @@ class Medium:
         self.fault: MediumFault | None = None
         self.lost_units = 0
         self.corrupted_units = 0
-        #: ``(t_ns, unit)`` of every unit received or sent at the robot (when traced).
-        self.trace: list[tuple[int, Any]] | None = [] if traced else None
+        #: ``(t_ns, unit, direction)`` of every unit received ("out") or sent ("in") at
+        #: the robot (when traced).
+        self.trace: list[TraceEntry] | None = [] if traced else None
+        #: Called with every traced unit as it passes (a traced medium only).
+        self.taps: list[MediumTap] = []
         #: The interface name a trace log gives these units (CAN: candump's).
         self.trace_name = ""
 
@@ -105,7 +114,10 @@ class Medium:
                 self.lost_units += 1
                 return None
         if self.trace is not None:
-            self.trace.append((self.clock(), unit))
+            t = self.clock()
+            self.trace.append((t, unit, direction))
+            for tap in self.taps:
+                tap(t, unit, direction)
         return unit
 
     def figures(self) -> dict[str, int]:

@@ -146,10 +146,10 @@ def parse_url(url: str) -> LinkUrl:
         raise LinkError(f"{url!r}: unknown link scheme {scheme + '://' if sep else ''!r}; "
                         f"valid schemes: {valid}")
     target, _, query = rest.partition("?")
-    try:
-        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
-    except ValueError:
-        raise LinkError(f"{url!r}: malformed query {query!r}") from None
+    # a name without "=" is a flag with an empty value, as pyserial's URL options take it
+    pairs = parse_qsl(query, keep_blank_values=True)
+    if any(not k for k, _ in pairs) or any(not part for part in query.split("&")[:-1]):
+        raise LinkError(f"{url!r}: malformed query {query!r}")
     out: dict[str, str] = {}
     for k, v in pairs:
         if k in out:

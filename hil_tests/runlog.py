@@ -474,10 +474,11 @@ class CandumpWriter(_AtomicWriter):
 
 
 
-def write_candump(path: str | Path, frames: Iterable[tuple[int, can.Message]],
+def write_candump(path: str | Path, frames: Iterable[tuple[Any, ...]],
                   interface: str = "can0") -> str:
-    """Write ``(t_ns, can.Message)`` frames as a candump log; return its sha256."""
+    """Write ``(t_ns, can.Message, ...)`` frames (a medium's trace entries) as a candump
+    log; return its sha256."""
     with CandumpWriter(path, interface) as out:
-        for t_ns, msg in frames:
+        for t_ns, msg, *_ in frames:
             out.write(t_ns, msg)
         return out.close()

@@ -65,7 +65,7 @@ import numpy as np
 from bus import regmap
 from bus.medium import Medium
 from bus.parallel_bus import ParallelBus
-from bus.scheme import open_robot_end, pair_link, robot_forms
+from bus.scheme import open_robot_end, pair_link, parse_url, robot_forms
 from hil_tests.faults import RobotFaultTarget
 from hil_tests.recorder import FAULT_EVENT
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
@@ -429,10 +429,13 @@ def warm_up(spec: BenchSpec, kind: str, url: str) -> None:
     SETPOINTS would otherwise stall the wall-clock loop for tens of ms, long
     enough for the units' 10 ms safe timeout to run out in virtual time.
     """
-    if kind == "can":
-        query = url.partition("?")[2]
-        pair_url = f"can://virtual/lucy-hil-warm-up-{id(spec)}-{time.monotonic_ns()}" + (
-            f"?{query}" if query else "")
+    if kind == "can":  # the same framing and bit rates on a virtual bus
+        from bus.link_can import CanLink
+
+        s = CanLink.settings(parse_url(url))
+        pair_url = (f"can://virtual/lucy-hil-warm-up?fd={int(s.fd)}&bitrate={s.bitrate}"
+                    f"&rate_hz={s.rate_hz}&ignore_config=1"
+                    + (f"&data_bitrate={s.data_bitrate}" if s.fd else ""))
     else:
         pair_url = "serial://pty"  # the serial gateway, as for tcp:// and devices
     sched = Scheduler()

@@ -34,7 +34,7 @@ from lucy_hil.errors import LinkError, LucyHilError, SimTimeoutError, WallTimeou
     ("emu://?rate_hz=fast", "rate_hz must be an integer"),
     ("emu://?rate_hz=1&rate_hz=2", "given twice"),
     ("serial://", "serial:// needs a device path"),
-    ("serial://loop://?baud=4000000&parity=E", "unknown parameter parity"),
+    ("serial://loop://?baud=6000000&parityx=E", "unknown parameter parityx; valid for serial://"),
     ("can://virtual", "can:// needs INTERFACE/CHANNEL"),
     ("can://nosuch/x", "valid: canalystii"),
     ("can://virtual/x?fd=2", "fd must be 0 or 1"),

@@ -155,7 +155,7 @@ def test_can_run_writes_a_candump_trace_that_decodes(runs: dict[str, RunResult])
     trace = bench.medium.trace  # at the robot's connector, both directions
     assert trace is not None
     assert len(back) == len(trace) > 0
-    for (t_ns, sent), got in zip(trace, back, strict=True):
+    for (t_ns, sent, _direction), got in zip(trace, back, strict=True):
         assert got.timestamp == pytest.approx((t_ns // 1000) * 1e-6)
         assert got.arbitration_id == sent.arbitration_id and got.is_fd and got.bitrate_switch
         assert bytes(got.data) == bytes(sent.data)
