@@ -108,6 +108,35 @@ def _check_realtime(args: argparse.Namespace) -> None:
     check_realtime_request(args.cpu, args.rt_priority)
 
 
+def _can_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--can-trace", metavar="FILE", default=None,
+                        help="can:// only: also write the CAN trace through python-can's "
+                        "writer for FILE's suffix (.asc, .blf, .log, .csv, .trc, ...)")
+    parser.add_argument("--listener", metavar="MODULE:FACTORY", action="append",
+                        default=[], dest="listeners",
+                        help="can:// only: hand every CAN frame to the python-can Listener "
+                        "FACTORY() makes (package.module:factory or path/to/file.py:factory, "
+                        "e.g. can:Printer); repeatable")
+
+
+def _can_outputs(args: argparse.Namespace, link: str) -> list[object]:
+    """--can-trace and --listener checked before anything runs; the listeners made."""
+    if not (args.can_trace or args.listeners):
+        return []
+    from hil_tests.listeners import check_can_trace_path, load_listener
+    from lucy_hil.errors import ParameterError
+
+    if not link.startswith("can://"):
+        flag = "--can-trace" if args.can_trace else "--listener"
+        raise ParameterError(f"{flag} takes CAN frames: the link is {link}, not can://")
+    if args.can_trace:
+        from bus.link_can import CanLink
+        from bus.scheme import parse_url
+
+        check_can_trace_path(args.can_trace, CanLink.settings(parse_url(link)).fd)
+    return [load_listener(name) for name in args.listeners]
+
+
 def _run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file "
                         "(hil_tests/scenarios/*.toml)")
@@ -125,6 +154,7 @@ def _run_arguments(parser: argparse.ArgumentParser) -> None:
                         "host_pc.port.HostContext, as package.module:factory or "
                         "path/to/file.py:factory (default: the scenario's, normally the "
                         "paper's computed torque + delta-p)")
+    _can_arguments(parser)
     _realtime_arguments(parser, "the host's real-time loop (--link to an external robot)")
 
 
@@ -139,6 +169,7 @@ def _run(args: argparse.Namespace) -> int:
     from hil_tests.runner import run_scenario
     from hil_tests.scenario import load_scenario
     from hil_tests.summary import format_summary
+    from hil_tests.testbench import Testbench
 
     scenario = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration,
                              link=args.link)
@@ -150,7 +181,13 @@ def _run(args: argparse.Namespace) -> int:
     from hil_tests.host_run import needs_external_robot
 
     if needs_external_robot(scenario.link):
+        if args.can_trace or args.listeners:
+            from lucy_hil.errors import ParameterError
+
+            raise ParameterError("--can-trace and --listener trace the robot's end: give them "
+                                 "to lucy-hil serve, not to a host over a link")
         return _run_over_link(scenario, out, args)
+    listeners = _can_outputs(args, scenario.link)
     bar = tqdm(total=None, unit="ms", desc=f"{scenario.name} (virtual time)", delay=2.0,
                leave=False, file=sys.stderr, mininterval=0.5)
 
@@ -158,13 +195,24 @@ def _run(args: argparse.Namespace) -> int:
         bar.total = end_ns // 1_000_000
         bar.update(t_ns // 1_000_000 - bar.n)
 
+    def setup(bench: Testbench) -> None:
+        for listener in listeners:
+            bench.add_listener(listener)
+
     start = time.perf_counter()
     try:
         result = run_scenario(scenario, out, progress, plots=not args.no_plots,
-                              controller=args.controller)
+                              controller=args.controller, setup=setup)
     finally:
         bar.close()
     print(format_summary(result.summary))
+    if args.can_trace:
+        from hil_tests.listeners import write_can_trace
+
+        medium = result.bench.medium
+        assert medium.trace is not None
+        result.files.append(write_can_trace(args.can_trace, medium.trace,
+                                            medium.trace_name or "can0"))
     data = [f for f in result.files if f.suffix != ".png"]  # summary, log, CAN trace
     print(f"wrote {', '.join(str(f) for f in data)} and "
           f"{len(result.files) - len(data)} figures to {out}/ "
@@ -222,8 +270,9 @@ def _serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, metavar="N", default=None,
                         help="random seed (default: the scenario's)")
     parser.add_argument("--out", metavar="DIR", default=None,
-                        help="log folder: run.mcap, serve.json, bus.candump for CAN "
+                        help="log folder: run.mcap, serve.json, bus.log for CAN "
                         "(default: out/serve-<scenario name>)")
+    _can_arguments(parser)
     _realtime_arguments(parser, "the serving loop")
 
 
@@ -240,8 +289,14 @@ def _serve(args: argparse.Namespace) -> int:
     _check_realtime(args)
     scenario = load_scenario(args.scenario, seed=args.seed)
     out = args.out or f"out/serve-{scenario.name}"
+    listeners = _can_outputs(args, args.link)
     robot = ServedRobot(scenario, args.link, bind=args.bind)
     port = robot.port
+    if listeners:
+        from hil_tests.listeners import attach_listener
+
+        for listener in listeners:
+            attach_listener(port.medium, listener)
     print(f"lucy-hil serve: {scenario.name} robot on {port.description}", flush=True)
     for note in robot.report.notes:
         print(f"lucy-hil serve: note: {note}", flush=True)
@@ -263,6 +318,15 @@ def _serve(args: argparse.Namespace) -> int:
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
+        if listeners:
+            from hil_tests.listeners import stop_listeners
+
+            stop_listeners(port.medium)
+    if args.can_trace and port.medium.trace is not None:
+        from hil_tests.listeners import write_can_trace
+
+        report.files.append(write_can_trace(args.can_trace, port.medium.trace,
+                                            port.medium.trace_name or "can0"))
     print(report.format(), flush=True)
     print(f"lucy-hil serve: wrote {', '.join(str(f) for f in report.files)}", flush=True)
     return EXIT_OK

@@ -25,8 +25,9 @@ from lucy_hil.errors import ParameterError
 if TYPE_CHECKING:
     from hil_tests.testbench import Testbench
 
-#: The CAN trace of a run over ``can://`` (candump log format, virtual time).
-CANDUMP_NAME = "bus.candump"
+#: The CAN trace of a run over ``can://``: candump's log format, virtual time, under the
+#: suffix python-can gives that format (``can.LogReader``, ``python -m can.logconvert``).
+CANDUMP_NAME = "bus.log"
 
 
 @dataclass
@@ -98,7 +99,7 @@ def unit_figures(bench: Testbench) -> dict[str, dict[str, int | float]]:
 def bench_result(bench: Testbench, out_dir: str | Path | None = None,
                  plots: bool = True) -> RunResult:
     """What ``bench`` recorded, as a :class:`RunResult` (summary with the scenario's
-    criteria); with ``out_dir``: summary.json, run.mcap, bus.candump on CAN, figures."""
+    criteria); with ``out_dir``: summary.json, run.mcap, bus.log on CAN, figures."""
     scenario = bench.scenario
     if scenario is None:
         raise ParameterError("this bench was built from a BenchSpec, not a scenario: build it "

@@ -52,14 +52,19 @@ def build_bench(scenario: Scenario, controller: str | None = None) -> Testbench:
 
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                  progress: Callable[[int, int], None] | None = None,
-                 plots: bool = True, controller: str | None = None) -> RunResult:
+                 plots: bool = True, controller: str | None = None,
+                 setup: Callable[[Testbench], None] | None = None) -> RunResult:
     """Run ``scenario``; write summary, log and plots to ``out_dir`` when given.
 
     ``progress(t_ns, end_ns)`` is called every 10 ms of virtual time; ``controller``
-    names the host's controller factory instead of the scenario's (host_pc.port).
+    names the host's controller factory instead of the scenario's (host_pc.port);
+    ``setup(bench)`` is called before the run starts (the command line attaches its
+    python-can listeners and the live view there).
     """
     bench = build_bench(scenario, controller)
     try:
+        if setup is not None:
+            setup(bench)
         end = bench.duration_ns
         t = 0
         while t < end:

@@ -41,7 +41,7 @@ connector where link faults act. The scenario's faults schedule themselves
 :class:`~hil_tests.faults.FaultTarget` (robot and medium; no host).
 
 Logs (``out_dir``): ``run.mcap`` with the units' and the plant's signals (no
-``/host`` channel) stamped in virtual ns since serve started; ``bus.candump`` for
+``/host`` channel) stamped in virtual ns since serve started; ``bus.log`` (candump) for
 CAN; ``serve.json`` with :meth:`ServeReport.as_dict`. Each is written atomically
 when serving stops (:mod:`hil_tests.runlog`): a Ctrl-C leaves complete files or
 none. The rows are kept in memory until then (about 100 MB per minute served;
@@ -69,6 +69,7 @@ from bus.scheme import open_robot_end, pair_link, parse_url, robot_forms
 from hil_tests.faults import RobotFaultTarget
 from hil_tests.recorder import FAULT_EVENT
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
+from hil_tests.results import CANDUMP_NAME
 from hil_tests.robot import PERIOD_NS, EmulatedRobot
 from hil_tests.runlog import atomic_output, write_candump, write_run_log
 from hil_tests.scenario import Scenario
@@ -410,7 +411,7 @@ class ServedRobot(RobotFaultTarget):
         r.files.append(log)
         trace = self.port.medium.trace
         if trace is not None:
-            path = out / "bus.candump"
+            path = out / CANDUMP_NAME
             write_candump(path, trace, self.port.medium.trace_name or "can0")
             r.files.append(path)
         stats = out / "serve.json"

@@ -50,6 +50,7 @@ from bus.medium import Medium
 from bus.scheme import LinkPair, pair_link
 from firmware_py.joint_unit import JointUnit
 from hil_tests.faults import Fault, RobotFaultTarget, fault_from_keys
+from hil_tests.listeners import attach_listener, stop_listeners
 from hil_tests.recording import HostSignals, RunRecording, UnitSignals
 from hil_tests.results import RunResult, bench_result
 from hil_tests.robot import EmulatedRobot
@@ -150,8 +151,10 @@ class Testbench(RobotFaultTarget):
         self._schedule(self.robot.angles0)
 
     def close(self) -> None:
-        """Release the link's medium (virtual CAN buses, the pty pair); the bench's
-        figures stay readable. Also done when the bench is garbage-collected."""
+        """Stop the python-can listeners (:meth:`add_listener`), release the link's medium
+        (virtual CAN buses, the pty pair); the bench's figures stay readable. The medium
+        is also released when the bench is garbage-collected."""
+        stop_listeners(self.medium)
         self._finalizer()
 
     def __enter__(self) -> Testbench:
@@ -258,6 +261,14 @@ class Testbench(RobotFaultTarget):
         self.wall_s += time.perf_counter() - start
         return (t - self.t_release_ns) * 1e-9
 
+    def add_listener(self, listener: Any) -> Any:
+        """Hand every CAN frame at the robot's connector to a python-can ``Listener``
+        (``can.Printer()``, ``can.Logger("trace.blf")``, ...) from now on, stamped with
+        the virtual time, on this bench's thread; it is stopped by :meth:`close`
+        (:mod:`hil_tests.listeners`; a ``can://`` link only). Returns ``listener``."""
+        attach_listener(self.medium, listener)
+        return listener
+
     # --- faults: the FaultTarget of hil_tests.faults (seed, adc, at, event: shared) -----
     def skip_host_periods(self, t_ns: int, periods: int, text: str = "") -> bool:
         def act(t: int) -> None:
@@ -358,7 +369,7 @@ class Testbench(RobotFaultTarget):
 
     def save(self, out_dir: str | Path, plots: bool = True) -> RunResult:
         """Write the run so far to ``out_dir``: run.mcap, summary.json (with the
-        scenario's criteria), the figures, and bus.candump on CAN."""
+        scenario's criteria), the figures, and bus.log (candump) on CAN."""
         return self.result(out_dir, plots)
 
 

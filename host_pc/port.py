@@ -27,7 +27,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -91,45 +91,52 @@ def load_controller(name: str) -> ControllerFactory:
     :class:`ParameterError` saying what is wrong: no ``:``, a module or file that cannot
     be imported (and why), a missing attribute, or one that is not callable.
     """
+    return load_factory(name)  # type: ignore[return-value]
+
+
+def load_factory(name: str, what: str = "controller",
+                 takes: str = "a factory taking a host_pc.port.HostContext") -> Callable[..., Any]:
+    """A callable named ``"package.module:attribute"`` or ``"path/to/file.py:attribute"``
+    (:func:`load_controller`'s rules); ``what`` names it in messages, ``takes`` says what
+    it should be."""
     module_name, sep, attr = name.rpartition(":")
     if not sep or not module_name or not attr:
-        raise ParameterError(f"controller {name!r}: give it as package.module:factory or "
+        raise ParameterError(f"{what} {name!r}: give it as package.module:factory or "
                              f"path/to/file.py:factory")
     if module_name.endswith(".py") or "/" in module_name:
         path = Path(module_name)
         if not path.is_file():
-            raise ParameterError(f"controller {name!r}: no such file {path}")
-        spec = importlib.util.spec_from_file_location(f"lucy_hil_controller_{path.stem}", path)
+            raise ParameterError(f"{what} {name!r}: no such file {path}")
+        spec = importlib.util.spec_from_file_location(f"lucy_hil_{what}_{path.stem}", path)
         if spec is None or spec.loader is None:
-            raise ParameterError(f"controller {name!r}: cannot load {path}")
+            raise ParameterError(f"{what} {name!r}: cannot load {path}")
         module = importlib.util.module_from_spec(spec)
         sys.modules[spec.name] = module
         try:
             spec.loader.exec_module(module)
         except Exception as exc:  # the user's module failed: say how, in one line
             del sys.modules[spec.name]
-            raise ParameterError(f"controller {name!r}: {path} fails to import: "
+            raise ParameterError(f"{what} {name!r}: {path} fails to import: "
                                  f"{type(exc).__name__}: {exc}") from None
     else:
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            raise ParameterError(f"controller {name!r}: no module {exc.name!r} (is it on "
+            raise ParameterError(f"{what} {name!r}: no module {exc.name!r} (is it on "
                                  f"the Python path? a file can be named as path/to/file.py:"
                                  f"factory)") from None
         except Exception as exc:
-            raise ParameterError(f"controller {name!r}: module {module_name} fails to "
+            raise ParameterError(f"{what} {name!r}: module {module_name} fails to "
                                  f"import: {type(exc).__name__}: {exc}") from None
     obj: object = module
     for part in attr.split("."):
         try:
             obj = getattr(obj, part)
         except AttributeError:
-            raise ParameterError(f"controller {name!r}: {module_name} has no {attr!r}") from None
+            raise ParameterError(f"{what} {name!r}: {module_name} has no {attr!r}") from None
     if not callable(obj):
-        raise ParameterError(f"controller {name!r}: {attr} is not callable (a factory taking "
-                             f"a host_pc.port.HostContext)")
-    return obj  # type: ignore[return-value]
+        raise ParameterError(f"{what} {name!r}: {attr} is not callable ({takes})")
+    return obj
 
 
 def make_controller(name: str, context: HostContext) -> HostPort:

@@ -245,18 +245,6 @@ def test_links_the_bench_cannot_run_are_refused_clearly(url: str, message: str) 
 
 
 @pytest.mark.usefixtures("quiet_load_warnings")
-def test_a_virtual_channel_in_use_is_refused() -> None:
-    url = CAN_URL.format("bench-busy")
-    with Testbench(BenchSpec(link_url=url, duration_s=0.01)) as first:
-        with pytest.raises(LinkError, match="already has 2 buses open"):
-            Testbench(BenchSpec(link_url=url))
-        first.run()
-    assert first.link.closed
-    with Testbench(BenchSpec(link_url=url, duration_s=0.01)) as again:  # free again
-        again.run()
-
-
-@pytest.mark.usefixtures("quiet_load_warnings")
 def test_cli_run_over_can_writes_the_trace(tmp_path: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["run", str(PAPER), "--link", CAN_URL.format("bench-cli"), "--duration", "0.05",

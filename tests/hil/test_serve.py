@@ -34,6 +34,7 @@ from bus.link import open_link
 from bus.scheme import open_robot_end
 from hil_tests.host_run import HostRunResult, identify, run_host_over_link
 from hil_tests.pytest_plugin import SCENARIOS
+from hil_tests.results import CANDUMP_NAME
 from hil_tests.runner import run_scenario
 from hil_tests.scenario import load_scenario
 from hil_tests.serve import ServedRobot
@@ -349,7 +350,7 @@ def test_serve_and_host_over_virtual_can_in_two_threads(tmp_path: Path) -> None:
     assert report.stopped_by == "stop request"
     assert host.summary["link"]["frames_received"] >= host.summary["realtime"]["periods_run"] // 2
     assert report.requests_served >= host.summary["link"]["frames_sent"] - 5
-    trace = tmp_path / "serve" / "bus.candump"
+    trace = tmp_path / "serve" / CANDUMP_NAME
     db = cantools.database.load_file(str(DBC))
     assert isinstance(db, cantools.database.can.Database)
     frames = list(can.CanutilsLogReader(str(trace)))
@@ -369,7 +370,7 @@ def test_paper_scenario_passes_over_socketcan_in_two_processes(tmp_path: Path) -
                                   faults=False)
     assert session["serve_rc"] == 0, session["serve_out"]
     assert_paper_passes_like_in_process(session)
-    trace = tmp_path / "serve" / "bus.candump"
+    trace = tmp_path / "serve" / CANDUMP_NAME
     db = cantools.database.load_file(str(DBC))
     assert isinstance(db, cantools.database.can.Database)
     frames = list(can.CanutilsLogReader(str(trace)))
