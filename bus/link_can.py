@@ -337,16 +337,16 @@ def _pair(u: LinkUrl, clock: Clock | None, deterministic: bool) -> LinkPair:
                             f"virtual interface: can://virtual/CHANNEL[?fd=1&data_bitrate=N]"
                             f"; a {s.interface} bus needs a robot on that bus")
         channel = f"lucy-hil-pair-{next(_PRIVATE_CHANNELS)}:{s.channel}"
-    closers: list[Any] = []
+    opened: list[Any] = []
     try:
         host_bus = s.open(u.url, channel)
-        closers.append(host_bus.shutdown)
+        opened.append(host_bus)
         robot_bus = s.open(u.url, channel)
-        closers.append(robot_bus.shutdown)
+        opened.append(robot_bus)
         tap = SnifferTap(s, u.url) if deterministic else None
     except BaseException:
-        for close in reversed(closers):
-            close()
+        for bus in reversed(opened):
+            bus.shutdown()
         raise
     link = CanLink(u.url, host_bus, s.fd, s.bitrate, s.data_bitrate, s.rate_hz)
     if clock is not None:
@@ -355,13 +355,13 @@ def _pair(u: LinkUrl, clock: Clock | None, deterministic: bool) -> LinkPair:
     if tap is not None:
         medium.taps.append(tap)
 
-    def close() -> None:
+    def release() -> None:
         robot_bus.shutdown()
         if tap is not None:
             tap.close()
     robot = RobotEnd("can", f"CAN {s.interface}/{s.channel} (in process)", u.url,
                      CanGateway(MediumFramePort(robot_bus, medium), s.fd), medium,
-                     _close=close)
+                     _close=release)
     return LinkPair(link, robot)
 
 

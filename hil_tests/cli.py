@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from lucy_hil import __version__
 from lucy_hil.errors import LucyHilError
@@ -119,7 +120,29 @@ def _can_arguments(parser: argparse.ArgumentParser) -> None:
                         "e.g. can:Printer); repeatable")
 
 
-def _can_outputs(args: argparse.Namespace, link: str) -> list[object]:
+def _live_argument(parser: argparse.ArgumentParser, paced: str) -> None:
+    parser.add_argument("--live", metavar="PORT", type=int, nargs="?", const=8765,
+                        default=None,
+                        help="stream the run log's channels (and Lucy in 3D) to Foxglove over "
+                        f"its WebSocket protocol on 127.0.0.1:PORT (default 8765; 0: any free "
+                        f"port), {paced}")
+
+
+def _start_live(args: argparse.Namespace, who: str, joint_names: object, body: object,
+                configuration: str, **options: object) -> Any:
+    """The live view --live asks for (None without it); says where to connect."""
+    if args.live is None:
+        return None
+    from hil_tests.live import LiveView
+
+    live = LiveView(joint_names, body, configuration, port=args.live,  # type: ignore[arg-type]
+                    **options)  # type: ignore[arg-type]
+    print(f"lucy-hil {who}: live view on {live.url} (Foxglove: Open connection; "
+          f"{live.app_url})", flush=True)
+    return live
+
+
+def _can_outputs(args: argparse.Namespace, link: str) -> list[Any]:
     """--can-trace and --listener checked before anything runs; the listeners made."""
     if not (args.can_trace or args.listeners):
         return []
@@ -155,6 +178,8 @@ def _run_arguments(parser: argparse.ArgumentParser) -> None:
                         "path/to/file.py:factory (default: the scenario's, normally the "
                         "paper's computed torque + delta-p)")
     _can_arguments(parser)
+    _live_argument(parser, "paced by virtual time: the run waits while it is ahead of the "
+                   "wall clock")
     _realtime_arguments(parser, "the host's real-time loop (--link to an external robot)")
 
 
@@ -166,6 +191,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from hil_tests.results import fault_events
     from hil_tests.runner import run_scenario
     from hil_tests.scenario import load_scenario
     from hil_tests.summary import format_summary
@@ -181,11 +207,11 @@ def _run(args: argparse.Namespace) -> int:
     from hil_tests.host_run import needs_external_robot
 
     if needs_external_robot(scenario.link):
-        if args.can_trace or args.listeners:
+        if args.can_trace or args.listeners or args.live is not None:
             from lucy_hil.errors import ParameterError
 
-            raise ParameterError("--can-trace and --listener trace the robot's end: give them "
-                                 "to lucy-hil serve, not to a host over a link")
+            raise ParameterError("--can-trace, --listener and --live watch the robot's end: "
+                                 "give them to lucy-hil serve, not to a host over a link")
         return _run_over_link(scenario, out, args)
     listeners = _can_outputs(args, scenario.link)
     bar = tqdm(total=None, unit="ms", desc=f"{scenario.name} (virtual time)", delay=2.0,
@@ -195,9 +221,18 @@ def _run(args: argparse.Namespace) -> int:
         bar.total = end_ns // 1_000_000
         bar.update(t_ns // 1_000_000 - bar.n)
 
+    live: list[Any] = []
+
     def setup(bench: Testbench) -> None:
         for listener in listeners:
             bench.add_listener(listener)
+        view = _start_live(args, "run", scenario.joint_names, bench.spec.plant.body,
+                           bench.spec.configuration,
+                           events=lambda: fault_events(bench.events, bench.faults))
+        if view is not None:
+            assert bench.recording is not None
+            bench.recording.taps.append(view.paced_tap)
+            live.append(view)
 
     start = time.perf_counter()
     try:
@@ -205,6 +240,8 @@ def _run(args: argparse.Namespace) -> int:
                               controller=args.controller, setup=setup)
     finally:
         bar.close()
+        for view in live:
+            view.close()
     print(format_summary(result.summary))
     if args.can_trace:
         from hil_tests.listeners import write_can_trace
@@ -273,6 +310,7 @@ def _serve_arguments(parser: argparse.ArgumentParser) -> None:
                         help="log folder: run.mcap, serve.json, bus.log for CAN "
                         "(default: out/serve-<scenario name>)")
     _can_arguments(parser)
+    _live_argument(parser, "paced by the wall clock (the loop only queues the rows)")
     _realtime_arguments(parser, "the serving loop")
 
 
@@ -297,6 +335,10 @@ def _serve(args: argparse.Namespace) -> int:
 
         for listener in listeners:
             attach_listener(port.medium, listener)
+    live = _start_live(args, "serve", scenario.joint_names, robot.spec.plant.body,
+                       robot.spec.configuration, groups=("units", "plant"))
+    if live is not None:
+        robot.recording.taps.append(live.queued_tap)
     print(f"lucy-hil serve: {scenario.name} robot on {port.description}", flush=True)
     for note in robot.report.notes:
         print(f"lucy-hil serve: note: {note}", flush=True)
@@ -322,6 +364,8 @@ def _serve(args: argparse.Namespace) -> int:
             from hil_tests.listeners import stop_listeners
 
             stop_listeners(port.medium)
+        if live is not None:
+            live.close()
     if args.can_trace and port.medium.trace is not None:
         from hil_tests.listeners import write_can_trace
 

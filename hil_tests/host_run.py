@@ -50,6 +50,7 @@ from hil_tests.recording import HostSignals, RunRecording, TelemetrySignals
 from hil_tests.results import host_link_figures
 from hil_tests.runlog import write_run_log
 from hil_tests.scenario import Scenario
+from hil_tests.scene import RobotScene
 from hil_tests.spec import (
     PERIOD_NS,
     BenchSpec,
@@ -235,6 +236,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
         log = out / "run.mcap"
         sha = write_run_log(log, arrays, scenario.joint_names, events=recorder.events,
                             groups=("host", "units"),
+                            scene=RobotScene(spec.plant.body, spec.configuration),
                             metadata={"scenario": scenario.name, "seed": str(scenario.seed),
                                       "side": "host (real time over a link)", "link": url})
         files.append(log)

@@ -19,7 +19,7 @@ all record through :class:`RunRecording`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -141,13 +141,24 @@ class TelemetrySignals:
                 "body_angle_rad": self.body, "air_drawn_kg": np.nan}
 
 
+#: ``(t_ns, row) -> None``: sees every recorded row (its signals by name), e.g. the live view.
+RowTap = Callable[[int, Mapping[str, Any]], None]
+
+
 class RunRecording:
     """A run's :class:`Recorder` fed by groups (module docstring): :meth:`row` takes
-    the host, units and plant groups of one period (a mapping each)."""
+    the host, units and plant groups of one period (a mapping each) and hands the
+    row to every :attr:`taps` entry after recording it."""
 
     def __init__(self, joint_names: Sequence[str], capacity: int = 4096) -> None:
         self.recorder = Recorder(joint_names, capacity=capacity)
+        #: Called with every row recorded (``hil_tests.live``); they must not keep it.
+        self.taps: list[RowTap] = []
 
     def row(self, t_ns: int, host: Mapping[str, Any], units: Mapping[str, Any],
             plant: Mapping[str, Any]) -> None:
         self.recorder.record(t_ns, **host, **units, **plant)
+        if self.taps:
+            merged = {**host, **units, **plant}
+            for tap in self.taps:
+                tap(t_ns, merged)

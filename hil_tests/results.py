@@ -10,6 +10,7 @@ link, :mod:`hil_tests.host_run`, uses them too).
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -19,10 +20,12 @@ import numpy as np
 from bus.stats import LinkStats
 from hil_tests.recorder import FAULT_EVENT, Recorder, RunEvent
 from hil_tests.runlog import write_candump, write_run_log
+from hil_tests.scene import RobotScene
 from hil_tests.summary import build_summary, write_summary
 from lucy_hil.errors import ParameterError
 
 if TYPE_CHECKING:
+    from hil_tests.faults import Fault
     from hil_tests.testbench import Testbench
 
 #: The CAN trace of a run over ``can://``: candump's log format, virtual time, under the
@@ -96,6 +99,29 @@ def unit_figures(bench: Testbench) -> dict[str, dict[str, int | float]]:
     return out
 
 
+def fault_events(events: Iterable[tuple[int, str]], faults: Sequence[Fault],
+                 offset_ns: int = 0) -> list[RunEvent]:
+    """A run's fault events (``(t_ns, text)``, as :meth:`EmulatedRobot.event` notes them;
+    the release left out) as :class:`RunEvent`: the text is the fault's own, the source
+    the kind of the fault that starts at that instant (or ends: a text ending "over"),
+    in schedule order; times shifted by ``offset_ns``."""
+    starts: dict[int, list[str]] = {}
+    ends: dict[int, list[str]] = {}
+    for f in faults:
+        starts.setdefault(f.at_ns, []).append(f.kind)
+        if f.end_ns is not None and f.end_ns != f.at_ns:
+            ends.setdefault(f.end_ns, []).append(f.kind)
+    out = []
+    for t_ns, text in events:
+        if text == "release" or t_ns < 0:
+            continue
+        first, second = (ends, starts) if text.endswith("over") else (starts, ends)
+        pool = first.get(t_ns) or second.get(t_ns) or []
+        kind = pool.pop(0) if pool else ""
+        out.append(RunEvent(t_ns + offset_ns, FAULT_EVENT, kind, {"text": text}))
+    return out
+
+
 def bench_result(bench: Testbench, out_dir: str | Path | None = None,
                  plots: bool = True) -> RunResult:
     """What ``bench`` recorded, as a :class:`RunResult` (summary with the scenario's
@@ -108,9 +134,7 @@ def bench_result(bench: Testbench, out_dir: str | Path | None = None,
     if bench.recording is None:
         raise ParameterError("this bench records nothing (Testbench(..., record=False))")
     recorder = bench.recording.recorder
-    events = [*recorder.events, *(RunEvent(t_ev, FAULT_EVENT, "testbench", {"text": text})
-                                  for t_ev, text in bench.events
-                                  if t_ev >= 0 and text != "release")]
+    events = [*recorder.events, *fault_events(bench.events, bench.faults)]
     arrays = recorder.as_arrays()
     end = bench.t_ns
     files: list[Path] = []
@@ -122,7 +146,8 @@ def bench_result(bench: Testbench, out_dir: str | Path | None = None,
         out.mkdir(parents=True, exist_ok=True)
         log_path = out / "run.mcap"
         sha = write_run_log(log_path, arrays, scenario.joint_names, events=events,
-                            metadata={"scenario": scenario.name, "seed": str(scenario.seed)})
+                            metadata={"scenario": scenario.name, "seed": str(scenario.seed)},
+                            scene=RobotScene(bench.spec.plant.body, bench.spec.configuration))
         files.append(log_path)
         if trace is not None:
             trace_path = out / CANDUMP_NAME

@@ -12,13 +12,19 @@ topic                content
 ``/events``          :class:`~hil_tests.recorder.RunEvent`: faults injected,
                      safe-state entries and exits (derived from ``safe``)
 ``/log``             the same events as ``foxglove.Log`` (Foxglove's Log panel)
-any series topic     periodic statistics the wiring hands in (e.g. ``/link``)
+``/scene``           the robot in 3D, ``foxglove.SceneUpdate`` every 10 ms
+                     (:mod:`hil_tests.scene`; Foxglove's 3D panel)
+series topics        periodic statistics a caller hands in (:meth:`RunLog.write_series`;
+                     none of the shipped runs writes one)
 ===================  =========================================================
 
 Per-joint values are objects keyed by joint name, per-muscle values objects
 ``{"<joint>": {"front": .., "rear": ..}}`` (so a Foxglove plot path reads
 ``/plant.p_pa.stance_knee.front``); NaN is written as null. One metadata
 record ``lucy_hil.run`` names the scenario, seed and joints.
+
+The same channels stream live to Foxglove (:mod:`hil_tests.live`): a
+:class:`RunLog` writes to a :class:`LogSink`, an MCAP file or a WebSocket server.
 
 Determinism: nothing from the wall clock or the host enters the file (the
 MCAP library field is ``lucy-hil <version>``), so identical inputs give
@@ -35,7 +41,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Self
+from typing import IO, Any, Protocol, Self
 
 import can
 import numpy as np
@@ -50,9 +56,11 @@ from hil_tests.recorder import (
     RunEvent,
     Signal,
     check_arrays,
+    column,
     safe_state_events,
     unit_names,
 )
+from hil_tests.scene import SCENE_SCHEMA_NAME, SCENE_TOPIC, SCENE_UPDATE_SCHEMA, RobotScene
 from lucy_hil import __version__
 from lucy_hil.errors import ParameterError
 
@@ -252,68 +260,86 @@ class _AtomicWriter:
             self.close()
 
 
-class RunLogWriter(_AtomicWriter):
-    """An MCAP run log written as the run goes (or all at once by :func:`write_run_log`).
+class LogSink(Protocol):
+    """Where a :class:`RunLog` puts its channels and messages (an MCAP file, a live
+    Foxglove server)."""
 
-    ``joint_names``: the six joints in unit order. ``metadata``: strings for
-    the ``lucy_hil.run`` record (scenario, seed, ...). ``series_topics``: topics
-    of periodic statistics (:meth:`write_series`). ``groups``: the signal groups
+    def channel(self, topic: str, schema_name: str, schema: bytes) -> int:
+        """Declare a topic with its JSON schema; its channel id."""
+
+    def message(self, channel_id: int, t_ns: int, data: bytes, sequence: int) -> None:
+        """One JSON message on a declared channel at ``t_ns``."""
+
+
+class _McapSink:
+    """An MCAP writer as a :class:`LogSink` (each schema stored once)."""
+
+    def __init__(self, writer: Writer) -> None:
+        self.writer = writer
+        self._schemas: dict[str, int] = {}
+
+    def channel(self, topic: str, schema_name: str, schema: bytes) -> int:
+        if schema_name not in self._schemas:
+            self._schemas[schema_name] = self.writer.register_schema(
+                name=schema_name, encoding="jsonschema", data=schema)
+        return self.writer.register_channel(topic=topic, message_encoding="json",
+                                            schema_id=self._schemas[schema_name])
+
+    def message(self, channel_id: int, t_ns: int, data: bytes, sequence: int) -> None:
+        self.writer.add_message(channel_id=channel_id, log_time=t_ns, data=data,
+                                publish_time=t_ns, sequence=sequence)
+
+
+class RunLog:
+    """The run log's channels and messages (module docstring), written to a
+    :class:`LogSink`: :class:`RunLogWriter` (an MCAP file) or the live view
+    (:mod:`hil_tests.live`).
+
+    ``joint_names``: the six joints in unit order. ``series_topics``: topics of
+    periodic statistics (:meth:`write_series`). ``groups``: the signal groups
     logged (a side that sees only some: ``lucy-hil serve`` logs units and plant,
-    a host against a link host and units). Use as a context manager:
-    an exception (Ctrl-C included) aborts and leaves no file; :meth:`close`
-    commits and returns the sha256.
+    a host against a link host and units). ``scene``: the robot's 3D scene on
+    ``/scene`` (:class:`hil_tests.scene.RobotScene`), None for none.
     """
 
-    def __init__(self, path: str | Path, joint_names: Sequence[str], *,
-                 metadata: Mapping[str, str] | None = None,
+    def __init__(self, sink: LogSink, joint_names: Sequence[str], *,
                  series_topics: Sequence[str] = (),
-                 groups: Sequence[str] = ("host", "units", "plant")) -> None:
+                 groups: Sequence[str] = ("host", "units", "plant"),
+                 scene: RobotScene | None = None) -> None:
+        self._sink = sink
         self.joint_names = tuple(joint_names)
         self.unit_names = unit_names(self.joint_names)
         n_joints = len(self.joint_names)
-        self._file = AtomicFile(path)
-        try:
-            self._writer = Writer(self._file.file, compression=CompressionType.ZSTD)
-            self._writer.start(profile="", library=f"lucy-hil {__version__}")
-            self._schemas: dict[str, int] = {}
-            self._channels: list[tuple[_Channel, int]] = []
-            bad = sorted(set(groups) - {"host", "units", "plant"})
-            if bad:
-                raise ParameterError(f"unknown signal groups {bad}; valid: host, units, plant")
-            by_group = {g: [s for s in SIGNALS if s.group == g] for g in ("host", "plant")
-                        if g in groups}
-            for group, signals in by_group.items():
-                ch = _Channel(f"/{group}", SCHEMA_PREFIX + group.capitalize(), signals,
-                              self.joint_names, self.unit_names, None)
-                self._channels.append((ch, self._register(ch.topic, ch.schema_name, ch.schema)))
-            unit_signals = [s for s in SIGNALS if s.group == "units"]
-            for u, name in enumerate(self.unit_names if "units" in groups else ()):
-                kind = "JointUnit" if u < n_joints else "SensorUnit"
-                ch = _Channel(f"/units/{name}", SCHEMA_PREFIX + kind,
-                              [s for s in unit_signals if _fits_unit(s, u, n_joints)],
-                              self.joint_names, self.unit_names, u)
-                self._channels.append((ch, self._register(ch.topic, ch.schema_name, ch.schema)))
-            self._events_id = self._register("/events", SCHEMA_PREFIX + "Event", _EVENT_SCHEMA)
-            self._log_id = self._register("/log", "foxglove.Log", _FOXGLOVE_LOG_SCHEMA)
-            self._series: dict[str, int] = {}
-            self._series_topics = tuple(series_topics)
-            self._sequence: dict[int, int] = {}
-            self._prev_safe: list[bool] | None = None
-            if metadata:
-                self._writer.add_metadata(SCHEMA_PREFIX + "run",
-                                          {str(k): str(v) for k, v in metadata.items()})
-        except BaseException:
-            self._file.abort()
-            raise
-        self._closed = False
+        self._channels: list[tuple[_Channel, int]] = []
+        bad = sorted(set(groups) - {"host", "units", "plant"})
+        if bad:
+            raise ParameterError(f"unknown signal groups {bad}; valid: host, units, plant")
+        by_group = {g: [s for s in SIGNALS if s.group == g] for g in ("host", "plant")
+                    if g in groups}
+        for group, signals in by_group.items():
+            ch = _Channel(f"/{group}", SCHEMA_PREFIX + group.capitalize(), signals,
+                          self.joint_names, self.unit_names, None)
+            self._channels.append((ch, self._register(ch.topic, ch.schema_name, ch.schema)))
+        unit_signals = [s for s in SIGNALS if s.group == "units"]
+        for u, name in enumerate(self.unit_names if "units" in groups else ()):
+            kind = "JointUnit" if u < n_joints else "SensorUnit"
+            ch = _Channel(f"/units/{name}", SCHEMA_PREFIX + kind,
+                          [s for s in unit_signals if _fits_unit(s, u, n_joints)],
+                          self.joint_names, self.unit_names, u)
+            self._channels.append((ch, self._register(ch.topic, ch.schema_name, ch.schema)))
+        self._events_id = self._register("/events", SCHEMA_PREFIX + "Event", _EVENT_SCHEMA)
+        self._log_id = self._register("/log", "foxglove.Log", _FOXGLOVE_LOG_SCHEMA)
+        self._scene = scene
+        self._scene_id = (None if scene is None else
+                          self._register(SCENE_TOPIC, SCENE_SCHEMA_NAME, SCENE_UPDATE_SCHEMA))
+        self._series: dict[str, int] = {}
+        self._series_topics = tuple(series_topics)
+        self._sequence: dict[int, int] = {}
+        self._prev_safe: list[bool] | None = None
 
     def _register(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
-        if schema_name not in self._schemas:
-            data = json.dumps(schema, separators=_JSON_SEPARATORS).encode()
-            self._schemas[schema_name] = self._writer.register_schema(
-                name=schema_name, encoding="jsonschema", data=data)
-        return self._writer.register_channel(topic=topic, message_encoding="json",
-                                             schema_id=self._schemas[schema_name])
+        return self._sink.channel(topic, schema_name,
+                                  json.dumps(schema, separators=_JSON_SEPARATORS).encode())
 
     def _add(self, channel_id: int, t_ns: int, payload: Mapping[str, Any]) -> None:
         if t_ns < 0:
@@ -321,8 +347,7 @@ class RunLogWriter(_AtomicWriter):
         seq = self._sequence.get(channel_id, 0)
         self._sequence[channel_id] = seq + 1
         data = json.dumps(payload, separators=_JSON_SEPARATORS, allow_nan=False).encode()
-        self._writer.add_message(channel_id=channel_id, log_time=t_ns, data=data,
-                                 publish_time=t_ns, sequence=seq)
+        self._sink.message(channel_id, t_ns, data, seq)
 
     def write_event(self, event: RunEvent) -> None:
         """One event on /events and /log."""
@@ -358,7 +383,7 @@ class RunLogWriter(_AtomicWriter):
                    stop: int | None = None, events: Iterable[RunEvent] = ()) -> None:
         """Rows ``start:stop`` of :meth:`Recorder.as_arrays` output, with ``events`` and the
         safe-state changes of those rows merged in time order (an event goes before a row of
-        the same instant)."""
+        the same instant), and the scene of the rows it is due at."""
         n = check_arrays(arrays)
         stop = n if stop is None else stop
         if not 0 <= start <= stop <= n:
@@ -367,6 +392,11 @@ class RunLogWriter(_AtomicWriter):
         cols = _py_columns(arrays, start, stop)
         pending = sorted([*events, *self._safe_changes(arrays, start, stop)],
                          key=lambda e: e.t_ns)
+        scenes: dict[int, dict[str, Any]] = {}
+        if self._scene is not None:
+            window = {name: column(arrays, name)[start:stop]
+                      for name in ("q_rad", "qd_rad_s", "zmp_x_m", "q_des_rad")}
+            scenes = {r: msg for r, _, msg in self._scene.rows(t, window)}
         k = 0
         for r, t_ns in enumerate(t):
             while k < len(pending) and pending[k].t_ns <= t_ns:
@@ -374,6 +404,10 @@ class RunLogWriter(_AtomicWriter):
                 k += 1
             for ch, cid in self._channels:
                 self._add(cid, t_ns, ch.message(cols, r))
+            scene = scenes.get(r)
+            if scene is not None:
+                assert self._scene_id is not None
+                self._add(self._scene_id, t_ns, scene)
         for ev in pending[k:]:
             self.write_event(ev)
 
@@ -389,6 +423,35 @@ class RunLogWriter(_AtomicWriter):
         events = [e for e in safe_state_events(window, self.unit_names) if e.t_ns >= 0]
         self._prev_safe = window["safe"][-1].tolist()
         return events
+
+
+class RunLogWriter(RunLog, _AtomicWriter):
+    """An MCAP run log written as the run goes (or all at once by :func:`write_run_log`).
+
+    ``metadata``: strings for the ``lucy_hil.run`` record (scenario, seed, ...); the
+    other arguments are :class:`RunLog`'s. Use as a context manager: an exception
+    (Ctrl-C included) aborts and leaves no file; :meth:`close` commits and returns
+    the sha256.
+    """
+
+    def __init__(self, path: str | Path, joint_names: Sequence[str], *,
+                 metadata: Mapping[str, str] | None = None,
+                 series_topics: Sequence[str] = (),
+                 groups: Sequence[str] = ("host", "units", "plant"),
+                 scene: RobotScene | None = None) -> None:
+        self._file = AtomicFile(path)
+        try:
+            self._writer = Writer(self._file.file, compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library=f"lucy-hil {__version__}")
+            RunLog.__init__(self, _McapSink(self._writer), joint_names,
+                            series_topics=series_topics, groups=groups, scene=scene)
+            if metadata:
+                self._writer.add_metadata(SCHEMA_PREFIX + "run",
+                                          {str(k): str(v) for k, v in metadata.items()})
+        except BaseException:
+            self._file.abort()
+            raise
+        self._closed = False
 
     def close(self) -> str:
         """Finish the MCAP (summary and index), rename it into place; its sha256."""
@@ -409,16 +472,18 @@ def write_run_log(path: str | Path, arrays: Mapping[str, NDArray[Any]],
                   series: Mapping[str, Sequence[tuple[int, Mapping[str, int | float]]]]
                   | None = None,
                   metadata: Mapping[str, str] | None = None,
-                  groups: Sequence[str] = ("host", "units", "plant")) -> str:
+                  groups: Sequence[str] = ("host", "units", "plant"),
+                  scene: RobotScene | None = None) -> str:
     """Write a whole run's MCAP log at once; return its sha256 (hex).
 
     ``arrays``: :meth:`Recorder.as_arrays`; ``events``: the recorder's events
     (safe-state changes are added from the ``safe`` column); ``series``: topic
-    -> [(t_ns, {name: number})] of periodic statistics, e.g. ``{"/link": [...]}``.
+    -> [(t_ns, {name: number})] of periodic statistics (none of the shipped runs
+    writes one); ``scene``: the robot's 3D scene (:mod:`hil_tests.scene`).
     """
     series = series or {}
     with RunLogWriter(path, joint_names, metadata=metadata, series_topics=list(series),
-                      groups=groups) as log:
+                      groups=groups, scene=scene) as log:
         log.write_rows(arrays, events=events)
         # Series after the rows: a reader orders by log time (make_reader(...,
         # log_time_order=True), Foxglove always does); keeping them apart keeps

@@ -67,12 +67,12 @@ from bus.medium import Medium
 from bus.parallel_bus import ParallelBus
 from bus.scheme import open_robot_end, pair_link, parse_url, robot_forms
 from hil_tests.faults import RobotFaultTarget
-from hil_tests.recorder import FAULT_EVENT
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
-from hil_tests.results import CANDUMP_NAME
+from hil_tests.results import CANDUMP_NAME, fault_events
 from hil_tests.robot import PERIOD_NS, EmulatedRobot
 from hil_tests.runlog import atomic_output, write_candump, write_run_log
 from hil_tests.scenario import Scenario
+from hil_tests.scene import RobotScene
 from hil_tests.scheduler import PRIO_FAULT, PRIO_HOST, PRIO_PROBE, Scheduler
 from hil_tests.spec import BenchSpec, plan_trajectory, spec_from_scenario, startup_config
 from host_pc.delta_p import DeltaPUnit
@@ -391,10 +391,9 @@ class ServedRobot(RobotFaultTarget):
         r.t_release_ns = r.releases_ns[0] if r.releases_ns else None
         t_rel = r.t_release_ns or 0  # the scenario's faults belong to the first run
         recorder = self.recording.recorder
-        for t_ev, text in self.robot.events:
-            if text != "release":
-                r.faults.append(f"{(t_ev + t_rel) * 1e-9:.4f} s: {text}")
-                recorder.event(t_ev + t_rel, FAULT_EVENT, "serve", text=text)
+        for ev in fault_events(self.robot.events, self.scenario.timed_faults(), t_rel):
+            r.faults.append(f"{ev.t_ns * 1e-9:.4f} s: {ev.detail['text']}")
+            recorder.events.append(ev)
         for t in r.releases_ns:
             recorder.event(t, "release", "stand")
         for t in r.restands_ns:
@@ -406,6 +405,7 @@ class ServedRobot(RobotFaultTarget):
         log = out / "run.mcap"
         write_run_log(log, recorder.as_arrays(), self.scenario.joint_names,
                       events=recorder.events, groups=("units", "plant"),
+                      scene=RobotScene(self.spec.plant.body, self.spec.configuration),
                       metadata={"scenario": self.scenario.name, "seed": str(self.scenario.seed),
                                 "side": "robot (lucy-hil serve)", "link": self.url})
         r.files.append(log)

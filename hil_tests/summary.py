@@ -579,8 +579,8 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                                         for k in LINK_KEYS)]
     if s["faults"]:
         lines.append("faults: " + "; ".join(
-            f"{_fmt(f['t_s'], '.4f')} s {f.get('fault', f['kind'])}"
-            + (f" {f['source']}" if f["source"] else "") for f in s["faults"]))
+            f"{_fmt(f['t_s'], '.4f')} s " + (f"{f['source']}: " if f["source"] else "")
+            + str(f.get("text", f["kind"])) for f in s["faults"]))
     lines.append("")
     rows = [_criterion_row(group) for group in _by_name(s["criteria"])]
     if rows:

@@ -6,16 +6,23 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
 
 from bus.errors import BusLoadWarning
-from bus.link import check_url, open_link
+from bus.link import check_url
+from bus.link import open_link as _open_link
 from bus.link_can import CanLink, python_can_options
 from bus.link_serial import SerialLink
 from bus.scheme import parse_url
 from lucy_hil.errors import LinkError
+
+
+def open_link(url: str) -> Any:
+    """The link (its port or bus is read here)."""
+    return _open_link(url)
 
 
 @pytest.fixture
