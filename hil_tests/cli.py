@@ -161,8 +161,9 @@ def _can_outputs(args: argparse.Namespace, link: str) -> list[Any]:
 
 
 def _run_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file "
-                        "(hil_tests/scenarios/*.toml)")
+    parser.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file, or the name "
+                        "of a shipped one (paper_single_support, air_walk, fault_*: "
+                        "hil_tests/scenarios/)")
     parser.add_argument("--link", metavar="URL", default=None,
                         help="link URL (default: the scenario's, normally emu://)")
     parser.add_argument("--seed", type=int, metavar="N", default=None,
@@ -224,6 +225,7 @@ def _run(args: argparse.Namespace) -> int:
     live: list[Any] = []
 
     def setup(bench: Testbench) -> None:
+        _warn_past_the_gait(bench)
         for listener in listeners:
             bench.add_listener(listener)
         view = _start_live(args, "run", scenario.joint_names, bench.spec.plant.body,
@@ -255,6 +257,18 @@ def _run(args: argparse.Namespace) -> int:
           f"{len(result.files) - len(data)} figures to {out}/ "
           f"({time.perf_counter() - start:.1f} s)")
     return EXIT_OK if result.passed else EXIT_FAILED
+
+
+def _warn_past_the_gait(bench: Any) -> None:
+    """A run longer than its gait: say what happens after the trajectory's end."""
+    gait_ns = int(round(bench.trajectory.duration_s * 1e9))
+    if bench.duration_ns <= gait_ns:
+        return
+    tail = (": nothing keeps Lucy balanced on one foot from there, she tips over"
+            if bench.spec.configuration == "single_support" else "")
+    print(f"lucy-hil run: warning: the run lasts {bench.duration_ns / 1e9:g} s, past the end "
+          f"of the gait at {gait_ns / 1e9:g} s; the host then holds the trajectory's last "
+          f"sample{tail}", file=sys.stderr, flush=True)
 
 
 def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:

@@ -54,7 +54,8 @@ from plant.params import PA_PER_BAR, PlantParams
 from plant.port import DEFAULT_PLANT, PLANTS
 
 __all__ = ["FAULTS", "ControlSettings", "ModelErrors", "PlantSettings", "Scenario",
-           "load_scenario", "loads_scenario", "parse_scenario", "shipped_scenarios"]
+           "find_scenario", "load_scenario", "loads_scenario", "parse_scenario",
+           "shipped_scenarios"]
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 # --- the dataclasses ---------------------------------------------------------------------
@@ -506,10 +507,11 @@ def load_scenario(path: str | Path, *, seed: int | None = None, duration_s: floa
     """Read and validate a scenario file; the keyword arguments are the command line's
     overrides (``--seed``, ``--duration``, ``--link``), checked like the file's values.
 
-    Raises :class:`~lucy_hil.errors.ScenarioError` naming the file, the key and what is
-    allowed (all problems at once).
+    ``path`` may also name a shipped scenario (:func:`find_scenario`). Raises
+    :class:`~lucy_hil.errors.ScenarioError` naming the file, the key and what is allowed
+    (all problems at once).
     """
-    p = Path(path)
+    p = find_scenario(path)
     try:
         text = p.read_bytes()
     except FileNotFoundError:
@@ -543,3 +545,18 @@ SCENARIO_DIR = Path(__file__).parent / "scenarios"
 def shipped_scenarios() -> list[Path]:
     """Every scenario file under ``hil_tests/scenarios/``, sorted by name."""
     return sorted(SCENARIO_DIR.glob("*.toml"))
+
+
+def find_scenario(name: str | Path) -> Path:
+    """The scenario file ``name`` names: a path to a file, or else the name of a shipped
+    scenario (``paper_single_support``, with or without ``.toml``), wherever the package
+    is installed. :class:`ScenarioError` listing the shipped names when it is neither."""
+    p = Path(name)
+    if p.exists() or p.parent != Path("."):
+        return p
+    shipped = SCENARIO_DIR / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
+    if shipped.is_file():
+        return shipped
+    names = ", ".join(q.stem for q in shipped_scenarios())
+    raise ScenarioError(f"{p}: no such scenario file, and no shipped scenario of that name "
+                        f"(shipped: {names})")

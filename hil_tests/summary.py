@@ -44,6 +44,7 @@ from hil_tests.recorder import (
 from hil_tests.runlog import atomic_output
 from lucy_hil import __version__
 from lucy_hil.errors import ParameterError
+from plant.mechanics import JOINT_NAMES
 from plant.params import PA_PER_BAR, BodyParams
 
 #: Link counters every summary carries (the wiring merges the link's
@@ -83,10 +84,17 @@ ANY = "<any>"
 _MINMAX: dict[str, Any] = {"min": "number", "max": "number"}
 _FLAGS: dict[str, Any] = {name: "boolean" for name in _flag_names()}
 
+#: The version of summary.json's layout (its ``schema_version`` key): raised when a key
+#: is renamed, removed or changes its meaning (adding a key does not).
+SCHEMA_VERSION = 1
+#: The JSON Schema of summary.json (:func:`json_schema`), shipped with the package.
+JSON_SCHEMA_PATH = Path(__file__).parent / "schemas" / "summary.schema.json"
+
 #: Every key of summary.json and the JSON type of its value; a dict is a
 #: table, :data:`JOINT` / :data:`UNIT` stand for each joint / unit name and
 #: :data:`ANY` for keys the wiring may add. docs/summary.md describes them.
 SUMMARY_SCHEMA: dict[str, Any] = {
+    "schema_version": "integer",
     "scenario": "string",
     "configuration": "string",
     "seed": "integer",
@@ -129,6 +137,66 @@ SUMMARY_SCHEMA: dict[str, Any] = {
     "criteria": "array",
 }
 _GLOB_CHARS = frozenset("*?[")
+#: Flags a unit may lack (the sensor unit has no muscles).
+_OPTIONAL_FLAGS = frozenset({"sensor_fault_front", "sensor_fault_rear"})
+
+
+def json_schema() -> dict[str, Any]:
+    """summary.json's JSON Schema (draft 2020-12), from :data:`SUMMARY_SCHEMA`: every
+    key, its type (numbers, integers and booleans may be null: not finite, or not
+    observable over a link), the joint and unit names of both configurations, no
+    key the layout does not have (but where the wiring may add some)."""
+    joints = sorted({n for names in JOINT_NAMES.values() for n in names})
+    units = sorted({*joints, SENSOR_UNIT_NAME})
+
+    def scalar(kind: str) -> dict[str, Any]:
+        return {"type": kind} if kind in ("string", "array") else {"type": [kind, "null"]}
+
+    def node(spec: Any, path: str) -> dict[str, Any]:
+        if spec == ANY:
+            return {}
+        if not isinstance(spec, dict):
+            return scalar(spec)
+        props = {k: node(v, f"{path}.{k}") for k, v in spec.items()
+                 if k not in (JOINT, UNIT, ANY)}
+        out: dict[str, Any] = {"type": "object", "properties": props,
+                               "required": [k for k in props if k not in _OPTIONAL_FLAGS]}
+        for placeholder, names in ((JOINT, joints), (UNIT, units)):
+            if placeholder in spec:
+                out["propertyNames"] = {"enum": names}
+                out["additionalProperties"] = node(spec[placeholder], path)
+        if ANY in spec:
+            out["additionalProperties"] = node(spec[ANY], path)
+        elif JOINT not in spec and UNIT not in spec:
+            out["additionalProperties"] = False
+        return out
+
+    top = node(SUMMARY_SCHEMA, "")
+    top["properties"]["schema_version"] = {"const": SCHEMA_VERSION}
+    limit = {"type": "object", "properties": {k: {"type": ["number", "boolean"]}
+                                              for k in ("min", "max", "equals")},
+             "additionalProperties": False}
+    top["properties"]["faults"] = {"type": "array", "items": {
+        "type": "object", "required": ["t_s", "kind", "source"],
+        "properties": {"t_s": {"type": "number"}, "kind": {"const": FAULT_EVENT},
+                       "source": {"type": "string"}, "text": {"type": "string"}}}}
+    top["properties"]["criteria"] = {"type": "array", "items": {
+        "type": "object", "required": ["name", "signal", "value", "limit", "passed"],
+        "properties": {"name": {"type": "string"}, "signal": {"type": "string"},
+                       "pattern": {"type": "string"}, "value": {}, "limit": limit,
+                       "passed": {"type": ["boolean", "null"]},
+                       "reason": {"type": "string"}},
+        "additionalProperties": False}}
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema",
+            "$id": "https://lucy-hil/schemas/summary.schema.json",
+            "title": "lucy-hil summary.json",
+            "description": f"A run's figures and verdicts, schema_version {SCHEMA_VERSION} "
+                           f"(docs/summary.md)", **top}
+
+
+def json_schema_text() -> str:
+    """:func:`json_schema` as the shipped file holds it."""
+    return json.dumps(json_schema(), indent=1) + "\n"
 
 
 @dataclass(frozen=True)
@@ -449,6 +517,7 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
     unit_figs = {name: _unit_figures(arrays, u, periods, unit_stats[name])
                  for u, name in enumerate(units)}
     summary: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
         "scenario": scenario.name,
         "configuration": scenario.configuration,
         "seed": int(scenario.seed),
@@ -534,23 +603,38 @@ def _by_name(verdicts: Sequence[Mapping[str, Any]]) -> list[list[Mapping[str, An
     return list(groups.values())
 
 
-def _criterion_row(group: Sequence[Mapping[str, Any]]) -> list[str]:
-    """One terminal line per criterion: its first failing value, or all passed."""
+def _criterion_rows(group: Sequence[Mapping[str, Any]]) -> list[list[str]]:
+    """The terminal lines of one criterion: one per failing value (every member of a glob
+    that fails, marked ``k/n`` of the glob's n), else one saying all passed."""
     failing = [v for v in group if not v["passed"]]
-    shown = failing[0] if failing else group[0]
-    limit = " ".join(f"{k} {_fmt(x, '.4g')}" for k, x in shown["limit"].items())
-    if failing:
-        value = _fmt(shown["value"], ".4g")
-        signal = shown["signal"]
-        if "reason" in shown:
-            limit += f" ({shown['reason']})"
-        if len(failing) > 1:
-            limit += f" [{len(failing)} of {len(group)} fail]"
-    elif len(group) == 1:
-        value, signal = _fmt(shown["value"], ".4g"), shown["signal"]
-    else:
-        value, signal = f"all {len(group)} pass", str(shown.get("pattern", shown["signal"]))
-    return ["FAIL" if failing else "PASS", str(shown["name"]), signal, value, limit]
+    if not failing:
+        shown = group[0]
+        limit = " ".join(f"{k} {_fmt(x, '.4g')}" for k, x in shown["limit"].items())
+        if len(group) == 1:
+            return [["PASS", str(shown["name"]), shown["signal"], _fmt(shown["value"], ".4g"),
+                     limit]]
+        return [["PASS", str(shown["name"]), str(shown.get("pattern", shown["signal"])),
+                 f"all {len(group)} pass", limit]]
+    rows = []
+    for i, v in enumerate(failing, 1):
+        limit = " ".join(f"{k} {_fmt(x, '.4g')}" for k, x in v["limit"].items())
+        if "reason" in v:
+            limit += f" ({v['reason']})"
+        if len(group) > 1:
+            limit += f" [{i}/{len(failing)} failing of {len(group)}]"
+        verdict = "FAIL" if v["passed"] is False else "N/A"
+        rows.append([verdict, str(v["name"]), v["signal"], _fmt(v["value"], ".4g"), limit])
+    return rows
+
+
+def _fault_line(f: Mapping[str, Any]) -> str:
+    """``0.2000 s link_loss: link lost for 50 ms``: when, which fault (its kind: the
+    event's ``fault`` detail or its source), what it did (its text, or its details)."""
+    kind = f.get("fault") or f["source"] or f["kind"]
+    where = f" ({f['source']})" if f.get("fault") and f["source"] else ""
+    what = f.get("text") or ", ".join(f"{k}={v}" for k, v in f.items()
+                                      if k not in ("t_s", "kind", "source", "fault"))
+    return f"{_fmt(f['t_s'], '.4f')} s {kind}{where}" + (f": {what}" if what else "")
 
 
 def format_summary(summary: Mapping[str, Any]) -> str:
@@ -578,11 +662,9 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     lines += ["", "link: " + ", ".join(f"{k.replace('_', ' ')} {_fmt(link.get(k))}"
                                         for k in LINK_KEYS)]
     if s["faults"]:
-        lines.append("faults: " + "; ".join(
-            f"{_fmt(f['t_s'], '.4f')} s " + (f"{f['source']}: " if f["source"] else "")
-            + str(f.get("text", f["kind"])) for f in s["faults"]))
+        lines.append("faults: " + "; ".join(_fault_line(f) for f in s["faults"]))
     lines.append("")
-    rows = [_criterion_row(group) for group in _by_name(s["criteria"])]
+    rows = [row for group in _by_name(s["criteria"]) for row in _criterion_rows(group)]
     if rows:
         lines += _table(["", "criterion", "signal", "value", "limit"], rows)
     else:
@@ -590,7 +672,13 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["ANY", "FAULT_EVENT", "JOINT", "LINK_KEYS", "SENSOR_UNIT_NAME", "STATUS_FLAGS",
-           "SUMMARY_SCHEMA", "UNIT", "UNIT_KEYS", "Criterion", "ScenarioInfo", "build_summary",
-           "check_signal_path", "evaluate_criteria", "format_summary", "lookup", "summary_json",
-           "write_summary"]
+__all__ = ["ANY", "FAULT_EVENT", "JOINT", "JSON_SCHEMA_PATH", "LINK_KEYS", "SCHEMA_VERSION",
+           "SENSOR_UNIT_NAME", "STATUS_FLAGS", "SUMMARY_SCHEMA", "UNIT", "UNIT_KEYS", "Criterion",
+           "ScenarioInfo", "build_summary", "check_signal_path", "evaluate_criteria",
+           "format_summary", "json_schema", "lookup", "summary_json", "write_summary"]
+
+
+if __name__ == "__main__":  # python -m hil_tests.summary: (re)write the shipped JSON Schema
+    JSON_SCHEMA_PATH.parent.mkdir(parents=True, exist_ok=True)
+    JSON_SCHEMA_PATH.write_text(json_schema_text())
+    print(f"wrote {JSON_SCHEMA_PATH}")

@@ -302,7 +302,7 @@ def test_format_summary_table() -> None:
         assert name in text
     assert "FAIL  crc" in text and "2 > max 0" in text
     assert re.search(r"PASS  tracking +joints\.\*\.max_abs_tracking_error_deg  all 6 pass", text)
-    assert "link: frames sent 400" in text and "0.0500 s link_loss link" in text
+    assert "link: frames sent 400" in text and "0.0500 s link_loss (link): duration_s=0.05" in text
 
 
 def test_write_summary_is_atomic(tmp_path: Path) -> None:
