@@ -17,6 +17,13 @@ Suspended (paper §6): Fig. 16 ``fig16_joint_tracking.png`` (desired and
 measured ankle, knee and hip of one leg) and Figs. 17, 18 (that knee's front
 and rear pressures, drawn like Figs. 10 and 11).
 
+Every figure marks the run's faults (a dotted vertical line at each fault's start
+and end, labelled with its kind) and draws the limits of the scenario's criteria
+on what it plots (a shaded band between a criterion's ``min`` and ``max``, a
+dashed line at each: the ZMP's on Fig. 15, the upper body's on Fig. 13, a muscle's
+pressure range on its pressure figure, a joint's torque range on its torque
+figure). The valve actions have an axis of their own, on the right.
+
 Absolute angles come from the joint angles through the mechanics' own map
 (``joint = B q + offset``, :class:`plant.mechanics.Mechanics`): in single
 support theta_1 = ankle, theta_2 = theta_1 - knee, theta_3 = theta_2 - hip.
@@ -26,10 +33,12 @@ Figures are drawn on :class:`matplotlib.figure.Figure` with the Agg canvas
 
 from __future__ import annotations
 
+import fnmatch
 import io
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -46,8 +55,70 @@ from plant.params import PA_PER_BAR, PlantParams
 FloatArray = NDArray[np.float64]
 _DPI = 120
 _SIZE_IN = (6.4, 4.0)
-#: Height of one valve-action level, as a fraction of the pressure axis span.
-_VALVE_LEVEL_FRACTION = 0.04
+#: The valve axis: its levels (:func:`valve_levels`) and what each means.
+_VALVE_TICKS = {-2.0: "4 outlets", -1.0: "1 outlet", 0.0: "closed", 1.0: "1 inlet",
+                2.0: "2 inlets"}
+#: The valve axis spans more than its levels, so the trace keeps to the lower part.
+_VALVE_AXIS = (-2.5, 6.0)
+
+
+class Criterion(Protocol):
+    """What the figures need of a criterion (:class:`hil_tests.summary.Criterion`)."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def signal(self) -> str: ...
+    @property
+    def min(self) -> float | None: ...
+    @property
+    def max(self) -> float | None: ...
+
+
+@dataclass(frozen=True)
+class Marks:
+    """What the figures draw besides the signals: ``faults`` ``(t_s, label)`` (time after
+    the release, the fault's kind) and the scenario's ``criteria``."""
+
+    faults: Sequence[tuple[float, str]] = ()
+    criteria: Sequence[Criterion] = ()
+
+    def decorate(self, axes: Sequence[Axes], summary_path: str | None = None,
+                 scale: float = 1.0) -> None:
+        """Fault lines on every axis; on ``axes[0]`` the limits of the criteria whose key
+        path matches ``summary_path`` (a concrete summary key, e.g. ``zmp_x_m``), in the
+        figure's units (the summary's times ``scale``). The view widens to show a limit
+        within one data span of the signal; a farther one stays off it (its band fills
+        the view) rather than squash the signal."""
+        for i, ax in enumerate(axes):
+            labelled: set[str] = set()
+            for t_s, label in self.faults:
+                ax.axvline(t_s, color="C3", ls=":", lw=1.0,
+                           label=None if label in labelled else f"fault: {label}")
+                labelled.add(label)
+            if i == 0 and summary_path is not None:
+                self._limits(ax, summary_path, scale)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(loc="best", fontsize=8)
+
+    def _limits(self, ax: Axes, summary_path: str, scale: float) -> None:
+        y0, y1 = ax.get_ylim()
+        lo_view, hi_view = y0, y1
+        for c in self.criteria:
+            if not fnmatch.fnmatchcase(summary_path, c.signal):
+                continue
+            lo, hi = (None if x is None else x * scale for x in (c.min, c.max))
+            if lo is not None and hi is not None:
+                ax.axhspan(lo, hi, color="C2", alpha=0.08, lw=0, label=f"{c.name} limits")
+            for limit in (lo, hi):
+                if limit is None:
+                    continue
+                ax.axhline(limit, color="C2", ls="--", lw=0.8,
+                           label=None if None not in (lo, hi) else f"{c.name} limit")
+                if y0 - (y1 - y0) <= limit <= y1 + (y1 - y0):
+                    lo_view, hi_view = min(lo_view, limit), max(hi_view, limit)
+        margin = 0.03 * (hi_view - lo_view)
+        ax.set_ylim(lo_view - margin * (lo_view < y0), hi_view + margin * (hi_view > y1))
 
 
 def _absolute(mech: Mechanics, joint: FloatArray) -> FloatArray:
@@ -102,28 +173,31 @@ def _pair(ax: Axes, t: FloatArray, actual: FloatArray, desired: FloatArray, ylab
 
 
 def _pressure_figure(arrays: Mapping[str, NDArray[Any]], t: FloatArray, joint: int,
-                     side: str, joint_name: str, title: str, path: Path) -> Path:
+                     side: str, joint_name: str, title: str, marks: Marks) -> Figure:
     idx = MUSCLE_FRONT_REAR[joint][0 if side == "front" else 1]
     p = column(arrays, "p_pa")[:, idx] / PA_PER_BAR
     p_des = column(arrays, "p_des_pa")[:, idx] / PA_PER_BAR
     fig, (ax,) = _figure(f"{title}: {side} muscle of the {joint_name.replace('_', ' ')}")
     _pair(ax, t, p, p_des, f"Pressure {side} muscle (bar)")
-    finite = np.concatenate([p[np.isfinite(p)], p_des[np.isfinite(p_des)]])
-    if finite.size and t.size:
-        span = max(float(finite.max() - finite.min()), 0.5)
-        base = float(p[0]) if np.isfinite(p[0]) else float(finite[0])
-        trace = base + _VALVE_LEVEL_FRACTION * span * valve_levels(
-            np.asarray(arrays["valves"])[:, idx])
-        ax.plot(t, trace, color="0.45", lw=0.7, drawstyle="steps-post", label="valve actions")
-        ax.legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    valves = ax.twinx()  # the valve actions' own axis (the paper draws them as peaks)
+    valves.plot(t, valve_levels(np.asarray(arrays["valves"])[:, idx]), color="0.45", lw=0.7,
+                drawstyle="steps-post", label="valve actions")
+    valves.set_ylim(*_VALVE_AXIS)
+    valves.set_yticks(list(_VALVE_TICKS), list(_VALVE_TICKS.values()), fontsize=7)
+    valves.set_ylabel("valve action", fontsize=8)
+    marks.decorate([ax], f"joints.{joint_name}.pressure_bar.{side}")
+    handles, labels = ax.get_legend_handles_labels()
+    more, more_labels = valves.get_legend_handles_labels()
+    ax.get_legend().remove()  # one legend for both axes, above both
+    valves.legend(handles + more, labels + more_labels, loc="best", fontsize=8)
+    return fig
 
 
-def plot_single_support(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
-                        title: str = "single support") -> list[Path]:
-    """Figs. 9-15 of a single-support run into ``out_dir``; the files written."""
+def single_support_figures(arrays: Mapping[str, NDArray[Any]], title: str = "single support",
+                           marks: Marks | None = None) -> list[tuple[str, Figure]]:
+    """Figs. 9-15 of a single-support run: ``(file name, figure)``."""
     check_arrays(arrays)
-    out = Path(out_dir)
+    marks = marks or Marks()
     joints = JOINT_NAMES["single_support"]
     mech = Mechanics(PlantParams.default(), "single_support")
     t = _time_s(arrays)
@@ -131,19 +205,20 @@ def plot_single_support(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
     q_des = _absolute(mech, column(arrays, "q_des_rad"))
     w = _absolute_rates(mech, column(arrays, "qd_rad_s"))
     w_des = _absolute_rates(mech, column(arrays, "qd_des_rad_s"))
-    written = []
-    for number, k, name, what in ((9, 1, "upper_leg", "stance upper leg"),
-                                  (13, 2, "upper_body", "upper body")):
+    out = []
+    for number, k, name, what, path in ((9, 1, "upper_leg", "stance upper leg", None),
+                                        (13, 2, "upper_body", "upper body", "body_angle_deg")):
         theta = rf"$\theta_{k + 1}$"
         fig, (a1, a2) = _figure(f"{title}: {what}, absolute angle {theta}", rows=2)
         _pair(a1, t, np.degrees(q[:, k]), np.degrees(q_des[:, k]), f"{theta} (deg)")
         _pair(a2, t, np.degrees(w[:, k]), np.degrees(w_des[:, k]),
               rf"$\dot\theta_{k + 1}$ (deg/s)")
-        written.append(_save(fig, out / f"fig{number:02d}_{name}.png"))
+        marks.decorate([a1, a2], path)
+        out.append((f"fig{number:02d}_{name}.png", fig))
     knee = joints.index("stance_knee")
     for number, side in ((10, "front"), (11, "rear")):
-        written.append(_pressure_figure(arrays, t, knee, side, "stance_knee", title,
-                                        out / f"fig{number}_knee_{side}_pressure.png"))
+        out.append((f"fig{number}_knee_{side}_pressure.png",
+                    _pressure_figure(arrays, t, knee, side, "stance_knee", title, marks)))
     tau = column(arrays, "tau_nm")
     tau_ff = column(arrays, "tau_ff_nm")
     for number, joint, name in ((12, "stance_knee", "knee"), (14, "stance_ankle", "ankle")):
@@ -151,22 +226,25 @@ def plot_single_support(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
         fig, (ax,) = _figure(f"{title}: torque in the {joint.replace('_', ' ')}")
         _pair(ax, t, tau[:, k], tau_ff[:, k], "Joint torque (N m)",
               "torque (pneumatic tracking)", "torque (perfect tracking)")
-        written.append(_save(fig, out / f"fig{number}_{name}_torque.png"))
+        marks.decorate([ax], f"joints.{joint}.torque_nm")
+        out.append((f"fig{number}_{name}_torque.png", fig))
     fig, (ax,) = _figure(f"{title}: zero moment point")
     _pair(ax, t, column(arrays, "zmp_x_m") * 100.0, column(arrays, "zmp_des_x_m") * 100.0,
           "ZMP forward of the ankle (cm)", "ZMP (pneumatic tracking)", "ZMP (perfect tracking)")
-    written.append(_save(fig, out / "fig15_zmp.png"))
-    return written
+    marks.decorate([ax], "zmp_x_m", scale=100.0)
+    out.append(("fig15_zmp.png", fig))
+    return out
 
 
-def plot_suspended(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
-                   title: str = "suspended", leg: str = "left") -> list[Path]:
+def suspended_figures(arrays: Mapping[str, NDArray[Any]], title: str = "suspended",
+                      leg: str = "left", marks: Marks | None = None,
+                      ) -> list[tuple[str, Figure]]:
     """Fig. 16 (ankle, knee, hip of ``leg``: desired and measured) and Figs. 17, 18
-    (that knee's pressures) of a suspended run into ``out_dir``; the files written."""
+    (that knee's pressures) of a suspended run: ``(file name, figure)``."""
     if leg not in ("left", "right"):
         raise ParameterError(f"leg must be 'left' or 'right', got {leg!r}")
     check_arrays(arrays)
-    out = Path(out_dir)
+    marks = marks or Marks()
     joints = JOINT_NAMES["suspended"]
     t = _time_s(arrays)
     measured = column(arrays, "q_meas_rad")
@@ -178,23 +256,46 @@ def plot_suspended(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
         k = joints.index(f"{leg}_{part}")
         _pair(ax, t, np.degrees(measured[:, k]), np.degrees(desired[:, k]),
               f"{part} (deg)", "measured", "desired")
-    written = [_save(fig, out / "fig16_joint_tracking.png")]
+    marks.decorate(axes)
+    out = [("fig16_joint_tracking.png", fig)]
     knee = joints.index(f"{leg}_knee")
     for number, side in ((17, "front"), (18, "rear")):
-        written.append(_pressure_figure(arrays, t, knee, side, f"{leg}_knee", title,
-                                        out / f"fig{number}_knee_{side}_pressure.png"))
-    return written
+        out.append((f"fig{number}_knee_{side}_pressure.png",
+                    _pressure_figure(arrays, t, knee, side, f"{leg}_knee", title, marks)))
+    return out
+
+
+def _save_all(figures: Sequence[tuple[str, Figure]], out_dir: str | Path) -> list[Path]:
+    out = Path(out_dir)
+    return [_save(fig, out / name) for name, fig in figures]
+
+
+def plot_single_support(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
+                        title: str = "single support", marks: Marks | None = None,
+                        ) -> list[Path]:
+    """Figs. 9-15 of a single-support run into ``out_dir``; the files written."""
+    return _save_all(single_support_figures(arrays, title, marks), out_dir)
+
+
+def plot_suspended(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
+                   title: str = "suspended", leg: str = "left",
+                   marks: Marks | None = None) -> list[Path]:
+    """Fig. 16 (ankle, knee, hip of ``leg``: desired and measured) and Figs. 17, 18
+    (that knee's pressures) of a suspended run into ``out_dir``; the files written."""
+    return _save_all(suspended_figures(arrays, title, leg, marks), out_dir)
 
 
 def plot_run(arrays: Mapping[str, NDArray[Any]], configuration: str, out_dir: str | Path,
-             title: str | None = None) -> list[Path]:
-    """The paper's figures for a run of ``configuration``; the files written."""
+             title: str | None = None, marks: Marks | None = None) -> list[Path]:
+    """The paper's figures for a run of ``configuration``, with ``marks`` (its faults and
+    criteria); the files written."""
     if configuration not in CONFIGURATIONS:
         raise ParameterError(f"unknown configuration {configuration!r}; valid: "
                              f"{', '.join(CONFIGURATIONS)}")
     if configuration == "single_support":
-        return plot_single_support(arrays, out_dir, title or "single support")
-    return plot_suspended(arrays, out_dir, title or "suspended")
+        return plot_single_support(arrays, out_dir, title or "single support", marks)
+    return plot_suspended(arrays, out_dir, title or "suspended", marks=marks)
 
 
-__all__: Sequence[str] = ("plot_run", "plot_single_support", "plot_suspended", "valve_levels")
+__all__: Sequence[str] = ("Marks", "plot_run", "plot_single_support", "plot_suspended",
+                          "single_support_figures", "suspended_figures", "valve_levels")

@@ -164,11 +164,14 @@ def bench_result(bench: Testbench, out_dir: str | Path | None = None,
                **extra},
         body=bench.spec.plant.body)
     if out_dir is not None:
-        from hil_tests.plots import plot_run
+        from hil_tests.plots import Marks, plot_run
 
         out = Path(out_dir)
         write_summary(out / "summary.json", summary)
         files.append(out / "summary.json")
         if plots:
-            files += plot_run(arrays, scenario.configuration, out, title=scenario.name)
+            marks = Marks([(e.t_ns * 1e-9, e.source or "fault") for e in events
+                           if e.kind == FAULT_EVENT], scenario.criteria)
+            files += plot_run(arrays, scenario.configuration, out, title=scenario.name,
+                              marks=marks)
     return RunResult(summary, arrays, bench, recorder, files)

@@ -3,14 +3,25 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from hil_tests.plots import _absolute, plot_run, plot_single_support, plot_suspended, valve_levels
+from hil_tests.plots import (
+    Marks,
+    _absolute,
+    plot_run,
+    plot_single_support,
+    plot_suspended,
+    single_support_figures,
+    valve_levels,
+)
+from hil_tests.recorder import MUSCLE_FRONT_REAR
+from hil_tests.summary import Criterion
 from lucy_hil.errors import ParameterError
-from plant.mechanics import Mechanics
+from plant.mechanics import JOINT_NAMES, Mechanics
 from plant.params import PlantParams
 from tests.hil.test_recorder import synthetic_recorder
 
@@ -82,3 +93,65 @@ def test_absolute_angles_from_joint_angles() -> None:
     np.testing.assert_allclose(q[:, 2], joint[:, 0] - joint[:, 1] - joint[:, 2])
     for row_q, row_joint in zip(q, joint, strict=True):
         np.testing.assert_allclose(mech.joint_angles(row_q), row_joint)
+
+
+# --- faults, limits and the valve axis -------------------------------------------------------
+def _vlines_at(ax: Any) -> list[float]:
+    return [float(line.get_xdata()[0]) for line in ax.lines
+            if str(line.get_label()).startswith("fault") or line.get_linestyle() == ":"]
+
+
+def _bands(ax: Any) -> list[tuple[float, float]]:
+    out = []
+    for patch in ax.patches:  # axhspan: a rectangle in axes-x, data-y
+        ys = patch.get_path().transformed(patch.get_patch_transform()).vertices[:, 1]
+        out.append((round(float(ys.min()), 9), round(float(ys.max()), 9)))
+    return out
+
+
+def test_figures_mark_faults_and_draw_criterion_limits() -> None:
+    arrays = synthetic_recorder(300).as_arrays()
+    marks = Marks(faults=[(0.05, "link_loss"), (0.1, "link_loss")],
+                  criteria=[Criterion("zmp", "zmp_x_m", min=-0.03, max=0.03),
+                            Criterion("p", "joints.*.pressure_bar.*", min=0.0, max=3.6),
+                            Criterion("knee_only", "joints.stance_knee.torque_nm", max=50.0)])
+    figures = dict(single_support_figures(arrays, "synthetic", marks))
+    for name, fig in figures.items():
+        for ax in fig.axes:
+            if ax.get_ylabel() != "valve action":
+                assert _vlines_at(ax) == [0.05, 0.1], name  # every axis, both instants
+    legend = [t.get_text() for t in figures["fig15_zmp.png"].axes[0].get_legend().get_texts()]
+    assert "fault: link_loss" in legend and legend.count("fault: link_loss") == 1
+    # the ZMP's band in the figure's centimetres, the pressures' in bar
+    assert _bands(figures["fig15_zmp.png"].axes[0]) == [(-3.0, 3.0)]
+    assert _bands(figures["fig10_knee_front_pressure.png"].axes[0]) == [(0.0, 3.6)]
+    # a one-sided limit is a line, on the figure of the joint it names only
+    knee = figures["fig12_knee_torque.png"].axes[0]
+    assert [line.get_ydata()[0] for line in knee.lines if line.get_linestyle() == "--"
+            and line.get_color() == "C2"] == [50.0]
+    ankle = figures["fig14_ankle_torque.png"].axes[0]
+    assert not [line for line in ankle.lines if line.get_color() == "C2"]
+
+
+def test_the_valve_trace_has_its_own_axis() -> None:
+    arrays = synthetic_recorder(300).as_arrays()
+    fig = dict(single_support_figures(arrays))["fig10_knee_front_pressure.png"]
+    pressure, valves = fig.axes
+    assert valves.get_ylabel() == "valve action" and pressure.get_ylabel().startswith("Pressure")
+    trace = valves.lines[0]
+    idx = MUSCLE_FRONT_REAR[JOINT_NAMES["single_support"].index("stance_knee")][0]
+    np.testing.assert_array_equal(trace.get_ydata(), valve_levels(arrays["valves"][:, idx]))
+    assert [t.get_text() for t in valves.get_yticklabels()] == [
+        "4 outlets", "1 outlet", "closed", "1 inlet", "2 inlets"]
+    assert not any(line.get_label() == "valve actions" for line in pressure.lines)
+
+
+def test_a_far_limit_does_not_squash_the_signal() -> None:
+    arrays = synthetic_recorder(300).as_arrays()
+    zmp_cm = arrays["zmp_x_m"] * 100
+    far = Marks(criteria=[Criterion("stays_up", "zmp_x_m", min=-0.10, max=0.20)])
+    ax = dict(single_support_figures(arrays, marks=far))["fig15_zmp.png"].axes[0]
+    lo, hi = ax.get_ylim()
+    span = float(np.nanmax(zmp_cm) - np.nanmin(zmp_cm))
+    assert hi - lo < 2 * span + 1e-9 < 30.0  # the view follows the signal
+    assert _bands(ax) == [(-10.0, 20.0)]  # the whole band is drawn (beyond the view)
