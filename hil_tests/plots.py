@@ -188,7 +188,9 @@ def _pressure_figure(arrays: Mapping[str, NDArray[Any]], t: FloatArray, joint: i
     marks.decorate([ax], f"joints.{joint_name}.pressure_bar.{side}")
     handles, labels = ax.get_legend_handles_labels()
     more, more_labels = valves.get_legend_handles_labels()
-    ax.get_legend().remove()  # one legend for both axes, above both
+    old = ax.get_legend()
+    if old is not None:
+        old.remove()  # one legend for both axes, above both
     valves.legend(handles + more, labels + more_labels, loc="best", fontsize=8)
     return fig
 

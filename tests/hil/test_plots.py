@@ -120,15 +120,17 @@ def test_figures_mark_faults_and_draw_criterion_limits() -> None:
         for ax in fig.axes:
             if ax.get_ylabel() != "valve action":
                 assert _vlines_at(ax) == [0.05, 0.1], name  # every axis, both instants
-    legend = [t.get_text() for t in figures["fig15_zmp.png"].axes[0].get_legend().get_texts()]
+    zmp_legend = figures["fig15_zmp.png"].axes[0].get_legend()
+    assert zmp_legend is not None
+    legend = [t.get_text() for t in zmp_legend.get_texts()]
     assert "fault: link_loss" in legend and legend.count("fault: link_loss") == 1
     # the ZMP's band in the figure's centimetres, the pressures' in bar
     assert _bands(figures["fig15_zmp.png"].axes[0]) == [(-3.0, 3.0)]
     assert _bands(figures["fig10_knee_front_pressure.png"].axes[0]) == [(0.0, 3.6)]
     # a one-sided limit is a line, on the figure of the joint it names only
     knee = figures["fig12_knee_torque.png"].axes[0]
-    assert [line.get_ydata()[0] for line in knee.lines if line.get_linestyle() == "--"
-            and line.get_color() == "C2"] == [50.0]
+    assert [np.asarray(line.get_ydata())[0] for line in knee.lines
+            if line.get_linestyle() == "--" and line.get_color() == "C2"] == [50.0]
     ankle = figures["fig14_ankle_torque.png"].axes[0]
     assert not [line for line in ankle.lines if line.get_color() == "C2"]
 
