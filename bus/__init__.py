@@ -3,7 +3,7 @@
 Host side::
 
     from bus.link import open_link
-    with open_link("emu://") as link:        # or serial://PATH?baud=N, can://IF/CH?fd=1
+    with open_link("emu://") as link:        # or serial://PATH?baudrate=N, can://IF/CH?fd=1
         link.identify()                       # a session starts with identify
         seq = link.send(bus.messages.setpoints([...]))
         frame = link.recv()                   # a bus.messages.Frame (Telemetry) or None

@@ -5,7 +5,7 @@ URL                                            link
 =============================================  ==========================================
 ``emu://`` (default), ``emu://fx2``            the in-process emulated robot behind an
                                                emulated FX2 (:mod:`bus.link_emu`)
-``serial://PATH?baud=N``                       COBS frames on a pyserial port; PATH may be
+``serial://PATH?baudrate=N``                   COBS frames on a pyserial port; PATH may be
                                                any pyserial URL (``serial://loop://``)
 ``can://INTERFACE/CHANNEL?fd=1``               python-can, classic or FD CAN
 ``tcp://HOST:PORT``                            COBS frames over TCP (``lucy-hil serve

@@ -377,3 +377,19 @@ def test_every_plotted_path_is_in_the_log(paper: RunResult, tmp_path: Path) -> N
     layout = json.loads(LAYOUT_PATH.read_text())
     text = json.dumps(layout)
     assert '"/scene"' in text and '"panelType": "ThreeDee"' in text and '"/log"' in text
+
+
+def test_the_scene_is_one_more_channel_and_changes_nothing_else(paper: RunResult,
+                                                                 tmp_path: Path) -> None:
+    from hil_tests.runlog import write_run_log
+
+    assert paper.summary["faults"] == []  # the run log's events are the recorder's
+    plain = tmp_path / "plain.mcap"
+    write_run_log(plain, paper.arrays, paper.recorder.joint_names,
+                  events=paper.recorder.events,
+                  metadata={"scenario": "paper_single_support", "seed": "1"})
+    with open(plain, "rb") as f:
+        without = [(c.topic, m.log_time, m.data) for _s, c, m in make_reader(f).iter_messages()]
+    with_scene = [(t, lt, d) for t, msgs in _mcap(paper).items() for lt, d in msgs]
+    assert SCENE_TOPIC not in {t for t, _, _ in without}
+    assert sorted(without) == sorted(x for x in with_scene if x[0] != SCENE_TOPIC)
