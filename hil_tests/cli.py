@@ -232,9 +232,16 @@ def _run(args: argparse.Namespace) -> int:
                            bench.spec.configuration,
                            events=lambda: fault_events(bench.events, bench.faults))
         if view is not None:
+            from hil_tests.live import WAIT_FOR_CLIENT_S
+
             assert bench.recording is not None
             bench.recording.taps.append(view.paced_tap)
             live.append(view)
+            print(f"lucy-hil run: waiting up to {WAIT_FOR_CLIENT_S:g} s for a Foxglove "
+                  f"client...", flush=True)
+            if not view.wait_for_client(WAIT_FOR_CLIENT_S):
+                print("lucy-hil run: no client came; running (run.mcap has it all)",
+                      flush=True)
 
     start = time.perf_counter()
     try:
@@ -349,8 +356,11 @@ def _serve(args: argparse.Namespace) -> int:
 
         for listener in listeners:
             attach_listener(port.medium, listener)
+    from hil_tests.live import SERVE_ROW_PERIOD_NS
+
     live = _start_live(args, "serve", scenario.joint_names, robot.spec.plant.body,
-                       robot.spec.configuration, groups=("units", "plant"))
+                       robot.spec.configuration, groups=("units", "plant"),
+                       row_period_ns=SERVE_ROW_PERIOD_NS)
     if live is not None:
         robot.recording.taps.append(live.queued_tap)
     print(f"lucy-hil serve: {scenario.name} robot on {port.description}", flush=True)

@@ -14,14 +14,19 @@ broadcasts that time (Foxglove's clock follows it).
 Rows come from the run's recording (:meth:`hil_tests.recording.RunRecording.taps`)
 and are sent in batches of :data:`BATCH_NS` of recording time:
 
-* ``lucy-hil run --live`` (:meth:`LiveView.paced_tap`): on the bench's thread,
+* ``lucy-hil run --live`` (:meth:`LiveView.paced_tap`): the run starts when a
+  client subscribes (or after :data:`WAIT_FOR_CLIENT_S` without one); on the bench's thread,
   paced by virtual time: a batch is sent when the bench has run it, and the bench
   waits while its virtual time is ahead of the wall clock since the first row
   (it runs at most real time; it cannot run faster than it computes). The
   waiting changes nothing the run records: it stays bit-identical.
 * ``lucy-hil serve --live`` (:meth:`LiveView.queued_tap`): serve's loop only
-  queues the row (its wall-clock pacing is untouched); a thread sends what
-  is queued every :data:`BATCH_NS` of wall time.
+  queues a row every :data:`SERVE_ROW_PERIOD_NS` (its wall-clock pacing is
+  untouched: ~19 us to copy a row, ~1 us a period on average); a thread sends what
+  is queued every :data:`BATCH_NS` of wall time. Encoding a row's messages takes
+  ~0.5 ms of the interpreter, so all 2000 a second would take serve's loop the
+  lock for most of every second: live, serve sends 100 rows a second (the scene's
+  rate; ``run.mcap`` keeps them all, and the safe-state changes exactly).
 
 Nothing is sent to any address but loopback.
 """
@@ -45,8 +50,12 @@ from plant.params import BodyParams
 DEFAULT_PORT = 8765
 #: Loopback only.
 HOST = "127.0.0.1"
+#: ``run --live`` waits this long for a client before it runs without one, s.
+WAIT_FOR_CLIENT_S = 15.0
 #: Rows are sent in batches of this much recording time, ns.
 BATCH_NS = 20_000_000
+#: ``serve --live`` sends the rows at multiples of this much robot time, ns (100 Hz).
+SERVE_ROW_PERIOD_NS = 10_000_000
 #: The server stays up this long after the last batch so that clients get it (the SDK
 #: sends from its own threads and drops what is queued when it stops), s.
 LINGER_S = 0.5
@@ -88,12 +97,15 @@ class LiveView:
     robot, for the 3D scene; ``groups``: the signal groups the run has (serve: units
     and plant); ``port``: 0 picks a free one (:attr:`port` says which). ``events``:
     a callable returning the run's events so far (faults), polled at each batch.
+    ``row_period_ns``: :meth:`queued_tap` keeps only the rows at multiples of it
+    (0: every row).
     """
 
     def __init__(self, joint_names: Sequence[str], body: BodyParams, configuration: str, *,
                  groups: Sequence[str] = ("host", "units", "plant"), port: int = DEFAULT_PORT,
                  name: str = "lucy-hil",
-                 events: Callable[[], Sequence[RunEvent]] | None = None) -> None:
+                 events: Callable[[], Sequence[RunEvent]] | None = None,
+                 row_period_ns: int = 0) -> None:
         if not 0 <= port <= 65535:
             raise ParameterError(f"--live port must be 0..65535 (0: any free port), got {port}")
         fg = _foxglove()
@@ -110,6 +122,7 @@ class LiveView:
         self.log = RunLog(self._sink, joint_names, groups=groups,
                           scene=RobotScene(body, configuration))
         self._events = events or (lambda: ())
+        self._row_period_ns = row_period_ns
         self._events_sent = 0
         self._pending: list[Row] = []
         self._lock = threading.Lock()
@@ -135,6 +148,16 @@ class LiveView:
         """A link that opens this connection in the Foxglove app."""
         return str(self.server.app_url())
 
+    def wait_for_client(self, timeout_s: float) -> bool:
+        """Wait (wall clock, at most ``timeout_s``) until a client subscribed to a channel;
+        whether one did."""
+        deadline = time.monotonic() + timeout_s
+        while not any(ch.has_sinks() for ch in self._sink.channels):
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.05)
+        return True
+
     # --- rows in -------------------------------------------------------------------------
     def paced_tap(self, t_ns: int, row: Mapping[str, Any]) -> None:
         """A recording tap for the bench: batch the row, send a batch when it is complete,
@@ -153,7 +176,10 @@ class LiveView:
         self.flush()
 
     def queued_tap(self, t_ns: int, row: Mapping[str, Any]) -> None:
-        """A recording tap for serve: queue the row (a thread sends the queue)."""
+        """A recording tap for serve: queue the row (a thread sends the queue); only those
+        at multiples of ``row_period_ns``."""
+        if self._row_period_ns and t_ns % self._row_period_ns:
+            return
         with self._lock:
             self._pending.append((t_ns, _copy(row)))
         if self._thread is None:

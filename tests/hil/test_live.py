@@ -21,7 +21,7 @@ import websockets
 from mcap.reader import make_reader
 
 from hil_tests.layout import LAYOUT_PATH, layout_json, plotted_paths
-from hil_tests.live import LiveView
+from hil_tests.live import SERVE_ROW_PERIOD_NS, LiveView
 from hil_tests.pytest_plugin import SCENARIOS
 from hil_tests.results import bench_result, fault_events
 from hil_tests.runner import RunResult, build_bench, run_scenario
@@ -318,7 +318,7 @@ def test_serve_streams_live_on_the_wall_clock(tmp_path: Path) -> None:
     scenario = load_scenario(PAPER)
     robot = ServedRobot(scenario, "serial://pty")
     live = LiveView(scenario.joint_names, robot.spec.plant.body, robot.spec.configuration,
-                    groups=("units", "plant"), port=0)
+                    groups=("units", "plant"), port=0, row_period_ns=SERVE_ROW_PERIOD_NS)
     client = _Client(live.port)
     client.thread.start()
     try:
@@ -327,7 +327,8 @@ def test_serve_streams_live_on_the_wall_clock(tmp_path: Path) -> None:
         robot.recording.taps.append(live.queued_tap)
         report = robot.serve(0.3, out_dir=tmp_path)
         live.close()
-        _wait(lambda: len(client.messages.get("/plant", [])) >= report.virtual_ns // 500_000)
+        _wait(lambda: len(client.messages.get("/plant", [])) >=
+              report.virtual_ns // SERVE_ROW_PERIOD_NS)
     finally:
         client.done.set()
         client.thread.join(10.0)
@@ -335,6 +336,8 @@ def test_serve_streams_live_on_the_wall_clock(tmp_path: Path) -> None:
     topics = {c["topic"] for c in client.channels.values()}
     assert "/host" not in topics and {"/plant", "/units/sensor", SCENE_TOPIC} <= topics
     assert len(client.messages[SCENE_TOPIC]) >= 20  # every 10 ms of 0.3 s
+    times = [t for t, _ in client.messages["/plant"]]
+    assert all(t % SERVE_ROW_PERIOD_NS == 0 for t in times)  # 100 rows a second
     for _t, data in client.messages[SCENE_TOPIC]:
         foxglove_message(fm.SceneUpdate, json.loads(data))
 
@@ -393,3 +396,37 @@ def test_the_scene_is_one_more_channel_and_changes_nothing_else(paper: RunResult
     with_scene = [(t, lt, d) for t, msgs in _mcap(paper).items() for lt, d in msgs]
     assert SCENE_TOPIC not in {t for t, _, _ in without}
     assert sorted(without) == sorted(x for x in with_scene if x[0] != SCENE_TOPIC)
+
+
+def test_cli_run_live_waits_for_a_client_and_streams(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    import socket
+
+    from hil_tests.cli import main
+
+    with socket.socket() as probe:  # a free loopback port for the server
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+
+    class _Retrying(_Client):
+        async def _main(self) -> None:
+            for _ in range(200):  # until the run's server is up
+                try:
+                    await _Client._main(self)
+                    return
+                except OSError:
+                    await asyncio.sleep(0.05)
+
+    client = _Retrying(port)
+    client.thread.start()
+    try:
+        code = main(["run", "paper_single_support", "--duration", "0.05", "--no-plots",
+                     "--out", str(tmp_path), "--live", str(port)])
+    finally:
+        client.done.set()
+        client.thread.join(10.0)
+    out = capsys.readouterr().out
+    assert code == 1 and f"live view on ws://127.0.0.1:{port}" in out
+    assert "no client came" not in out  # it waited for this one
+    assert client.error is None, client.error
+    assert len(client.messages["/plant"]) == 101  # every row of 50 ms, from the first
