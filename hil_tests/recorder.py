@@ -106,6 +106,9 @@ SIGNALS: tuple[Signal, ...] = (
            "absolute upper-body angle theta_3"),
     Signal("air_drawn_kg", "scalar", "f8", "kg", "plant",
            "air mass drawn from the supply since the start"),
+    Signal("air_drawn_joint_kg", "joint", "f8", "kg", "plant",
+           "air mass each joint's two muscles drew from the supply since the start",
+           required=False),
 )
 SIGNAL_BY_NAME: dict[str, Signal] = {s.name: s for s in SIGNALS}
 #: The time column every ``as_arrays()`` result carries, integer virtual ns.

@@ -115,7 +115,7 @@ def build_bench(scenario: Scenario) -> Testbench:
     try:
         bench = Testbench(spec_from_scenario(scenario))
     except GaitInfeasibleError as exc:
-        raise scenario.error("gait." + exc.parameter, str(exc)) from None
+        raise scenario.gait_error(exc) from None
     if scenario.duration_ns is None:
         scenario.check_timing(bench.duration_ns)
     for fault in scenario.timed_faults():

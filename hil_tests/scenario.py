@@ -36,10 +36,12 @@ from hil_tests.recorder import MUSCLE_FRONT_REAR, unit_names
 from hil_tests.summary import Criterion, check_signal_path
 from host_pc.computed_torque import Gains
 from host_pc.cycle import HostConfig
+from host_pc.errors import GaitInfeasibleError
 from host_pc.gait import PM_SIMULATION_PA, PM_SUSPENDED_PA, SUSPENDED_GAIT, GaitParameters
+from host_pc.trajectory import PAYLOAD_PARAMETER, PM_PARAMETER, GaitPlanner
 from lucy_hil.errors import LucyHilError, ParameterError, ScenarioError
 from plant.mechanics import CONFIGURATIONS, JOINT_NAMES
-from plant.params import PA_PER_BAR, PlantParams
+from plant.params import DEFAULT_JOINT_GEOMETRY, JOINT_GEOMETRY_SETS, PA_PER_BAR, PlantParams
 
 NS_PER_S = 1_000_000_000
 NS_PER_MS = 1_000_000
@@ -98,17 +100,20 @@ class PlantSettings:
     supply_gauge_pa: float
     hysteresis: bool
     upper_body_mass_kg: float
+    #: The named joint-geometry set (``plant.params.JOINT_GEOMETRY_SETS``).
+    joint_geometry: str = DEFAULT_JOINT_GEOMETRY
 
     @classmethod
     def default(cls) -> PlantSettings:
         p = PlantParams.default()
         return cls(p.valves.delay_ns, p.pneumatics.supply_gauge_pa, p.muscle.hysteresis_enabled,
-                   p.body.links[2].mass_kg)
+                   p.body.links[2].mass_kg, p.joint_geometry_name() or DEFAULT_JOINT_GEOMETRY)
 
     def apply(self, params: PlantParams) -> PlantParams:
         """``params`` with these settings."""
         links = list(params.body.links)
         links[2] = replace(links[2], mass_kg=self.upper_body_mass_kg)
+        params = params.with_joint_geometry(self.joint_geometry)
         return replace(
             params,
             body=replace(params.body, links=tuple(links)),
@@ -323,7 +328,8 @@ class Scenario:
     ``duration_ns`` None: run for the gait's duration (the trajectory's); the
     wiring then calls :meth:`check_timing` with it. ``cycles`` is the number
     of suspended gait cycles (None in single support). ``pm_pa``: the mean
-    pressure of each joint in unit order.
+    pressure of each joint in unit order; ``pm_auto`` says which of them the
+    planner chose (``pm_bar = "auto"``) when the file was loaded.
     """
 
     name: str
@@ -341,6 +347,7 @@ class Scenario:
     control: ControlSettings
     faults: tuple[Fault, ...] = ()
     criteria: tuple[Criterion, ...] = ()
+    pm_auto: tuple[bool, ...] = (False,) * 6
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -355,6 +362,16 @@ class Scenario:
     @property
     def duration_s(self) -> float | None:
         return None if self.duration_ns is None else self.duration_ns / NS_PER_S
+
+    @property
+    def planned_single_support_time_s(self) -> float | None:
+        """The gait's single-support phase, s (None when suspended)."""
+        return self.gait.single_support_time_s if self.configuration == "single_support" else None
+
+    @property
+    def step_time_s(self) -> float:
+        """One step (single + double support) of the gait, s."""
+        return self.gait.step_time_s
 
     def plant_params(self, base: PlantParams | None = None) -> PlantParams:
         """The true plant's parameters: ``base`` (default Table 1) with :attr:`plant`."""
@@ -407,12 +424,31 @@ class Scenario:
         wiring to turn a ``GaitInfeasibleError`` into ``gait.<parameter>``)."""
         return ScenarioError(f"{self.source}: {key}: {problem}")
 
+    def gait_error(self, exc: GaitInfeasibleError) -> ScenarioError:
+        """The planner's refusal as a :class:`ScenarioError` naming the key that helps:
+        ``gait.pm_bar`` (the joint's pm), ``plant.upper_body_mass_kg`` (the payload)
+        or ``gait.<parameter>``."""
+        return self.error(infeasible_key(exc), str(exc))
+
+    def plan_request(self) -> tuple[float | None, ...]:
+        """The pm request for the planner: None where it chose (or is to choose) it."""
+        return tuple(None if a else p for p, a in zip(self.pm_pa, self.pm_auto, strict=True))
+
     def check_timing(self, duration_ns: int) -> None:
         """Every fault starts before the end of a run of ``duration_ns`` and one with a
         duration also ends by then (ScenarioError naming the fault)."""
         problems = _timing_problems(self.faults, duration_ns, "the gait's duration")
         if problems:
             raise _scenario_error(self.source, problems)
+
+
+def infeasible_key(exc: GaitInfeasibleError) -> str:
+    """The scenario key a :class:`GaitInfeasibleError` names (its ``parameter``)."""
+    if exc.parameter == PM_PARAMETER:
+        return "gait.pm_bar"
+    if exc.parameter == PAYLOAD_PARAMETER:
+        return f"plant.{PAYLOAD_PARAMETER}"
+    return f"gait.{exc.parameter}"
 
 
 def _timing_problems(faults: Sequence[Fault], duration_ns: int,
@@ -778,24 +814,41 @@ def _limit(t: _Table, name: str) -> float | None:
     return float(value)
 
 
-def _read_pm(t: _Table, ctx: _Context, default_pa: float) -> tuple[float, ...] | None:
+#: The ``pm_bar`` value (or table entry) that lets the planner choose.
+PM_AUTO = "auto"
+
+
+def _read_pm(t: _Table, ctx: _Context, default_pa: float) -> tuple[float | None, ...] | None:
+    """``pm_bar``: one number, a table naming all six joints, or ``"auto"`` (also per
+    joint in the table); Pa gauge per joint in unit order, None where the planner
+    chooses. None (and a problem) on a bad value."""
     p_max_bar = PlantParams.default().muscle.max_gauge_pa / PA_PER_BAR
+    unit = 'bar gauge, "auto", or a table per joint'
     raw = t.skip("pm_bar")
     if raw is None:
         return (default_pa,) * 6
+    if raw == PM_AUTO:
+        return (None,) * 6
     if isinstance(raw, dict):
         if ctx.configuration is None:
             return None
         names = JOINT_NAMES[ctx.configuration]
         sub = _Table(raw, f"{t.prefix}pm_bar.", ctx.problems)
-        values = [sub.number(n, lo=0.0, hi=p_max_bar, lo_open=True, unit="bar gauge")
-                  for n in names]
+        values: list[float | None] = []
+        for n in names:
+            if sub.data.get(n) == PM_AUTO:
+                sub.skip(n)
+                values.append(None)
+                continue
+            v = sub.number(n, lo=0.0, hi=p_max_bar, lo_open=True, unit='bar gauge or "auto"')
+            values.append(-1.0 if v is None else v * PA_PER_BAR)
         sub.done()
-        if any(v is None for v in values):
-            return None
-        return tuple(v * PA_PER_BAR for v in values)
+        return None if -1.0 in values else tuple(values)
+    if isinstance(raw, str):
+        t.problems.add(t.key("pm_bar"), f"{raw!r} is not a pressure; give {unit}")
+        return None
     value = _Table({"pm_bar": raw}, t.prefix, ctx.problems).number(
-        "pm_bar", lo=0.0, hi=p_max_bar, lo_open=True, unit="bar gauge (or a table per joint)")
+        "pm_bar", lo=0.0, hi=p_max_bar, lo_open=True, unit=unit)
     return None if value is None else (value * PA_PER_BAR,) * 6
 
 
@@ -867,9 +920,10 @@ def _read_plant(t: _Table) -> PlantSettings | None:
                       lo_open=True)
     hyst = t.boolean("hysteresis", d.hysteresis)
     body = t.number("upper_body_mass_kg", d.upper_body_mass_kg, lo=0.0, hi=200.0, lo_open=True)
-    if None in (delay, supply, hyst, body):
+    geometry = t.string("joint_geometry", d.joint_geometry, choices=tuple(JOINT_GEOMETRY_SETS))
+    if None in (delay, supply, hyst, body, geometry):
         return None
-    return PlantSettings(round(delay * NS_PER_MS), supply * PA_PER_BAR, hyst, body)
+    return PlantSettings(round(delay * NS_PER_MS), supply * PA_PER_BAR, hyst, body, geometry)
 
 
 def _read_model_errors(t: _Table) -> ModelErrors | None:
@@ -948,15 +1002,33 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>", *,
     assert (name is not None and configuration is not None and seed_v is not None
             and model_errors is not None and plant is not None and gait is not None
             and pm is not None and control is not None)
+    auto = tuple(p is None for p in pm)
     scenario = Scenario(
         name=name, description=description, source=source, configuration=configuration,
         seed=seed_v, duration_ns=duration_ns, link=link_v, model_errors=model_errors,
-        plant=plant, gait=gait, pm_pa=pm, cycles=cycles, control=control,
-        faults=tuple(f for f in faults if f is not None),
-        criteria=tuple(c for c in criteria if c is not None))
+        plant=plant, gait=gait, pm_pa=tuple(pm_default if p is None else p for p in pm),
+        cycles=cycles, control=control, faults=tuple(f for f in faults if f is not None),
+        criteria=tuple(c for c in criteria if c is not None), pm_auto=auto)
     _check_builds(scenario, problems)
     problems.raise_if_any()
+    if any(auto):
+        scenario = _choose_pm(scenario)
     return scenario
+
+
+def _choose_pm(s: Scenario) -> Scenario:
+    """``pm_bar = "auto"``: the planner's lowest pm per joint for this gait, on the
+    host's model (``GaitPlanner.resolve_pm``); a gait no pm holds is refused here,
+    naming the key that helps."""
+    planner = GaitPlanner(s.estimated_params())
+    try:
+        if s.configuration == "single_support":
+            plan: Any = planner.single_support(s.gait, s.plan_request())
+        else:
+            plan = planner.suspended(s.gait, s.cycles or 2, s.plan_request())
+    except GaitInfeasibleError as exc:
+        raise s.gait_error(exc) from None
+    return replace(s, pm_pa=plan.pm.pm_pa)
 
 
 def _check_builds(s: Scenario, problems: _Problems) -> None:

@@ -96,9 +96,15 @@ SUMMARY_SCHEMA: dict[str, Any] = {
     "wall_time_s": "number",
     "real_time_factor": "number",
     "single_support_time_s": "number",
+    "planned_single_support_time_s": "number",
+    "phase_as_planned": "boolean",
+    "zmp_within_foot": "boolean",
+    "zmp_edge_margin_m": "number",
     "zmp_x_m": _MINMAX,
     "body_angle_deg": _MINMAX,
     "air_used_kg": "number",
+    "steps": "number",
+    "air_used_per_step_kg": "number",
     "safe_state_entries": "integer",
     "joints": {JOINT: {
         "max_abs_tracking_error_deg": "number",
@@ -106,6 +112,10 @@ SUMMARY_SCHEMA: dict[str, Any] = {
         "torque_nm": _MINMAX,
         "pressure_bar": {"front": _MINMAX, "rear": _MINMAX},
         "pressure_sum_bar": _MINMAX,
+        "pm_bar": "number",
+        "pm_auto": "boolean",
+        "air_used_kg": "number",
+        "air_used_per_step_kg": "number",
         "valve_switches": "integer",
         "max_inlets_open": "integer",
         "max_outlets_open": "integer",
@@ -173,6 +183,14 @@ class ScenarioInfo(Protocol):
     def joint_names(self) -> tuple[str, ...]: ...
     @property
     def criteria(self) -> tuple[Criterion, ...]: ...
+    @property
+    def pm_pa(self) -> tuple[float, ...]: ...
+    @property
+    def pm_auto(self) -> tuple[bool, ...]: ...
+    @property
+    def planned_single_support_time_s(self) -> float | None: ...
+    @property
+    def step_time_s(self) -> float: ...
 
 
 # --- key paths -----------------------------------------------------------------------------
@@ -313,6 +331,10 @@ def _judge(c: Criterion, value: Any) -> str | None:
 
 
 # --- figures -------------------------------------------------------------------------------
+#: ``phase_as_planned`` allows the run to end up to one host period before the plan.
+_PERIOD_TOLERANCE_S = 0.0005
+
+
 def _minmax(x: NDArray[np.float64]) -> dict[str, float | None]:
     finite = x[np.isfinite(x)]
     if finite.size == 0:
@@ -328,13 +350,15 @@ def _periods_s(t_ns: NDArray[np.int64], sim_time_ns: int) -> NDArray[np.float64]
     return np.asarray((ends - t_ns) * 1e-9, np.float64)
 
 
-def _joint_figures(arrays: Mapping[str, NDArray[Any]], k: int) -> dict[str, Any]:
+def _joint_figures(arrays: Mapping[str, NDArray[Any]], k: int, pm_pa: float, pm_auto: bool,
+                   steps: float) -> dict[str, Any]:
     err_deg = np.degrees(column(arrays, "q_rad")[:, k] - column(arrays, "q_des_rad")[:, k])
     err_deg = err_deg[np.isfinite(err_deg)]
     p_bar = column(arrays, "p_pa") / PA_PER_BAR
     front, rear = MUSCLE_FRONT_REAR[k]
     valves = np.asarray(arrays["valves"], np.int64)[:, [2 * k, 2 * k + 1]]
     switches = int(np.abs(np.diff(valves, axis=0, prepend=0)).sum())
+    air = _used(column(arrays, "air_drawn_joint_kg")[:, k])
     return {
         "max_abs_tracking_error_deg": float(np.abs(err_deg).max()) if err_deg.size else None,
         "rms_tracking_error_deg": (float(np.sqrt(np.mean(err_deg**2)))
@@ -342,6 +366,10 @@ def _joint_figures(arrays: Mapping[str, NDArray[Any]], k: int) -> dict[str, Any]
         "torque_nm": _minmax(column(arrays, "tau_nm")[:, k]),
         "pressure_bar": {"front": _minmax(p_bar[:, front]), "rear": _minmax(p_bar[:, rear])},
         "pressure_sum_bar": _minmax(p_bar[:, front] + p_bar[:, rear]),
+        "pm_bar": pm_pa / PA_PER_BAR,
+        "pm_auto": bool(pm_auto),
+        "air_used_kg": air,
+        "air_used_per_step_kg": air / steps if steps > 0 else None,
         "valve_switches": switches,
         "max_inlets_open": int(max(valves.max(initial=0), 0)),
         "max_outlets_open": int(max(-valves.min(initial=0), 0)),
@@ -390,21 +418,47 @@ def _number(value: Any, what: str) -> int | float | None:
     return value if isinstance(value, int) else finite_or_none(value)
 
 
-def _single_support_time_s(arrays: Mapping[str, NDArray[Any]], configuration: str,
-                           sim_time_s: float, body: BodyParams) -> float:
-    """Time in single support with the ZMP inside the foot (paper §5: the
-    robot tips over when it reaches the foot's edge); 0 when suspended."""
-    if configuration != "single_support":
-        return 0.0
-    t = np.asarray(arrays[TIME_COLUMN], np.int64)
+def _used(cumulative: NDArray[np.float64]) -> float:
+    """What a cumulative column grew by over the run (NaN when it was not recorded)."""
+    return float(cumulative[-1] - cumulative[0]) if cumulative.size else 0.0
+
+
+def _zmp_outside(arrays: Mapping[str, NDArray[Any]], body: BodyParams,
+                 ) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """Per row: the ZMP at or beyond the foot's edge (−heel … toe; NaN counts as
+    beyond), and its distance inside the nearer edge, m (negative beyond)."""
     zmp = column(arrays, "zmp_x_m")
-    outside = ~((zmp >= -body.foot_heel_m) & (zmp <= body.foot_toe_m))  # NaN is outside
+    inside_m = np.minimum(zmp + body.foot_heel_m, body.foot_toe_m - zmp)
+    outside = ~(inside_m > 0)  # NaN is outside
     # ... except before the first measurement (over a link: the replies read while the
     # stand still held the robot carry no ZMP)
     outside[:int(np.argmax(np.isfinite(zmp))) if np.isfinite(zmp).any() else zmp.size] = False
+    return outside, inside_m
+
+
+def _single_support_time_s(arrays: Mapping[str, NDArray[Any]], configuration: str,
+                           sim_time_s: float, body: BodyParams) -> float:
+    """How long single support lasted: to the end of the run, or to the first instant
+    the ZMP reached the foot's edge (paper §5: the robot tips over); 0 when suspended."""
+    if configuration != "single_support":
+        return 0.0
+    t = np.asarray(arrays[TIME_COLUMN], np.int64)
+    outside, _ = _zmp_outside(arrays, body)
     if not outside.any():
         return sim_time_s
     return float((t[int(np.argmax(outside))] - (t[0] if t.size else 0)) * 1e-9)
+
+
+def _stability(arrays: Mapping[str, NDArray[Any]], configuration: str,
+               body: BodyParams) -> tuple[bool | None, float | None]:
+    """(the ZMP never reached the foot's edge, its smallest distance inside an edge, m):
+    the stability verdict of §5; (None, None) when suspended."""
+    if configuration != "single_support":
+        return None, None
+    outside, inside_m = _zmp_outside(arrays, body)
+    finite = inside_m[np.isfinite(inside_m)]
+    return (not bool(outside.any()),
+            float(finite.min()) if finite.size else None)
 
 
 def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
@@ -445,9 +499,17 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
     sim_time_s = sim_time_ns * 1e-9
     t = np.asarray(arrays[TIME_COLUMN], np.int64)
     periods = _periods_s(t, sim_time_ns)
-    air = column(arrays, "air_drawn_kg")
+    air = _used(column(arrays, "air_drawn_kg"))
     unit_figs = {name: _unit_figures(arrays, u, periods, unit_stats[name])
                  for u, name in enumerate(units)}
+    body = body or BodyParams()
+    single = scenario.configuration == "single_support"
+    ss_time = _single_support_time_s(arrays, scenario.configuration, sim_time_s, body)
+    planned = scenario.planned_single_support_time_s
+    within, edge = _stability(arrays, scenario.configuration, body)
+    # A step's air: the single-support phase stands for its step; a suspended run
+    # covers sim_time / T_step steps.
+    steps = (1.0 if single else sim_time_s / scenario.step_time_s) if sim_time_s > 0 else 0.0
     summary: dict[str, Any] = {
         "scenario": scenario.name,
         "configuration": scenario.configuration,
@@ -457,13 +519,21 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
         "sim_time_s": sim_time_s,
         "wall_time_s": float(wall_time_s),
         "real_time_factor": sim_time_s / wall_time_s if wall_time_s > 0 else None,
-        "single_support_time_s": _single_support_time_s(arrays, scenario.configuration,
-                                                        sim_time_s, body or BodyParams()),
+        "single_support_time_s": ss_time,
+        "planned_single_support_time_s": planned,
+        # the planned phase ran to its end (within a period) without tipping over
+        "phase_as_planned": (ss_time >= planned - _PERIOD_TOLERANCE_S
+                             if single and planned is not None else None),
+        "zmp_within_foot": within,
+        "zmp_edge_margin_m": edge,
         "zmp_x_m": _minmax(column(arrays, "zmp_x_m")),
         "body_angle_deg": _minmax(np.degrees(column(arrays, "body_angle_rad"))),
-        "air_used_kg": float(air[-1] - air[0]) if air.size else 0.0,
+        "air_used_kg": air,
+        "steps": steps,
+        "air_used_per_step_kg": air / steps if steps > 0 else None,
         "safe_state_entries": sum(f["safe_state_entries"] for f in unit_figs.values()),
-        "joints": {name: _joint_figures(arrays, k) for k, name in enumerate(joints)},
+        "joints": {name: _joint_figures(arrays, k, scenario.pm_pa[k], scenario.pm_auto[k], steps)
+                   for k, name in enumerate(joints)},
         "link": {k: _number(v, f"link stat {k}") for k, v in link_stats.items()},
         "units": unit_figs,
         "host": {k: _number(v, f"host stat {k}") for k, v in (host_stats or {}).items()},
@@ -553,6 +623,10 @@ def _criterion_row(group: Sequence[Mapping[str, Any]]) -> list[str]:
     return ["FAIL" if failing else "PASS", str(shown["name"]), signal, value, limit]
 
 
+def _grams(kg: float | None) -> float | None:
+    return None if kg is None else kg * 1e3
+
+
 def format_summary(summary: Mapping[str, Any]) -> str:
     """A plain-text report of a summary for the terminal."""
     s = summary
@@ -562,13 +636,16 @@ def format_summary(summary: Mapping[str, Any]) -> str:
              f"real-time factor {_fmt(s['real_time_factor'], '.2f')}; single support "
              f"{_fmt(s['single_support_time_s'], '.3f')} s; ZMP x {_fmt(s['zmp_x_m'], '.4f')} m; "
              f"upper body {_fmt(s['body_angle_deg'], '.2f')} deg; air used "
-             f"{_fmt(s['air_used_kg'] * 1e3 if s['air_used_kg'] is not None else None, '.3f')} g",
+             f"{_fmt(_grams(s['air_used_kg']), '.3f')} g, "
+             f"{_fmt(_grams(s['air_used_per_step_kg']), '.3f')} g per step",
              ""]
     rows = [[name, _fmt(j["max_abs_tracking_error_deg"], ".2f"), _fmt(j["torque_nm"], ".1f"),
              _fmt(j["pressure_bar"]["front"], ".2f"), _fmt(j["pressure_bar"]["rear"], ".2f"),
-             str(j["valve_switches"])] for name, j in s["joints"].items()]
-    lines += _table(["joint", "max|err| deg", "torque N m", "front bar", "rear bar",
-                     "valve switches"], rows)
+             _fmt(j["pm_bar"], ".2f") + (" auto" if j["pm_auto"] else ""),
+             _fmt(_grams(j["air_used_per_step_kg"]), ".3f"), str(j["valve_switches"])]
+            for name, j in s["joints"].items()]
+    lines += _table(["joint", "max|err| deg", "torque N m", "front bar", "rear bar", "pm bar",
+                     "air g/step", "valve switches"], rows)
     lines.append("")
     rows = [[name, _fmt(u["cpu_load"] * 100 if u["cpu_load"] is not None else None, ".1f"),
              str(u["overruns"]), str(u["safe_state_entries"]), _fmt(u["safe_at_end"])]

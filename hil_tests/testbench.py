@@ -487,9 +487,8 @@ def plan_trajectory(spec: BenchSpec, estimated: PlantParams) -> Any:
     """The host's trajectory for ``spec``, planned on its model of the robot."""
     planner = GaitPlanner(estimated)
     if spec.configuration == "single_support":
-        return planner.single_support(spec.gait)
-    pm = spec.pm_pa if isinstance(spec.pm_pa, float) else min(spec.pm_pa)
-    return planner.suspended(spec.gait, spec.cycles, pm)
+        return planner.single_support(spec.gait, spec.pm_pa)
+    return planner.suspended(spec.gait, spec.cycles, spec.pm_pa)
 
 
 def estimated_params(spec: BenchSpec) -> PlantParams:

@@ -19,6 +19,15 @@ scalar kernels (``plant.joints.contractions``, ``plant.muscle.f_scalar``) in
 the order of ``AntagonisticJoint.torque_functions``, so the result is the same
 to the last bit as the per-joint loop it replaces (any other joint type still
 goes through that loop).
+
+Beside the unit, the same clamp gives what a joint *can* do at a mean
+pressure, for the planner: :func:`dp_limits` (the dp range that keeps both
+pressures in ``0 .. p_max``, which :class:`DeltaPUnit` clamps to),
+:func:`torque_band` (eq. 4 at those two ends: the torques reachable at pm),
+:func:`pm_window` (the mean pressures whose band holds a required torque
+interval, in closed form) and :func:`pm_for_tracking` (the pm whose passive
+stiffness keeps the pressure control's dead band from moving the joint more
+than a tolerance).
 """
 
 from __future__ import annotations
@@ -112,6 +121,81 @@ def _eq7_kernel(theta: np.ndarray, tau: np.ndarray, table: np.ndarray, pm: np.nd
             counts[i] += 1
 
 
+def dp_limits(pm_pa: float | FloatArray, p_max_pa: float) -> tuple[FloatArray, FloatArray]:
+    """(dp_lo, dp_hi), Pa: the dp of eqs. 5-6 that keeps both desired pressures
+    ``pm +/- dp`` inside ``0 .. p_max`` gauge (the delta-p unit's clamp)."""
+    pm = np.asarray(pm_pa, float)
+    return np.maximum(-pm, pm - p_max_pa), np.minimum(pm, p_max_pa - pm)
+
+
+def torque_band(t1: FloatArray, t2: FloatArray, pm_pa: float | FloatArray,
+                p_max_pa: float) -> tuple[FloatArray, FloatArray]:
+    """(lo, hi), N m: the joint torques eq. 4 reaches with eqs. 5-6 at mean pressure pm.
+
+    ``tau = p1 t1 - p2 t2 = pm (t1 - t2) + dp (t1 + t2)`` (t1, t2 >= 0 in N m per
+    Pa, :meth:`plant.joints.AntagonisticJoint.torque_functions`), with dp inside
+    :func:`dp_limits`: for pm <= p_max/2 the band is ``-2 pm t2 .. 2 pm t1``; it is
+    widest at pm = p_max/2 (one muscle at p_max, the other empty) and narrows
+    around the centring torque ``pm (t1 - t2)`` above it. Arrays broadcast.
+    """
+    t1 = np.asarray(t1, float)
+    t2 = np.asarray(t2, float)
+    dp_lo, dp_hi = dp_limits(pm_pa, p_max_pa)
+    centre = np.asarray(pm_pa, float) * (t1 - t2)
+    return centre + dp_lo * (t1 + t2), centre + dp_hi * (t1 + t2)
+
+
+def pm_window(t1: FloatArray, t2: FloatArray, tau_lo_nm: FloatArray, tau_hi_nm: FloatArray,
+              p_max_pa: float) -> tuple[FloatArray, FloatArray]:
+    """(pm_low, pm_high), Pa gauge: the mean pressures whose :func:`torque_band` holds
+    the whole interval ``tau_lo .. tau_hi`` (a required torque with its margin).
+
+    From the band's two branches (t1, t2 > 0, P = p_max):
+
+    * pm <= P/2: ``2 pm t1 >= tau_hi`` and ``-2 pm t2 <= tau_lo``, so
+      ``pm_low = max(tau_hi / (2 t1), -tau_lo / (2 t2), 0)``;
+    * pm >= P/2: ``P t1 - (2 pm - P) t2 >= tau_hi`` and
+      ``(2 pm - P) t1 - P t2 <= tau_lo``, so
+      ``pm_high = P/2 + min((P t1 - tau_hi) / (2 t2), (tau_lo + P t2) / (2 t1))``.
+
+    The bands nest around the widest one (pm = P/2), so the window is not empty
+    (``pm_low <= P/2 <= pm_high``) exactly when the interval fits that widest band;
+    otherwise ``pm_low > pm_high``. The lowest pm that works is ``pm_low``: the
+    least air and the most compliant joint. Arrays broadcast.
+    """
+    t1 = np.asarray(t1, float)
+    t2 = np.asarray(t2, float)
+    lo = np.asarray(tau_lo_nm, float)
+    hi = np.asarray(tau_hi_nm, float)
+    half = 0.5 * p_max_pa
+    pm_low = np.maximum(np.maximum(hi / (2.0 * t1), -lo / (2.0 * t2)), 0.0)
+    pm_high = half + np.minimum((p_max_pa * t1 - hi) / (2.0 * t2),
+                                (lo + p_max_pa * t2) / (2.0 * t1))
+    return pm_low, pm_high
+
+
+def pm_for_tracking(t1: FloatArray, t2: FloatArray, dt1: FloatArray, dt2: FloatArray,
+                    dp_pa: float, tolerance_rad: float) -> FloatArray:
+    """The lowest pm, Pa gauge, at which a pressure error of ``dp_pa`` in each muscle
+    moves the joint by at most ``tolerance_rad`` (inf where the pair has no stiffness).
+
+    At p1 = p2 = pm, eq. 4 gives the pair a passive stiffness
+    ``K = -d tau / d theta = pm kappa``, ``kappa = -(dt1/dtheta - dt2/dtheta)``
+    (positive when each muscle's torque falls as it contracts); errors of ``+/- dp``
+    in the two pressures make ``dp (t1 + t2)`` of torque, so the static angle error
+    ``dp (t1 + t2) / (pm kappa)`` stays within the tolerance for
+    ``pm >= dp (t1 + t2) / (kappa tolerance)``. (The gas in closed muscles adds
+    stiffness, eq. 12; this is the bound without it.) ``dt1``, ``dt2`` in N m per Pa
+    per rad; arrays broadcast.
+    """
+    t1 = np.asarray(t1, float)
+    t2 = np.asarray(t2, float)
+    kappa = -(np.asarray(dt1, float) - np.asarray(dt2, float))
+    with np.errstate(divide="ignore"):
+        return np.where(kappa > 0, dp_pa * (t1 + t2) / (np.maximum(kappa, 0.0) * tolerance_rad),
+                        np.inf)
+
+
 class DeltaPUnit:
     """Eq. 7 per joint, with per-joint mean pressure and saturation counting."""
 
@@ -129,8 +213,7 @@ class DeltaPUnit:
         self.pm_pa = pm
         self.p_max_pa = float(p_max_pa)
         # Both pressures inside [0, p_max]  <=>  dp inside [dp_lo, dp_hi].
-        self._dp_lo = np.maximum(-pm, pm - p_max_pa)
-        self._dp_hi = np.minimum(pm, p_max_pa - pm)
+        self._dp_lo, self._dp_hi = dp_limits(pm, p_max_pa)
         self.saturation_counts = np.zeros(n, dtype=np.int64)
         # The compiled path, for the joints it was packed from.
         self._table: FloatArray | None = None

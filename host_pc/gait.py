@@ -21,6 +21,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from lucy_hil.errors import ParameterError
 
 #: Equivalent walking speed of the paper's suspended experiment (§6): 0.5 km/h.
@@ -29,6 +32,13 @@ SUSPENDED_SPEED_M_PER_S = 0.5 / 3.6
 PM_SIMULATION_PA = 2.0e5
 #: Mean pressure pm of the §6 suspended experiment: 2.5 bar gauge.
 PM_SUSPENDED_PA = 2.5e5
+#: ``pm = "auto"`` rounds each joint's chosen pm up to this grid, Pa (10 mbar;
+#: the units take pm in whole mbar).
+PM_AUTO_STEP_PA = 1.0e3
+#: ``pm = "auto"``: the angle the pressure control's dead band may move a joint
+#: against its passive stiffness (``host_pc.delta_p.pm_for_tracking``): 1 deg, the
+#: strict end of the paper's "tracking errors within 1-2 deg" (§6).
+PM_AUTO_TRACKING_RAD = math.radians(1.0)
 
 
 @dataclass(frozen=True)
@@ -50,8 +60,10 @@ class GaitParameters:
     speed_m_per_s: float = 0.2
     #: Share of a step spent in double support (design choice, see module doc).
     double_support_fraction: float = 0.225
-    #: Hip (J3) height above the stance ankle at mid single support, m.
-    hip_height_m: float = 0.84
+    #: Hip (J3) height above the stance ankle at mid single support, m: where
+    #: the §5 stance knee's perfect-tracking torque (18.6-36.6 N m of extension
+    #: on the host's model) lies inside the paper's 15-40 N m (docs/control.md).
+    hip_height_m: float = 0.875
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -95,11 +107,45 @@ def _check_range(name: str, value: float, low: float, high: float,
             f"GaitParameters.{name} = {value} is outside {bracket}{low}, {high}]")
 
 
-#: The §6 suspended walking motion: 0.5 km/h. At pm = 2.5 bar the substitute
-#: joint geometry leaves only a band of torques around a strong centring torque
-#: (the antagonistic spring), narrowing toward the range ends, and the hanging
-#: legs must hold their own weight: a 0.10 m step at a 0.8775 m hip height keeps
-#: every joint's perfect-tracking torque at least 3 N m inside that band (the
-#: §5 step, 0.15 m at 0.84 m, would need 18 N m more flexion at the hips).
-SUSPENDED_GAIT = GaitParameters(step_length_m=0.10, hip_height_m=0.8775,
-                                speed_m_per_s=SUSPENDED_SPEED_M_PER_S)
+#: The §6 suspended walking motion: the §5 step (0.15 m) and hip height at the
+#: paper's 0.5 km/h. The joint geometry (plant.params, "gait_band") is designed
+#: so that this hanging gait at pm = 2.5 bar stays inside every joint's band with
+#: :class:`TorqueMargin` to spare.
+SUSPENDED_GAIT = GaitParameters(speed_m_per_s=SUSPENDED_SPEED_M_PER_S)
+
+
+@dataclass(frozen=True)
+class TorqueMargin:
+    """How far inside its band (eqs. 4-7) a joint's planned torque must stay.
+
+    The planner checks the perfect-tracking torque tau of every joint, on the
+    host's model, against the torques its muscles give at that joint's pm
+    (:func:`host_pc.delta_p.torque_band`), narrowed on both sides by
+    ``fraction * |tau| + pressure_pa * (t1 + t2)``:
+
+    * ``fraction``: what the plan's pressures give is off by the host's model
+      errors, about 5 % in the paper's §4.3 (force functions, from the 5 %
+      hysteresis of §3.3; masses and centres of gravity);
+    * ``pressure_pa``: each muscle's pressure may sit a bang-bang level off its
+      desired value before a valve acts (§3.4: 25 mbar opens one valve), which
+      moves the torque by that much times t1 + t2.
+
+    The margin covers what the planned pressures cannot control. The feedback
+    of eq. 3 and eq. 8 rides on top: a correction beyond the band saturates the
+    delta-p unit for a moment (counted, ``host.saturations`` in summary.json).
+    """
+
+    fraction: float = 0.05
+    pressure_pa: float = 2.5e3
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.fraction) and 0.0 <= self.fraction < 1.0):
+            raise ParameterError(f"TorqueMargin.fraction must be in [0, 1), got {self.fraction}")
+        if not (math.isfinite(self.pressure_pa) and self.pressure_pa >= 0.0):
+            raise ParameterError(f"TorqueMargin.pressure_pa must be >= 0, got {self.pressure_pa}")
+
+    def of(self, tau_nm: ArrayLike, t1: ArrayLike, t2: ArrayLike) -> NDArray[np.float64]:
+        """The margin, N m, for required torques ``tau_nm`` at torque functions t1, t2
+        (N m per Pa, eq. 4)."""
+        return (self.fraction * np.abs(np.asarray(tau_nm, float))
+                + self.pressure_pa * (np.asarray(t1, float) + np.asarray(t2, float)))

@@ -43,14 +43,23 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from host_pc.delta_p import pm_for_tracking, pm_window, torque_band
 from host_pc.errors import GaitInfeasibleError
-from host_pc.gait import PM_SUSPENDED_PA, SUSPENDED_GAIT, GaitParameters
+from host_pc.gait import (
+    PM_AUTO_STEP_PA,
+    PM_AUTO_TRACKING_RAD,
+    PM_SIMULATION_PA,
+    PM_SUSPENDED_PA,
+    SUSPENDED_GAIT,
+    GaitParameters,
+    TorqueMargin,
+)
 from host_pc.kinematics import AngleMotion, Motion2, leg_ik
 from host_pc.polynomial import Condition, PiecewisePolynomial, Polynomial, quintic, septic
 from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
 from plant.mechanics import JOINT_NAMES, Mechanics
-from plant.params import PlantParams
+from plant.params import TABLE1_LINKS, PlantParams
 
 FloatArray = NDArray[np.float64]
 States = tuple[FloatArray, FloatArray, FloatArray]
@@ -63,12 +72,22 @@ _BODY_RATE_SCALE_RAD_S = 0.05
 _MAX_ITERATIONS = 12
 #: Largest upper-body rotation accepted from the planner, rad.
 MAX_BODY_ROTATION_RAD = math.radians(10.0)
+#: Angle step of the central differences of the torque functions (stiffness), rad.
+_TF_STEP_RAD = 1e-6
 
 #: Objective parameters that may be blamed for an infeasible request, with the
 #: step used to probe the violation's sensitivity to each.
 _BLAMEABLE: tuple[tuple[str, float], ...] = (
     ("step_length_m", 0.01), ("step_height_m", 0.005), ("foot_lift_m", 0.005),
     ("hip_height_m", 0.005), ("speed_m_per_s", 0.01))
+#: The payload (upper-body mass, Table 1 link 3) as a blameable parameter, and its probe, kg.
+PAYLOAD_PARAMETER = "upper_body_mass_kg"
+_PAYLOAD_STEP_KG = 1.0
+#: The mean-pressure parameter a torque refusal may name (with its joint).
+PM_PARAMETER = "pm_pa"
+#: A pm request: one value for every joint, one per joint in unit order (None:
+#: chosen by the planner), or "auto" (every joint chosen), Pa gauge.
+PmRequest = float | Sequence[float | None] | str
 
 
 class Trajectory(Protocol):
@@ -161,6 +180,8 @@ class SingleSupportPlan:
         self.report = report
         self.hip_x, self.hip_y, self.swing_x, self.swing_y = _leg_polynomials(gait, hip)
         self.body = body
+        #: Each joint's pm as checked or chosen (set by :meth:`GaitPlanner.single_support`).
+        self.pm: PmChoice | None = None
 
     @property
     def duration_s(self) -> float:
@@ -221,15 +242,31 @@ class GaitPlanner:
     its joint geometries.
     """
 
-    def __init__(self, params: PlantParams | None = None) -> None:
+    def __init__(self, params: PlantParams | None = None,
+                 margin: TorqueMargin | None = None) -> None:
         self.params = params or PlantParams.default()
+        self.margin = margin or TorqueMargin()
         self.mechanics = Mechanics(self.params, "single_support")
         self.lengths = LegLengths.of(self.params)
         self._joints = lucy_joints(self.params)
 
     # --- single support --------------------------------------------------------------------
-    def single_support(self, gait: GaitParameters) -> SingleSupportPlan:
-        """Plan one single-support phase for ``gait`` (raises GaitInfeasibleError)."""
+    def single_support(self, gait: GaitParameters,
+                       pm_pa: PmRequest = PM_SIMULATION_PA) -> SingleSupportPlan:
+        """Plan one single-support phase for ``gait`` at mean pressure ``pm_pa``.
+
+        ``pm_pa`` is one pm for every joint, one per joint, or ``"auto"``
+        (:meth:`resolve_pm`); the plan's :attr:`~SingleSupportPlan.pm` says what
+        was checked or chosen. Raises GaitInfeasibleError (kinematics, body
+        rotation, or a torque outside a joint's band at its pm).
+        """
+        plan = self._single_support_motion(gait)
+        t = np.linspace(0.0, plan.duration_s, 301)
+        plan.pm = self.resolve_pm(self.torque_demand(plan, t, self.mechanics), pm_pa, gait)
+        return plan
+
+    def _single_support_motion(self, gait: GaitParameters) -> SingleSupportPlan:
+        """The single-support motion, its kinematics and body rotation checked."""
         hip0 = self._pendulum_guess(gait)
         self._check_kinematics(gait, hip0, "single_support")
         t_nodes = _body_nodes(gait.single_support_time_s)
@@ -256,23 +293,27 @@ class GaitPlanner:
                                  PlanReport(iterations, norm, float(p[4])))
         t = np.linspace(0.0, plan.duration_s, 301)
         self._check_ranges(plan.states(t)[0], t, "single_support", gait)
-        self._check_torques(plan, t, self.mechanics, None)
         return plan
 
     def walking_pattern(self, gait: GaitParameters, n_steps: int) -> WalkingPattern:
-        """``n_steps`` steps (single + double support each) in the world frame."""
-        return WalkingPattern(self.single_support(gait), n_steps)
+        """``n_steps`` steps (single + double support each) in the world frame.
+
+        Kinematics and body rotation are checked; the torques of each phase are
+        the caller's to check with :meth:`torque_demand` and :meth:`resolve_pm`
+        (the configuration, hence the torques, differ per phase).
+        """
+        return WalkingPattern(self._single_support_motion(gait), n_steps)
 
     # --- suspended (§6) --------------------------------------------------------------------
     def suspended(self, gait: GaitParameters | None = None, cycles: int = 2,
-                  pm_pa: float = PM_SUSPENDED_PA) -> SuspendedGait:
+                  pm_pa: PmRequest = PM_SUSPENDED_PA) -> SuspendedGait:
         """Both legs stepping in the air (§6), ``cycles`` full cycles (2 steps each).
 
         ``gait`` defaults to :data:`host_pc.gait.SUSPENDED_GAIT` (0.5 km/h).
         The leg motions are those of the walking pattern for ``gait``, seen
         from the hip, with the upper body held fixed. Every joint's
-        perfect-tracking torque must be reachable at the mean pressure
-        ``pm_pa`` (both pressures within 0..3.5 bar), or GaitInfeasibleError.
+        perfect-tracking torque must lie inside its band at its pm
+        (:meth:`resolve_pm`; ``"auto"`` chooses it), or GaitInfeasibleError.
         """
         if cycles < 1:
             raise GaitInfeasibleError(f"cycles must be >= 1, got {cycles}",
@@ -283,8 +324,138 @@ class GaitPlanner:
         susp = SuspendedGait(pattern, mech)
         t = np.linspace(0.0, susp.duration_s, 100 * 2 * cycles + 1)
         self._check_ranges(susp.states(t)[0], t, "suspended", gait)
-        self._check_torques(susp, t, mech, pm_pa)
+        susp.pm = self.resolve_pm(self.torque_demand(susp, t, mech), pm_pa, gait)
         return susp
+
+    # --- torques against the muscles' bands (eqs. 4-7) ----------------------------------------
+    def torque_demand(self, trajectory: Trajectory, t_s: ArrayLike,
+                      mechanics: Mechanics | None = None, phase: str = "") -> TorqueDemand:
+        """What ``trajectory`` asks of each joint at the instants ``t_s`` (s): the
+        perfect-tracking joint torques (inverse dynamics of eq. 2 on this planner's
+        model, ``mechanics`` of the trajectory's configuration) and the torque
+        functions t1, t2 of eq. 4 at the planned angles. ``phase`` names the phase
+        in refusals (e.g. ``"double support 2"`` for a walking gait)."""
+        mech = mechanics or (self.mechanics if trajectory.configuration == "single_support"
+                             else Mechanics(self.params, trajectory.configuration))
+        t = np.atleast_1d(np.asarray(t_s, float))
+        q, w, a = trajectory.states(t)
+        theta = np.array([mech.joint_angles(q[k]) for k in range(len(t))])
+        tau = np.array([mech.joint_torques(mech.inverse_dynamics(q[k], w[k], a[k]))
+                        for k in range(len(t))])
+        def tfs(offset: float) -> FloatArray:
+            return np.array([[joint.torque_functions(float(theta[k, j]) + offset)
+                              for j, joint in enumerate(self._joints)] for k in range(len(t))])
+
+        tf = tfs(0.0)
+        dtf = (tfs(_TF_STEP_RAD) - tfs(-_TF_STEP_RAD)) / (2 * _TF_STEP_RAD)
+        return TorqueDemand(trajectory.configuration, phase, t, theta, tau, tf[..., 0],
+                            tf[..., 1], dtf[..., 0], dtf[..., 1])
+
+    def pm_windows(self, demand: TorqueDemand) -> tuple[FloatArray, FloatArray]:
+        """(pm_low, pm_high) per joint, Pa: the mean pressures whose band holds every
+        sample of ``demand`` with :attr:`margin` (empty, low > high, when none does)."""
+        m = self.margin.of(demand.tau_nm, demand.t1_nm_per_pa, demand.t2_nm_per_pa)
+        low, high = pm_window(demand.t1_nm_per_pa, demand.t2_nm_per_pa, demand.tau_nm - m,
+                              demand.tau_nm + m, self.params.muscle.max_gauge_pa)
+        return low.max(axis=0), high.min(axis=0)
+
+    def resolve_pm(self, demand: TorqueDemand, pm_pa: PmRequest,
+                   gait: GaitParameters) -> PmChoice:
+        """Check (or choose) every joint's pm against ``demand``; the walking gait
+        calls this per phase.
+
+        A given pm must hold every required torque inside the joint's band
+        (:func:`host_pc.delta_p.torque_band`) with :attr:`margin`. A joint asked
+        ``None`` (or every joint, for ``"auto"``) gets the lowest pm that does
+        (:func:`host_pc.delta_p.pm_window`) and whose passive stiffness keeps the
+        pressure control's dead band (the margin's ``pressure_pa``) from moving it
+        more than :data:`host_pc.gait.PM_AUTO_TRACKING_RAD`
+        (:func:`host_pc.delta_p.pm_for_tracking`), rounded up to 10 mbar and at
+        most the window's top: the least air and the most compliant joint that
+        still tracks. Raises GaitInfeasibleError naming the joint,
+        the time, the torque, the band and the parameter that helps: that joint's
+        pm when another pm would do, else (no pm would) the payload or the gait
+        parameter whose change most reduces the excess (``gait`` for probing).
+        """
+        requested = _pm_request(pm_pa)
+        low, high = self.pm_windows(demand)
+        tracking = pm_for_tracking(demand.t1_nm_per_pa, demand.t2_nm_per_pa,
+                                   demand.dt1_nm_per_pa_rad, demand.dt2_nm_per_pa_rad,
+                                   self.margin.pressure_pa, PM_AUTO_TRACKING_RAD).max(axis=0)
+        chosen = []
+        for j, want in enumerate(requested):
+            if not low[j] <= high[j]:
+                self._refuse_any_pm(demand, j, gait)
+            if want is None:
+                chosen.append(_auto_pm(float(low[j]), float(high[j]), float(tracking[j])))
+            elif not low[j] - 1e-6 <= want <= high[j] + 1e-6:
+                self._refuse_pm(demand, j, want, float(low[j]), float(high[j]))
+            else:
+                chosen.append(want)
+        return PmChoice(tuple(chosen), tuple(float(x) for x in low),
+                        tuple(float(x) for x in high), tuple(float(x) for x in tracking),
+                        tuple(w is None for w in requested), self.margin)
+
+    def _refuse_pm(self, demand: TorqueDemand, j: int, pm: float, low: float,
+                   high: float) -> None:
+        """Joint j's pm is outside its window [low, high]: name the pm."""
+        p_max = self.params.muscle.max_gauge_pa
+        lo, hi = torque_band(demand.t1_nm_per_pa[:, j], demand.t2_nm_per_pa[:, j], pm, p_max)
+        k, tau, m = _worst_sample(demand, j, lo, hi, self.margin)
+        name = demand.joint_names[j]
+        if pm < low:
+            fix = f"raise the pm of {name} to at least {low / 1e5:.2f} bar"
+        else:
+            fix = f"lower the pm of {name} to at most {high / 1e5:.2f} bar"
+        raise GaitInfeasibleError(
+            f"{name} needs {tau:.1f} N m at t = {demand.t_s[k]:.3f} s{demand.where} "
+            f"({math.degrees(demand.theta_rad[k, j]):.1f} deg) with a {m:.1f} N m margin, "
+            f"beyond what its muscles give at pm = {pm / 1e5:.2f} bar ({lo[k]:.1f}.."
+            f"{hi[k]:.1f} N m); {fix} (its band holds the gait from {low / 1e5:.2f} to "
+            f"{high / 1e5:.2f} bar), or let the planner choose it (pm \"auto\")",
+            joint=name, parameter=PM_PARAMETER)
+
+    def _refuse_any_pm(self, demand: TorqueDemand, j: int, gait: GaitParameters) -> None:
+        """No pm holds joint j's torques: name the payload or the gait parameter."""
+        p_max = self.params.muscle.max_gauge_pa
+        t1, t2 = demand.t1_nm_per_pa[:, j], demand.t2_nm_per_pa[:, j]
+        lo, hi = torque_band(t1, t2, p_max / 2, p_max)  # the widest band
+        k, tau, m = _worst_sample(demand, j, lo, hi, self.margin)
+        configuration = demand.configuration
+
+        def excess(g: GaitParameters, params: PlantParams) -> float:
+            return self._widest_band_excess(g, params, configuration, j)
+
+        parameter, direction = _blame(gait, self.params, excess, _default_gait(configuration),
+                                      payload=True)
+        if parameter == PAYLOAD_PARAMETER:
+            now = payload_kg(self.params)
+            requested = f"{now:g} kg; Table 1: {TABLE1_LINKS[2].mass_kg:g} kg"
+        else:
+            requested = f"{getattr(gait, parameter)}"
+        name = demand.joint_names[j]
+        raise GaitInfeasibleError(
+            f"{name} needs {tau:.1f} N m at t = {demand.t_s[k]:.3f} s{demand.where} "
+            f"({math.degrees(demand.theta_rad[k, j]):.1f} deg) with a {m:.1f} N m margin, "
+            f"beyond what its muscles give at any pm (at most {lo[k]:.1f}..{hi[k]:.1f} N m, "
+            f"one muscle at {p_max / 1e5:.1f} bar and the other empty); {direction} "
+            f"{parameter} (requested {requested})", joint=name, parameter=parameter)
+
+    def _widest_band_excess(self, gait: GaitParameters, params: PlantParams,
+                            configuration: str, j: int) -> float:
+        """How far (N m) joint j's torque with margin leaves the widest band, on the
+        pendulum-guess motion with the body upright (cheap; for blame probing)."""
+        planner = self if params is self.params else GaitPlanner(params, self.margin)
+        plan = _kinematic_plan(gait, planner._pendulum_guess(gait), planner.lengths)
+        traj: Trajectory = plan
+        if configuration != "single_support":
+            traj = SuspendedGait(WalkingPattern(plan, 2), Mechanics(params, configuration))
+        demand = planner.torque_demand(traj, np.linspace(0.0, traj.duration_s, 61))
+        p_max = params.muscle.max_gauge_pa
+        tau, t1, t2 = demand.tau_nm[:, j], demand.t1_nm_per_pa[:, j], demand.t2_nm_per_pa[:, j]
+        m = self.margin.of(tau, t1, t2)
+        lo, hi = torque_band(t1, t2, p_max / 2, p_max)
+        return float(np.max(np.maximum(tau + m - hi, lo - (tau - m))))
 
     # --- pieces ----------------------------------------------------------------------------
     def _pendulum_guess(self, gait: GaitParameters) -> HipBoundary:
@@ -363,39 +534,6 @@ class GaitPlanner:
             worst = max(worst, knee_min + beyond / lo if beyond > 0 else worst)
         return worst
 
-    def _check_torques(self, trajectory: Trajectory, t: FloatArray, mech: Mechanics,
-                       pm_pa: float | None) -> None:
-        """Perfect-tracking joint torques must lie within what the muscles can give.
-
-        With ``pm_pa`` None, joint i can give ``-p_max t2 .. p_max t1`` (eq. 4
-        with one muscle at the working limit and the other empty); with a mean
-        pressure, what eqs. 5-6 reach with both pressures inside 0..p_max.
-        """
-        p_max = self.params.muscle.max_gauge_pa
-        if pm_pa is None:
-            hi_1, lo_1, hi_2, lo_2 = p_max, 0.0, 0.0, p_max
-            where = f"at {p_max / 1e5:.1f} bar"
-        else:
-            dp = min(pm_pa, p_max - pm_pa)
-            hi_1, lo_1, hi_2, lo_2 = pm_pa + dp, pm_pa - dp, pm_pa - dp, pm_pa + dp
-            where = f"at pm = {pm_pa / 1e5:.2f} bar"
-        q, w, a = trajectory.states(t)
-        names = JOINT_NAMES[trajectory.configuration]
-        for k in range(len(t)):
-            tau = mech.joint_torques(mech.inverse_dynamics(q[k], w[k], a[k]))
-            theta = mech.joint_angles(q[k])
-            for j, joint in enumerate(self._joints):
-                t1, t2 = joint.torque_functions(float(theta[j]))
-                lo, hi = lo_1 * t1 - lo_2 * t2, hi_1 * t1 - hi_2 * t2
-                if not lo <= tau[j] <= hi:
-                    fix = ("reduce speed_m_per_s" if pm_pa is None else
-                           "change pm_pa, hip_height_m or step_length_m")
-                    raise GaitInfeasibleError(
-                        f"{names[j]} needs {tau[j]:.1f} N m at t = {t[k]:.3f} s "
-                        f"({math.degrees(theta[j]):.1f} deg), beyond what its muscles give "
-                        f"{where} ({lo:.1f}..{hi:.1f} N m); {fix}",
-                        joint=names[j], parameter="speed_m_per_s" if pm_pa is None else "pm_pa")
-
     def _limits(self) -> FloatArray:
         return np.array([[g.theta_min_rad, g.theta_max_rad]
                          for g in self.params.joint_geometries()])
@@ -416,7 +554,9 @@ class GaitPlanner:
             return
         k, j = np.unravel_index(int(np.argmax(excess)), excess.shape)
         name = JOINT_NAMES[configuration][j]
-        parameter, direction = _blame(gait, self._kinematic_violation)
+        parameter, direction = _blame(gait, self.params,
+                                      lambda g, _: self._kinematic_violation(g),
+                                      _default_gait(configuration))
         lo, hi = np.degrees(limits[j])
         if math.isfinite(angles[k, j]):
             reached = f"reaches {math.degrees(angles[k, j]):.1f} deg"
@@ -514,28 +654,141 @@ def _range_excess(q: FloatArray, mech: Mechanics, limits: FloatArray,
     return excess, angles
 
 
-def _blame(gait: GaitParameters, violation: Callable[[GaitParameters], float],
-           ) -> tuple[str, str]:
+def _default_gait(configuration: str) -> GaitParameters:
+    """The feasible defaults a request is compared with (§5, or the §6 hanging gait)."""
+    return GaitParameters() if configuration == "single_support" else SUSPENDED_GAIT
+
+
+def payload_kg(params: PlantParams) -> float:
+    """The upper body's mass (Table 1 link 3, "a possible payload") as a scenario gives
+    it: ``params``' value without the model's mass error, which scales every link alike."""
+    error = params.body.links[0].mass_kg / TABLE1_LINKS[0].mass_kg
+    return params.body.links[2].mass_kg / error
+
+
+def with_payload_kg(params: PlantParams, mass_kg: float) -> PlantParams:
+    """``params`` with the upper body at ``mass_kg`` (before the model's mass error)."""
+    error = params.body.links[0].mass_kg / TABLE1_LINKS[0].mass_kg
+    links = list(params.body.links)
+    links[2] = replace(links[2], mass_kg=mass_kg * error)
+    return replace(params, body=replace(params.body, links=tuple(links)))
+
+
+def _blame(gait: GaitParameters, params: PlantParams,
+           violation: Callable[[GaitParameters, PlantParams], float],
+           default: GaitParameters, payload: bool = False) -> tuple[str, str]:
     """The parameter to change, and which way: the one whose change most reduces
     the violation, looked for first among those the request changed from the
-    defaults (the §5 gait is feasible, so one of them made it infeasible)."""
-    base = violation(gait)
-    default = GaitParameters()
-    changed = [(n, st) for n, st in _BLAMEABLE if getattr(gait, n) != getattr(default, n)]
-    for candidates in (changed, list(_BLAMEABLE)):
+    ``default`` gait and Table 1's payload (the defaults are feasible, so one of
+    those made it infeasible). With ``payload``, the upper-body mass is a candidate."""
+    base = violation(gait, params)
+    candidates: list[tuple[str, bool, Callable[[float], tuple[GaitParameters, PlantParams]]]] = []
+    for name, step in _BLAMEABLE:
+        def probe(sign: float, name: str = name, step: float = step,
+                  ) -> tuple[GaitParameters, PlantParams]:
+            return replace(gait, **{name: getattr(gait, name) + sign * step}), params
+        candidates.append((name, getattr(gait, name) != getattr(default, name), probe))
+    if payload:
+        mass = payload_kg(params)
+
+        def probe_payload(sign: float) -> tuple[GaitParameters, PlantParams]:
+            if mass + sign * _PAYLOAD_STEP_KG <= 0:
+                raise ParameterError("no payload below 0 kg")
+            return gait, with_payload_kg(params, mass + sign * _PAYLOAD_STEP_KG)
+        changed = abs(mass - TABLE1_LINKS[2].mass_kg) > 1e-9 * TABLE1_LINKS[2].mass_kg
+        candidates.append((PAYLOAD_PARAMETER, changed, probe_payload))
+    changed_names = [c for c in candidates if c[1]]
+    for group in (changed_names, candidates):
         best: tuple[float, str, str] | None = None
-        for name, step in candidates:
+        for name, _, make in group:
             for sign in (+1.0, -1.0):
                 try:
-                    probe = replace(gait, **{name: getattr(gait, name) + sign * step})
+                    gain = base - violation(*make(sign))
                 except ParameterError:  # a probe outside the valid range is skipped
                     continue
-                gain = base - violation(probe)
                 if gain > 0 and (best is None or gain > best[0]):
                     best = (gain, name, "increase" if sign > 0 else "reduce")
         if best is not None:
             return best[1], best[2]
-    return (changed[0][0] if changed else "speed_m_per_s"), "change"
+    return (changed_names[0][0] if changed_names else "speed_m_per_s"), "change"
+
+
+@dataclass(frozen=True)
+class TorqueDemand:
+    """What a motion asks of each joint: per sample (rows) and joint (columns, unit
+    order), the perfect-tracking torque and the torque functions of eq. 4 at the
+    planned angle (:meth:`GaitPlanner.torque_demand`)."""
+
+    configuration: str
+    phase: str
+    t_s: FloatArray  #: (n,) instants, s
+    theta_rad: FloatArray  #: (n, 6) joint angles
+    tau_nm: FloatArray  #: (n, 6) joint torques, N m
+    t1_nm_per_pa: FloatArray  #: (n, 6) eq. 4's t1
+    t2_nm_per_pa: FloatArray  #: (n, 6) eq. 4's t2
+    dt1_nm_per_pa_rad: FloatArray  #: (n, 6) d t1 / d theta
+    dt2_nm_per_pa_rad: FloatArray  #: (n, 6) d t2 / d theta
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return JOINT_NAMES[self.configuration]
+
+    @property
+    def where(self) -> str:
+        """`` (phase)`` for messages, or nothing."""
+        return f" ({self.phase})" if self.phase else ""
+
+
+@dataclass(frozen=True)
+class PmChoice:
+    """Each joint's mean pressure (unit order, Pa gauge) as checked or chosen, with
+    the window of pm that holds the demand with the margin and which were chosen."""
+
+    pm_pa: tuple[float, ...]
+    #: The window of pm whose band holds the demand with the margin.
+    low_pa: tuple[float, ...]
+    high_pa: tuple[float, ...]
+    #: The pm whose stiffness keeps the dead band's angle error within tolerance.
+    tracking_pa: tuple[float, ...]
+    auto: tuple[bool, ...]
+    margin: TorqueMargin
+
+
+def _auto_pm(low_pa: float, high_pa: float, tracking_pa: float) -> float:
+    """The ``"auto"`` choice in the window [low, high]: at least ``low`` and, where the
+    window allows, ``tracking``; on the 10 mbar grid where it fits."""
+    step = PM_AUTO_STEP_PA
+    pm = math.ceil(max(low_pa, tracking_pa, step) / step - 1e-9) * step
+    if pm > high_pa:
+        pm = math.floor(high_pa / step + 1e-9) * step
+    return pm if low_pa <= pm <= high_pa else 0.5 * (low_pa + high_pa)
+
+
+def _pm_request(pm_pa: PmRequest) -> list[float | None]:
+    """Six entries, None where the planner chooses."""
+    if isinstance(pm_pa, str):
+        if pm_pa != "auto":
+            raise ParameterError(f"pm must be a number, six numbers or 'auto', got {pm_pa!r}")
+        return [None] * 6
+    if isinstance(pm_pa, int | float):
+        values: list[float | None] = [float(pm_pa)] * 6
+    else:
+        values = [None if v is None else float(v) for v in pm_pa]
+    if len(values) != 6:
+        raise ParameterError(f"pm takes one value or 6 (unit order), got {len(values)}")
+    for v in values:
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ParameterError(f"pm must be > 0 Pa gauge, got {v}")
+    return values
+
+
+def _worst_sample(demand: TorqueDemand, j: int, lo: FloatArray, hi: FloatArray,
+                  margin: TorqueMargin) -> tuple[int, float, float]:
+    """(sample, torque, margin) where joint j's torque leaves [lo, hi] the most."""
+    tau = demand.tau_nm[:, j]
+    m = margin.of(tau, demand.t1_nm_per_pa[:, j], demand.t2_nm_per_pa[:, j])
+    k = int(np.argmax(np.maximum(tau + m - hi, lo - (tau - m))))
+    return k, float(tau[k]), float(m[k])
 
 
 class WalkingPattern:
@@ -633,6 +886,8 @@ class SuspendedGait:
         self.pattern = pattern
         self.mechanics = mechanics
         self.lengths = pattern.plan.lengths
+        #: Each joint's pm as checked or chosen (set by :meth:`GaitPlanner.suspended`).
+        self.pm: PmChoice | None = None
 
     @property
     def duration_s(self) -> float:

@@ -154,14 +154,36 @@ class JointGeometry:
 
 
 _DEG = math.pi / 180.0
-#: Ankle, -30..30 deg (paper §2). Positive = dorsiflexion: muscle 1 is in front.
-ANKLE = JointGeometry("ankle", -30 * _DEG, 30 * _DEG, 0.1967, 0.0399, 154.7 * _DEG, 0.3243, 0)
-#: Knee, 15..65 deg flexion (paper §2). Positive torque flexes: muscle 1 is the
-#: rear (flexor) muscle, muscle 2 the front (extensor).
-KNEE = JointGeometry("knee", 15 * _DEG, 65 * _DEG, 0.1500, 0.0368, 147.0 * _DEG, 0.2709, 1)
-#: Hip, -35..15 deg (paper §2), positive = thigh backward (extension): muscle 1
-#: is the rear muscle.
-HIP = JointGeometry("hip", -35 * _DEG, 15 * _DEG, 0.1977, 0.0362, 148.2 * _DEG, 0.2711, 1)
+# Joint ranges (paper §2) and which muscle is in front. Ankle: positive =
+# dorsiflexion, muscle 1 in front. Knee: positive torque flexes, muscle 1 is the
+# rear (flexor) muscle, muscle 2 the front (extensor). Hip: positive = thigh
+# backward (extension), muscle 1 the rear muscle.
+
+#: ``fig4_line`` set (the first substitute): each muscle's torque at 3 bar on a
+#: line from 70 N m (longest) to 25 N m (most contracted), the shape of Fig. 4.
+ANKLE_FIG4_LINE = JointGeometry("ankle", -30 * _DEG, 30 * _DEG, 0.1967, 0.0399, 154.7 * _DEG,
+                                0.3243, 0)
+KNEE_FIG4_LINE = JointGeometry("knee", 15 * _DEG, 65 * _DEG, 0.1500, 0.0368, 147.0 * _DEG,
+                               0.2709, 1)
+HIP_FIG4_LINE = JointGeometry("hip", -35 * _DEG, 15 * _DEG, 0.1977, 0.0362, 148.2 * _DEG,
+                              0.2711, 1)
+
+#: ``gait_band`` set (the default, *substitute*): the band each joint's muscles
+#: give at the gait's pm (eqs. 4-7) holds the §5 single-support gait at 2 bar and
+#: the §6 hanging gait with the §5 step at 2.5 bar with the planner's margin to
+#: spare, both muscles within 5..35 % (scripts/design_joint_geometry.py, docs/model.md).
+ANKLE = JointGeometry("ankle", -30 * _DEG, 30 * _DEG, 0.0882, 0.0292, 150.4 * _DEG, 0.2445, 0)
+KNEE = JointGeometry("knee", 15 * _DEG, 65 * _DEG, 0.0629, 0.0629, 155.3 * _DEG, 0.2580, 1)
+HIP = JointGeometry("hip", -35 * _DEG, 15 * _DEG, 0.0587, 0.0587, 154.4 * _DEG, 0.2473, 1)
+
+#: The named joint-geometry sets (ankle, knee, hip), so that a result obtained with
+#: an earlier substitute can be reproduced (``PlantParams.with_joint_geometry``, the
+#: scenario's ``[plant] joint_geometry``).
+JOINT_GEOMETRY_SETS: dict[str, tuple[JointGeometry, JointGeometry, JointGeometry]] = {
+    "gait_band": (ANKLE, KNEE, HIP),
+    "fig4_line": (ANKLE_FIG4_LINE, KNEE_FIG4_LINE, HIP_FIG4_LINE),
+}
+DEFAULT_JOINT_GEOMETRY = "gait_band"
 
 
 @dataclass(frozen=True)
@@ -222,6 +244,21 @@ class PlantParams:
     def default(cls) -> PlantParams:
         """Table 1 and the reference values of lucy-parameters.md."""
         return cls()
+
+    def with_joint_geometry(self, name: str) -> PlantParams:
+        """These parameters with the joint geometries of the named set
+        (:data:`JOINT_GEOMETRY_SETS`)."""
+        try:
+            ankle, knee, hip = JOINT_GEOMETRY_SETS[name]
+        except KeyError:
+            raise ParameterError(f"unknown joint geometry {name!r}; valid: "
+                                 f"{', '.join(JOINT_GEOMETRY_SETS)}") from None
+        return replace(self, ankle=ankle, knee=knee, hip=hip)
+
+    def joint_geometry_name(self) -> str | None:
+        """The name of the set these joint geometries are (None: none of them)."""
+        return next((name for name, geoms in JOINT_GEOMETRY_SETS.items()
+                     if geoms == (self.ankle, self.knee, self.hip)), None)
 
     def joint_geometries(self) -> tuple[JointGeometry, ...]:
         """Geometry of the six joints in unit order: ankle, knee, hip, hip, knee, ankle."""
