@@ -97,7 +97,7 @@ def run_scipy(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
     kernel = _rhs_into
     work = np.empty(WORK_SIZE)
     atol = np.concatenate([np.full(6, 1e-9), np.full(6, 1e-7), np.full(12, 1e-2),
-                           np.full(12, 1e-12), np.full(2, 1e-12)])
+                           np.full(12, 1e-12), np.full(STATE_SIZE - 36, 1e-12)])
     assert atol.size == STATE_SIZE
     p_supply_abs = ref.supply_gauge_pa + ref.params.pneumatics.atmosphere_pa
     n = int(round(duration_s * 1e9 / PERIOD_NS))

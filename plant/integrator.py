@@ -1,6 +1,6 @@
 """The hybrid right-hand side and its fixed-step RK4 (paper §4.3, Fig. 8).
 
-State vector (SI, 38 entries):
+State vector (SI, 62 entries):
 
 * ``x[0:6]``   q, absolute link angles, rad (eq. 9)
 * ``x[6:12]``  w = dq/dt, rad/s
@@ -8,10 +8,13 @@ State vector (SI, 38 entries):
 * ``x[24:36]`` m, muscle air masses, kg (eq. 16)
 * ``x[36]``    air mass drawn from the supply, kg (integral of the inlet flows)
 * ``x[37]``    air mass let out to the atmosphere, kg (integral of the outlet flows)
+* ``x[38:50]`` air mass each muscle drew from the supply, kg (its inlet flow's integral)
+* ``x[50:62]`` air mass each muscle let out to the atmosphere, kg (its outlet flow's integral)
 
-The last two are integrated by the same RK4 as the chambers, so that the mass
-balance sum(m) - sum(m0) = x[36] - x[37] is a property of the flows, not of a
-separate book-keeping.
+The integrals are integrated by the same RK4 as the chambers, so that the mass
+balances sum(m) - sum(m0) = x[36] - x[37] and m_k - m_k0 = x[38 + k] - x[50 + k]
+are properties of the flows, not of a separate book-keeping. (Backflow, a
+chamber above the supply or below the atmosphere, counts negative.)
 
 Everything here is numba-compiled: the RK4 loop between two events runs in
 one call (see :func:`rk4_advance`).
@@ -72,7 +75,9 @@ IX_P = slice(12, 24)
 IX_M = slice(24, 36)
 IX_SUPPLY = 36
 IX_EXHAUST = 37
-STATE_SIZE = 38
+IX_DRAWN = slice(38, 50)
+IX_EXHAUSTED = slice(50, 62)
+STATE_SIZE = 62
 
 WORK_SIZE = 66
 
@@ -148,6 +153,8 @@ def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: fl
             if n_in[mi] == 0 and n_out[mi] == 0:  # closed muscle: the common case
                 out[12 + mi] = -n_poly * p_abs * vdot / volume
                 out[24 + mi] = 0.0
+                out[38 + mi] = 0.0
+                out[50 + mi] = 0.0
             else:
                 t_k = p_abs * volume / (x[24 + mi] * r_gas)
                 m_in, m_ex, energy = chamber_flows(p_abs, t_k, n_in[mi], n_out[mi],
@@ -155,6 +162,8 @@ def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: fl
                                                    rho0, crit, x_lam, t_ref)
                 out[12 + mi] = n_poly / volume * (energy - p_abs * vdot)
                 out[24 + mi] = m_in - m_ex
+                out[38 + mi] = m_in
+                out[50 + mi] = m_ex
                 out[IX_SUPPLY] += m_in
                 out[IX_EXHAUST] += m_ex
             if h_half == 0.0:

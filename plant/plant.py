@@ -1,10 +1,10 @@
 """LucyPlant: the hybrid pneumatic-mechanical model on the virtual clock (paper §4).
 
-The plant holds the 12 mechanical and 24 pneumatic states (plus two supply /
-exhaust mass integrals, see :mod:`plant.integrator`), the 72 valves with their
-command delay line, and the supply pressure. It advances in integer
-nanoseconds: :meth:`LucyPlant.advance_to` integrates with RK4 on the 50 us grid
-and splits exactly at every instant where a valve's delayed command takes
+The plant holds the 12 mechanical and 24 pneumatic states (plus the supply /
+exhaust mass integrals, in total and per muscle, see :mod:`plant.integrator`),
+the 72 valves with their command delay line, and the supply pressure. It
+advances in integer nanoseconds: :meth:`LucyPlant.advance_to` integrates with
+RK4 on the 50 us grid and splits exactly at every instant where a valve's delayed command takes
 effect or the supply changes.
 
 Valve commands use each joint unit's 12-bit port: bits 0-1 the inlets of
@@ -23,7 +23,9 @@ from numpy.typing import NDArray
 
 from lucy_hil.errors import ParameterError
 from plant.integrator import (
+    IX_DRAWN,
     IX_EXHAUST,
+    IX_EXHAUSTED,
     IX_M,
     IX_P,
     IX_Q,
@@ -313,6 +315,21 @@ class LucyPlant:
     def air_exhausted_kg(self) -> float:
         """Air mass let out to the atmosphere since the start, kg."""
         return float(self.x[IX_EXHAUST])
+
+    def air_drawn_muscles_kg(self) -> NDArray[np.float64]:
+        """Air mass each muscle drew from the supply since the start (12, muscle 2k+i), kg.
+
+        Their sum is :attr:`air_drawn_kg` (up to rounding); backflow into the supply
+        counts negative.
+        """
+        return self.x[IX_DRAWN].copy()
+
+    def air_exhausted_muscles_kg(self) -> NDArray[np.float64]:
+        """Air mass each muscle let out to the atmosphere since the start (12), kg.
+
+        m_k - m_k(0) = drawn_k - exhausted_k (:meth:`air_drawn_muscles_kg`).
+        """
+        return self.x[IX_EXHAUSTED].copy()
 
     def outputs(self) -> PlantOutputs:
         """Sensor values and bench figures now (one evaluation of the right-hand side)."""

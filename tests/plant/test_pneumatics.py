@@ -86,6 +86,35 @@ def test_mass_balance_with_switching_valves() -> None:
     assert abs(change - flows) <= 1e-9 * (plant.air_drawn_kg + abs(plant.air_exhausted_kg))
 
 
+def test_per_muscle_air_drawn_sums_to_the_total_and_balances_each_muscle() -> None:
+    plant = LucyPlant(joint_angles_rad=POSE, gauge_pressures_pa=1.5e5)
+    rng = np.random.default_rng(8)
+    m0 = plant.air_masses_kg()
+    t = 0
+    for _ in range(300):
+        t += int(rng.integers(100_000, 700_000))
+        plant.command_valves(t, int(rng.integers(0, 6)), int(rng.integers(0, 1 << 12)))
+        plant.advance_to(t)
+    plant.advance_to(t + 2_000_000)
+    drawn = plant.air_drawn_muscles_kg()
+    exhausted = plant.air_exhausted_muscles_kg()
+    assert drawn.shape == (12,) and exhausted.shape == (12,)
+    assert np.count_nonzero(drawn > 1e-6) >= 10  # nearly every muscle really drew air
+    assert len(set(np.round(drawn, 9))) == 12  # and each its own amount
+    scale = plant.air_drawn_kg + plant.air_exhausted_kg
+    assert abs(drawn.sum() - plant.air_drawn_kg) <= 1e-12 * scale
+    assert abs(exhausted.sum() - plant.air_exhausted_kg) <= 1e-12 * scale
+    change = plant.air_masses_kg() - m0
+    assert np.abs(change - (drawn - exhausted)).max() <= 1e-9 * scale
+    # a closed muscle draws nothing: only joint 0's muscle 1 gets an inlet
+    quiet = LucyPlant(joint_angles_rad=POSE, gauge_pressures_pa=1.0e5, frozen=True)
+    quiet.command_valves(0, 0, ONE_INLET_M1)
+    quiet.advance_to(5_000_000)
+    drawn = quiet.air_drawn_muscles_kg()
+    assert drawn[0] > 0.0 and np.all(drawn[1:] == 0.0)
+    assert drawn[0] == quiet.air_drawn_kg
+
+
 @pytest.mark.parametrize("p0_gauge_pa", [0.0, -0.7e5])
 def test_choked_filling_of_a_fixed_volume_matches_the_analytic_time(p0_gauge_pa: float) -> None:
     """One inlet into a fixed volume: while choked, dP/dt = n r T_sup m_dot* / V exactly."""
