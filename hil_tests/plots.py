@@ -17,6 +17,10 @@ Suspended (paper §6): Fig. 16 ``fig16_joint_tracking.png`` (desired and
 measured ankle, knee and hip of one leg) and Figs. 17, 18 (that knee's front
 and rear pressures, drawn like Figs. 10 and 11).
 
+Both, given the joints' mean pressures: ``pm_air.png``, each joint's pm (eqs.
+5-6; the ones the planner chose marked "auto") and the air its two muscles
+drew from the supply over the run.
+
 Absolute angles come from the joint angles through the mechanics' own map
 (``joint = B q + offset``, :class:`plant.mechanics.Mechanics`): in single
 support theta_1 = ankle, theta_2 = theta_1 - knee, theta_3 = theta_2 - hip.
@@ -186,15 +190,56 @@ def plot_suspended(arrays: Mapping[str, NDArray[Any]], out_dir: str | Path,
     return written
 
 
+def plot_pm_air(arrays: Mapping[str, NDArray[Any]], configuration: str, pm_pa: Sequence[float],
+                out_dir: str | Path, title: str = "run",
+                pm_auto: Sequence[bool] | None = None) -> Path:
+    """``pm_air.png``: each joint's mean pressure pm (bars; "auto" where the planner
+    chose it) and the air each joint drew from the supply over the run (lines, g)."""
+    check_arrays(arrays)
+    if len(pm_pa) != len(JOINT_NAMES[configuration]):
+        raise ParameterError(f"pm_pa needs {len(JOINT_NAMES[configuration])} values, "
+                             f"got {len(pm_pa)}")
+    joints = JOINT_NAMES[configuration]
+    auto = list(pm_auto) if pm_auto is not None else [False] * len(joints)
+    t = _time_s(arrays)
+    air_g = column(arrays, "air_drawn_joint_kg") * 1e3
+    air_g = air_g - (air_g[0] if air_g.size else 0.0)
+    fig, (a1, a2) = _figure(f"{title}: mean pressure and air per joint", rows=2)
+    a2.set_xlabel("")
+    x = np.arange(len(joints))
+    bars = a1.bar(x, np.asarray(pm_pa, float) / PA_PER_BAR,
+                  color=["C2" if a else "C0" for a in auto])
+    for bar, a in zip(bars, auto, strict=True):
+        a1.annotate(f"{bar.get_height():.2f}" + (" auto" if a else ""),
+                    (bar.get_x() + bar.get_width() / 2, bar.get_height()), ha="center",
+                    va="bottom", fontsize=7)
+    a1.set_xticks(x, [n.replace("_", " ") for n in joints], fontsize=7)
+    a1.set_ylabel("pm (bar)")
+    for k, name in enumerate(joints):
+        a2.plot(t, air_g[:, k], lw=1.0, label=name.replace("_", " "))
+    a2.set_ylabel("Air drawn (g)")
+    a2.set_xlabel("Time (s)")
+    a2.legend(loc="upper left", fontsize=7, ncol=2)
+    return _save(fig, Path(out_dir) / "pm_air.png")
+
+
 def plot_run(arrays: Mapping[str, NDArray[Any]], configuration: str, out_dir: str | Path,
-             title: str | None = None) -> list[Path]:
-    """The paper's figures for a run of ``configuration``; the files written."""
+             title: str | None = None, pm_pa: Sequence[float] | None = None,
+             pm_auto: Sequence[bool] | None = None) -> list[Path]:
+    """The paper's figures for a run of ``configuration`` and, given the joints'
+    mean pressures, :func:`plot_pm_air`; the files written."""
     if configuration not in CONFIGURATIONS:
         raise ParameterError(f"unknown configuration {configuration!r}; valid: "
                              f"{', '.join(CONFIGURATIONS)}")
     if configuration == "single_support":
-        return plot_single_support(arrays, out_dir, title or "single support")
-    return plot_suspended(arrays, out_dir, title or "suspended")
+        written = plot_single_support(arrays, out_dir, title or "single support")
+    else:
+        written = plot_suspended(arrays, out_dir, title or "suspended")
+    if pm_pa is not None:
+        written.append(plot_pm_air(arrays, configuration, pm_pa, out_dir,
+                                   title or configuration.replace("_", " "), pm_auto))
+    return written
 
 
-__all__: Sequence[str] = ("plot_run", "plot_single_support", "plot_suspended", "valve_levels")
+__all__: Sequence[str] = ("plot_pm_air", "plot_run", "plot_single_support", "plot_suspended",
+                          "valve_levels")

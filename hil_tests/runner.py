@@ -107,7 +107,8 @@ class Probe:
             unit_status=self._status, safe=self._safe,
             q_rad=self._B @ q + self._off, qd_rad_s=self._B @ w, tau_nm=tau,
             p_pa=plant.x[12:24], valves=n_in - n_out, zmp_x_m=zmp,
-            body_angle_rad=plant.sensor_body_angle(), air_drawn_kg=plant.air_drawn_kg)
+            body_angle_rad=plant.sensor_body_angle(), air_drawn_kg=plant.air_drawn_kg,
+            air_drawn_joint_kg=plant.air_drawn_joints_kg())
 
 
 def build_bench(scenario: Scenario) -> Testbench:
@@ -214,5 +215,6 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         write_summary(out / "summary.json", summary)
         files.append(out / "summary.json")
         if plots:
-            files += plot_run(arrays, scenario.configuration, out, title=scenario.name)
+            files += plot_run(arrays, scenario.configuration, out, title=scenario.name,
+                              pm_pa=scenario.pm_pa, pm_auto=scenario.pm_auto)
     return RunResult(summary, arrays, bench, recorder, files)

@@ -172,9 +172,9 @@ HIP_FIG4_LINE = JointGeometry("hip", -35 * _DEG, 15 * _DEG, 0.1977, 0.0362, 148.
 #: give at the gait's pm (eqs. 4-7) holds the §5 single-support gait at 2 bar and
 #: the §6 hanging gait with the §5 step at 2.5 bar with the planner's margin to
 #: spare, both muscles within 5..35 % (scripts/design_joint_geometry.py, docs/model.md).
-ANKLE = JointGeometry("ankle", -30 * _DEG, 30 * _DEG, 0.0882, 0.0292, 150.4 * _DEG, 0.2445, 0)
-KNEE = JointGeometry("knee", 15 * _DEG, 65 * _DEG, 0.0629, 0.0629, 155.3 * _DEG, 0.2580, 1)
-HIP = JointGeometry("hip", -35 * _DEG, 15 * _DEG, 0.0587, 0.0587, 154.4 * _DEG, 0.2473, 1)
+ANKLE = JointGeometry("ankle", -30 * _DEG, 30 * _DEG, 0.0891, 0.0283, 149.7 * _DEG, 0.2423, 0)
+KNEE = JointGeometry("knee", 15 * _DEG, 65 * _DEG, 0.0616, 0.0616, 154.5 * _DEG, 0.2574, 1)
+HIP = JointGeometry("hip", -35 * _DEG, 15 * _DEG, 0.0587, 0.0587, 153.9 * _DEG, 0.2500, 1)
 
 #: The named joint-geometry sets (ankle, knee, hip), so that a result obtained with
 #: an earlier substitute can be reproduced (``PlantParams.with_joint_geometry``, the

@@ -324,6 +324,11 @@ class LucyPlant:
         """
         return self.x[IX_DRAWN].copy()
 
+    def air_drawn_joints_kg(self) -> NDArray[np.float64]:
+        """Air mass each joint's two muscles drew from the supply since the start (6, unit
+        order), kg: :meth:`air_drawn_muscles_kg` summed per joint."""
+        return self.x[IX_DRAWN].reshape(-1, 2).sum(axis=1)
+
     def air_exhausted_muscles_kg(self) -> NDArray[np.float64]:
         """Air mass each muscle let out to the atmosphere since the start (12), kg.
 
@@ -397,7 +402,7 @@ class LucyPlant:
         return {"q_rad": mech.rel_matrix @ q + mech.rel_offset, "qd_rad_s": mech.rel_matrix @ w,
                 "tau_nm": tau, "p_pa": self.x[IX_P].copy(), "valves": self._n_in - self._n_out,
                 "zmp_x_m": zmp, "body_angle_rad": self.sensor_body_angle(),
-                "air_drawn_kg": self.air_drawn_kg}
+                "air_drawn_kg": self.air_drawn_kg, "air_drawn_joint_kg": self.air_drawn_joints_kg()}
 
     def mechanical_energy_j(self) -> float:
         """Kinetic + gravitational potential energy of the moving links, J."""

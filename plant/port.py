@@ -30,7 +30,7 @@ FloatArray = NDArray[np.float64]
 
 #: The signals (hil_tests.recorder names, group "plant") every plant gives in :meth:`signals`.
 PLANT_SIGNALS: tuple[str, ...] = ("q_rad", "qd_rad_s", "tau_nm", "p_pa", "valves", "zmp_x_m",
-                                  "body_angle_rad", "air_drawn_kg")
+                                  "body_angle_rad", "air_drawn_kg", "air_drawn_joint_kg")
 
 
 @runtime_checkable

@@ -20,9 +20,10 @@ criterion of the ``gait_band`` set (the default) is that need, measured:
   pressure control's 25 mbar dead band from moving the joint more than 1 deg
   (``host_pc.delta_p.pm_for_tracking``, the rule ``pm = "auto"`` follows);
 * **limits**: both muscles within 5..35 % contraction over the whole range
-  (paper §2), a pull rod of at least 1 cm, a lever of at most 8 cm, an anchor
-  5..35 cm from the axis, and each muscle's torque at 3 bar inside the 20..75 N m
-  of the paper's Fig. 4 (lucy-parameters.md).
+  (paper §2; 0.05 % kept clear for rounding), each muscle's torque still falling
+  1 deg beyond each end of the range, a pull rod of at least 1 cm, a lever of at
+  most 8 cm, an anchor 5..35 cm from the axis, and each muscle's torque at 3 bar
+  inside the 20..75 N m of the paper's Fig. 4 (lucy-parameters.md).
 
 Among the geometries inside the limits, the design takes the one whose smallest
 excess over the margin, over every sample of both gaits, is largest
@@ -69,9 +70,13 @@ from plant.mechanics import Mechanics
 from plant.muscle import M_A, M_B, M_C, M_ELIN, M_EZERO, f_scalar, muscle_vector
 from plant.params import JOINT_GEOMETRY_SETS, PA_PER_BAR, JointGeometry, MuscleParams, PlantParams
 
-#: Limits of the design (module docstring).
-EPS_LOW, EPS_HIGH = 0.05, 0.35
+#: Limits of the design (module docstring); 0.05 % of contraction kept clear so that
+#: the geometry rounded to 0.1 mm and 0.1 deg stays inside.
+EPS_LOW, EPS_HIGH = 0.0505, 0.3495
 ROD_MIN_M = 0.01
+#: Each muscle's torque must fall over the range and this far beyond each end, rad,
+#: so that its peak lies outside the range.
+FALL_BEYOND_RAD = math.radians(1.0)
 TORQUE_3BAR_MIN_NM, TORQUE_3BAR_MAX_NM = 20.0, 75.0
 P_TABLE_BAR = (1, 2, 3)
 #: Search bounds: anchor d (m), lever r (m), phi0 (rad), contraction at the far end.
@@ -173,12 +178,15 @@ def tracking_pm_pa(geometry: JointGeometry, muscle: MuscleParams, theta: np.ndar
 def limit_violation(geometry: JointGeometry, muscle: MuscleParams) -> float:
     """How far the geometry leaves the design's limits (0 inside them)."""
     theta = np.linspace(geometry.theta_min_rad, geometry.theta_max_rad, N_RANGE)
-    tf = _torque_functions(theta, geometry_row(geometry, muscle), muscle.length_m,
-                           muscle_vector(muscle))
+    row, mv = geometry_row(geometry, muscle), muscle_vector(muscle)
+    tf = _torque_functions(theta, row, muscle.length_m, mv)
     eps, t3 = tf[0], tf[2] * 3 * PA_PER_BAR  # muscle 2 is muscle 1's mirror image
+    wide = np.linspace(geometry.theta_min_rad - FALL_BEYOND_RAD,
+                       geometry.theta_max_rad + FALL_BEYOND_RAD, N_RANGE)
+    t_wide = _torque_functions(wide, row, muscle.length_m, mv)[2] * 3 * PA_PER_BAR
     return float(np.sum(np.clip(EPS_LOW - eps, 0, None)) + np.sum(np.clip(eps - EPS_HIGH, 0, None))
                  + 10 * max(ROD_MIN_M - geometry.rod_m(muscle.length_m), 0.0)
-                 + 1e-2 * np.sum(np.clip(np.diff(t3), 0, None))  # muscle 1 contracts with theta
+                 + 1e-2 * np.sum(np.clip(np.diff(t_wide), 0, None))  # muscle 1 contracts
                  + 1e-2 * np.sum(np.clip(TORQUE_3BAR_MIN_NM - t3, 0, None))
                  + 1e-2 * np.sum(np.clip(t3 - TORQUE_3BAR_MAX_NM, 0, None)))
 

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from hil_tests.plots import _absolute, plot_run, plot_single_support, plot_suspended, valve_levels
+from hil_tests.plots import (
+    _absolute,
+    plot_pm_air,
+    plot_run,
+    plot_single_support,
+    plot_suspended,
+    valve_levels,
+)
 from lucy_hil.errors import ParameterError
 from plant.mechanics import Mechanics
 from plant.params import PlantParams
@@ -47,6 +54,19 @@ def test_suspended_figures(tmp_path: Path) -> None:
     assert len(right) == 3
     with pytest.raises(ParameterError, match="leg must be"):
         plot_suspended(arrays, tmp_path, leg="middle")
+
+
+def test_pm_and_air_figure(tmp_path: Path) -> None:
+    arrays = synthetic_recorder(300).as_arrays()
+    pm = (2.0e5, 1.7e5, 1.8e5, 1.8e5, 1.8e5, 2.0e5)
+    paths = plot_run(arrays, "single_support", tmp_path, "synthetic", pm_pa=pm,
+                     pm_auto=(False, True, True, True, True, False))
+    assert paths[-1].name == "pm_air.png" and len(paths) == 8
+    check_png(paths[-1])
+    without = {k: v for k, v in arrays.items() if k != "air_drawn_joint_kg"}  # optional
+    check_png(plot_pm_air(without, "suspended", pm, tmp_path / "s"))
+    with pytest.raises(ParameterError, match="pm_pa needs 6"):
+        plot_pm_air(arrays, "single_support", pm[:3], tmp_path)
 
 
 def test_plot_run_checks_its_input(tmp_path: Path) -> None:

@@ -59,6 +59,7 @@ def row(i: int, n_units: int = 7, safe_window: tuple[int, int] | None = None,
                 tau_nm=20 * np.sin(t + phase) + 1.0, p_des_pa=p_des, p_pa=p_des + 1e3,
                 valves=valves, zmp_x_m=zmp, body_angle_rad=0.02 * np.sin(t),
                 air_drawn_kg=1e-6 * i, unit_status=status, safe=safe,
+                air_drawn_joint_kg=1e-6 * i * np.array([0.3, 0.2, 0.2, 0.1, 0.1, 0.1]),
                 tau_cmd_nm=20 * np.sin(t + phase), zmp_des_x_m=0.0 if zmp == zmp else np.nan,
                 p_meas_pa=p_des + 1.5e3)
 

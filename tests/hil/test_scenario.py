@@ -23,12 +23,15 @@ from hil_tests.scenario import (
     UnitReset,
     UsbCorrupt,
     ValveStuckOpen,
+    infeasible_key,
     load_scenario,
     loads_scenario,
     shipped_scenarios,
     split_unit,
 )
+from host_pc.errors import GaitInfeasibleError
 from host_pc.gait import SUSPENDED_GAIT, GaitParameters
+from host_pc.trajectory import PAYLOAD_PARAMETER, PM_PARAMETER
 from lucy_hil.errors import LucyHilError, ScenarioError
 from plant.mechanics import JOINT_NAMES
 from plant.params import PlantParams
@@ -101,9 +104,11 @@ def test_air_walk_is_section_6() -> None:
     s = load_scenario(SCENARIO_DIR / "air_walk.toml")
     assert s.configuration == "suspended" and s.cycles == 2
     assert s.pm_pa == (2.5e5,) * 6
-    assert s.gait.step_length_m == 0.10 and s.gait.hip_height_m == SUSPENDED_GAIT.hip_height_m
+    # the §5 step and hip height (the joint geometry carries them hanging at 2.5 bar)
+    assert s.gait.step_length_m == GaitParameters().step_length_m == 0.15
+    assert s.gait.hip_height_m == SUSPENDED_GAIT.hip_height_m == GaitParameters().hip_height_m
     assert s.gait.speed_m_per_s * 3.6 == pytest.approx(0.5, rel=1e-6)
-    assert "0.15" in s.description  # says why the step is shorter
+    assert "0.15 m" in s.description
     assert s.joint_names == JOINT_NAMES["suspended"]
 
 
@@ -472,3 +477,57 @@ def test_property_any_number_is_accepted_or_a_scenario_error(value: float) -> No
         assert "plant.valve_delay_ms" in str(exc)
     else:
         assert 0 <= s.plant.valve_delay_ns <= 100_000_000
+
+
+# --- pm_bar: a number, a table per joint, or "auto" -------------------------------------------
+def test_pm_bar_auto_is_chosen_by_the_planner_at_load() -> None:
+    s = load('[gait]\npm_bar = "auto"\n')
+    assert s.pm_auto == (True,) * 6
+    assert all(1e3 <= p <= 3.5e5 for p in s.pm_pa) and s.pm_pa != (2.0e5,) * 6
+    assert s.plan_request() == (None,) * 6
+    assert load("[gait]\npm_bar = 2.0\n").pm_auto == (False,) * 6
+
+
+def test_pm_bar_table_may_leave_joints_to_the_planner() -> None:
+    s = load("""
+[gait.pm_bar]
+stance_ankle = 2.0
+stance_knee = "auto"
+stance_hip = 2.0
+swing_hip = 2.0
+swing_knee = "auto"
+swing_ankle = 2.0
+""")
+    assert s.pm_auto == (False, True, False, False, True, False)
+    assert s.pm_pa[0] == 2.0e5 and s.pm_pa[1] != 2.0e5 and s.pm_pa[4] != 2.0e5
+    assert s.plan_request()[:2] == (2.0e5, None)
+
+
+@pytest.mark.parametrize(("extra", "says"), [
+    ('[gait]\npm_bar = "fast"\n', "gait.pm_bar: 'fast' is not a pressure"),
+    ("[gait]\npm_bar = 4.0\n", "gait.pm_bar: 4 is out of range"),
+    ('[gait.pm_bar]\nstance_ankle = "auto"\n', "gait.pm_bar.stance_knee: missing"),
+])
+def test_bad_pm_bar_is_a_clear_error(extra: str, says: str) -> None:
+    assert says in error(extra)
+
+
+def test_joint_geometry_is_selectable() -> None:
+    s = load('[plant]\njoint_geometry = "fig4_line"\n')
+    assert s.plant.joint_geometry == "fig4_line"
+    assert s.plant_params().joint_geometry_name() == "fig4_line"
+    assert s.estimated_params().joint_geometry_name() == "fig4_line"
+    assert load().plant_params().joint_geometry_name() == "gait_band"
+    assert "plant.joint_geometry: 'fig4' is not one of" in error(
+        '[plant]\njoint_geometry = "fig4"\n')
+
+
+def test_planner_refusals_become_the_key_that_helps() -> None:
+    s = load()
+    for parameter, key in ((PM_PARAMETER, "gait.pm_bar"),
+                           (PAYLOAD_PARAMETER, "plant.upper_body_mass_kg"),
+                           ("step_length_m", "gait.step_length_m")):
+        exc = GaitInfeasibleError("stance_knee needs more", joint="stance_knee",
+                                  parameter=parameter)
+        assert infeasible_key(exc) == key
+        assert str(s.gait_error(exc)) == f"t.toml: {key}: stance_knee needs more"

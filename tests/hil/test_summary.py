@@ -44,6 +44,11 @@ class Info:
     configuration: str = "single_support"
     seed: int = 7
     criteria: tuple[Criterion, ...] = ()
+    pm_pa: tuple[float, ...] = (2.0e5, 1.7e5, 1.8e5, 1.8e5, 1.8e5, 2.0e5)
+    pm_auto: tuple[bool, ...] = (False, True, True, True, True, False)
+    #: the synthetic runs last 0.2 s (400 periods)
+    planned_single_support_time_s: float | None = 0.2
+    step_time_s: float = 0.1
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -119,6 +124,9 @@ def test_summary_is_strict_json() -> None:
     back = json.loads(text)
     assert back["zmp_x_m"] == {"min": None, "max": None}  # no ZMP when suspended
     assert back["single_support_time_s"] == 0.0
+    assert back["zmp_within_foot"] is None and back["zmp_edge_margin_m"] is None
+    assert back["phase_as_planned"] is None
+    assert back["steps"] == pytest.approx(2.0)  # 0.2 s of 0.1 s steps
     assert back == s
 
 
@@ -146,6 +154,19 @@ def test_figures_from_the_arrays() -> None:
     zmp = a["zmp_x_m"]
     assert s["zmp_x_m"] == {"min": pytest.approx(zmp.min()), "max": pytest.approx(zmp.max())}
     assert s["single_support_time_s"] == pytest.approx(0.2)
+    assert s["zmp_within_foot"] is True and s["phase_as_planned"] is True
+    assert s["zmp_edge_margin_m"] == pytest.approx(min(zmp.min() + 0.10, 0.20 - zmp.max()))
+    # air: one single-support phase is one step; per joint from the joint signal
+    assert s["steps"] == 1.0 and s["air_used_per_step_kg"] == s["air_used_kg"]
+    joint_air = a["air_drawn_joint_kg"][-1] - a["air_drawn_joint_kg"][0]
+    for k, name in enumerate(SS):
+        j = s["joints"][name]
+        assert j["air_used_kg"] == pytest.approx(joint_air[k])
+        assert j["air_used_per_step_kg"] == j["air_used_kg"]
+        assert j["pm_bar"] == pytest.approx(Info.pm_pa[k] / 1e5)
+        assert j["pm_auto"] is Info.pm_auto[k]
+    assert sum(j["air_used_kg"] for j in s["joints"].values()) == pytest.approx(
+        s["air_used_kg"])
     assert s["link"]["naks"] == 0 and s["link"]["crc_errors"] == 2
     assert s["units"]["sensor"]["resets"] == 0 and s["units"]["stance_knee"]["cpu_load"] == 0.42
     assert s["faults"] == [{"t_s": 0.05, "kind": "fault", "source": "link",
@@ -194,6 +215,19 @@ def test_single_support_time_ends_when_the_zmp_leaves_the_foot() -> None:
     a["zmp_x_m"][150:] = 0.25  # beyond the toe (0.20 m)
     s = summary(200, arrays=a)
     assert s["single_support_time_s"] == pytest.approx(150 * PERIOD_NS * 1e-9)
+    # a stability verdict and a duration, apart
+    assert s["zmp_within_foot"] is False and s["zmp_edge_margin_m"] == pytest.approx(-0.05)
+    assert s["phase_as_planned"] is False
+
+
+def test_stability_and_duration_are_separate_verdicts() -> None:
+    """A phase planned shorter than another is no fall (the issue's 0.517 s step), and a
+    ZMP that stays on the foot in a run cut short is no completed phase."""
+    short = summary(200, info=Info(planned_single_support_time_s=200 * PERIOD_NS * 1e-9))
+    assert short["zmp_within_foot"] is True and short["phase_as_planned"] is True
+    assert short["single_support_time_s"] == pytest.approx(0.1)  # < 0.58, still no fall
+    cut = summary(200, info=Info(planned_single_support_time_s=0.58))
+    assert cut["zmp_within_foot"] is True and cut["phase_as_planned"] is False
 
 
 def test_missing_stats_are_refused() -> None:

@@ -1,4 +1,5 @@
-"""Delta-p unit (eqs. 4-7): exact inversion of eq. 4, saturation counted per joint."""
+"""Delta-p unit (eqs. 4-7): exact inversion of eq. 4, saturation counted per joint; the band
+of torques at pm, the pm window and the stiffness rule beside it."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from host_pc.delta_p import DeltaPUnit
+from host_pc.delta_p import DeltaPUnit, dp_limits, pm_for_tracking, pm_window, torque_band
 from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
 from plant.params import PlantParams
@@ -64,3 +65,70 @@ def test_saturation_is_clamped_and_counted_per_joint() -> None:
 def test_mean_pressure_outside_the_working_range_is_refused(pm: float) -> None:
     with pytest.raises(ParameterError, match="pm_pa"):
         DeltaPUnit(JOINTS, pm, P_MAX)
+
+
+# --- what a joint can do at pm: the band, the pm window, the stiffness rule -----------------
+@given(st.floats(0.0, 1.0), st.floats(0.05e5, 3.45e5), st.integers(0, 5))
+def test_band_ends_are_the_clamped_pressures_of_the_unit(pos: float, pm: float, j: int) -> None:
+    """torque_band's ends are eq. 4 at the pressures DeltaPUnit clamps to (eqs. 5-7)."""
+    lo_t, hi_t = LIMITS[j]
+    theta = lo_t + pos * (hi_t - lo_t)
+    t1, t2 = JOINTS[j].torque_functions(theta)
+    lo, hi = torque_band(t1, t2, pm, P_MAX)
+    dp_lo, dp_hi = dp_limits(pm, P_MAX)
+    for dp, end in ((dp_lo, lo), (dp_hi, hi)):
+        p1, p2 = pm + float(dp), pm - float(dp)
+        assert -1e-9 <= p1 <= P_MAX + 1e-9 and -1e-9 <= p2 <= P_MAX + 1e-9
+        assert JOINTS[j].torque_nm(theta, p1, p2) == pytest.approx(float(end), abs=1e-9)
+    # the unit reaches the ends unsaturated and clamps just beyond them
+    pms = np.full(6, pm)
+    th = np.array([lo + 0.5 * (hi - lo) for lo, hi in LIMITS])
+    th[j] = theta
+    for end, beyond in ((lo, -1.0), (hi, +1.0)):
+        tau = np.zeros(6)
+        tau[j] = float(end)
+        assert not DeltaPUnit(JOINTS, pms, P_MAX).compute(th, tau).saturated[j]
+        tau[j] = float(end) + beyond
+        assert DeltaPUnit(JOINTS, pms, P_MAX).compute(th, tau).saturated[j]
+
+
+def test_band_is_widest_at_half_the_working_pressure() -> None:
+    t1, t2 = JOINTS[1].torque_functions(0.6)
+    pms = np.linspace(0.25e5, 3.25e5, 13)  # holds p_max / 2 = 1.75 bar
+    widths = [np.subtract(*torque_band(t1, t2, pm, P_MAX)[::-1]) for pm in pms]
+    assert pms[int(np.argmax(widths))] == P_MAX / 2
+    assert np.all(np.diff(widths[:7]) > 0) and np.all(np.diff(widths[6:]) < 0)
+    lo, hi = torque_band(t1, t2, P_MAX / 2, P_MAX)  # one muscle at p_max, the other empty
+    assert (lo, hi) == pytest.approx((-P_MAX * t2, P_MAX * t1))
+
+
+@given(st.floats(-60.0, 60.0), st.floats(0.0, 8.0), st.floats(0.0, 1.0), st.integers(0, 5))
+def test_pm_window_is_where_the_band_holds_the_interval(tau: float, half: float, pos: float,
+                                                        j: int) -> None:
+    lo_t, hi_t = LIMITS[j]
+    t1, t2 = JOINTS[j].torque_functions(lo_t + pos * (hi_t - lo_t))
+    low, high = (float(x) for x in pm_window(t1, t2, tau - half, tau + half, P_MAX))
+
+    def holds(pm: float) -> bool:
+        lo, hi = torque_band(t1, t2, pm, P_MAX)
+        return bool(lo <= tau - half + 1e-9 and tau + half <= hi + 1e-9)
+
+    widest = holds(P_MAX / 2)
+    assert (low <= high) == widest
+    for pm in np.linspace(1e3, P_MAX - 1e3, 71):
+        assert holds(pm) == (low - 1e-6 <= pm <= high + 1e-6)
+
+
+def test_pm_for_tracking_is_the_dead_band_bound() -> None:
+    """At the returned pm, a pressure error dp in each muscle moves the joint (static,
+    against the pair's stiffness at p1 = p2 = pm) by exactly the tolerance."""
+    joint, theta, h = JOINTS[1], 0.6, 1e-6
+    t1, t2 = joint.torque_functions(theta)
+    (a1, a2), (b1, b2) = joint.torque_functions(theta + h), joint.torque_functions(theta - h)
+    dt1, dt2 = (a1 - b1) / (2 * h), (a2 - b2) / (2 * h)
+    dp, tol = 2.5e3, np.radians(1.0)
+    pm = float(pm_for_tracking(t1, t2, dt1, dt2, dp, tol))
+    stiffness = -(joint.torque_nm(theta + h, pm, pm) - joint.torque_nm(theta - h, pm, pm)) / (2 * h)
+    torque_error = joint.torque_nm(theta, pm + dp, pm - dp) - joint.torque_nm(theta, pm, pm)
+    assert stiffness > 0 and torque_error / stiffness == pytest.approx(tol, rel=1e-6)
+    assert pm_for_tracking(t1, t2, 0.0, 0.0, dp, tol) == np.inf  # no stiffness, no pm

@@ -3,19 +3,31 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
 
 from host_pc.errors import GaitInfeasibleError
-from host_pc.gait import PM_SUSPENDED_PA, SUSPENDED_SPEED_M_PER_S, GaitParameters
+from host_pc.gait import (
+    PM_AUTO_STEP_PA,
+    PM_SIMULATION_PA,
+    PM_SUSPENDED_PA,
+    SUSPENDED_GAIT,
+    SUSPENDED_SPEED_M_PER_S,
+    GaitParameters,
+)
 from host_pc.trajectory import (
+    PAYLOAD_PARAMETER,
+    PM_PARAMETER,
     GaitPlanner,
     SingleSupportPlan,
     SuspendedGait,
     TabulatedTrajectory,
+    with_payload_kg,
     zmp_course,
 )
+from host_pc.trajectory import payload_kg as payload_kg_of
 from lucy_hil.errors import ParameterError
 from plant.mechanics import Mechanics
 from plant.params import PlantParams
@@ -111,7 +123,9 @@ def test_hip_moves_forward_monotonically(plan: SingleSupportPlan) -> None:
 
 
 def test_walking_pattern_is_c2_at_every_phase_boundary() -> None:
-    pattern = GaitPlanner(ESTIMATED).walking_pattern(GaitParameters(step_height_m=0.03), 3)
+    # a step up needs a lower hip than the default for the swing knee to stay bent
+    pattern = GaitPlanner(ESTIMATED).walking_pattern(
+        GaitParameters(step_height_m=0.03, hip_height_m=0.84), 3)
     for pw in (pattern.hip_x, pattern.hip_y, pattern.body, *pattern.foot_x, *pattern.foot_y):
         jumps = pw.continuity_jumps(2)
         assert np.all(jumps < 1e-8), jumps
@@ -164,7 +178,7 @@ def test_tabulated_trajectory_samples_every_period(plan: SingleSupportPlan) -> N
 
 
 @pytest.mark.parametrize(("request_kw", "joint", "parameter"), [
-    ({"step_length_m": 0.30}, "swing_ankle", "step_length_m"),
+    ({"step_length_m": 0.30}, "swing_knee", "step_length_m"),
     ({"step_length_m": 0.45}, "swing_knee", "step_length_m"),
     ({"foot_lift_m": 0.15}, "swing_knee", "foot_lift_m"),
     ({"hip_height_m": 0.70}, "swing_knee", "hip_height_m"),
@@ -180,13 +194,104 @@ def test_infeasible_requests_name_the_joint_and_the_parameter(
     assert joint in str(err) and parameter in str(err)
 
 
-def test_suspended_gait_beyond_the_muscles_at_its_pm_is_refused() -> None:
-    # The §5 step hanging in the air: the hips cannot hold the legs at pm = 2.5 bar.
-    gait = GaitParameters(speed_m_per_s=SUSPENDED_SPEED_M_PER_S)
+# --- torques against the bands at pm (eqs. 4-7) -----------------------------------------------
+@pytest.mark.parametrize(("pm_pa", "fix"), [(2.5e5, "lower the pm of stance_knee to at most"),
+                                            (1.0e5, "raise the pm of stance_knee to at least")])
+def test_a_pm_outside_the_joints_window_is_refused_naming_the_pm(pm_pa: float, fix: str) -> None:
+    """The §5 gait holds at 2 bar; at 2.5 bar the knee's band has narrowed around its
+    centring torque, at 1 bar it is too narrow: both name the knee's pm, with the window."""
+    planner = GaitPlanner(ESTIMATED)
     with pytest.raises(GaitInfeasibleError) as info:
-        GaitPlanner(ESTIMATED).suspended(gait, cycles=1, pm_pa=PM_SUSPENDED_PA)
-    assert info.value.joint.endswith("_hip") and info.value.parameter == "pm_pa"
-    GaitPlanner(ESTIMATED).suspended(gait, cycles=1, pm_pa=1.75e5)  # the widest band
+        planner.single_support(GaitParameters(), pm_pa)
+    err = info.value
+    assert (err.joint, err.parameter) == ("stance_knee", PM_PARAMETER)
+    assert fix in str(err) and "N m" in str(err) and "t = " in str(err)
+    window = re.search(r"holds the gait from ([0-9.]+) to ([0-9.]+) bar", str(err))
+    assert window is not None
+    low, high = (float(x) * 1e5 for x in window.groups())
+    assert not low <= pm_pa <= high
+    # inside the window it is accepted
+    planner.single_support(GaitParameters(), [2e5, (low + high) / 2, 2e5, 2e5, 2e5, 2e5])
+
+
+@pytest.mark.parametrize(("payload_kg", "speed", "parameter"), [
+    (30.0, 0.2, PAYLOAD_PARAMETER),  # a heavier upper body: the knee is beyond any pm
+    (18.0, 0.4, "speed_m_per_s"),  # the §5 body, twice the speed: the knee's dynamics
+])
+def test_a_torque_no_pm_holds_names_what_caused_it(payload_kg: float, speed: float,
+                                                   parameter: str) -> None:
+    params = with_payload_kg(ESTIMATED, payload_kg)
+    assert payload_kg_of(params) == pytest.approx(payload_kg)
+    with pytest.raises(GaitInfeasibleError) as info:
+        GaitPlanner(params).single_support(GaitParameters(speed_m_per_s=speed), "auto")
+    err = info.value
+    assert (err.joint, err.parameter) == ("stance_knee", parameter)
+    assert "at any pm" in str(err) and f"reduce {parameter}" in str(err)
+
+
+def test_auto_pm_is_the_lowest_that_holds_the_band_and_tracks() -> None:
+    planner = GaitPlanner(ESTIMATED)
+    plan = planner.single_support(GaitParameters(), "auto")
+    choice = plan.pm
+    assert choice is not None and all(choice.auto)
+    t = np.linspace(0.0, plan.duration_s, 301)
+    demand = planner.torque_demand(plan, t)
+    for j, pm in enumerate(choice.pm_pa):
+        assert choice.low_pa[j] <= pm <= choice.high_pa[j]
+        assert pm >= min(max(choice.low_pa[j], choice.tracking_pa[j]), choice.high_pa[j]) - 1e-9
+        assert pm % PM_AUTO_STEP_PA == pytest.approx(0.0, abs=1e-6)
+        # one grid step lower breaks the band or the tracking rule
+        below = pm - PM_AUTO_STEP_PA
+        assert below < choice.low_pa[j] or below < choice.tracking_pa[j]
+    planner.resolve_pm(demand, list(choice.pm_pa), plan.gait)  # the choice itself is accepted
+    # the §5 torques need less than the paper's 2 bar at the knee and the hips
+    assert max(choice.pm_pa[1:5]) < 2e5
+    # a joint given a pm keeps it, the others are chosen
+    mixed = planner.resolve_pm(demand, [2e5, None, 2e5, 2e5, None, 2e5], plan.gait)
+    assert mixed.pm_pa[0] == 2e5 and mixed.pm_pa[1] == choice.pm_pa[1]
+    assert mixed.auto == (False, True, False, False, True, False)
+
+
+def test_a_phase_is_checked_on_its_own_and_named() -> None:
+    """The walking gait's generator checks each phase: the demand carries its name."""
+    planner = GaitPlanner(ESTIMATED)
+    plan = planner.single_support(GaitParameters())
+    t = np.linspace(0.0, plan.duration_s, 101)
+    demand = planner.torque_demand(plan, t, phase="single support 3")
+    assert demand.tau_nm.shape == demand.t1_nm_per_pa.shape == (101, 6)
+    with pytest.raises(GaitInfeasibleError, match=r"\(single support 3\)"):
+        planner.resolve_pm(demand, 3.0e5, plan.gait)
+
+
+def test_the_geometry_carries_both_gaits_and_the_earlier_one_did_not() -> None:
+    """The design target (plant.params "gait_band"): the §5 gait at 2 bar and the §6
+    hanging gait with the §5 step at 2.5 bar hold; with "fig4_line" neither does."""
+    GaitPlanner(ESTIMATED).single_support(GaitParameters(), PM_SIMULATION_PA)
+    GaitPlanner(ESTIMATED).suspended(SUSPENDED_GAIT, 1, PM_SUSPENDED_PA)
+    assert SUSPENDED_GAIT.step_length_m == GaitParameters().step_length_m == 0.15
+    old = ESTIMATED.with_joint_geometry("fig4_line")
+    with pytest.raises(GaitInfeasibleError) as info:
+        GaitPlanner(old).single_support(GaitParameters(), PM_SIMULATION_PA)
+    assert info.value.joint == "stance_knee"
+    with pytest.raises(GaitInfeasibleError) as info:
+        GaitPlanner(old).suspended(SUSPENDED_GAIT, 1, PM_SUSPENDED_PA)
+    assert info.value.joint.endswith(("_hip", "_ankle", "_knee"))
+
+
+def test_the_stance_knee_torque_is_the_papers() -> None:
+    """At the default hip height the §5 stance knee's perfect-tracking torque on the
+    true robot lies in the paper's 15-40 N m of extension (Fig. 12)."""
+    planner = GaitPlanner(NOMINAL)
+    plan = planner.single_support(GaitParameters())
+    demand = planner.torque_demand(plan, np.linspace(0.0, plan.duration_s, 301))
+    knee = -demand.tau_nm[:, 1]  # extension is negative in our convention
+    assert 15.0 <= knee.min() and knee.max() <= 40.0
+
+
+def test_suspended_gait_beyond_the_muscles_at_its_pm_is_refused() -> None:
+    with pytest.raises(GaitInfeasibleError) as info:
+        GaitPlanner(ESTIMATED).suspended(SUSPENDED_GAIT, cycles=1, pm_pa=3.2e5)
+    assert info.value.parameter == PM_PARAMETER and "lower the pm" in str(info.value)
 
 
 @pytest.mark.parametrize("bad", [{"speed_m_per_s": 0.0}, {"step_length_m": -0.1},

@@ -5,9 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
 from plant.muscle import force_function, force_n, muscle_vector, volume_m3
-from plant.params import PA_PER_BAR, MuscleParams, PlantParams
+from plant.params import (
+    DEFAULT_JOINT_GEOMETRY,
+    JOINT_GEOMETRY_SETS,
+    PA_PER_BAR,
+    MuscleParams,
+    PlantParams,
+)
 
 MUSCLE = MuscleParams()
 MV = muscle_vector(MUSCLE)
@@ -52,28 +59,63 @@ def test_hysteresis_option_lowers_force_while_contracting() -> None:
     assert force_n(p, eps, MUSCLE, eps_rate_per_s=+1.0) == static  # off by default
 
 
-@pytest.mark.parametrize("joint", lucy_joints()[:3], ids=lambda j: j.geometry.name)
+#: The three joints (ankle, knee, hip) of every named geometry set.
+SET_JOINTS = [joint for name in JOINT_GEOMETRY_SETS
+              for joint in lucy_joints(PlantParams.default().with_joint_geometry(name))[:3]]
+SET_IDS = [f"{name}-{g}" for name in JOINT_GEOMETRY_SETS for g in ("ankle", "knee", "hip")]
+
+
+def test_the_default_geometry_is_the_gait_band_set() -> None:
+    p = PlantParams.default()
+    assert p.joint_geometry_name() == DEFAULT_JOINT_GEOMETRY == "gait_band"
+    old = p.with_joint_geometry("fig4_line")
+    assert old.joint_geometry_name() == "fig4_line" and old.knee != p.knee
+    assert (old.knee.theta_min_rad, old.knee.theta_max_rad) == (p.knee.theta_min_rad,
+                                                                p.knee.theta_max_rad)
+    with pytest.raises(ParameterError, match="unknown joint geometry"):
+        p.with_joint_geometry("nope")
+
+
+@pytest.mark.parametrize("joint", SET_JOINTS, ids=SET_IDS)
 def test_both_muscles_stay_within_5_to_35_percent(joint) -> None:  # noqa: ANN001
     g = joint.geometry
     for theta in np.linspace(g.theta_min_rad, g.theta_max_rad, 501):
         e1, de1, e2, de2 = joint.contractions(theta)
         assert 0.05 <= e1 <= 0.35 and 0.05 <= e2 <= 0.35
         assert de1 > 0 > de2  # muscle 1 contracts as theta grows, muscle 2 extends
+    assert g.rod_m(joint.muscle.length_m) > 0.0  # a pull rod, not a push
 
 
-def test_knee_torque_functions_have_the_shape_of_fig4() -> None:
-    knee = lucy_joints()[1]
+#: The joints designed to the Fig.-4 shape: the default set's three and the first knee.
+FALLING = [*lucy_joints()[:3], lucy_joints(PlantParams.default().with_joint_geometry(
+    "fig4_line"))[1]]
+
+
+@pytest.mark.parametrize("joint", FALLING, ids=["ankle", "knee", "hip", "fig4_line-knee"])
+def test_each_muscles_torque_falls_as_it_contracts(joint) -> None:  # noqa: ANN001
+    """The Fig.-4 shape, which gives the pair a positive passive stiffness at every pm:
+    -d(p1 t1 - p2 t2)/dtheta > 0 for any pressures (the adaptable compliance of §2)."""
+    g = joint.geometry
+    thetas = np.linspace(g.theta_min_rad, g.theta_max_rad, 501)
+    t = np.array([joint.torque_functions(th) for th in thetas]) * 3 * PA_PER_BAR
+    assert np.all(np.diff(t[:, 0]) < 0)  # muscle 1 contracts with theta
+    assert np.all(np.diff(t[:, 1]) > 0)  # muscle 2 contracts as theta falls
+    assert t.min() >= 20.0 and t.max() <= 75.0  # within Fig. 4's band at 3 bar
+
+
+@pytest.mark.parametrize("name", list(JOINT_GEOMETRY_SETS))
+def test_knee_torque_functions_have_the_shape_of_fig4(name: str) -> None:
+    knee = lucy_joints(PlantParams.default().with_joint_geometry(name))[1]
     g = knee.geometry
     thetas = np.linspace(g.theta_min_rad, g.theta_max_rad, 501)
     t = np.array([knee.torque_functions(th) for th in thetas]) * 3 * PA_PER_BAR
-    assert t.min() >= 20.0 and t.max() <= 75.0
-    # each muscle's torque falls as that muscle contracts
-    assert np.all(np.diff(t[:, 0]) < 0)  # muscle 1 contracts with theta
-    assert np.all(np.diff(t[:, 1]) > 0)  # muscle 2 contracts as theta falls
     assert t.max() > 65.0  # peaks near 70 N m like Fig. 4
+    # the two muscles' curves cross mid-range (the mirror image of each other)
+    mid = len(thetas) // 2
+    assert t[mid, 0] == pytest.approx(t[mid, 1], rel=1e-9)
 
 
-@pytest.mark.parametrize("joint", lucy_joints()[:3], ids=lambda j: j.geometry.name)
+@pytest.mark.parametrize("joint", SET_JOINTS, ids=SET_IDS)
 def test_torque_equals_pressure_times_volume_derivative(joint) -> None:  # noqa: ANN001
     """tau = p1 dV1/dtheta + p2 dV2/dtheta: the work of the gas is the work on the joint."""
     g = joint.geometry
