@@ -21,9 +21,9 @@ robot, is on the other end.
    the loop does nothing the host would not.
 
 The summary has the emulated run's keys. What the host cannot observe is
-null (docs/summary.md, "Over a link"): ``air_used_kg``, per joint
-``torque_nm`` (muscle torque), ``valve_switches``, ``max_inlets_open``,
-``max_outlets_open``. Measured values stand in for the plant's true ones:
+null (docs/summary.md, "Over a link"): the air used (:data:`NULL_OVER_LINK`), per
+joint ``torque_nm`` (muscle torque), its air, ``valve_switches``,
+``max_inlets_open``, ``max_outlets_open`` (:data:`NULL_PER_JOINT_OVER_LINK`). Measured values stand in for the plant's true ones:
 joint angles are the encoders' (``q_rad`` := ``q_meas_rad``), pressures the
 units' ADC readings, ``zmp_x_m`` the sensor unit's centre of pressure and
 ``body_angle_deg`` its body angle. A criterion on a null value is not
@@ -66,9 +66,9 @@ from plant.mechanics import Mechanics
 #: How long the host waits for the robot's identity, s.
 IDENTIFY_TIMEOUT_S = 0.5
 #: Summary keys null over a link (per joint under ``joints.<joint>.``).
-NULL_OVER_LINK = ("air_used_kg",)
-NULL_PER_JOINT_OVER_LINK = ("torque_nm", "valve_switches", "max_inlets_open",
-                            "max_outlets_open")
+NULL_OVER_LINK = ("air_used_kg", "air_used_per_step_kg")
+NULL_PER_JOINT_OVER_LINK = ("torque_nm", "air_used_kg", "air_used_per_step_kg", "valve_switches",
+                            "max_inlets_open", "max_outlets_open")
 
 
 def needs_external_robot(url: str) -> bool:

@@ -255,7 +255,7 @@ def test_cli_run_over_can_writes_the_trace(tmp_path: Path,
     code = main(["run", str(PAPER), "--link", CAN_URL.format("bench-cli"), "--duration", "0.05",
                  "--out", str(tmp_path), "--no-plots"])
     out = capsys.readouterr().out
-    assert code == 1  # 0.05 s cannot meet stays_up (0.58 s of single support)
+    assert code == 1  # 0.05 s is not the planned 0.58 s of single support (duration)
     assert (tmp_path / CANDUMP_NAME).stat().st_size > 0 and CANDUMP_NAME in out
     assert main(["run", str(PAPER), "--link", "serial://loop://"]) == 2
     assert "loop://" in capsys.readouterr().err
