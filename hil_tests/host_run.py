@@ -23,10 +23,11 @@ robot, is on the other end.
 The summary has the emulated run's keys. What the host cannot observe is
 null (docs/summary.md, "Over a link"): the air used (:data:`NULL_OVER_LINK`), per
 joint ``torque_nm`` (muscle torque), its air, ``valve_switches``,
-``max_inlets_open``, ``max_outlets_open`` (:data:`NULL_PER_JOINT_OVER_LINK`). Measured values stand in for the plant's true ones:
-joint angles are the encoders' (``q_rad`` := ``q_meas_rad``), pressures the
-units' ADC readings, ``zmp_x_m`` the sensor unit's centre of pressure and
-``body_angle_deg`` its body angle. A criterion on a null value is not
+``max_inlets_open``, ``max_outlets_open`` (:data:`NULL_PER_JOINT_OVER_LINK`).
+Measured values stand in for the plant's true ones: joint angles are the
+encoders' (``q_rad`` := ``q_meas_rad``), pressures the units' ADC readings,
+``zmp_x_m`` the sensor unit's centre of pressure and ``body_angle_deg`` its body
+angle. A criterion on a null value is not
 judged (``passed`` null, ``reason`` says why) and does not fail the run.
 ``link.deadline_misses`` is the loop's overrun count; ``realtime`` holds the
 wake-up latency (p50/p99/max, histogram) and compute time.

@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -58,7 +58,7 @@ from host_pc.kinematics import AngleMotion, Motion2, leg_ik
 from host_pc.polynomial import Condition, PiecewisePolynomial, Polynomial, quintic, septic
 from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
-from plant.mechanics import JOINT_NAMES, Mechanics
+from plant.mechanics import JOINT_NAMES, Configuration, Mechanics
 from plant.params import TABLE1_LINKS, PlantParams
 
 FloatArray = NDArray[np.float64]
@@ -336,7 +336,8 @@ class GaitPlanner:
         functions t1, t2 of eq. 4 at the planned angles. ``phase`` names the phase
         in refusals (e.g. ``"double support 2"`` for a walking gait)."""
         mech = mechanics or (self.mechanics if trajectory.configuration == "single_support"
-                             else Mechanics(self.params, trajectory.configuration))
+                             else Mechanics(self.params,
+                                            cast(Configuration, trajectory.configuration)))
         t = np.atleast_1d(np.asarray(t_s, float))
         q, w, a = trajectory.states(t)
         theta = np.array([mech.joint_angles(q[k]) for k in range(len(t))])
@@ -449,7 +450,7 @@ class GaitPlanner:
         plan = _kinematic_plan(gait, planner._pendulum_guess(gait), planner.lengths)
         traj: Trajectory = plan
         if configuration != "single_support":
-            traj = SuspendedGait(WalkingPattern(plan, 2), Mechanics(params, configuration))
+            traj = SuspendedGait(WalkingPattern(plan, 2), Mechanics(params, "suspended"))
         demand = planner.torque_demand(traj, np.linspace(0.0, traj.duration_s, 61))
         p_max = params.muscle.max_gauge_pa
         tau, t1, t2 = demand.tau_nm[:, j], demand.t1_nm_per_pa[:, j], demand.t2_nm_per_pa[:, j]
