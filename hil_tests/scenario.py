@@ -835,15 +835,17 @@ def _read_pm(t: _Table, ctx: _Context, default_pa: float) -> tuple[float | None,
         names = JOINT_NAMES[ctx.configuration]
         sub = _Table(raw, f"{t.prefix}pm_bar.", ctx.problems)
         values: list[float | None] = []
+        bad = False
         for n in names:
             if sub.data.get(n) == PM_AUTO:
                 sub.skip(n)
                 values.append(None)
                 continue
             v = sub.number(n, lo=0.0, hi=p_max_bar, lo_open=True, unit='bar gauge or "auto"')
-            values.append(-1.0 if v is None else v * PA_PER_BAR)
+            bad = bad or v is None
+            values.append(None if v is None else v * PA_PER_BAR)
         sub.done()
-        return None if -1.0 in values else tuple(values)
+        return None if bad else tuple(values)
     if isinstance(raw, str):
         t.problems.add(t.key("pm_bar"), f"{raw!r} is not a pressure; give {unit}")
         return None

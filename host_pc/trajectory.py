@@ -28,6 +28,13 @@ Our design after the paper's outline (docs/control.md has the derivation):
   angles q (eq. 9) with exact rates and accelerations; every joint stays in
   its range or :class:`host_pc.errors.GaitInfeasibleError` names the joint
   and the objective parameter to change.
+* **Torques against the muscles' bands at pm** (eqs. 4-7): every joint's
+  perfect-tracking torque must lie inside the band its two muscles give at
+  that joint's mean pressure, with :class:`host_pc.gait.TorqueMargin`
+  (:func:`host_pc.delta_p.torque_band`); ``pm = "auto"`` chooses the lowest
+  pm that holds it and still tracks (:meth:`GaitPlanner.resolve_pm`, callable
+  per phase). A refusal names the joint's pm, the payload or the gait
+  parameter that caused it.
 
 All dynamics come from :class:`plant.mechanics.Mechanics` built with the
 host's *estimated* parameters: no equation of motion is duplicated here.
