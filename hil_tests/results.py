@@ -173,5 +173,5 @@ def bench_result(bench: Testbench, out_dir: str | Path | None = None,
             marks = Marks([(e.t_ns * 1e-9, e.source or "fault") for e in events
                            if e.kind == FAULT_EVENT], scenario.criteria)
             files += plot_run(arrays, scenario.configuration, out, title=scenario.name,
-                              marks=marks)
+                              marks=marks, pm_pa=scenario.pm_pa, pm_auto=scenario.pm_auto)
     return RunResult(summary, arrays, bench, recorder, files)

@@ -96,10 +96,9 @@ def plan_trajectory(spec: BenchSpec, estimated: PlantParams | None = None,
     planner = GaitPlanner(estimated or estimated_params(spec))
     plan: Trajectory
     if spec.configuration == "single_support":
-        plan = planner.single_support(spec.gait)
+        plan = planner.single_support(spec.gait, spec.pm_pa)
     else:
-        pm = spec.pm_pa if isinstance(spec.pm_pa, float) else min(spec.pm_pa)
-        plan = planner.suspended(spec.gait, spec.cycles, pm)
+        plan = planner.suspended(spec.gait, spec.cycles, spec.pm_pa)
     return TabulatedTrajectory(plan, host_config(spec).period_ns)
 
 

@@ -1,10 +1,10 @@
 """LucyPlant: the hybrid pneumatic-mechanical model on the virtual clock (paper §4).
 
-The plant holds the 12 mechanical and 24 pneumatic states (plus two supply /
-exhaust mass integrals, see :mod:`plant.integrator`), the 72 valves with their
-command delay line, and the supply pressure. It advances in integer
-nanoseconds: :meth:`LucyPlant.advance_to` integrates with RK4 on the 50 us grid
-and splits exactly at every instant where a valve's delayed command takes
+The plant holds the 12 mechanical and 24 pneumatic states (plus the supply /
+exhaust mass integrals, in total and per muscle, see :mod:`plant.integrator`),
+the 72 valves with their command delay line, and the supply pressure. It
+advances in integer nanoseconds: :meth:`LucyPlant.advance_to` integrates with
+RK4 on the 50 us grid and splits exactly at every instant where a valve's delayed command takes
 effect or the supply changes.
 
 Valve commands use each joint unit's 12-bit port: bits 0-1 the inlets of
@@ -23,7 +23,9 @@ from numpy.typing import NDArray
 
 from lucy_hil.errors import ParameterError
 from plant.integrator import (
+    IX_DRAWN,
     IX_EXHAUST,
+    IX_EXHAUSTED,
     IX_M,
     IX_P,
     IX_Q,
@@ -314,6 +316,26 @@ class LucyPlant:
         """Air mass let out to the atmosphere since the start, kg."""
         return float(self.x[IX_EXHAUST])
 
+    def air_drawn_muscles_kg(self) -> NDArray[np.float64]:
+        """Air mass each muscle drew from the supply since the start (12, muscle 2k+i), kg.
+
+        Their sum is :attr:`air_drawn_kg` (up to rounding); backflow into the supply
+        counts negative.
+        """
+        return self.x[IX_DRAWN].copy()
+
+    def air_drawn_joints_kg(self) -> NDArray[np.float64]:
+        """Air mass each joint's two muscles drew from the supply since the start (6, unit
+        order), kg: :meth:`air_drawn_muscles_kg` summed per joint."""
+        return self.x[IX_DRAWN].reshape(-1, 2).sum(axis=1)
+
+    def air_exhausted_muscles_kg(self) -> NDArray[np.float64]:
+        """Air mass each muscle let out to the atmosphere since the start (12), kg.
+
+        m_k - m_k(0) = drawn_k - exhausted_k (:meth:`air_drawn_muscles_kg`).
+        """
+        return self.x[IX_EXHAUSTED].copy()
+
     def outputs(self) -> PlantOutputs:
         """Sensor values and bench figures now (one evaluation of the right-hand side)."""
         dx, tau = self.derivatives()
@@ -389,7 +411,7 @@ class LucyPlant:
         return {"q_rad": mech.rel_matrix @ q + mech.rel_offset, "qd_rad_s": mech.rel_matrix @ w,
                 "tau_nm": tau, "p_pa": self.x[IX_P].copy(), "valves": self._n_in - self._n_out,
                 "zmp_x_m": zmp, "body_angle_rad": self.sensor_body_angle(),
-                "air_drawn_kg": self.air_drawn_kg}
+                "air_drawn_kg": self.air_drawn_kg, "air_drawn_joint_kg": self.air_drawn_joints_kg()}
 
     def mechanical_energy_j(self) -> float:
         """Kinetic + gravitational potential energy of the moving links, J."""

@@ -29,10 +29,10 @@ from host_pc.port import HostContext
 
 #: The PD's natural frequency (rad/s) and damping ratio: each joint's gains are these
 #: times its inertia at the stand's pose (the diagonal of the joint-space mass matrix).
-#: At 1 Hz the paper scenario passes its criteria (tracking within 1 deg, ZMP within
-#: 2.3 cm); at 2 Hz the stance knee lags 7 deg and the ZMP leaves the foot, at 3 Hz the
-#: robot falls: the valve delay and the units' local PI (eq. 8) leave a PD little room.
-NATURAL_FREQUENCY_RAD_S = 2 * np.pi * 1.0
+#: At 0.5 Hz the paper scenario passes its criteria (tracking within 1.1 deg, ZMP within
+#: 1.3 cm); at 1 Hz the ZMP swings to -7 cm, at 2 Hz the stance knee lags 9 deg and the
+#: robot tips: the valve delay and the units' local PI (eq. 8) leave a PD little room.
+NATURAL_FREQUENCY_RAD_S = 2 * np.pi * 0.5
 DAMPING_RATIO = 0.7
 #: Cut-off of the low pass on the encoder angles' difference (the rate estimate), Hz.
 RATE_CUTOFF_HZ = 40.0

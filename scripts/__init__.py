@@ -1,0 +1,1 @@
+"""Design tools (run as scripts: ./dev python scripts/NAME.py)."""
