@@ -16,6 +16,17 @@ solutions differ.
     .venv/bin/python bench/bench_plant.py [--duration 1.0] [--scipy-duration 0.02]
 
 Last line: ``plant real-time factor: X; vs scipy reference: Y``.
+
+``--model walking`` benchmarks the walking plant (:class:`plant.walking.WalkingPlant`)
+instead: ``--duration`` s of the robot on the floor in double support, squatting
+at 1 Hz (ankles +/-5, knees +/-10, hips -/+5 deg about ``STANDING_POSE_DEG``,
+upper body upright) under a torque law of the host's kind - static torques of
+the pose (``FloatingMechanics.static_joint_torques``) + PD, through the host's
+delta-p unit (eq. 7, pm = 2 bar) - and the same multi-level bang-bang valve
+law, every 500 us: all four contact points loaded, valves switching at control
+rate, every chamber seeing flow. Only the plant's calls are timed. It runs
+LucyPlant's workload in the same process too, for the ratio (noisy machine).
+Last line: ``walking plant real-time factor: X (LucyPlant in the same run: Y)``.
 """
 
 from __future__ import annotations
@@ -30,9 +41,11 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from host_pc.delta_p import DeltaPUnit
 from plant.integrator import IX_P, STATE_SIZE, WORK_SIZE, _rhs_into
 from plant.params import PA_PER_BAR
 from plant.plant import LucyPlant
+from plant.walking import STANDING_POSE_DEG, WalkingPlant
 
 PERIOD_NS = 500_000
 POSE_RAD = np.radians([3.0, 25.0, -12.0, -18.0, 30.0, 0.0])
@@ -136,14 +149,79 @@ def _reference_child() -> None:
     print(json.dumps({"x": x.tolist(), "wall": wall}))
 
 
+#: Walking workload: squat amplitudes (deg, unit order), frequency, PD gains, pm.
+SQUAT_AMPLITUDE_DEG = (5.0, 10.0, -5.0, -5.0, 10.0, 5.0)
+SQUAT_HZ = 1.0
+KP_NM_PER_RAD = 150.0
+KD_NM_S_PER_RAD = 5.0
+PM_PA = 2.0 * PA_PER_BAR
+
+
+def _interleave(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    out = np.empty(12)
+    out[0::2], out[1::2] = p1, p2
+    return out
+
+
+def run_walking(duration_s: float) -> tuple[WalkingPlant, float, float]:
+    """The walking workload (module docstring); (plant, wall s of its calls, worst
+    tracking error deg)."""
+    pose = np.radians(STANDING_POSE_DEG)
+    amplitude = np.radians(SQUAT_AMPLITUDE_DEG)
+    warm = WalkingPlant()
+    warm.advance_to(PERIOD_NS)  # compile outside the timed loop
+    plant = WalkingPlant()
+    delta_p = DeltaPUnit(plant.joints, PM_PA, plant.params.muscle.max_gauge_pa)
+    plant.put_on_stand(pose, np.full(12, PM_PA), np.zeros(6))  # braced, at rest
+    tau0, _ = plant.mechanics.static_joint_torques(plant.q, plant.foot_forces())
+    start = delta_p.compute(pose, tau0)
+    plant.put_on_stand(pose, _interleave(start.p1_des_pa, start.p2_des_pa), np.zeros(6))
+    plant.release()
+    wall = 0.0
+    worst_deg = 0.0
+    for k in range(int(round(duration_s * 1e9 / PERIOD_NS))):
+        t = k * PERIOD_NS
+        ref = pose + amplitude * np.sin(2 * np.pi * SQUAT_HZ * t * 1e-9)
+        theta, rate = plant.joint_angles_rad(), plant.joint_rates_rad_s()
+        worst_deg = max(worst_deg, float(np.degrees(np.abs(ref - theta)).max()))
+        out = delta_p.compute(theta, tau0 + KP_NM_PER_RAD * (ref - theta) - KD_NM_S_PER_RAD * rate)
+        ports = valve_port(plant.x[12:24], _interleave(out.p1_des_pa, out.p2_des_pa))
+        start_s = time.perf_counter()
+        for joint, port in enumerate(ports):
+            plant.command_valves(t, joint, port)
+        plant.advance_to(t + PERIOD_NS)
+        wall += time.perf_counter() - start_s
+    return plant, wall, worst_deg
+
+
+def main_walking(duration_s: float) -> None:
+    """``--model walking``: the walking plant's real-time factor (and LucyPlant's, same run)."""
+    plant, wall, worst_deg = run_walking(duration_s)
+    rtf = duration_s / wall
+    forces = plant.foot_forces()[:, 1]
+    print(f"walking plant: {duration_s:.3f} s simulated in {wall:.3f} s wall "
+          f"({plant.steps} RK4 steps, {int(plant.valve_switches.sum())} valve switches, "
+          f"air drawn {plant.air_drawn_kg * 1e3:.2f} g); squat tracked within "
+          f"{worst_deg:.1f} deg; end: heel/toe forces {np.round(forces).tolist()} N, "
+          f"fallen: {plant.fallen or 'no'}")
+    lucy, lucy_wall, _ = run_plant(duration_s)
+    print(f"walking plant real-time factor: {rtf:.1f} (LucyPlant in the same run: "
+          f"{duration_s / lucy_wall:.1f})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=1.0, help="plant run, s")
     parser.add_argument("--scipy-duration", type=float, default=0.02, help="scipy runs, s")
+    parser.add_argument("--model", choices=("lucy", "walking"), default="lucy",
+                        help="plant to benchmark (default: lucy, the paper's model)")
     parser.add_argument("--reference-child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.reference_child:
         _reference_child()
+        return
+    if args.model == "walking":
+        main_walking(args.duration)
         return
 
     plant, wall, schedule = run_plant(args.duration)

@@ -81,26 +81,19 @@ F_ATTACHED, F_FROZEN = 0, 1
 
 
 @nb.njit(cache=True, inline="always")
-def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float,
-        B: np.ndarray, rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray, pv: np.ndarray,
-        n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float, flags: np.ndarray,
-        out: np.ndarray, tau: np.ndarray, work: np.ndarray) -> None:
-    """dx/dt of the whole hybrid model into ``out``; joint torques (N m) into ``tau``.
+def muscles_into(x: np.ndarray, zr: np.ndarray, zi: np.ndarray, rates: np.ndarray,
+                 B: np.ndarray, rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray,
+                 pv: np.ndarray, n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float,
+                 flags: np.ndarray, out: np.ndarray, tau: np.ndarray) -> None:
+    """The joints' muscles and chambers (eqs. 1, 4, 12, 15, 16): the pressure and
+    air-mass derivatives into ``out`` (and the supply / exhaust integrals, added to
+    ``out[IX_SUPPLY]``, ``out[IX_EXHAUST]``); joint torques (N m) into ``tau``.
 
-    ``work`` is scratch space of :data:`WORK_SIZE` floats. Each joint angle is
-    q_a - q_b (+ offset) or q_a (+ offset) (rows of B with one or two entries
-    +/-1), so its cosine and sine come from products of e^{i q}, not new trig calls.
+    Joint angle k is ``sum_j B_kj q_j + rel_off_k`` over the mechanism's coordinates
+    q (``zr``, ``zi`` = cos q, sin q; ``rates`` = dq/dt); each row of B has one or two
+    entries +/-1, so its cosine and sine come from products of e^{i q}, not new trig
+    calls. ``x`` holds the pressures and air masses at their places.
     """
-    zr = work[0:6]
-    zi = work[6:12]
-    rhs_w = work[12:18]
-    bias = work[18:24]
-    grav = work[24:30]
-    D = work[30:66].reshape((N_Q, N_Q))
-    for j in range(N_Q):
-        zr[j] = math.cos(x[j])
-        zi[j] = math.sin(x[j])
-    # --- joints: angles, rates, muscles (eqs. 1, 4, 12, 15, 16) -------------------
     lm = mv[M_L]
     l3 = lm * lm * lm
     fa, fb, fc, v5 = mv[M_A], mv[M_B], mv[M_C], mv[M_V5]
@@ -123,12 +116,12 @@ def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: fl
             ct = math.cos(off)
             st = math.sin(off)
         rate = 0.0
-        for j in range(N_Q):
+        for j in range(B.shape[1]):
             b = B[k, j]
             if b != 0.0:
                 sj = zi[j] if b > 0.0 else -zi[j]
                 ct, st = ct * zr[j] - st * sj, st * zr[j] + ct * sj
-                rate += b * x[6 + j]
+                rate += b * rates[j]
         if frozen:
             rate = 0.0
         e1, de1, e2, de2 = contractions(ct, st, geom[k, G_COS1], geom[k, G_SIN1],
@@ -162,6 +155,31 @@ def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: fl
             else:
                 torque += p * dv_dtheta * hysteresis_scalar(deps * rate, h_half, h_rate)
         tau[k] = attached * torque
+
+
+@nb.njit(cache=True, inline="always")
+def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float,
+        B: np.ndarray, rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray, pv: np.ndarray,
+        n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float, flags: np.ndarray,
+        out: np.ndarray, tau: np.ndarray, work: np.ndarray) -> None:
+    """dx/dt of the whole hybrid model into ``out``; joint torques (N m) into ``tau``.
+
+    ``work`` is scratch space of :data:`WORK_SIZE` floats. The joints' muscles and
+    chambers are :func:`muscles_into` (with the joint angles B q + offset), then the
+    mechanics of eq. 11.
+    """
+    zr = work[0:6]
+    zi = work[6:12]
+    rhs_w = work[12:18]
+    bias = work[18:24]
+    grav = work[24:30]
+    D = work[30:66].reshape((N_Q, N_Q))
+    for j in range(N_Q):
+        zr[j] = math.cos(x[j])
+        zi[j] = math.sin(x[j])
+    muscles_into(x, zr, zi, x[6:12], B, rel_off, geom, mv, pv, n_in, n_out, p_supply_abs,
+                 flags, out, tau)
+    frozen = flags[F_FROZEN] != 0.0
     # --- mechanics: D w_dot = B^T tau - C(q,w) w - G(q) (eqs. 10-11) ---------------
     if frozen:
         for j in range(N_Q):

@@ -206,6 +206,46 @@ class IntegratorParams:
 
 
 @dataclass(frozen=True)
+class GroundParams:
+    """The walking plant's floor (:mod:`plant.walking`): contact, friction, fall limit.
+
+    Each foot touches the floor (flat, at height 0) at its heel and its toe, the
+    two ends of the sole (``BodyParams.foot_heel_m`` behind and
+    ``BodyParams.foot_toe_m`` ahead of the ankle, ``ankle_height_m`` below it).
+    All values are *substitutes* (no public source gives Lucy's sole or floor);
+    docs/model.md, "Walking plant", gives the reasoning and the RK4 stability
+    figures that bound them.
+
+    Normal force per point (Hunt-Crossley with exponent 1), penetration d > 0:
+    F_n = max(0, k d (1 + c dd/dt)). Friction: Coulomb (mu), the stick state
+    regularised by the sole's tangential spring k_t and damper c_t in series with
+    the Coulomb slider (:mod:`plant.ground`).
+    """
+
+    #: k: normal stiffness of one contact point (heel or toe), N/m.
+    stiffness_n_per_m: float = 5.0e5
+    #: c: Hunt-Crossley dissipation, s/m.
+    dissipation_s_per_m: float = 5.0
+    #: mu: Coulomb friction coefficient (rubber sole on a hard floor).
+    friction_coefficient: float = 0.8
+    #: k_t: tangential (shear) stiffness of the sole at one contact point, N/m.
+    tangential_stiffness_n_per_m: float = 1.0e5
+    #: c_t: tangential damping of the sole at one contact point, N s/m.
+    tangential_damping_n_s_per_m: float = 500.0
+    #: A fall: the upper body tilted beyond this angle from the vertical, rad.
+    fall_body_angle_rad: float = math.radians(45.0)
+
+    def __post_init__(self) -> None:
+        for name in ("stiffness_n_per_m", "friction_coefficient", "tangential_stiffness_n_per_m",
+                     "tangential_damping_n_s_per_m", "fall_body_angle_rad"):
+            if not getattr(self, name) > 0:
+                raise ParameterError(f"GroundParams.{name} must be > 0, got {getattr(self, name)}")
+        if self.dissipation_s_per_m < 0:
+            raise ParameterError(
+                f"GroundParams.dissipation_s_per_m must be >= 0, got {self.dissipation_s_per_m}")
+
+
+@dataclass(frozen=True)
 class PlantParams:
     """All of the plant's parameters."""
 
@@ -217,6 +257,7 @@ class PlantParams:
     pneumatics: PneumaticParams = field(default_factory=PneumaticParams)
     valves: ValveParams = field(default_factory=ValveParams)
     integrator: IntegratorParams = field(default_factory=IntegratorParams)
+    ground: GroundParams = field(default_factory=GroundParams)
 
     @classmethod
     def default(cls) -> PlantParams:

@@ -78,6 +78,10 @@ class PlantOutputs:
 class LucyPlant:
     """Lucy's hybrid model: mechanics (eq. 11) + 12 muscle chambers (eqs. 12-16)."""
 
+    #: The compiled RK4 entry :meth:`advance_to` calls; a plant built on the same
+    #: valves and chambers with another mechanism (:mod:`plant.walking`) sets its own.
+    _rk4 = staticmethod(rk4_advance_packed)
+
     def __init__(self, params: PlantParams | None = None,
                  configuration: Configuration = "single_support",
                  joint_angles_rad: NDArray[np.float64] | None = None,
@@ -94,10 +98,6 @@ class LucyPlant:
         self._mv = muscle_vector(p.muscle)
         self._pv = pneumatic_vector(p.pneumatics, p.valves)
         flags = np.array([1.0 if muscles_attached else 0.0, 1.0 if frozen else 0.0])
-        self._step_ns = int(p.integrator.step_ns)
-        self._delay_ns = int(p.valves.delay_ns)
-        if self._step_ns <= 0 or self._delay_ns < 0:
-            raise ParameterError("integrator step must be > 0 ns and valve delay >= 0 ns")
         m = self.mechanics
         self._mech_args = (m.M, m.inertias_kgm2, m.Kg, float(m.gravity_mps2), m.rel_matrix,
                            m.rel_offset, self._geom, self._mv, self._pv)
@@ -108,8 +108,19 @@ class LucyPlant:
         self._rel_rows = [tuple((j, float(b)) for j, b in enumerate(row) if b != 0.0)
                           for row in m.rel_matrix]
         self._rel_off = [float(v) for v in m.rel_offset]
-        self.t_ns = 0
         self.x = np.zeros(STATE_SIZE)
+        self._init_inputs()
+        self.reset(joint_angles_rad, gauge_pressures_pa)
+
+    def _init_inputs(self) -> None:
+        """Time, the valves (delay line, faults), the supply and the counters: the
+        input side, shared by the plants built on these pneumatics."""
+        p = self.params
+        self._step_ns = int(p.integrator.step_ns)
+        self._delay_ns = int(p.valves.delay_ns)
+        if self._step_ns <= 0 or self._delay_ns < 0:
+            raise ParameterError("integrator step must be > 0 ns and valve delay >= 0 ns")
+        self.t_ns = 0
         self._valves = np.zeros((2, N_MUSCLES), dtype=np.int64)  # [n_in, n_out] per muscle
         self._n_in = self._valves[0]  # inlets open per muscle (a view)
         self._n_out = self._valves[1]  # outlets open per muscle (a view)
@@ -127,7 +138,6 @@ class LucyPlant:
         self._supply_events: list[tuple[int, int, float]] = []
         self.steps = 0
         self.valve_switches = np.zeros(6, dtype=np.int64)  # individual valve toggles per joint
-        self.reset(joint_angles_rad, gauge_pressures_pa)
 
     # --- state ----------------------------------------------------------------------------
     def reset(self, joint_angles_rad: NDArray[np.float64] | None = None,
@@ -234,9 +244,8 @@ class LucyPlant:
                 and (not supply or supply[0][0] > t_end_ns)):
             # The common case (every unit ISR): no input changes up to t_end_ns
             # (none is due now either, since t_ns < t_end_ns): one RK4 call.
-            self.steps += rk4_advance_packed(self.x, t_ns, t_end_ns, self._step_ns,
-                                             self._packed, self._packed_c, self._valves,
-                                             self._supply_abs_pa)
+            self.steps += self._rk4(self.x, t_ns, t_end_ns, self._step_ns, self._packed,
+                                    self._packed_c, self._valves, self._supply_abs_pa)
             self.t_ns = t_end_ns
             return
         if t_end_ns < t_ns:
@@ -249,9 +258,8 @@ class LucyPlant:
             if supply and supply[0][0] < t_next:
                 t_next = supply[0][0]
             if t_next > self.t_ns:
-                self.steps += rk4_advance_packed(self.x, self.t_ns, t_next, self._step_ns,
-                                                 self._packed, self._packed_c, self._valves,
-                                                 self._supply_abs_pa)
+                self.steps += self._rk4(self.x, self.t_ns, t_next, self._step_ns, self._packed,
+                                        self._packed_c, self._valves, self._supply_abs_pa)
                 self.t_ns = t_next
             if t_next >= t_end_ns:
                 self._apply_due()

@@ -94,6 +94,7 @@ class PlantPort(Protocol):
 #: Plant model name -> (module, factory); the factory takes ``(params, configuration)``.
 PLANTS: dict[str, tuple[str, str]] = {
     "lucy": ("plant.plant", "LucyPlant"),
+    "walking": ("plant.walking", "WalkingPlant"),
 }
 DEFAULT_PLANT = "lucy"
 

@@ -1,0 +1,240 @@
+"""Shared set-ups of the walking plant's tests: standing pressures, the closed muscles as
+springs, the MuJoCo twin with a comparable contact, and runs of both on one time grid.
+
+Run as a script (``./dev python -m tests.plant.walking_cases``) it prints the validation
+figures of docs/model.md ("Walking plant").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from host_pc.delta_p import DeltaPUnit
+from plant.floating import B7
+from plant.walking import STANDING_POSE_DEG, WalkingPlant
+from tests.plant import mujoco_model
+
+PM_PA = 2.0e5
+#: The reference impact speed of the MuJoCo contact's damping: a 3 cm drop.
+DROP_M = 0.03
+V_IMPACT_M_S = math.sqrt(2 * 9.81 * DROP_M)
+
+
+def standing_pose() -> np.ndarray:
+    return np.radians(STANDING_POSE_DEG)
+
+
+def interleave(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    out = np.empty(12)
+    out[0::2], out[1::2] = p1, p2
+    return out
+
+
+def statics_pressures(plant: WalkingPlant, pose: np.ndarray, pm_pa: float = PM_PA,
+                      ) -> np.ndarray:
+    """Gauge pressures (12) whose torques hold ``pose`` standing on the floor: the braced
+    stand's contact forces, the static joint torques they imply (virtual work,
+    ``FloatingMechanics.static_joint_torques``), the delta-p unit of eq. 7 at ``pm_pa``.
+    Leaves ``plant`` braced on the floor in ``pose``."""
+    plant.put_on_stand(pose, np.full(12, pm_pa), np.zeros(6))
+    tau, _ = plant.mechanics.static_joint_torques(plant.q, plant.foot_forces())
+    out = DeltaPUnit(plant.joints, pm_pa, plant.params.muscle.max_gauge_pa).compute(pose, tau)
+    return interleave(out.p1_des_pa, out.p2_des_pa)
+
+
+def closed_muscle_torques(plant: WalkingPlant) -> Callable[[np.ndarray], np.ndarray]:
+    """Joint torques (unit order) of the twelve muscles closed at the plant's current state:
+    each chamber polytropic, P V^n = P0 V0^n (eq. 12 without flow), tau = p1 t1 - p2 t2
+    (eq. 4) - the muscles as springs of the joint angles, for an engine without them."""
+    pn = plant.params.pneumatics
+    p0_abs = pn.atmosphere_pa + plant.gauge_pressures_pa()
+    v0 = plant.muscle_volumes_m3()
+    n = pn.polytropic_n
+    joints = plant.joints
+
+    def torques(theta: np.ndarray) -> np.ndarray:
+        out = np.empty(6)
+        for k, joint in enumerate(joints):
+            v1, v2 = joint.volumes_m3(float(theta[k]))
+            t1, t2 = joint.torque_functions(float(theta[k]))
+            p1 = p0_abs[2 * k] * (v0[2 * k] / v1) ** n - pn.atmosphere_pa
+            p2 = p0_abs[2 * k + 1] * (v0[2 * k + 1] / v2) ** n - pn.atmosphere_pa
+            out[k] = p1 * t1 - p2 * t2
+        return out
+
+    return torques
+
+
+def hunt_crossley_restitution(dissipation_times_speed: float) -> float:
+    """Coefficient of restitution of the linear Hunt-Crossley law F = k d (1 + c dd/dt) for
+    an impact at speed v, which depends on c v only (a mass on the law, scipy)."""
+    def f(_t: float, y: np.ndarray) -> list[float]:
+        d, v = y
+        force = max(0.0, d * (1.0 + dissipation_times_speed * v)) if d > 0 else 0.0
+        return [v, -force]
+
+    def out(_t: float, y: np.ndarray) -> float:
+        return float(y[0])
+
+    out.terminal = True  # type: ignore[attr-defined]
+    out.direction = -1  # type: ignore[attr-defined]
+    sol = solve_ivp(f, (0.0, 100.0), [1e-12, 1.0], events=out, rtol=1e-10, atol=1e-14,
+                    max_step=1e-2)
+    return float(-sol.y[1, -1])
+
+
+@dataclass(frozen=True)
+class MujocoContact:
+    """MuJoCo's soft contact chosen to match ours (mass-normalised, per contact point)."""
+
+    stiffness_per_s2: float
+    damping_per_s: float
+    restitution: float
+
+
+def matching_contact(plant: WalkingPlant) -> MujocoContact:
+    """MuJoCo's direct solref from our contact law: stiffness k / m_ref with m_ref the mass
+    per point when the robot stands on its four points (m / 4); damping for a linear
+    spring-damper with our law's restitution at the reference impact (a 3 cm drop):
+    zeta = -ln e / sqrt(pi^2 + ln^2 e), damping = 2 zeta sqrt(stiffness)."""
+    g = plant.params.ground
+    m_ref = plant.mechanics.total_mass_kg / 4
+    stiffness = g.stiffness_n_per_m / m_ref
+    e = hunt_crossley_restitution(g.dissipation_s_per_m * V_IMPACT_M_S)
+    zeta = -math.log(e) / math.sqrt(math.pi ** 2 + math.log(e) ** 2)
+    return MujocoContact(stiffness, 2 * zeta * math.sqrt(stiffness), e)
+
+
+def mujoco_twin(plant: WalkingPlant) -> mujoco.MjModel:
+    """The MuJoCo robot with the matching contact, same friction coefficient, RK4, 50 us."""
+    c = matching_contact(plant)
+    return mujoco_model.build_floating(plant.params.body, stiffness_per_s2=c.stiffness_per_s2,
+                                       damping_per_s=c.damping_per_s,
+                                       friction=plant.params.ground.friction_coefficient,
+                                       timestep_s=plant.params.integrator.step_ns * 1e-9)
+
+
+@dataclass(frozen=True)
+class Run:
+    """Samples of a run: time (s), q (9, plant.floating), floor force on the robot (F_x, F_y)."""
+
+    t_s: np.ndarray
+    q: np.ndarray
+    force_n: np.ndarray
+
+
+#: A push: (start s, end s, F_x N) at the upper body's centre of gravity.
+Push = tuple[float, float, float]
+
+
+def _pushing(push: Push | None, t_s: float) -> float:
+    return push[2] if push is not None and push[0] <= t_s + 1e-12 < push[1] else 0.0
+
+
+def run_plant(plant: WalkingPlant, duration_s: float, every_s: float,
+              push: Push | None = None) -> Run:
+    """Run the plant from now, sampling every ``every_s``."""
+    t0 = plant.t_ns
+    step_ns = int(round(every_s * 1e9))
+    n = int(round(duration_s / every_s))
+    rows = []
+    for i in range(n + 1):
+        fx, fy, _, _ = plant.sensor_pins()
+        rows.append((i * every_s, plant.q.copy(), (fx, fy)))
+        if i < n:
+            plant.apply_force(_pushing(push, i * every_s))
+            plant.advance_to(t0 + (i + 1) * step_ns)
+    t, q, f = zip(*rows, strict=True)
+    return Run(np.array(t), np.array(q), np.array(f))
+
+
+def run_mujoco(model: mujoco.MjModel, q0: np.ndarray, duration_s: float, every_s: float,
+               torques: Callable[[np.ndarray], np.ndarray] | None = None,
+               push: Push | None = None, lift_m: float = 0.0) -> Run:
+    """Run MuJoCo from rest at ``q0`` (raised by ``lift_m``), sampling every ``every_s``;
+    ``torques`` of the joint angles act on the joints (held over each step), ``push`` at
+    the upper body's centre of gravity."""
+    T = mujoco_model.T_FLOATING
+    joint_of_qpos = np.zeros((6, 9))
+    joint_of_qpos[:, 2:] = B7
+    joint_of_qpos = joint_of_qpos @ np.linalg.inv(T)  # joint angles = A qpos
+    data = mujoco.MjData(model)
+    start = np.asarray(q0, float).copy()
+    start[1] += lift_m
+    data.qpos[:] = T @ start
+    mujoco.mj_forward(model, data)
+    body = model.body("upper_body").id
+    dt = model.opt.timestep
+    per_sample = int(round(every_s / dt))
+    rows = []
+    for i in range(int(round(duration_s / dt)) + 1):
+        if i % per_sample == 0:
+            rows.append((i * dt, np.linalg.solve(T, data.qpos), mujoco_model.ground_force(
+                model, data)))
+        if torques is not None:
+            data.qfrc_applied[:] = joint_of_qpos.T @ torques(joint_of_qpos @ data.qpos)
+        data.xfrc_applied[body, 0] = _pushing(push, i * dt)
+        mujoco.mj_step(model, data)
+    t, q, f = zip(*rows, strict=True)
+    return Run(np.array(t), np.array(q), np.array(f))
+
+
+# --- the three comparisons ---------------------------------------------------------------------
+def passive_fall() -> tuple[WalkingPlant, Run, Run]:
+    """Muscles detached, released standing: the legs fold and the robot falls."""
+    plant = WalkingPlant(muscles_attached=False)
+    plant.put_on_stand(standing_pose(), np.full(12, PM_PA), np.zeros(6))
+    q0, sink = plant.q, -plant.contact_points_m()[:, 1].min()
+    plant.release()
+    ours = run_plant(plant, 0.5, 0.005)
+    return plant, ours, run_mujoco(mujoco_twin(plant), q0, 0.5, 0.005, lift_m=sink)
+
+
+def drop() -> tuple[WalkingPlant, Run, Run]:
+    """Closed muscles at the standing pressures, dropped from 3 cm onto both feet."""
+    plant = WalkingPlant()
+    pose = standing_pose()
+    pressures = statics_pressures(plant, pose)
+    plant.place(pose, pressures, clearance_m=DROP_M)
+    q0, springs = plant.q, closed_muscle_torques(plant)
+    ours = run_plant(plant, 0.4, 0.001)
+    return plant, ours, run_mujoco(mujoco_twin(plant), q0, 0.4, 0.001, springs)
+
+
+PUSH: Push = (0.05, 0.25, 40.0)
+
+
+def push() -> tuple[WalkingPlant, Run, Run]:
+    """Closed muscles at the standing pressures, standing; 40 N forward on the upper body's
+    centre of gravity for 0.2 s; 0.8 s (the robot tips forward onto its toes)."""
+    plant = WalkingPlant()
+    pose = standing_pose()
+    plant.put_on_stand(pose, statics_pressures(plant, pose), np.zeros(6))
+    q0, sink, springs = plant.q, -plant.contact_points_m()[:, 1].min(), closed_muscle_torques(
+        plant)
+    plant.release()
+    ours = run_plant(plant, 0.8, 0.005, PUSH)
+    return plant, ours, run_mujoco(mujoco_twin(plant), q0, 0.8, 0.005, springs, PUSH, sink)
+
+
+def main() -> None:
+    c = matching_contact(WalkingPlant())
+    print(f"MuJoCo contact: stiffness {c.stiffness_per_s2:.0f} 1/s^2, damping "
+          f"{c.damping_per_s:.1f} 1/s (restitution {c.restitution:.3f} at "
+          f"{V_IMPACT_M_S:.2f} m/s)")
+    for name, case in (("passive fall", passive_fall), ("drop", drop), ("push", push)):
+        plant, ours, ref = case()
+        dq = np.abs(ours.q - ref.q)
+        print(f"{name}: max |hip x| {dq[:, 0].max() * 1e3:.2f} mm, |hip y| "
+              f"{dq[:, 1].max() * 1e3:.2f} mm, |body angle| {np.degrees(dq[:, 2]).max():.3f} deg"
+              f"; fallen: {plant.fallen}")
+
+
+if __name__ == "__main__":
+    main()
