@@ -24,9 +24,12 @@ upper body upright) under a torque law of the host's kind - static torques of
 the pose (``FloatingMechanics.static_joint_torques``) + PD, through the host's
 delta-p unit (eq. 7, pm = 2 bar) - and the same multi-level bang-bang valve
 law, every 500 us: all four contact points loaded, valves switching at control
-rate, every chamber seeing flow. Only the plant's calls are timed. It runs
-LucyPlant's workload in the same process too, for the ratio (noisy machine).
-Last line: ``walking plant real-time factor: X (LucyPlant in the same run: Y)``.
+rate, every chamber seeing flow. Only the plant's calls are timed, in wall time
+and in the CPU time the process got (the same on a quiet core; on a shared one
+the CPU-time figure is what a free core would give). It runs LucyPlant's
+workload in the same process too, for the ratio.
+Last line: ``walking plant real-time factor: X (Z on CPU time; LucyPlant in the same
+run: Y)``.
 """
 
 from __future__ import annotations
@@ -163,9 +166,9 @@ def _interleave(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
     return out
 
 
-def run_walking(duration_s: float) -> tuple[WalkingPlant, float, float]:
-    """The walking workload (module docstring); (plant, wall s of its calls, worst
-    tracking error deg)."""
+def run_walking(duration_s: float) -> tuple[WalkingPlant, float, float, float]:
+    """The walking workload (module docstring); (plant, wall s and CPU s of its calls,
+    worst tracking error deg)."""
     pose = np.radians(STANDING_POSE_DEG)
     amplitude = np.radians(SQUAT_AMPLITUDE_DEG)
     warm = WalkingPlant()
@@ -177,7 +180,7 @@ def run_walking(duration_s: float) -> tuple[WalkingPlant, float, float]:
     start = delta_p.compute(pose, tau0)
     plant.put_on_stand(pose, _interleave(start.p1_des_pa, start.p2_des_pa), np.zeros(6))
     plant.release()
-    wall = 0.0
+    wall = cpu = 0.0
     worst_deg = 0.0
     for k in range(int(round(duration_s * 1e9 / PERIOD_NS))):
         t = k * PERIOD_NS
@@ -186,27 +189,28 @@ def run_walking(duration_s: float) -> tuple[WalkingPlant, float, float]:
         worst_deg = max(worst_deg, float(np.degrees(np.abs(ref - theta)).max()))
         out = delta_p.compute(theta, tau0 + KP_NM_PER_RAD * (ref - theta) - KD_NM_S_PER_RAD * rate)
         ports = valve_port(plant.x[12:24], _interleave(out.p1_des_pa, out.p2_des_pa))
-        start_s = time.perf_counter()
+        start_s, start_cpu_s = time.perf_counter(), time.process_time()
         for joint, port in enumerate(ports):
             plant.command_valves(t, joint, port)
         plant.advance_to(t + PERIOD_NS)
         wall += time.perf_counter() - start_s
-    return plant, wall, worst_deg
+        cpu += time.process_time() - start_cpu_s
+    return plant, wall, cpu, worst_deg
 
 
 def main_walking(duration_s: float) -> None:
     """``--model walking``: the walking plant's real-time factor (and LucyPlant's, same run)."""
-    plant, wall, worst_deg = run_walking(duration_s)
+    plant, wall, cpu, worst_deg = run_walking(duration_s)
     rtf = duration_s / wall
     forces = plant.foot_forces()[:, 1]
-    print(f"walking plant: {duration_s:.3f} s simulated in {wall:.3f} s wall "
+    print(f"walking plant: {duration_s:.3f} s simulated in {wall:.3f} s wall, {cpu:.3f} s CPU "
           f"({plant.steps} RK4 steps, {int(plant.valve_switches.sum())} valve switches, "
           f"air drawn {plant.air_drawn_kg * 1e3:.2f} g); squat tracked within "
           f"{worst_deg:.1f} deg; end: heel/toe forces {np.round(forces).tolist()} N, "
           f"fallen: {plant.fallen or 'no'}")
     lucy, lucy_wall, _ = run_plant(duration_s)
-    print(f"walking plant real-time factor: {rtf:.1f} (LucyPlant in the same run: "
-          f"{duration_s / lucy_wall:.1f})")
+    print(f"walking plant real-time factor: {rtf:.1f} ({duration_s / cpu:.1f} on CPU time; "
+          f"LucyPlant in the same run: {duration_s / lucy_wall:.1f})")
 
 
 def main() -> None:

@@ -3,6 +3,7 @@
 Parameters (:mod:`plant.params`), mechanics (:mod:`plant.mechanics`), the
 muscle (:mod:`plant.muscle`), antagonistic joints (:mod:`plant.joints`),
 pneumatics (:mod:`plant.pneumatics`), the RK4 kernel (:mod:`plant.integrator`)
-and the plant on the virtual clock (:class:`plant.plant.LucyPlant`). It
+and the plant on the virtual clock (:class:`plant.plant.LucyPlant`); Lucy on the
+floor with a floating base and foot contact is :class:`plant.walking.WalkingPlant`. It
 imports numpy, numba and nothing of the project but the leaf ``lucy_hil``.
 """

@@ -109,12 +109,14 @@ def base_coupling_into(Kg: np.ndarray, zr: np.ndarray, zi: np.ndarray, cx: np.nd
 
 @nb.njit(cache=True, inline="always")
 def point_into(K: np.ndarray, zr: np.ndarray, zi: np.ndarray, jx: np.ndarray,
-               jy: np.ndarray) -> tuple[float, float]:
+               jy: np.ndarray, lo: int, hi: int) -> tuple[float, float]:
     """A point's offset from the hip, sum_j K_j e^{-i th_j} as (x, y) in m, and its
-    Jacobian rows on the angles, jx_j + i jy_j = -i K_j e^{-i th_j} (m/rad)."""
+    Jacobian rows on the angles, jx_j + i jy_j = -i K_j e^{-i th_j} (m/rad), for a point
+    that moves with angles ``lo`` to ``hi - 1`` only (K_j = 0 elsewhere; jx, jy are
+    written there only)."""
     sx = 0.0
     sy = 0.0
-    for j in range(zr.shape[0]):
+    for j in range(lo, hi):
         pr = K[j].real
         pi = K[j].imag
         re = pr * zr[j] + pi * zi[j]
@@ -132,6 +134,8 @@ def point_into(K: np.ndarray, zr: np.ndarray, zi: np.ndarray, jx: np.ndarray,
 ANGLE_BLOCKS = ((0, 1), (1, 3), (4, 3))
 #: First angle coordinate of each leg block.
 LEG_BLOCKS = (1, 4)
+#: The leg block (first angle) each contact point (CONTACT_POINTS order) moves with.
+CONTACT_LEG = (1, 1, 4, 4)
 
 
 @nb.njit(cache=True, inline="always")

@@ -46,8 +46,8 @@ import numba as nb
 import numpy as np
 
 from plant.floating import (
-    ANGLE_BLOCKS,
     B7,
+    CONTACT_LEG,
     N_ANGLES,
     N_DOF,
     FloatingMechanics,
@@ -74,8 +74,6 @@ from plant.params import PlantParams
 N_LEG = 6
 N_CONTACTS = 4
 N_GROUND = 5  # k, c, mu, k_t, c_t
-#: First angle coordinate of the leg block each contact point belongs to.
-CONTACT_BLOCK = (1, 1, 4, 4)
 
 # --- state ------------------------------------------------------------------------------------
 WX_BASE = STATE_SIZE
@@ -214,9 +212,9 @@ def contacts_into(x: np.ndarray, Kc: np.ndarray, ground: np.ndarray, moving: boo
     vy_h = x[WX_BASE_RATE + 1] if moving else 0.0
     dissipated = 0.0
     for i in range(N_CONTACTS):
-        s0 = CONTACT_BLOCK[i]  # the point moves with its leg's three angles only
-        e = s0 + 3
-        sx, sy = point_into(Kc[i, s0:e], zr[s0:e], zi[s0:e], jx, jy)
+        lo = CONTACT_LEG[i]  # the point moves with its leg's three angles only
+        hi = lo + 3
+        sx, sy = point_into(Kc[i], zr, zi, jx, jy, lo, hi)
         shear = x[WX_SHEAR + i]
         contacts[i, 0] = 0.0
         contacts[i, 1] = 0.0
@@ -230,9 +228,9 @@ def contacts_into(x: np.ndarray, Kc: np.ndarray, ground: np.ndarray, moving: boo
             continue
         vx = vx_h
         vy = vy_h
-        for j in range(3):
-            vx += jx[j] * w[s0 + j]
-            vy += jy[j] * w[s0 + j]
+        for j in range(lo, hi):
+            vx += jx[j] * w[j]
+            vy += jy[j] * w[j]
         fn, ft, rate, p_diss = contact_force(depth, -vy, vx, shear, k_n, c_n, mu, k_t, c_t)
         contacts[i, 0] = ft
         contacts[i, 1] = fn
@@ -240,8 +238,8 @@ def contacts_into(x: np.ndarray, Kc: np.ndarray, ground: np.ndarray, moving: boo
         dissipated += p_diss
         f[0] += ft
         f[1] += fn
-        for j in range(3):
-            f[2 + s0 + j] += ft * jx[j] + fn * jy[j]
+        for j in range(lo, hi):
+            f[2 + j] += ft * jx[j] + fn * jy[j]
     return dissipated
 
 
@@ -256,8 +254,7 @@ def walking_rhs(x: np.ndarray, packed: np.ndarray, B: np.ndarray, rel_off: np.nd
     order); each contact point's (F_x N, F_y N, x m, y m) into ``contacts`` (4 x 4).
 
     The arrays B ... ground are views of the packed model (:func:`unpack`); ``wk``
-    (:data:`WALKING_WORK_SIZE`) and ``D`` (7 x 7, zero outside its diagonal blocks)
-    are scratch space.
+    (:data:`WALKING_WORK_SIZE`) and ``D`` (7 x 7) are scratch space.
     """
     hold = packed[WP_HOLD]
     zr, zi, w, bias, grav, cx, cy, jx, jy, px, py, f, a = work_views(wk)
@@ -281,11 +278,8 @@ def walking_rhs(x: np.ndarray, packed: np.ndarray, B: np.ndarray, rel_off: np.nd
     # --- the floating mechanism (plant.floating) ------------------------------------------
     mass = packed[WP_MASS]
     g = packed[WP_G]
-    for s0, n in ANGLE_BLOCKS:  # D_th is block-diagonal: its blocks only (D's others stay 0)
-        e = s0 + n
-        mass_matrix_into(M[s0:e, s0:e], inertia[s0:e], zr[s0:e], zi[s0:e], D[s0:e, s0:e])
-        bias_gravity_into(M[s0:e, s0:e], Kg[s0:e], g, zr[s0:e], zi[s0:e], w[s0:e],
-                          bias[s0:e], grav[s0:e])
+    mass_matrix_into(M, inertia, zr, zi, D)  # block-diagonal: M is 0 across the blocks
+    bias_gravity_into(M, Kg, g, zr, zi, w, bias, grav)
     base_coupling_into(Kg, zr, zi, cx, cy)
     bx = 0.0
     by = 0.0
@@ -364,7 +358,7 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
     xt = np.empty(n)
     tau = np.empty(N_LEG)
     wk = np.empty(WALKING_WORK_SIZE)
-    D = np.zeros((N_ANGLES, N_ANGLES))  # the blocks are written; the rest stays 0
+    D = np.empty((N_ANGLES, N_ANGLES))
     contacts = np.empty((N_CONTACTS, 4))
     B, rel_off, geom, mv, pv, flags, M, Kg, Kc, inertia, ground = unpack(packed, packed_c)
     n_in = valves[0]
@@ -409,7 +403,7 @@ def walking_evaluate_into(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarra
     B, rel_off, geom, mv, pv, flags, M, Kg, Kc, inertia, ground = unpack(packed, packed_c)
     walking_rhs(x, packed, B, rel_off, geom, mv, pv, flags, M, Kg, Kc, inertia, ground,
                 valves[0], valves[1], p_supply_abs, out, tau, np.empty(WALKING_WORK_SIZE),
-                np.zeros((N_ANGLES, N_ANGLES)), contacts)
+                np.empty((N_ANGLES, N_ANGLES)), contacts)
 
 
 @nb.njit(cache=True)

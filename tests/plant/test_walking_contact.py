@@ -13,7 +13,7 @@ import pytest
 from plant.ground import contact_force
 from plant.params import GroundParams, IntegratorParams, PlantParams
 from plant.walking import WalkingPlant
-from plant.walking_integrator import WX_BASE, WX_SHEAR
+from plant.walking_integrator import WX_SHEAR
 from tests.plant import walking_cases as wc
 
 G = GroundParams()
@@ -72,24 +72,12 @@ def test_feet_together_split_heel_and_toe_by_the_lever_rule() -> None:
     assert cop == pytest.approx(x_g, abs=1e-9) and abs(fx) < 1e-9 * weight
 
 
-def _feet_apart_pose(body_rad: float = 0.0) -> np.ndarray:
-    """Joint angles with the feet 0.35 m apart, both flat at one height, the upper body at
-    ``body_rad``, every joint inside its range: left thigh -25 deg and shank 10 deg (the
-    front leg), right thigh 5 deg and the shank that puts its ankle at the same height."""
-    L = PlantParams.default().body.links
-    t_l, s_l, t_r = math.radians(-25.0), math.radians(10.0), math.radians(5.0)
-    y_ankle = -L[1].length_m * math.cos(t_l) - L[0].length_m * math.cos(s_l)
-    s_r = math.acos((-y_ankle - L[3].length_m * math.cos(t_r)) / L[4].length_m)
-    # joint angles: ankle = shank - foot, knee = shank - thigh, hip = thigh - body (0)
-    return np.array([s_l, s_l - t_l, t_l - body_rad, t_r - body_rad, s_r - t_r, s_r])
-
-
 def test_feet_apart_split_follows_statics_of_the_compliant_supports() -> None:
     """Four supports at four x: statics leaves two unknowns, the supports' compliance fixes
     them. A rigid body sinking by d0 and tilting by e on springs k: F_i = k (d0 + e (x_i - x_G));
     sum F = W and sum F (x_i - x_G) = 0 give d0 and e (linear), hence each force."""
     plant = WalkingPlant()
-    plant.put_on_stand(_feet_apart_pose(math.radians(10.0)), np.full(12, 2e5), np.zeros(6))
+    plant.put_on_stand(wc.feet_apart_pose(math.radians(10.0)), np.full(12, 2e5), np.zeros(6))
     points, forces = plant.contact_points_m(), plant.foot_forces()
     assert np.all(forces[:, 1] > 0)
     x = points[:, 0] - plant.mechanics.centre_of_mass(plant.q)[0]
@@ -106,7 +94,7 @@ def test_muscles_at_the_static_torques_hold_the_split() -> None:
     """The joint torques that hold the pose against the braced stand's contact forces
     (virtual work) balance the whole robot (residual ~0); set as muscle pressures (eq. 7) and
     let go, the robot stays: the feet keep their forces and the hip stays put for 1 s."""
-    for pose in (POSE, _feet_apart_pose()):
+    for pose in (POSE, wc.feet_apart_pose()):
         plant = WalkingPlant()
         plant.put_on_stand(pose, np.full(12, 2e5), np.zeros(6))
         forces0 = plant.foot_forces()
@@ -188,46 +176,6 @@ def test_energy_is_only_lost_in_contact(case: str) -> None:
 
 
 # --- the RK4 step against the contact ----------------------------------------------------------
-_MECH_STATES = [*range(0, 12), *range(WX_BASE, WX_SHEAR + 4)]
-
-
-def _jacobian(plant: WalkingPlant) -> np.ndarray:
-    """d(dx/dt)/dx of the mechanical and sole states (central differences)."""
-    x0 = plant.x.copy()
-    J = np.zeros((len(_MECH_STATES), len(_MECH_STATES)))
-    for col, i in enumerate(_MECH_STATES):
-        h = 1e-7 * max(1.0, abs(x0[i]))
-        plant.x[i] = x0[i] + h
-        up = plant.derivatives()[0][_MECH_STATES]
-        plant.x[i] = x0[i] - h
-        down = plant.derivatives()[0][_MECH_STATES]
-        plant.x[i] = x0[i]
-        J[:, col] = (up - down) / (2 * h)
-    return J
-
-
-def _rk4_amplification(z: np.ndarray) -> np.ndarray:
-    return np.abs(1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24)
-
-
-def _contact_cases() -> list[tuple[str, WalkingPlant, int]]:
-    """(name, plant, duration ns): a 5 cm drop (1 m/s) flat on both feet; one heel-first and
-    one toe-first landing at 1 m/s; standing on the toes with the full weight."""
-    cases = []
-    for name, body, vx in (("flat drop", 0.0, 0.0), ("heel first", -0.15, 0.0),
-                           ("toe first, sliding", 0.15, 0.3)):
-        plant = WalkingPlant()
-        plant.place(POSE, 2e5, clearance_m=0.0, body_angle_rad=body,
-                    base_velocity=(vx, -1.0, 0.0))
-        cases.append((name, plant, 60_000_000))
-    plant = WalkingPlant()
-    weight = plant.mechanics.total_mass_kg * plant.mechanics.gravity_mps2
-    plant.place(POSE, 2e5, body_angle_rad=0.2,
-                clearance_m=-weight / (2 * plant.params.ground.stiffness_n_per_m))
-    cases.append(("on the toes", plant, 2_000_000))
-    return cases
-
-
 @pytest.mark.slow
 def test_rk4_step_resolves_the_contact() -> None:
     """Linearised along impacts at 1 m/s and on the toes with the full weight, every decaying
@@ -235,14 +183,14 @@ def test_rk4_step_resolves_the_contact() -> None:
     limit is 2.785: |R(h lambda)| <= 1) and every oscillating one is resolved by >= 30 steps per
     period (h omega <= 0.21)."""
     h = PlantParams.default().integrator.step_ns * 1e-9
-    for name, plant, duration_ns in _contact_cases():
+    for name, plant, duration_ns in wc.contact_cases():
         worst_decay, worst_omega, in_contact = 0.0, 0.0, False
         for t in range(1_000_000, duration_ns + 1, 1_000_000):
             plant.advance_to(t)
             in_contact |= plant.foot_forces()[:, 1].max() > 0
-            z = h * np.linalg.eigvals(_jacobian(plant))
+            z = h * np.linalg.eigvals(wc.jacobian(plant))
             decaying = z[z.real <= 0]
-            assert np.all(_rk4_amplification(decaying) <= 1.0 + 1e-9), name
+            assert np.all(wc.rk4_amplification(decaying) <= 1.0 + 1e-9), name
             worst_decay = max(worst_decay, np.abs(decaying).max())
             worst_omega = max(worst_omega, np.abs(z.imag).max())
         assert in_contact, name

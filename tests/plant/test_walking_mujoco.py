@@ -5,7 +5,7 @@ with our law's restitution at a 3 cm drop's speed, the same mu), RK4 at 50 us; t
 which MuJoCo lacks, closed and applied there as the springs they are (polytropic chambers).
 
 What differs, and so the tolerances: the contact laws. Ours sinks the standing robot
-0.1-0.3 mm into its soles (k per point), MuJoCo's mass-normalised contact ~1 um; our normal
+0.1-0.2 mm into its soles (k per point), MuJoCo's mass-normalised contact ~2 um; our normal
 damping grows with depth (Hunt-Crossley), MuJoCo's is constant (matched in restitution at
 one speed only); our soles stick elastically, MuJoCo's friction is a soft velocity
 constraint. Rigid-body motion is the same to 1e-14 (test_walking_mechanics). So where the

@@ -1,8 +1,8 @@
 """Shared set-ups of the walking plant's tests: standing pressures, the closed muscles as
 springs, the MuJoCo twin with a comparable contact, and runs of both on one time grid.
 
-Run as a script (``./dev python -m tests.plant.walking_cases``) it prints the validation
-figures of docs/model.md ("Walking plant").
+Run as a script (``./dev python -m tests.plant.walking_cases [--plot PNG]``) it prints the
+validation figures of docs/model.md ("Walking plant") and draws its comparison figure.
 """
 
 from __future__ import annotations
@@ -17,7 +17,9 @@ from scipy.integrate import solve_ivp
 
 from host_pc.delta_p import DeltaPUnit
 from plant.floating import B7
+from plant.params import PlantParams
 from plant.walking import STANDING_POSE_DEG, WalkingPlant
+from plant.walking_integrator import WX_BASE, WX_SHEAR
 from tests.plant import mujoco_model
 
 PM_PA = 2.0e5
@@ -185,6 +187,59 @@ def run_mujoco(model: mujoco.MjModel, q0: np.ndarray, duration_s: float, every_s
     return Run(np.array(t), np.array(q), np.array(f))
 
 
+# --- statics and the RK4 step ----------------------------------------------------------------
+def feet_apart_pose(body_rad: float = 0.0) -> np.ndarray:
+    """Joint angles with the feet 0.35 m apart, both flat at one height, the upper body at
+    ``body_rad``, every joint inside its range: left thigh -25 deg and shank 10 deg (the
+    front leg), right thigh 5 deg and the shank that puts its ankle at the same height."""
+    L = PlantParams.default().body.links
+    t_l, s_l, t_r = math.radians(-25.0), math.radians(10.0), math.radians(5.0)
+    y_ankle = -L[1].length_m * math.cos(t_l) - L[0].length_m * math.cos(s_l)
+    s_r = math.acos((-y_ankle - L[3].length_m * math.cos(t_r)) / L[4].length_m)
+    # joint angles: ankle = shank - foot, knee = shank - thigh, hip = thigh - body (0)
+    return np.array([s_l, s_l - t_l, t_l - body_rad, t_r - body_rad, s_r - t_r, s_r])
+
+
+MECH_STATES = [*range(0, 12), *range(WX_BASE, WX_SHEAR + 4)]
+
+
+def jacobian(plant: WalkingPlant) -> np.ndarray:
+    """d(dx/dt)/dx of the mechanical and sole states (central differences)."""
+    x0 = plant.x.copy()
+    J = np.zeros((len(MECH_STATES), len(MECH_STATES)))
+    for col, i in enumerate(MECH_STATES):
+        h = 1e-7 * max(1.0, abs(x0[i]))
+        plant.x[i] = x0[i] + h
+        up = plant.derivatives()[0][MECH_STATES]
+        plant.x[i] = x0[i] - h
+        down = plant.derivatives()[0][MECH_STATES]
+        plant.x[i] = x0[i]
+        J[:, col] = (up - down) / (2 * h)
+    return J
+
+
+def rk4_amplification(z: np.ndarray) -> np.ndarray:
+    return np.abs(1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24)
+
+
+def contact_cases() -> list[tuple[str, WalkingPlant, int]]:
+    """(name, plant, duration ns): a 5 cm drop (1 m/s) flat on both feet; one heel-first and
+    one toe-first landing at 1 m/s; standing on the toes with the full weight."""
+    cases = []
+    for name, body, vx in (("flat drop", 0.0, 0.0), ("heel first", -0.15, 0.0),
+                           ("toe first, sliding", 0.15, 0.3)):
+        plant = WalkingPlant()
+        plant.place(standing_pose(), 2e5, clearance_m=0.0, body_angle_rad=body,
+                    base_velocity=(vx, -1.0, 0.0))
+        cases.append((name, plant, 60_000_000))
+    plant = WalkingPlant()
+    weight = plant.mechanics.total_mass_kg * plant.mechanics.gravity_mps2
+    plant.place(standing_pose(), 2e5, body_angle_rad=0.2,
+                clearance_m=-weight / (2 * plant.params.ground.stiffness_n_per_m))
+    cases.append(("on the toes", plant, 2_000_000))
+    return cases
+
+
 # --- the three comparisons ---------------------------------------------------------------------
 def passive_fall() -> tuple[WalkingPlant, Run, Run]:
     """Muscles detached, released standing: the legs fold and the robot falls."""
@@ -223,18 +278,81 @@ def push() -> tuple[WalkingPlant, Run, Run]:
     return plant, ours, run_mujoco(mujoco_twin(plant), q0, 0.8, 0.005, springs, PUSH, sink)
 
 
+def _rk4_figures() -> list[str]:
+    h = PlantParams.default().integrator.step_ns * 1e-9
+    rows = []
+    for name, plant, duration_ns in contact_cases():
+        worst_decay = worst_omega = 0.0
+        for t in range(1_000_000, duration_ns + 1, 1_000_000):
+            plant.advance_to(t)
+            z = h * np.linalg.eigvals(jacobian(plant))
+            worst_decay = max(worst_decay, float(np.abs(z[z.real <= 0]).max()))
+            worst_omega = max(worst_omega, float(np.abs(z.imag).max()))
+        rows.append(f"{name}: max h|lambda| (decaying) {worst_decay:.2f}, max h omega "
+                    f"{worst_omega:.3f} ({2 * math.pi / max(worst_omega, 1e-12):.0f} steps/period)")
+    return rows
+
+
 def main() -> None:
+    """Print the figures of docs/model.md ("Walking plant")."""
     c = matching_contact(WalkingPlant())
     print(f"MuJoCo contact: stiffness {c.stiffness_per_s2:.0f} 1/s^2, damping "
           f"{c.damping_per_s:.1f} 1/s (restitution {c.restitution:.3f} at "
           f"{V_IMPACT_M_S:.2f} m/s)")
-    for name, case in (("passive fall", passive_fall), ("drop", drop), ("push", push)):
+    for row in _rk4_figures():
+        print("RK4,", row)
+    for name, case, window in (("passive fall", passive_fall, None), ("drop", drop, 0.2),
+                               ("push", push, 0.8)):
         plant, ours, ref = case()
-        dq = np.abs(ours.q - ref.q)
-        print(f"{name}: max |hip x| {dq[:, 0].max() * 1e3:.2f} mm, |hip y| "
-              f"{dq[:, 1].max() * 1e3:.2f} mm, |body angle| {np.degrees(dq[:, 2]).max():.3f} deg"
-              f"; fallen: {plant.fallen}")
+        t_end = (float(ours.t_s[np.argmax(ours.q[:, 1] < 0.25)]) if window is None
+                 else window)
+        s = ours.t_s <= t_end + 1e-9
+        dq = np.abs(ours.q[s] - ref.q[s])
+        line = (f"{name} (to {t_end:.3f} s): hip {dq[:, 0:2].max() * 1e3:.2f} mm, body "
+                f"{np.degrees(dq[:, 2]).max():.3f} deg, legs {np.degrees(dq[:, 3:]).max():.3f} deg")
+        if window is None:
+            t_floor = float(ref.t_s[np.argmax(ref.q[:, 1] < 0.0)])
+            line += (f"; hip on the floor {plant.fall_time_ns * 1e-9:.4f} s vs MuJoCo "
+                     f"{t_floor:.3f} s")
+        else:
+            impulse = [np.trapezoid(r.force_n[s, 1], r.t_s[s]) for r in (ours, ref)]
+            line += (f"; floor impulse {impulse[0]:.2f} vs {impulse[1]:.2f} N s; peak F_y "
+                     f"{ours.force_n[:, 1].max():.0f} vs {ref.force_n[:, 1].max():.0f} N")
+        print(line)
+
+
+def plot(path: str) -> None:
+    """The three comparisons side by side: hip height, upper-body angle, the floor's F_y."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = (("passive fall (muscles detached)", passive_fall),
+             ("drop from 3 cm (muscles closed)", drop), ("push 40 N for 0.2 s", push))
+    fig, axes = plt.subplots(3, 3, figsize=(13, 8), sharex="col")
+    for col, (title, case) in enumerate(cases):
+        _, ours, ref = case()
+        for row, (label, ours_y, ref_y) in enumerate((
+                ("hip height (m)", ours.q[:, 1], ref.q[:, 1]),
+                ("upper body (deg)", np.degrees(ours.q[:, 2]), np.degrees(ref.q[:, 2])),
+                ("floor F_y (N)", ours.force_n[:, 1], ref.force_n[:, 1]))):
+            ax = axes[row, col]
+            ax.plot(ours.t_s, ours_y, label="WalkingPlant")
+            ax.plot(ref.t_s, ref_y, "--", label="MuJoCo")
+            ax.set_ylabel(label)
+            ax.grid(True, alpha=0.3)
+        axes[0, col].set_title(title)
+        axes[2, col].set_xlabel("t (s)")
+    axes[0, 0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    if len(sys.argv) == 3 and sys.argv[1] == "--plot":
+        plot(sys.argv[2])
+    else:
+        main()
