@@ -368,7 +368,7 @@ class FloatingMechanics:
     def accelerations(self, q: FloatArray, v: FloatArray, Q: FloatArray) -> FloatArray:
         """dv/dt = D^-1 (Q - C v - G) for generalized forces Q (9)."""
         D, bias, grav = self.dynamics(q, v)
-        return np.linalg.solve(D, np.asarray(Q, float) - bias - grav)
+        return np.asarray(np.linalg.solve(D, np.asarray(Q, float) - bias - grav), np.float64)
 
     def static_joint_torques(self, q: FloatArray, contact_forces_n: FloatArray,
                              ) -> tuple[FloatArray, float]:

@@ -91,6 +91,8 @@ class WalkingPlant(LucyPlant):
 
     _rk4 = staticmethod(walking_rk4_packed)
 
+    mechanics: FloatingMechanics  # type: ignore[assignment]  # the 9-DOF model
+
     def __init__(self, params: PlantParams | None = None, configuration: str = "ground",
                  joint_angles_rad: FloatArray | None = None,
                  gauge_pressures_pa: FloatArray | float = 2.0e5, *,
@@ -102,7 +104,7 @@ class WalkingPlant(LucyPlant):
             raise ParameterError(f"unknown stand {stand!r}; valid: {', '.join(STANDS)}")
         self.params = params or PlantParams.default()
         p = self.params
-        self.mechanics = FloatingMechanics(p)  # type: ignore[assignment]
+        self.mechanics = FloatingMechanics(p)
         self.configuration = configuration
         self.joint_names = JOINT_NAMES
         self.stand = stand
@@ -345,7 +347,8 @@ class WalkingPlant(LucyPlant):
         _, _, cop, body = self.sensor_pins()
         return {"q_rad": mech.joint_angles(self.x[0:6]), "qd_rad_s": mech.joint_rates(self.x[6:12]),
                 "tau_nm": tau, "p_pa": self.x[IX_P].copy(), "valves": self._n_in - self._n_out,
-                "zmp_x_m": cop, "body_angle_rad": body, "air_drawn_kg": self.air_drawn_kg}
+                "zmp_x_m": cop, "body_angle_rad": body, "air_drawn_kg": self.air_drawn_kg,
+                "air_drawn_joint_kg": self.air_drawn_joints_kg()}
 
     # --- fall -------------------------------------------------------------------------------
     @property
@@ -363,6 +366,7 @@ class WalkingPlant(LucyPlant):
         if code == FALL_NONE:
             return None
         t_ns = self.fall_time_ns
+        assert t_ns is not None
         limit = math.degrees(self.params.ground.fall_body_angle_rad)
         what = FALL_WHAT[code] + (f" of {limit:g} deg" if "limit" in FALL_WHAT[code] else "")
         return f"{what} at t = {t_ns * 1e-9:.4f} s"

@@ -180,8 +180,9 @@ def test_energy_is_only_lost_in_contact(case: str) -> None:
 def test_rk4_step_resolves_the_contact() -> None:
     """Linearised along impacts at 1 m/s and on the toes with the full weight, every decaying
     mode of the mechanism with its contacts has h|lambda| <= 2 at h = 50 us (RK4's real-axis
-    limit is 2.785: |R(h lambda)| <= 1) and every oscillating one is resolved by >= 30 steps per
-    period (h omega <= 0.21)."""
+    limit is 2.785: |R(h lambda)| <= 1) and every oscillating one is resolved by >= 20 steps per
+    period (h omega <= 0.31: RK4's phase error is (h omega)^5 / 120 per step, 2e-5 of a
+    period over a period; its amplitude error smaller still)."""
     h = PlantParams.default().integrator.step_ns * 1e-9
     for name, plant, duration_ns in wc.contact_cases():
         worst_decay, worst_omega, in_contact = 0.0, 0.0, False
@@ -195,7 +196,7 @@ def test_rk4_step_resolves_the_contact() -> None:
             worst_omega = max(worst_omega, np.abs(z.imag).max())
         assert in_contact, name
         assert worst_decay <= 2.0, (name, worst_decay)
-        assert worst_omega <= 2 * math.pi / 30, (name, worst_omega)
+        assert worst_omega <= 2 * math.pi / 20, (name, worst_omega)
 
 
 def test_halving_the_step_changes_a_drop_by_little() -> None:

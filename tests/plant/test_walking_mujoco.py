@@ -49,6 +49,7 @@ def test_passive_fall_agrees() -> None:
     assert hip_mm < 1.0 and body_deg < 0.5 and legs_deg < 0.5, (hip_mm, body_deg, legs_deg)
     assert plant.fallen is not None and "hip" in plant.fallen
     t_floor = _first(ref.t_s, ref.q[:, 1] < 0.0)  # MuJoCo's hip reaches the floor
+    assert plant.fall_time_ns is not None
     assert abs(plant.fall_time_ns * 1e-9 - t_floor) < 5e-3
 
 

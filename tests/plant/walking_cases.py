@@ -251,9 +251,19 @@ def passive_fall() -> tuple[WalkingPlant, Run, Run]:
     return plant, ours, run_mujoco(mujoco_twin(plant), q0, 0.5, 0.005, lift_m=sink)
 
 
+#: The joint geometry of the closed-muscle MuJoCo comparisons (drop, push): the set their
+#: tolerances were derived on (the springs the closed muscles make differ by set; the
+#: comparison is of the mechanics and the contact, which the set does not enter).
+COMPARISON_GEOMETRY = "fig4_line"
+
+
+def _comparison_params() -> PlantParams:
+    return PlantParams.default().with_joint_geometry(COMPARISON_GEOMETRY)
+
+
 def drop() -> tuple[WalkingPlant, Run, Run]:
     """Closed muscles at the standing pressures, dropped from 3 cm onto both feet."""
-    plant = WalkingPlant()
+    plant = WalkingPlant(_comparison_params())
     pose = standing_pose()
     pressures = statics_pressures(plant, pose)
     plant.place(pose, pressures, clearance_m=DROP_M)
@@ -268,7 +278,7 @@ PUSH: Push = (0.05, 0.25, 40.0)
 def push() -> tuple[WalkingPlant, Run, Run]:
     """Closed muscles at the standing pressures, standing; 40 N forward on the upper body's
     centre of gravity for 0.2 s; 0.8 s (the robot tips forward onto its toes)."""
-    plant = WalkingPlant()
+    plant = WalkingPlant(_comparison_params())
     pose = standing_pose()
     plant.put_on_stand(pose, statics_pressures(plant, pose), np.zeros(6))
     q0, sink, springs = plant.q, -plant.contact_points_m()[:, 1].min(), closed_muscle_torques(
@@ -312,7 +322,7 @@ def main() -> None:
                 f"{np.degrees(dq[:, 2]).max():.3f} deg, legs {np.degrees(dq[:, 3:]).max():.3f} deg")
         if window is None:
             t_floor = float(ref.t_s[np.argmax(ref.q[:, 1] < 0.0)])
-            line += (f"; hip on the floor {plant.fall_time_ns * 1e-9:.4f} s vs MuJoCo "
+            line += (f"; hip on the floor {(plant.fall_time_ns or 0) * 1e-9:.4f} s vs MuJoCo "
                      f"{t_floor:.3f} s")
         else:
             impulse = [np.trapezoid(r.force_n[s, 1], r.t_s[s]) for r in (ours, ref)]
