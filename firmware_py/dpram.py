@@ -40,22 +40,41 @@ SEQ_TORN = 2  #: a new sequence word but SEQ_BEGIN differs: the writer was mid-u
 @nb.njit(cache=True)
 def read_seqlocked_into(mem: np.ndarray, seq_off: int, begin_off: int,
                         data_start: int, count: int, last_seq: int, t_ns: int, step_ns: int,
-                        data: np.ndarray) -> tuple[int, int, int, int]:
+                        data: np.ndarray, retries: int = 0) -> tuple[int, int, int, int]:
     """:func:`read_seqlocked` on a DPRAM's arrays, the data words into ``data``
     (meaningful only when the outcome is SEQ_FRESH); returns ``(outcome, seq,
-    busy_ns, words_read)``."""
-    seq, busy = read_word(mem, UNIT, seq_off, t_ns)
-    if seq == last_seq:
-        return SEQ_SAME, seq, busy, 1
-    t = t_ns + busy + step_ns
-    busy2 = read_block(mem, UNIT, data_start, count, t, step_ns, data)
-    begin, busy3 = read_word(mem, UNIT, begin_off, t + busy2 + count * step_ns)
-    outcome = SEQ_FRESH if begin == seq else SEQ_TORN
-    return outcome, seq, busy + busy2 + busy3, count + 2
+    busy_ns, words_read)`` (``words_read`` over every attempt).
+
+    A torn block (the writer between its ``*_SEQ_BEGIN`` and its ``*_SEQ``) is read
+    again from ``*_SEQ``, right after, at most ``retries`` times: a block write takes
+    a few word cycles, so the next attempt usually finds it done. Without the retry a
+    unit whose ISR phase locks onto the gateway's write (both run at 2 kHz) would find
+    every block torn and go safe."""
+    busy_total = 0
+    words = 0
+    t = t_ns
+    seq = last_seq
+    for _attempt in range(retries + 1):
+        seq, busy = read_word(mem, UNIT, seq_off, t)
+        busy_total += busy
+        words += 1
+        if seq == last_seq:
+            return SEQ_SAME, seq, busy_total, words
+        t_data = t + busy + step_ns
+        busy2 = read_block(mem, UNIT, data_start, count, t_data, step_ns, data)
+        t_begin = t_data + busy2 + count * step_ns
+        begin, busy3 = read_word(mem, UNIT, begin_off, t_begin)
+        busy_total += busy2 + busy3
+        words += count + 1
+        if begin == seq:
+            return SEQ_FRESH, seq, busy_total, words
+        t = t_begin + busy3 + step_ns
+    return SEQ_TORN, seq, busy_total, words
 
 
 def read_seqlocked(dpram: DPRAM, seq_off: int, begin_off: int, data_start: int, count: int,
-                   last_seq: int, t_ns: int, step_ns: int) -> tuple[int, int, list[int], int, int]:
+                   last_seq: int, t_ns: int, step_ns: int, retries: int = 0,
+                   ) -> tuple[int, int, list[int], int, int]:
     """The unit's reader side of the ``bus.regmap`` seqlock: read ``*_SEQ``; if it
     differs from ``last_seq``, read the ``count`` data words from ``data_start``,
     then ``*_SEQ_BEGIN``, one word each ``step_ns`` from ``t_ns``. Returns
@@ -63,5 +82,6 @@ def read_seqlocked(dpram: DPRAM, seq_off: int, begin_off: int, data_start: int, 
     when the outcome is :data:`SEQ_FRESH`."""
     data = np.empty(count, dtype=np.int64)
     outcome, seq, busy, n_read = read_seqlocked_into(dpram.mem, seq_off, begin_off, data_start,
-                                                     count, last_seq, t_ns, step_ns, data)
+                                                     count, last_seq, t_ns, step_ns, data,
+                                                     retries)
     return outcome, seq, (data.tolist() if n_read > 1 else []), busy, n_read

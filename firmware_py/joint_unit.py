@@ -60,7 +60,7 @@ from firmware_py.dpram import (
 )
 from firmware_py.faults import JointFaults
 from firmware_py.fixed import sat16_jit, sat_u16_jit
-from firmware_py.params import JointUnitParams
+from firmware_py.params import SEQLOCK_READ_RETRIES, JointUnitParams
 from firmware_py.qdec import counts_per_rad, disc_position_jit, extend_jit
 from firmware_py.valves import SAFE_PORT_OF_ACTIONS
 from lucy_hil.errors import ParameterError
@@ -118,8 +118,8 @@ _to_int16 = nb.njit(cache=True)(regmap.to_int16)
  K_MAX_CODE, K_RAIL_N, K_ENC_MAX_STEP, K_I_LIMIT_Q12, K_P_MAX_LIMIT, K_ADC_LATENCY_CYCLES,
  K_RD_NS, K_WR_NS, K_CY_ENTRY, K_CY_QDEC, K_CY_SEQ_SAME, K_CY_CFG_READ, K_CY_SP_READ,
  K_CY_CONFIG_APPLY, K_CY_SETPOINT_UNPACK, K_CY_ADC, K_CY_SUPERVISOR, K_CY_PI,
- K_CY_PRESSURE_BB, K_CY_PORT, K_CY_PACK, K_CY_TM_EXIT,
- K_CAL) = range(59)
+ K_CY_PRESSURE_BB, K_CY_PORT, K_CY_PACK, K_CY_TM_EXIT, K_SEQ_RETRIES,
+ K_CAL) = range(60)
 _N_FIRMWARE_RAM = S_STALE_TOTAL
 
 # The hardware's float constants, ``JointUnit._hw``: decoder counts per rad and
@@ -240,10 +240,11 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, hw: np.ndarray,
 
     # 3. configuration block (seqlock: SEQ, data, SEQ_BEGIN).
     words = np.empty(_N_CFG, dtype=np.int64)
-    outcome, seq, busy, _ = read_seqlocked_into(
+    outcome, seq, busy, n_read = read_seqlocked_into(
         mem, _CFG_SEQ, _CFG_SEQ_BEGIN, _CFG_FIRST, _N_CFG, s[S_LAST_CFG_SEQ],
-        t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], words)
-    cyc += s[K_CY_SEQ_SAME] if outcome == SEQ_SAME else s[K_CY_CFG_READ]
+        t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], words, s[K_SEQ_RETRIES])
+    cyc += (s[K_CY_SEQ_SAME] if outcome == SEQ_SAME
+            else s[K_CY_CFG_READ] * ((n_read + _N_CFG + 1) // (_N_CFG + 2)))
     if busy:
         cyc += wait_cycles(clk, busy)
     if outcome == SEQ_FRESH:
@@ -255,10 +256,11 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, hw: np.ndarray,
             new_faults |= _ST_CONFIG_BAD
 
     # 4. setpoint block: fresh, or hold the last one (paper §3).
-    outcome, seq, busy, _ = read_seqlocked_into(
+    outcome, seq, busy, n_read = read_seqlocked_into(
         mem, _SP_SEQ, _SP_SEQ_BEGIN, _SP_FIRST, _N_SP, s[S_LAST_SP_SEQ],
-        t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], words)
-    cyc += s[K_CY_SEQ_SAME] if outcome == SEQ_SAME else s[K_CY_SP_READ]
+        t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], words, s[K_SEQ_RETRIES])
+    cyc += (s[K_CY_SEQ_SAME] if outcome == SEQ_SAME
+            else s[K_CY_SP_READ] * ((n_read + _N_SP + 1) // (_N_SP + 2)))
     if busy:
         cyc += wait_cycles(clk, busy)
     fresh = outcome == SEQ_FRESH
@@ -455,6 +457,7 @@ class JointUnit:
         s[K_CY_PORT] = c.port_write
         s[K_CY_PACK] = c.telemetry_pack
         s[K_CY_TM_EXIT] = _N_TM * c.dpram_write + c.isr_exit
+        s[K_SEQ_RETRIES] = SEQLOCK_READ_RETRIES
         self._s = s
         # Emulator statistics (survive resets).
         self._resets = -1

@@ -46,6 +46,14 @@ PSI100_PA = 689_475.729
 DT_LOCAL_S = 0.5e-3
 
 
+#: A torn DPRAM block (the gateway mid-write) is read again this many times, at once
+#: (firmware_py.dpram.read_seqlocked_into). Two are always enough: one attempt (SEQ, the
+#: data, SEQ_BEGIN; 4 setpoint words) takes the CPU 4.3 us, the gateway's whole block
+#: write 1.25 us, so the attempt after a torn one can at worst read SEQ just before the
+#: writer's last word, and the one after that reads the finished block.
+SEQLOCK_READ_RETRIES = 2
+
+
 def _check(cond: bool, what: str) -> None:
     if not cond:
         raise ParameterError(what)

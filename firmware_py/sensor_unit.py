@@ -32,7 +32,7 @@ from firmware_py.cpu import CpuClock, UnitStats, cycles_to_ns, isr_done, wait_cy
 from firmware_py.dpram import SEQ_FRESH, read_seqlocked_into, write_identity
 from firmware_py.faults import SensorFaults
 from firmware_py.fixed import INT16_MAX, INT16_MIN, sat_u16_jit
-from firmware_py.params import SensorUnitParams
+from firmware_py.params import SEQLOCK_READ_RETRIES, SensorUnitParams
 from lucy_hil.errors import ParameterError
 
 _N_CHANNELS = 4
@@ -56,7 +56,7 @@ _ST_COP_INVALID, _ST_OVERRUN = regmap.ST_COP_INVALID, regmap.ST_OVERRUN
 # The unit's state, ``SensorUnit._s`` (int64): firmware RAM, then constants.
 (S_TICK, S_TM_SEQ, S_OVERRUN_COUNT, S_LAST_CYCLES, S_LAST_OVERRUN, S_STATUS, S_LATCHED,
  S_LAST_SP_SEQ, K_CY_ENTRY, K_CY_READ, K_CY_SEQ_CHECK, K_CY_BODY, K_CY_TM, K_RD_NS,
- K_WR_NS) = range(15)
+ K_WR_NS, K_SEQ_RETRIES) = range(16)
 _N_FIRMWARE_RAM = K_CY_ENTRY
 
 
@@ -127,7 +127,7 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int,
     flags = np.empty(1, dtype=np.int64)
     outcome, seq, busy, n_read = read_seqlocked_into(
         mem, _SP_SEQ, _SP_SEQ_BEGIN, _SP_FLAGS, 1, s[S_LAST_SP_SEQ],
-        t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], flags)
+        t_ns + cycles_to_ns(clk, cyc), s[K_RD_NS], flags, s[K_SEQ_RETRIES])
     cyc += n_read * s[K_CY_READ] + s[K_CY_SEQ_CHECK] + wait_cycles(clk, busy)
     if outcome == SEQ_FRESH:
         s[S_LAST_SP_SEQ] = seq
@@ -198,7 +198,8 @@ class SensorUnit:
         self._noise_ix = 0
         self._stuck = np.zeros(_N_CHANNELS, dtype=np.int64)
         c = params.cost
-        s = np.zeros(K_WR_NS + 1, dtype=np.int64)
+        s = np.zeros(K_SEQ_RETRIES + 1, dtype=np.int64)
+        s[K_SEQ_RETRIES] = SEQLOCK_READ_RETRIES
         s[K_CY_ENTRY] = c.isr_entry
         s[K_CY_READ] = c.dpram_read
         s[K_CY_SEQ_CHECK] = c.seq_check

@@ -118,3 +118,36 @@ def test_seqlock_reader_outcomes() -> None:
     outcome, seq, data, busy, n = read_seqlocked(d, regmap.SP_SEQ, regmap.SP_SEQ_BEGIN,
                                                  regmap.SP_FLAGS, 4, 0, 5_000, 100)
     assert (outcome, seq, data[0], busy, n) == (SEQ_FRESH, 6, 1, 0, 6)
+
+
+def test_a_torn_read_is_read_again_and_takes_the_finished_block() -> None:
+    """A block the unit has not taken yet (SEQ 8) is being overwritten (SEQ 9): the writer's
+    SEQ_BEGIN lands inside the reader's first attempt and its SEQ after that attempt's SEQ
+    read (the phase-locked case: unit and gateway both at 2 kHz). The first attempt is
+    torn, a retry reads the finished block; without retries it stays torn, and a writer
+    that never finishes is torn on every attempt."""
+    step = 700  # the unit's word read, ns
+
+    def write_block(d: DPRAM, t: int, seq: int, end: bool = True) -> None:
+        d.host_write(regmap.SP_SEQ_BEGIN, seq, t)
+        for i, off in enumerate((regmap.SP_FLAGS, regmap.SP_THETA_DES, regmap.SP_PM_MBAR,
+                                 regmap.SP_DP_MBAR)):
+            d.host_write(off, 7 + i, t + 250 * (i + 1))
+        if end:
+            d.host_write(regmap.SP_SEQ, seq, t + 1_250)
+
+    args = (regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, regmap.SP_FLAGS, 4, 0, 10_000, step)
+    for retries, want in ((0, SEQ_TORN), (2, SEQ_FRESH)):
+        d = ram()
+        write_block(d, 1_000, 8)  # the block the unit missed
+        write_block(d, 10_500, 9)  # SEQ_BEGIN at 10.5 us, SEQ at 11.75 us
+        outcome, seq, data, _busy, n = read_seqlocked(d, *args, retries=retries)
+        assert outcome == want, retries
+        assert n == 6 * (1 + (retries > 0))  # SEQ, 4 data words, SEQ_BEGIN per attempt
+        if want == SEQ_FRESH:
+            assert seq == 9 and data == [7, 8, 9, 10]
+    d = ram()
+    write_block(d, 1_000, 8)
+    write_block(d, 10_500, 9, end=False)  # the writer stopped after its data
+    outcome, _seq, _data, _busy, n = read_seqlocked(d, *args, retries=2)
+    assert outcome == SEQ_TORN and n == 18  # three attempts, all torn

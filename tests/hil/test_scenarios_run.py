@@ -60,3 +60,16 @@ def test_cli_run_writes_the_summary_and_exits_by_verdict(tmp_path: Path) -> None
     res = _cli("run", str(broken))
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "speed_of_light" in res.stderr
+
+
+@pytest.mark.parametrize("seed", [16, 25])
+def test_a_unit_phase_locked_to_the_gateways_write_still_runs(seed: int) -> None:
+    """With these seeds one joint unit's ISR reads its setpoint block while the gateway
+    writes it, every period (both run at 2 kHz, so the phase never drifts): the unit
+    reads the torn block again at once and takes it (firmware_py.params
+    SEQLOCK_READ_RETRIES), so it never goes safe."""
+    result = run_scenario(load_scenario(SCENARIOS / "paper_single_support.toml", seed=seed),
+                          None, plots=False)
+    assert all(u.stats().torn_rejects == 0 for u in result.bench.units)
+    assert result.summary["safe_state_entries"] == 0
+    assert result.passed, [c for c in result.summary["criteria"] if not c["passed"]]
