@@ -1,3 +1,5 @@
-"""Repository-wide pytest set-up: the HIL fixtures (``bench``) for scenario scripts."""
+"""Repository-wide pytest set-up.
 
-pytest_plugins = ["hil_tests.pytest_plugin"]
+The HIL fixtures (``bench``) and scenario collection come from the ``lucy_hil`` plugin,
+registered by lucy-hil's ``pytest11`` entry point (hil_tests/pytest_plugin.py).
+"""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from lucy_hil import __version__
 from lucy_hil.errors import LucyHilError
@@ -65,6 +66,7 @@ def _conformance_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-k", metavar="EXPR", dest="select",
                         help="only run tests matching EXPR (pytest -k)")
     parser.add_argument("-q", "--quiet", action="store_true", help="less output")
+    _junit_argument(parser, "one testcase per conformance check (pytest's own JUnit file)")
 
 
 @command("conformance", "run the protocol conformance suite against a link (and the robot "
@@ -85,12 +87,19 @@ def _conformance(args: argparse.Namespace) -> int:
         argv += ["--link", url]
     if args.select:
         argv += ["-k", args.select]
+    if args.junitxml:
+        argv += [f"--junitxml={args.junitxml}", "-o", "junit_suite_name=lucy-hil conformance"]
     code = pytest.main(argv)
     if code == pytest.ExitCode.OK:
         return EXIT_OK
     if code == pytest.ExitCode.TESTS_FAILED:
         return EXIT_FAILED
     return EXIT_BAD_INPUT
+
+
+def _junit_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--junitxml", metavar="FILE", default=None,
+                        help=f"also write JUnit XML to FILE: {what}")
 
 
 def _realtime_arguments(parser: argparse.ArgumentParser, who: str) -> None:
@@ -120,6 +129,11 @@ def _run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="output folder (default: out/<scenario name>)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--set", action="append", metavar="KEY=VALUE", dest="settings",
+                        default=[], help="change one scenario key before it is validated "
+                        "(repeatable), e.g. --set model_errors.mass=0.1 --set "
+                        "faults[0].at_s=0.3; what a sweep's case command uses")
+    _junit_argument(parser, "one testcase per criterion, value and limit as properties")
     _realtime_arguments(parser, "the host's real-time loop (--link to an external robot)")
 
 
@@ -132,11 +146,9 @@ def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from hil_tests.runner import run_scenario
-    from hil_tests.scenario import load_scenario
     from hil_tests.summary import format_summary
 
-    scenario = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration,
-                             link=args.link)
+    scenario = _load_with_settings(args)
     out = args.out or f"out/{scenario.name}"
     from hil_tests.host_run import needs_external_robot
 
@@ -159,7 +171,32 @@ def _run(args: argparse.Namespace) -> int:
     print(f"wrote {', '.join(str(f) for f in data)} and "
           f"{len(result.files) - len(data)} figures to {out}/ "
           f"({time.perf_counter() - start:.1f} s)")
+    _write_run_junit(args, result.summary)
     return EXIT_OK if result.passed else EXIT_FAILED
+
+
+def _load_with_settings(args: argparse.Namespace) -> Any:
+    """``run``'s scenario: the file, its ``--set`` changes, then --seed/--duration/--link."""
+    from pathlib import Path
+
+    from hil_tests.scenario import load_scenario, parse_scenario, read_scenario_file
+    from hil_tests.sweep import apply_setting
+
+    if not args.settings:
+        return load_scenario(args.scenario, seed=args.seed, duration_s=args.duration,
+                             link=args.link)
+    data = read_scenario_file(args.scenario)
+    for text in args.settings:
+        data = apply_setting(data, text)
+    return parse_scenario(data, str(Path(args.scenario)), seed=args.seed,
+                          duration_s=args.duration, link=args.link)
+
+
+def _write_run_junit(args: argparse.Namespace, summary: dict[str, Any]) -> None:
+    if args.junitxml:
+        from hil_tests.junit import run_junit, write_junit
+
+        print(f"wrote {write_junit(args.junitxml, run_junit(summary))}")
 
 
 def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
@@ -186,6 +223,7 @@ def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
     if not_judged:
         print("not observable from the host (not judged): " + ", ".join(sorted(set(not_judged))))
     print(f"wrote {', '.join(str(f) for f in result.files)}")
+    _write_run_junit(args, result.summary)
     return EXIT_OK if result.passed else EXIT_FAILED
 
 
@@ -249,6 +287,130 @@ def _serve(args: argparse.Namespace) -> int:
     print(report.format(), flush=True)
     print(f"lucy-hil serve: wrote {', '.join(str(f) for f in report.files)}", flush=True)
     return EXIT_OK
+
+
+def _sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file")
+    parser.add_argument("--vary", action="append", metavar="KEY=SPEC", default=[],
+                        help="a scenario key and its values (repeatable): LO:HI uniform "
+                        "(needs --samples), LO:HI:STEPS a grid, A,B,C a list; KEY is a dotted "
+                        "path: model_errors.mass, gait.speed_m_per_s, faults[0].at_s, seed")
+    parser.add_argument("--samples", type=int, metavar="N", default=None,
+                        help="draw N cases of all --vary keys together (Monte Carlo); "
+                        "without it the --vary values combine as a grid")
+    parser.add_argument("--sampler", choices=("lhs", "random"), default="lhs",
+                        help="with --samples: lhs, a Latin hypercube (default), or random, "
+                        "independent uniform points")
+    parser.add_argument("--seed", type=int, metavar="S", default=None,
+                        help="sweep seed: the sample and every case's seed derive from it "
+                        "(default: the scenario's seed)")
+    parser.add_argument("--workers", type=int, metavar="K", default=None,
+                        help="local worker processes (default: the cores; with --dask local "
+                        "the cluster's workers)")
+    parser.add_argument("--dask", metavar="ADDRESS", default=None,
+                        help="run on a Dask cluster: tcp://HOST:8786 (a running scheduler) or "
+                        "local (a LocalCluster on 127.0.0.1); needs lucy-hil[dask]")
+    parser.add_argument("--duration", type=float, metavar="S", default=None,
+                        help="simulated seconds of every case (default: the scenario's)")
+    parser.add_argument("--link", metavar="URL", default=None,
+                        help="link URL of every case (default: the scenario's)")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="output folder (default: out/sweep-<scenario name>); rerunning "
+                        "the same command there resumes")
+    parser.add_argument("--plots", action="store_true", help="write each case's figures")
+    parser.add_argument("--logs", action="store_true", help="keep each case's run.mcap")
+    _junit_argument(parser, "one testcase per case")
+
+
+@command("sweep", "run a scenario over a grid or a Monte Carlo sample of its keys on local "
+         "workers or a Dask cluster: DIR/cases/*/summary.json, results.csv, report.html; exit "
+         "0 when every case passes, 1 when one fails, 2 on bad input", _sweep_arguments)
+def _sweep(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from hil_tests.sweep import CaseRecord, finished_cases, plan_sweep, run_sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise LucyHilError(f"--workers {args.workers}: must be 1 or more")
+    plan = plan_sweep(args.scenario, args.vary, samples=args.samples, sampler=args.sampler,
+                      seed=args.seed, duration_s=args.duration, link=args.link,
+                      plots=args.plots, logs=args.logs)
+    out = args.out or f"out/sweep-{plan.name}"
+    engine = "dask" if args.dask else "local"
+    how = (f"{plan.sampler} sample" if plan.samples is not None else "grid") + (
+        f" of {', '.join(plan.keys)}" if plan.keys else "")
+    bar: Any = None
+
+    def on_start(kept: int, todo: int) -> None:
+        nonlocal bar
+        where = (f"Dask at {args.dask}" if args.dask and args.dask != "local" else
+                 "a Dask LocalCluster" if args.dask else "local workers")
+        print(f"lucy-hil sweep: {plan.name}, {len(plan.cases)} cases ({how}), sweep seed "
+              f"{plan.seed}; {kept} finished before, {todo} to run on {where}", flush=True)
+        bar = tqdm(total=len(plan.cases), initial=kept, unit="case", desc=plan.name,
+                   file=sys.stderr, mininterval=1.0, dynamic_ncols=True)
+
+    def progress(rec: CaseRecord, done: int, bad: int, total: int) -> None:
+        bar.set_postfix_str(f"failed {bad}", refresh=False)
+        bar.update(1)
+
+    try:
+        result = run_sweep(plan, out, engine, workers=args.workers, address=args.dask,
+                           progress=progress, on_start=on_start)
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.close()
+        done = len(finished_cases(plan, Path(out)))
+        print(f"lucy-hil sweep: interrupted; {done} of {len(plan.cases)} cases finished and "
+              f"kept in {out}/cases; rerun the same command to resume", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+    n, failed, invalid = len(result.records), len(result.failed), len(result.invalid)
+    judged = n - invalid
+    rate = 100.0 * len(result.passed) / judged if judged else 0.0
+    start = (f" (+{result.engine_start_s:.1f} s to start the cluster)"
+             if result.engine_start_s >= 0.1 else "")
+    print(f"lucy-hil sweep: {len(result.passed)} of {judged} cases pass ({rate:.1f} %), "
+          f"{failed} fail, {invalid} invalid; ran {result.ran} in {result.run_s:.1f} s{start}, "
+          f"kept {result.kept}")
+    from hil_tests.report import worst_cases
+
+    for rec, crit, margin in worst_cases(result.records)[:3]:
+        verdict = "FAIL" if rec.passed is False else "pass"
+        print(f"  {verdict} case {rec.id}: closest criterion {crit} (margin {margin:.4g}): "
+              f"{rec.command}")
+    for rec in result.invalid[:3]:
+        print(f"  invalid case {rec.id}: {rec.error}")
+    if args.junitxml:
+        from hil_tests.junit import sweep_junit, write_junit
+        from hil_tests.sweep import plan_json
+
+        result.files.append(write_junit(args.junitxml, sweep_junit(
+            plan_json(plan, out), result.records, result.run_s)))
+    print(f"wrote {', '.join(str(f) for f in result.files)}")
+    if invalid:
+        return EXIT_BAD_INPUT
+    return EXIT_FAILED if failed else EXIT_OK
+
+
+def _compare_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("a", metavar="OUT_A", help="a run's output folder (or its "
+                        "summary.json), or a sweep's")
+    parser.add_argument("b", metavar="OUT_B", help="the other run or sweep")
+
+
+@command("compare", "two runs' or two sweeps' figures side by side with the differences and "
+         "the digests; exit 1 when a criterion's verdict differs", _compare_arguments)
+def _compare(args: argparse.Namespace) -> int:
+    from hil_tests.compare import compare
+
+    text, differs = compare(args.a, args.b)
+    print(text, end="")
+    return EXIT_FAILED if differs else EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:

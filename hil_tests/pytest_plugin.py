@@ -1,4 +1,23 @@
-"""pytest fixtures for HIL scenario scripts (registered as the ``lucy_hil`` plugin).
+"""The ``lucy_hil`` pytest plugin: scenario files as tests, and the ``bench`` fixture.
+
+Installed with lucy-hil and registered by its ``pytest11`` entry point, so no
+conftest line is needed.
+
+**Scenario files.** ``pytest my_scenario.toml`` (or a folder of them) runs
+each scenario once and reports each of its criteria as a test item
+(``my_scenario.toml::tracking``), failing with the values and limits that
+failed (:mod:`hil_tests.verdicts`); the worst value, its signal, the limits
+and the margin are the item's ``user_properties`` (pytest's own
+``--junitxml`` writes them). A file is collected when it is TOML with
+top-level ``name`` and ``configuration`` keys (a file named on the command
+line always is, so its errors show). The ini option ``lucy_hil_scenarios``
+chooses which: ``all`` (default: every scenario file pytest finds) or
+``explicit`` (only files named on the command line or under a folder named
+there, not those reached through ``testpaths``; this repository uses it, so
+``./dev test`` does not run the shipped scenarios a second time: their own
+test does). ``--hil-out DIR`` writes each run's summary.json and log to
+``DIR/<scenario name>/``. A scenario that cannot be loaded is a collection
+error of one line.
 
 ``bench`` is a factory: ``bench("paper_single_support", seed=3)`` loads a
 shipped scenario (or any TOML path), builds the wired testbench with the
@@ -12,15 +31,19 @@ the bus (``bench.bus``, ``bench.link``) and the plant (``bench.plant``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+import tomllib
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from hil_tests.testbench import Testbench
+from lucy_hil.errors import LucyHilError
 
 SCENARIOS = Path(__file__).parent / "scenarios"
+#: ``lucy_hil_scenarios`` ini values.
+COLLECT_MODES = ("all", "explicit")
 
 
 def scenario_path(name: str) -> Path:
@@ -48,3 +71,121 @@ def bench() -> Iterator[Callable[..., Testbench]]:
     yield make
     for tb in made:
         tb.close()
+
+
+# --- scenario files as tests ----------------------------------------------------------------
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addini("lucy_hil_scenarios", "which scenario TOML files are collected: all (every "
+                  "one found) or explicit (only those named on the command line, or under a "
+                  "folder named there)", default="all")
+    parser.getgroup("lucy-hil").addoption(
+        "--hil-out", metavar="DIR", default=None,
+        help="write each collected scenario's summary.json and run log to DIR/<name>/")
+
+
+def _named_paths(config: pytest.Config) -> list[Path]:
+    """The paths named on the command line (none when pytest used testpaths)."""
+    if config.args_source != pytest.Config.ArgsSource.ARGS:
+        return []
+    root = Path(config.invocation_params.dir)
+    return [(root / arg.split("::")[0]).resolve() for arg in config.args]
+
+
+def _is_scenario(path: Path) -> bool:
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+    return "name" in data and "configuration" in data
+
+
+def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> pytest.Collector | None:
+    if file_path.suffix != ".toml":
+        return None
+    config = parent.config
+    mode = config.getini("lucy_hil_scenarios")
+    if mode not in COLLECT_MODES:
+        raise pytest.UsageError(f"lucy_hil_scenarios = {mode!r}: choose "
+                                f"{' or '.join(COLLECT_MODES)}")
+    path = file_path.resolve()
+    named = _named_paths(config)
+    given = path in named
+    if mode == "explicit" and not (given or any(n in path.parents for n in named)):
+        return None
+    if not given and not _is_scenario(file_path):
+        return None
+    return ScenarioFile.from_parent(parent, path=file_path)
+
+
+class ScenarioFile(pytest.File):
+    """A scenario TOML file: loaded (validated) at collection, run once on first use."""
+
+    def collect(self) -> Iterable[pytest.Item]:
+        from hil_tests.scenario import load_scenario
+
+        self.scenario = load_scenario(self.path)
+        self._outcome: tuple[Any, BaseException | None] | None = None
+        names = list(dict.fromkeys(c.name for c in self.scenario.criteria))
+        for name in names or [RUN_ITEM]:
+            yield CriterionItem.from_parent(self, name=name)
+
+    def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException],
+                     style: Any = None) -> Any:
+        if isinstance(excinfo.value, LucyHilError):
+            return str(excinfo.value)
+        return super().repr_failure(excinfo, style)
+
+    def summary(self) -> dict[str, Any]:
+        """The run's summary (the scenario is run on the first call); a LucyHilError
+        from the run is raised again for every item."""
+        if self._outcome is None:
+            from hil_tests.runner import run_scenario
+
+            out = self.config.getoption("hil_out")
+            try:
+                result = run_scenario(self.scenario, Path(out) / self.scenario.name
+                                      if out else None, plots=False)
+                self._outcome = (result.summary, None)
+            except LucyHilError as exc:
+                self._outcome = (None, exc)
+        summary, error = self._outcome
+        if error is not None:
+            raise error
+        return summary  # type: ignore[no-any-return]
+
+
+#: The one item of a scenario without criteria: the run completes.
+RUN_ITEM = "run"
+
+
+class CriterionFailed(Exception):
+    """A criterion of a collected scenario failed (its message names values and limits)."""
+
+
+class CriterionItem(pytest.Item):
+    """One criterion of a collected scenario."""
+
+    parent: ScenarioFile
+
+    def runtest(self) -> None:
+        from hil_tests.junit import criterion_properties, property_text
+        from hil_tests.verdicts import criterion_results
+
+        summary = self.parent.summary()
+        if self.name == RUN_ITEM and not self.parent.scenario.criteria:
+            return
+        result = next(r for r in criterion_results(summary["criteria"]) if r.name == self.name)
+        self.user_properties += [(k, property_text(v)) for k, v in criterion_properties(result)]
+        if result.passed is False:
+            raise CriterionFailed(f"{self.name}: {result.message()}")
+        if result.passed is None:
+            pytest.skip(f"{self.name}: not judged ({result.worst.get('reason', '')})")
+
+    def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException],
+                     style: Any = None) -> Any:
+        if isinstance(excinfo.value, CriterionFailed | LucyHilError):
+            return str(excinfo.value)
+        return super().repr_failure(excinfo, style)
+
+    def reportinfo(self) -> tuple[Path, int | None, str]:
+        return self.path, None, f"{self.parent.scenario.name}::{self.name}"

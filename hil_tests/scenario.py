@@ -977,6 +977,14 @@ def load_scenario(path: str | Path, *, seed: int | None = None, duration_s: floa
     Raises :class:`~lucy_hil.errors.ScenarioError` naming the file, the key and what is
     allowed (all problems at once).
     """
+    return parse_scenario(read_scenario_file(path), str(Path(path)), seed=seed,
+                          duration_s=duration_s, link=link)
+
+
+def read_scenario_file(path: str | Path) -> dict[str, Any]:
+    """A scenario file's TOML as a dict, not yet validated (:func:`parse_scenario` does
+    that; ``lucy-hil sweep`` changes keys in between). A ScenarioError names the file
+    when it cannot be read or is not TOML."""
     p = Path(path)
     try:
         text = p.read_bytes()
@@ -987,12 +995,11 @@ def load_scenario(path: str | Path, *, seed: int | None = None, duration_s: floa
     except OSError as exc:
         raise ScenarioError(f"{p}: cannot read: {exc.strerror}") from None
     try:
-        data = tomllib.loads(text.decode("utf-8"))
+        return tomllib.loads(text.decode("utf-8"))
     except UnicodeDecodeError:
         raise ScenarioError(f"{p}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
-    return parse_scenario(data, str(p), seed=seed, duration_s=duration_s, link=link)
 
 
 def loads_scenario(text: str, source: str = "<string>", **overrides: Any) -> Scenario:

@@ -1,0 +1,167 @@
+"""Sweep planning: key paths, specs, grids and Latin hypercubes, seeds, validation, hashes."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from hil_tests.scenario import SCENARIO_DIR, read_scenario_file
+from hil_tests.sweep import (
+    case_seed,
+    format_value,
+    get_key,
+    parse_key,
+    parse_value,
+    parse_vary,
+    plan_sweep,
+    set_key,
+    split_list,
+)
+from lucy_hil.errors import LucyHilError, ParameterError, ScenarioError
+
+PAPER = SCENARIO_DIR / "paper_single_support.toml"
+LINK_LOSS = SCENARIO_DIR / "fault_link_loss_50ms.toml"
+
+
+def test_key_paths_read_and_set_without_touching_the_original() -> None:
+    assert parse_key("faults[0].at_s") == ("faults", 0, "at_s")
+    assert parse_key("gait.pm_bar.stance_knee") == ("gait", "pm_bar", "stance_knee")
+    data = read_scenario_file(LINK_LOSS)
+    changed = set_key(data, parse_key("faults[0].at_s"), 0.3)
+    assert changed["faults"][0]["at_s"] == 0.3 and data["faults"][0]["at_s"] == 0.2
+    assert get_key(changed, parse_key("model_errors.mass")) == 0.05
+    # a missing table is created
+    assert set_key({}, parse_key("control.kp_per_s2"), 100.0) == {"control": {"kp_per_s2": 100.0}}
+    with pytest.raises(ParameterError, match=r"faults has 1 entry"):
+        set_key(data, parse_key("faults[3].at_s"), 0.1)
+    with pytest.raises(ParameterError, match="not an array"):
+        set_key(data, parse_key("gait[0]"), 1)
+    with pytest.raises(ParameterError, match="not a key path"):
+        parse_key("gait..speed")
+
+
+@given(st.floats(allow_nan=False, allow_infinity=False) | st.integers(-10**12, 10**12)
+       | st.booleans() | st.text(st.characters(codec="ascii", exclude_characters="\x00\r\n"),
+                                 max_size=12))
+def test_values_round_trip_exactly(x: object) -> None:
+    """What a case command writes (--set KEY=VALUE) reads back as the same value."""
+    assert parse_value(format_value(x)) == x
+    assert type(parse_value(format_value(x))) is type(x)
+
+
+def test_list_split_keeps_brackets_and_quotes() -> None:
+    assert split_list("1,2.5,true") == ["1", "2.5", "true"]
+    assert split_list('[20, 25, 60],"a,b"') == ["[20, 25, 60]", '"a,b"']
+
+
+def test_specs_ranges_grids_lists_and_integers() -> None:
+    base = read_scenario_file(PAPER)
+    v = parse_vary("model_errors.mass=-0.15:0.15", base)
+    assert v.levels is None and (v.lo, v.hi) == (-0.15, 0.15) and not v.integer
+    g = parse_vary("gait.speed_m_per_s=0.1:0.2:3", base)
+    assert g.levels == (0.1, 0.15000000000000002, 0.2)
+    seeds = parse_vary("seed=1:9:5", base)  # an integer key: integer levels
+    assert seeds.levels == (1, 3, 5, 7, 9) and all(type(x) is int for x in seeds.levels)
+    assert parse_vary("seed=0:3", base).draw(0.99) == 3
+    assert type(parse_vary("plant.supply_bar=4:6", base).draw(0.5)) is float  # a float key
+    assert parse_vary("plant.hysteresis=true,false", base).levels == (True, False)
+    assert parse_vary("model_errors.com=0.02", base).levels == (0.02,)
+    for bad, what in [("model_errors.mass", "KEY=SPEC"), ("x=0.2:0.1", "LO must be below"),
+                      ("seed=0:10:4", "not whole numbers"), ("x=1:2:1", "STEPS must be 2"),
+                      ("x=1,,2", "empty value")]:
+        with pytest.raises(ParameterError, match=what):
+            parse_vary(bad, base)
+
+
+def test_grid_is_the_product_first_vary_slowest() -> None:
+    plan = plan_sweep(PAPER, ["model_errors.mass=0.0,0.1", "model_errors.force=0:0.1:3"])
+    assert [tuple(c.values.values()) for c in plan.cases] == [
+        (0.0, 0.0), (0.0, 0.05), (0.0, 0.1), (0.1, 0.0), (0.1, 0.05), (0.1, 0.1)]
+    assert [c.id for c in plan.cases] == ["0000", "0001", "0002", "0003", "0004", "0005"]
+    assert plan.cases[4].task.data["model_errors"]["force"] == 0.05
+    assert plan.cases[4].task.data["model_errors"]["inertia"] == 0.10  # the file's, kept
+
+
+def test_latin_hypercube_has_one_point_in_each_stratum_of_each_key() -> None:
+    n = 16
+    plan = plan_sweep(PAPER, ["model_errors.mass=-0.15:0.15", "model_errors.inertia=0:0.3",
+                              "model_errors.force=-0.1,0.0,0.1,0.2"], samples=n, seed=7)
+    mass = np.array([c.values["model_errors.mass"] for c in plan.cases])
+    inertia = np.array([c.values["model_errors.inertia"] for c in plan.cases])
+    assert sorted(np.floor((mass + 0.15) / 0.3 * n).astype(int)) == list(range(n))
+    assert sorted(np.floor(inertia / 0.3 * n).astype(int)) == list(range(n))
+    force = [c.values["model_errors.force"] for c in plan.cases]
+    assert all(force.count(level) == n // 4 for level in (-0.1, 0.0, 0.1, 0.2))
+    random = plan_sweep(PAPER, ["model_errors.mass=-0.15:0.15"], samples=n, seed=7,
+                        sampler="random")
+    assert [c.values for c in random.cases] != [c.values for c in plan.cases][:n]
+
+
+def test_the_sweep_seed_makes_the_sweep_reproducible() -> None:
+    args = (PAPER, ["model_errors.mass=-0.15:0.15"])
+    a = plan_sweep(*args, samples=8, seed=3)
+    b = plan_sweep(*args, samples=8, seed=3)
+    c = plan_sweep(*args, samples=8, seed=4)
+    assert [(x.values, x.seed, x.task.hash) for x in a.cases] == [
+        (x.values, x.seed, x.task.hash) for x in b.cases]
+    assert [x.values for x in a.cases] != [x.values for x in c.cases]
+    seeds = [x.seed for x in a.cases]
+    assert len(set(seeds)) == 8 and all(0 <= s < 2**63 for s in seeds)
+    assert seeds == [case_seed(3, i) for i in range(8)]
+    assert a.cases[0].task.data["seed"] == seeds[0]
+    # the default sweep seed is the scenario's; --vary seed=... fixes the cases' seeds
+    assert plan_sweep(*args, samples=2).seed == 1
+    fixed = plan_sweep(PAPER, ["model_errors.mass=-0.15:0.15", "seed=1"], samples=3)
+    assert [x.seed for x in fixed.cases] == [1, 1, 1]
+
+
+def test_the_case_hash_covers_content_overrides_and_outputs() -> None:
+    base = plan_sweep(PAPER, ["model_errors.mass=0.0,0.1"])
+    h = [c.task.hash for c in base.cases]
+    assert len(set(h)) == 2
+    assert [c.task.hash for c in plan_sweep(PAPER, ["model_errors.mass=0.0,0.1"]).cases] == h
+    assert plan_sweep(PAPER, ["model_errors.mass=0.0,0.1"], duration_s=0.1).cases[0].task.hash \
+        not in h
+    assert plan_sweep(PAPER, ["model_errors.mass=0.0,0.1"], plots=True).cases[0].task.hash \
+        not in h
+
+
+def test_every_case_is_validated_before_any_runs() -> None:
+    with pytest.raises(ScenarioError) as exc:
+        plan_sweep(PAPER, ["model_errors.mass=-0.6:0.1"], samples=4)
+    assert "--vary model_errors.mass=-0.6:0.1" in str(exc.value)
+    assert "model_errors.mass: -0.6 is out of range; allowed: > -0.5" in str(exc.value)
+    with pytest.raises(ScenarioError, match="model_errors.masss: unknown key"):
+        plan_sweep(PAPER, ["model_errors.masss=0.1,0.2"])
+    with pytest.raises(ScenarioError, match=r"faults\[0\].at_s"):
+        plan_sweep(LINK_LOSS, ["faults[0].at_s=0.1,0.6"], duration_s=0.5)
+    with pytest.raises(ParameterError, match="needs --samples"):
+        plan_sweep(PAPER, ["model_errors.mass=-0.1:0.1"])
+    with pytest.raises(ParameterError, match="more than once"):
+        plan_sweep(PAPER, ["seed=1,2", "seed=3"])
+    with pytest.raises(LucyHilError, match=r"faults has 1 entry: faults\[0\]"):
+        plan_sweep(LINK_LOSS, ["faults[1].at_s=0.1"])
+
+
+def test_combinations_are_validated_case_by_case(tmp_path: Path) -> None:
+    """Each end is valid alone; together, their fault would outlast the run."""
+    path = tmp_path / "ll.toml"
+    path.write_text(LINK_LOSS.read_text().replace("seed = 1", "seed = 1\nduration_s = 0.4"))
+    with pytest.raises(ScenarioError) as exc:
+        plan_sweep(path, ["faults[0].at_s=0.1,0.3", "faults[0].duration_s=0.05,0.15"])
+    text = str(exc.value)
+    assert "1 of 4 cases are invalid" in text and "case 0003" in text
+    assert "ends at 0.45 s, after the end of the run" in text
+
+
+def test_bad_sweep_options_are_user_errors() -> None:
+    for kwargs in ({"samples": 0}, {"sampler": "sobol"}, {"seed": -1}):
+        with pytest.raises(LucyHilError):
+            plan_sweep(PAPER, ["model_errors.mass=-0.1:0.1"], **kwargs)  # type: ignore[arg-type]
+    assert math.prod([2, 3]) == len(plan_sweep(PAPER, ["seed=1,2", "gait.pm_bar=1.8:2.2:3"])
+                                    .cases)
