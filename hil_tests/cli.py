@@ -11,10 +11,13 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lucy_hil import __version__
 from lucy_hil.errors import LucyHilError
+
+if TYPE_CHECKING:
+    from hil_tests.scenario import Scenario
 
 #: name -> (help, add-arguments, run); filled by :func:`command`.
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
@@ -175,7 +178,7 @@ def _run(args: argparse.Namespace) -> int:
     return EXIT_OK if result.passed else EXIT_FAILED
 
 
-def _load_with_settings(args: argparse.Namespace) -> Any:
+def _load_with_settings(args: argparse.Namespace) -> Scenario:
     """``run``'s scenario: the file, its ``--set`` changes, then --seed/--duration/--link."""
     from pathlib import Path
 
@@ -343,12 +346,15 @@ def _sweep(args: argparse.Namespace) -> int:
         f" of {', '.join(plan.keys)}" if plan.keys else "")
     bar: Any = None
 
-    def on_start(kept: int, todo: int) -> None:
+    def on_start(kept: int, todo: int, workers: int) -> None:
         nonlocal bar
-        where = (f"Dask at {args.dask}" if args.dask and args.dask != "local" else
-                 "a Dask LocalCluster" if args.dask else "local workers")
+        where = (f"the Dask cluster at {args.dask} ({workers} worker threads)"
+                 if args.dask and args.dask != "local" else
+                 f"a Dask LocalCluster of {workers} workers" if args.dask else
+                 f"{workers} local workers")
         print(f"lucy-hil sweep: {plan.name}, {len(plan.cases)} cases ({how}), sweep seed "
-              f"{plan.seed}; {kept} finished before, {todo} to run on {where}", flush=True)
+              f"{plan.seed}; {kept} finished before, {todo} to run"
+              + (f" on {where}" if todo else ""), flush=True)
         bar = tqdm(total=len(plan.cases), initial=kept, unit="case", desc=plan.name,
                    file=sys.stderr, mininterval=1.0, dynamic_ncols=True)
 

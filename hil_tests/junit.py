@@ -29,28 +29,23 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hil_tests.runlog import atomic_output
-from hil_tests.verdicts import CriterionResult, criterion_results, format_limit, format_value
+from hil_tests.verdicts import (
+    CriterionResult,
+    criterion_results,
+    exact_text,
+    format_limit,
+    format_value,
+)
 
 if TYPE_CHECKING:
     from hil_tests.sweep import CaseRecord
-
-
-def property_text(x: Any) -> str:
-    """A property's value: exact numbers, ``true``/``false``, ``null``."""
-    if x is None:
-        return "null"
-    if isinstance(x, bool):
-        return "true" if x else "false"
-    if isinstance(x, float):
-        return repr(x)
-    return str(x)
 
 
 def _properties(parent: ET.Element, props: Sequence[tuple[str, Any]]) -> None:
     if props:
         el = ET.SubElement(parent, "properties")
         for name, value in props:
-            ET.SubElement(el, "property", name=name, value=property_text(value))
+            ET.SubElement(el, "property", name=name, value=exact_text(value))
 
 
 def criterion_properties(r: CriterionResult, prefix: str = "") -> list[tuple[str, Any]]:

@@ -34,12 +34,14 @@ from __future__ import annotations
 import tomllib
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
-from hil_tests.testbench import Testbench
 from lucy_hil.errors import LucyHilError
+
+if TYPE_CHECKING:  # the simulation is imported when a bench or a scenario is first used
+    from hil_tests.testbench import Testbench
 
 SCENARIOS = Path(__file__).parent / "scenarios"
 #: ``lucy_hil_scenarios`` ini values.
@@ -168,14 +170,14 @@ class CriterionItem(pytest.Item):
     parent: ScenarioFile
 
     def runtest(self) -> None:
-        from hil_tests.junit import criterion_properties, property_text
-        from hil_tests.verdicts import criterion_results
+        from hil_tests.junit import criterion_properties
+        from hil_tests.verdicts import criterion_results, exact_text
 
         summary = self.parent.summary()
         if self.name == RUN_ITEM and not self.parent.scenario.criteria:
             return
         result = next(r for r in criterion_results(summary["criteria"]) if r.name == self.name)
-        self.user_properties += [(k, property_text(v)) for k, v in criterion_properties(result)]
+        self.user_properties += [(k, exact_text(v)) for k, v in criterion_properties(result)]
         if result.passed is False:
             raise CriterionFailed(f"{self.name}: {result.message()}")
         if result.passed is None:

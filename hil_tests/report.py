@@ -123,68 +123,92 @@ def _png(fig: Any) -> bytes:
     return buf.getvalue()
 
 
-def _margin_figure(criteria: Sequence[_Criterion], records: Sequence[CaseRecord]) -> Any:
+def _figure(width_in: float, height_in: float) -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
+    return Figure(figsize=(width_in, height_in), layout="constrained")
+
+
+def _view(c: _Criterion, failed: set[str]) -> tuple[float, float]:
+    """The margin range a plot shows: the passing cases' and 0 (the limit), padded; the
+    failed cases far outside it are drawn at its lower edge."""
+    ok = [m for cid, m in c.margins.items() if cid not in failed] or list(c.margins.values())
+    lo, hi = min(min(ok), 0.0), max(max(ok), 0.0)
+    pad = 0.08 * (hi - lo or 1.0)
+    return lo - pad, hi + pad
+
+
+def _margin_figure(criteria: Sequence[_Criterion], records: Sequence[CaseRecord]) -> Any:
     n = len(criteria)
     cols = min(3, n)
     rows = math.ceil(n / cols)
-    fig = Figure(figsize=(4.0 * cols, 2.8 * rows), layout="constrained")
+    fig = _figure(4.0 * cols, 2.8 * rows)
     failed = {r.id for r in records if r.passed is False}
     for i, c in enumerate(criteria):
         ax = fig.add_subplot(rows, cols, i + 1)
-        ok = [m for cid, m in c.margins.items() if cid not in failed]
-        bad = [m for cid, m in c.margins.items() if cid in failed]
-        lo, hi = min(c.margins.values()), max(c.margins.values())
-        bins = [lo + (hi - lo) * k / 20 for k in range(21)]
+        lo, hi = _view(c, failed)
+        inside = [m for m in c.margins.values() if m >= lo]
+        ok = [m for cid, m in c.margins.items() if cid not in failed and m >= lo]
+        bad = [m for cid, m in c.margins.items() if cid in failed and m >= lo]
+        bins = [min(inside) + (max(inside) - min(inside)) * k / 20 for k in range(21)]
         ax.hist([ok, bad], bins=bins, stacked=True, color=[_PASS_COLOUR, _FAIL_COLOUR],
                 label=["case passed", "case failed"])
-        if lo <= 0 <= hi or lo < 0:
-            ax.axvline(0.0, color=_FAIL_COLOUR, lw=1.0, ls="--")
+        ax.axvline(0.0, color=_FAIL_COLOUR, lw=1.0, ls="--")
+        ax.set_xlim(lo, hi)
+        below = len(c.margins) - len(inside)
+        if below:
+            ax.text(0.02, 0.95, f"{below} failed cases below {lo:.3g}", transform=ax.transAxes,
+                    fontsize=7, color=_FAIL_COLOUR, va="top")
         ax.set_title(c.name, fontsize=10)
         ax.set_xlabel(f"margin ({c.unit})" if c.unit else "margin", fontsize=8)
         ax.set_ylabel("cases", fontsize=8)
         ax.tick_params(labelsize=7)
-    fig.suptitle("distribution of each criterion's margin (0 = at the limit)", fontsize=10)
+    fig.suptitle("distribution of each criterion's margin (dashed: the limit)", fontsize=10)
     return fig
 
 
 def _scatter_figure(criteria: Sequence[_Criterion], records: Sequence[CaseRecord],
                     keys: Sequence[str]) -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     recs = [r for r in records if r.summary is not None]
-    fig = Figure(figsize=(3.4 * len(keys), 2.4 * len(criteria)), layout="constrained")
+    failed = {r.id for r in recs if r.passed is False}
+    fig = _figure(3.4 * len(keys), 2.4 * len(criteria))
     for i, c in enumerate(criteria):
+        lo, hi = _view(c, failed)
+        shown = [r for r in recs if r.id in c.margins]
+        ms = [max(c.margins[r.id], lo) for r in shown]
+        clipped = [c.margins[r.id] < lo for r in shown]
+        colours = [_FAIL_COLOUR if r.id in failed else _PASS_COLOUR for r in shown]
         for j, key in enumerate(keys):
             ax = fig.add_subplot(len(criteria), len(keys), i * len(keys) + j + 1)
-            xs_raw = [r.values.get(key) for r in recs if r.id in c.margins]
-            ms = [c.margins[r.id] for r in recs if r.id in c.margins]
-            colours = [_FAIL_COLOUR if r.passed is False else _PASS_COLOUR
-                       for r in recs if r.id in c.margins]
+            xs_raw = [r.values.get(key) for r in shown]
             numeric = all(isinstance(x, int | float) and not isinstance(x, bool)
                           for x in xs_raw)
             if numeric:
                 xs: list[Any] = xs_raw
+                ax.xaxis.set_major_locator(MaxNLocator(4))
             else:  # levels that are not numbers: one column each, in first-seen order
                 levels = list(dict.fromkeys(format_value(x) for x in xs_raw))
                 xs = [levels.index(format_value(x)) for x in xs_raw]
                 ax.set_xticks(range(len(levels)), levels, fontsize=7)
-            ax.scatter(xs, ms, s=12, c=colours, linewidths=0)
+            for marker, pick in (("o", False), ("v", True)):
+                idx = [k for k in range(len(shown)) if clipped[k] == pick]
+                ax.scatter([xs[k] for k in idx], [ms[k] for k in idx], s=14 if pick else 12,
+                           c=[colours[k] for k in idx], marker=marker, linewidths=0)
             ax.axhline(0.0, color=_FAIL_COLOUR, lw=0.8, ls="--")
+            ax.set_ylim(lo, hi)
             ax.tick_params(labelsize=7)
             if i == len(criteria) - 1:
                 ax.set_xlabel(key, fontsize=8)
             if j == 0:
                 unit = f" ({c.unit})" if c.unit else ""
                 ax.set_ylabel(f"{c.name}{unit}", fontsize=8)
-    fig.suptitle("margin against each varied key (red: a case that failed)", fontsize=10)
+    fig.suptitle("margin against each varied key (dashed: the limit; red: a case that "
+                 "failed; a triangle: far below, at the edge)", fontsize=10)
     return fig
 
 
@@ -250,7 +274,8 @@ def render_report(meta: Mapping[str, Any], records: Sequence[CaseRecord],
         ms = sorted(c.margins.values())
         stats = ([format_value(ms[0]), format_value(statistics.median(ms)),
                   format_value(ms[-1])] if ms else ["-", "-", "-"])
-        worst = min(c.margins, key=lambda cid: (c.margins[cid], cid)) if ms else "-"
+        worst = (min(c.margins, key=lambda cid: (c.margins[cid], cid))
+                 if ms and c.varies else "-")
         rows.append([_e(c.name), f"<code>{_e(c.pattern)}</code>", _e(format_limit(c.limit)),
                      _e(c.unit), f"{c.passes} / {len(c.per_case)}", *map(_e, stats), _e(worst),
                      "" if c.varies else "same in every case"])
@@ -304,7 +329,7 @@ def _failures(rec: CaseRecord) -> str:
 def report_figures(meta: Mapping[str, Any], records: Sequence[CaseRecord]) -> dict[str, bytes]:
     """The report's figures as PNG bytes: ``margins`` and ``margin_vs_keys`` (when there
     is something to plot)."""
-    plotted = [c for c in _criteria(records) if c.varies]
+    plotted = [c for c in _criteria(records) if c.varies and "equals" not in c.limit]
     out: dict[str, bytes] = {}
     if plotted:
         out["margins"] = _png(_margin_figure(plotted, records))

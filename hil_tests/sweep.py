@@ -64,8 +64,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from hil_tests.scenario import parse_scenario, read_scenario_file
-from hil_tests.verdicts import criterion_results
+from hil_tests.scenario import Scenario, parse_scenario, read_scenario_file
+from hil_tests.verdicts import criterion_results, exact_text
 from lucy_hil import __version__
 from lucy_hil.errors import LucyHilError, ParameterError, ScenarioError
 
@@ -170,7 +170,7 @@ def parse_value(text: str) -> Any:
         return text.strip()
 
 
-def format_value(value: Any) -> str:
+def toml_text(value: Any) -> str:
     """A value as :func:`parse_value` reads it back exactly (floats by ``repr``)."""
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -179,7 +179,7 @@ def format_value(value: Any) -> str:
     if isinstance(value, str):
         return value if parse_value(value) == value and "," not in value else json.dumps(value)
     if isinstance(value, list):
-        return "[" + ", ".join(format_value(v) for v in value) + "]"
+        return "[" + ", ".join(toml_text(v) for v in value) + "]"
     return json.dumps(value)
 
 
@@ -415,7 +415,7 @@ class SweepPlan:
         args = ["lucy-hil", "run", self.scenario_path]
         for key, value in case.values.items():
             if key != "seed":
-                args += ["--set", f"{key}={format_value(value)}"]
+                args += ["--set", f"{key}={toml_text(value)}"]
         args += ["--seed", str(case.seed)]
         args += _override_args(self.duration_s, self.link)
         args += ["--out", f"out/{self.name}-case-{case.id}"]
@@ -482,9 +482,9 @@ def plan_sweep(scenario_path: str | Path, vary: Sequence[str] = (), *,
         data["seed"] = case_seed_v
         case_id = f"{i:0{width}d}"
         try:
-            parse_scenario(data, source, duration_s=duration_s, link=link)
+            _check_emulated(parse_scenario(data, source, duration_s=duration_s, link=link))
         except ScenarioError as exc:
-            label = ", ".join(f"{k}={format_value(x)}" for k, x in values.items())
+            label = ", ".join(f"{k}={toml_text(x)}" for k, x in values.items())
             problems.setdefault(str(exc), []).append(f"case {case_id} ({label})")
             continue
         digest = hashlib.sha256(canonical_json({
@@ -500,6 +500,16 @@ def plan_sweep(scenario_path: str | Path, vary: Sequence[str] = (), *,
         raise ScenarioError("\n".join(lines))
     return SweepPlan(source, scenario.name, varies, samples, sampler, sweep_seed, duration_s,
                      link, plots, logs, tuple(cases), version)
+
+
+def _check_emulated(scenario: Scenario) -> None:
+    """A sweep's cases run on the emulated robot in virtual time (not over a real link)."""
+    from hil_tests.host_run import needs_external_robot
+
+    if needs_external_robot(scenario.link):
+        raise ScenarioError(f"{scenario.source}: link: {scenario.link} needs a robot on its "
+                            "other end; a sweep runs emulated cases (emu://, serial://pty, "
+                            "can://virtual/...)")
 
 
 def _check_extremes(varies: Sequence[Vary], base: Mapping[str, Any], source: str,
@@ -771,18 +781,6 @@ def case_row(record: CaseRecord, keys: Sequence[str]) -> dict[str, Any]:
     return row
 
 
-def _cell(x: Any) -> str:
-    if x is None:
-        return ""
-    if isinstance(x, bool):
-        return "true" if x else "false"
-    if isinstance(x, float):
-        return repr(x)
-    if isinstance(x, list | dict):
-        return json.dumps(x)
-    return str(x)
-
-
 def results_table(rows: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[list[Any]]]:
     """The columns (in first-seen order) and the rows' values under them."""
     columns: list[str] = []
@@ -798,7 +796,7 @@ def results_csv(rows: Sequence[Mapping[str, Any]]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(columns)
     for r in values:
-        w.writerow([_cell(x) for x in r])
+        w.writerow([exact_text(x, null="") for x in r])
     return buf.getvalue()
 
 
@@ -823,7 +821,8 @@ def write_parquet(path: Path, rows: Sequence[Mapping[str, Any]]) -> bool:
                              for x in present):
             arrays[name] = pa.array([None if x is None else float(x) for x in col], pa.float64())
         else:
-            arrays[name] = pa.array([None if x is None else _cell(x) for x in col], pa.string())
+            arrays[name] = pa.array([None if x is None else exact_text(x) for x in col],
+                                    pa.string())
     tmp = path.with_name(f".{path.name}.tmp")
     pq.write_table(pa.table(arrays), tmp)
     tmp.replace(path)
@@ -873,48 +872,50 @@ def finished_cases(plan: SweepPlan, out: Path) -> dict[str, CaseRecord]:
 
 def run_sweep(plan: SweepPlan, out: str | Path, engine: str = "local", *,
               workers: int | None = None, address: str | None = None,
-              progress: Progress | None = None, on_start: Callable[[int, int], None] | None
-              = None) -> SweepResult:
+              progress: Progress | None = None,
+              on_start: Callable[[int, int, int], None] | None = None) -> SweepResult:
     """Run the plan's unfinished cases on ``engine`` (:data:`ENGINES`), then write
-    results.csv (+ results.parquet) and report.html. ``on_start(kept, to_run)`` is called
-    before the engine starts. A KeyboardInterrupt stops the engine (finished cases stay;
-    rerunning resumes) and propagates."""
+    results.csv (+ results.parquet) and report.html. ``on_start(kept, to_run, workers)`` is
+    called once the engine has started (workers 0 when nothing is left to run). A
+    KeyboardInterrupt stops the engine (finished cases stay; rerunning resumes) and
+    propagates."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    _write_text(out / SWEEP_JSON, json.dumps(plan_json(plan, out), indent=2, default=str) + "\n")
     done = finished_cases(plan, out)
-    _remove_stale(plan, out)
     todo = [c for c in plan.cases if c.id not in done]
-    if on_start is not None:
-        on_start(len(done), len(todo))
     by_id = {c.id: c for c in plan.cases}
     bad = sum(1 for r in done.values() if r.passed is not True)
     result = SweepResult(plan, out, [], kept=len(done), ran=0)
-    if todo:
-        t0 = time.perf_counter()
-        eng = ENGINES[engine](workers, address)
-        t1 = time.perf_counter()
-        result.engine_start_s = t1 - t0
-        cancel = True
-        try:
-            for outcome in eng.run([c.task for c in todo]):
-                case = by_id[outcome.id]
-                if outcome.code_version != plan.code_version:
-                    raise ParameterError(
-                        f"the {engine} workers run lucy-hil {outcome.code_version}, this client "
-                        f"{plan.code_version}: install the same code on both")
-                write_case(out, plan, case, outcome)
-                rec = read_case(out / CASES_DIR / case.id)
-                assert rec is not None
-                done[case.id] = rec
-                result.ran += 1
-                bad += rec.passed is not True
-                if progress is not None:
-                    progress(rec, len(done), bad, len(plan.cases))
-            cancel = False
-        finally:
+    t0 = time.perf_counter()
+    eng = ENGINES[engine](workers, address) if todo else None  # a bad address: nothing written
+    t1 = time.perf_counter()
+    result.engine_start_s = t1 - t0
+    cancel = True
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        _write_text(out / SWEEP_JSON, json.dumps(plan_json(plan, out), indent=2, default=str)
+                    + "\n")
+        _remove_stale(plan, out)
+        if on_start is not None:
+            on_start(len(done), len(todo), eng.workers if eng is not None else 0)
+        for outcome in eng.run([c.task for c in todo]) if eng is not None else ():
+            case = by_id[outcome.id]
+            if outcome.code_version != plan.code_version:
+                raise ParameterError(
+                    f"the {engine} workers run lucy-hil {outcome.code_version}, this client "
+                    f"{plan.code_version}: install the same code on both")
+            write_case(out, plan, case, outcome)
+            rec = read_case(out / CASES_DIR / case.id)
+            assert rec is not None
+            done[case.id] = rec
+            result.ran += 1
+            bad += rec.passed is not True
+            if progress is not None:
+                progress(rec, len(done), bad, len(plan.cases))
+        cancel = False
+    finally:
+        if eng is not None:
             eng.close(cancel=cancel)
-            result.run_s = time.perf_counter() - t1
+        result.run_s = time.perf_counter() - t1
     result.records = [done[c.id] for c in plan.cases]
     result.files = write_results(result)
     return result

@@ -21,6 +21,7 @@ need the same reading of them, which lives here:
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -154,6 +155,20 @@ def format_value(x: Any) -> str:
         return f"{x:.6g}"
     if isinstance(x, Mapping) and set(x) == {"min", "max"}:
         return f"{format_value(x['min'])}..{format_value(x['max'])}"
+    return str(x)
+
+
+def exact_text(x: Any, null: str = "null") -> str:
+    """A value written exactly (results.csv, JUnit properties): floats by ``repr``,
+    ``true``/``false``, tables and arrays as JSON, None as ``null``."""
+    if x is None:
+        return null
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    if isinstance(x, float):
+        return repr(x)
+    if isinstance(x, list | dict):
+        return json.dumps(x)
     return str(x)
 
 

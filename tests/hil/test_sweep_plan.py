@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,15 +13,17 @@ from hypothesis import strategies as st
 
 from hil_tests.scenario import SCENARIO_DIR, read_scenario_file
 from hil_tests.sweep import (
+    ENGINES,
     case_seed,
-    format_value,
     get_key,
     parse_key,
     parse_value,
     parse_vary,
     plan_sweep,
+    run_sweep,
     set_key,
     split_list,
+    toml_text,
 )
 from lucy_hil.errors import LucyHilError, ParameterError, ScenarioError
 
@@ -50,8 +53,8 @@ def test_key_paths_read_and_set_without_touching_the_original() -> None:
                                  max_size=12))
 def test_values_round_trip_exactly(x: object) -> None:
     """What a case command writes (--set KEY=VALUE) reads back as the same value."""
-    assert parse_value(format_value(x)) == x
-    assert type(parse_value(format_value(x))) is type(x)
+    assert parse_value(toml_text(x)) == x
+    assert type(parse_value(toml_text(x))) is type(x)
 
 
 def test_list_split_keeps_brackets_and_quotes() -> None:
@@ -165,3 +168,26 @@ def test_bad_sweep_options_are_user_errors() -> None:
             plan_sweep(PAPER, ["model_errors.mass=-0.1:0.1"], **kwargs)  # type: ignore[arg-type]
     assert math.prod([2, 3]) == len(plan_sweep(PAPER, ["seed=1,2", "gait.pm_bar=1.8:2.2:3"])
                                     .cases)
+
+
+def test_dask_without_distributed_is_one_clear_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed fails
+    with pytest.raises(ParameterError, match=r"--dask needs .*pip install 'lucy-hil\[dask\]'"):
+        ENGINES["dask"](None, "local")
+
+
+def test_a_bad_dask_address_writes_nothing(tmp_path: Path) -> None:
+    plan = plan_sweep(PAPER, ["seed=1,2"])
+    with pytest.raises(ParameterError, match="give the scheduler's address"):
+        run_sweep(plan, tmp_path / "out", "dask", address="8786")
+    with pytest.raises(ParameterError, match="--workers applies to the local pool"):
+        run_sweep(plan, tmp_path / "out", "dask", workers=2, address="tcp://127.0.0.1:1")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_sweep_runs_emulated_cases_only() -> None:
+    with pytest.raises(ScenarioError, match="needs a robot on its other end"):
+        plan_sweep(PAPER, ["seed=1,2"], link="serial:///dev/ttyUSB0")
+    links = ["emu://", "serial://pty"]
+    assert [c.task.data["link"] for c in plan_sweep(PAPER, [f"link={','.join(links)}"]).cases] \
+        == links

@@ -18,40 +18,10 @@ from junitparser import Error, Failure, JUnitXml, Properties
 
 from hil_tests.cli import main
 from hil_tests.scenario import SCENARIO_DIR
+from tests.hil.short_scenario import SHORT
 
 pytestmark = pytest.mark.slow
 
-#: A short version of the paper's scenario (50 ms), with criteria a 50 ms run can meet.
-SHORT = """\
-name = "short"
-configuration = "single_support"
-seed = 1
-duration_s = 0.05
-[model_errors]
-mass = 0.05
-inertia = 0.10
-[plant]
-valve_delay_ms = 1.0
-[gait]
-step_length_m = 0.15
-step_height_m = 0.0
-foot_lift_m = 0.02
-speed_m_per_s = 0.2
-pm_bar = 2.0
-[[criteria]]
-name = "zmp"
-signal = "zmp_x_m"
-min = -0.03
-max = 0.03
-[[criteria]]
-name = "tracking"
-signal = "joints.*.max_abs_tracking_error_deg"
-max = 3.0
-[[criteria]]
-name = "no_safe_state"
-signal = "safe_state_entries"
-equals = 0
-"""
 #: Six cases: a Latin hypercube of the mass error and two inertia errors.
 VARY = ["--vary", "model_errors.mass=-0.1:0.1", "--vary", "model_errors.inertia=-0.1,0.1",
         "--samples", "6"]
@@ -76,7 +46,7 @@ def pool_sweep(short: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     res = cli("sweep", str(short), *VARY, "--workers", "2", "--out", str(out),
               "--junitxml", str(out / "junit.xml"))
     assert res.returncode == 0, res.stdout + res.stderr
-    assert "6 of 6 cases pass" in res.stdout and "on local workers" in res.stdout
+    assert "6 of 6 cases pass" in res.stdout and "on 2 local workers" in res.stdout
     return out
 
 
@@ -129,7 +99,7 @@ def test_a_dask_local_cluster_gives_the_same_bytes(short: Path, pool_sweep: Path
     res = cli("sweep", str(short), *VARY, "--dask", "local", "--workers", "2",
               "--out", str(tmp_path))
     assert res.returncode == 0, res.stdout + res.stderr
-    assert "Dask LocalCluster" in res.stdout
+    assert "on a Dask LocalCluster of 2 workers" in res.stdout
     assert (tmp_path / "results.csv").read_bytes() == (pool_sweep / "results.csv").read_bytes()
     res = cli("compare", str(pool_sweep), str(tmp_path))
     assert res.returncode == 0 and "identical" in res.stdout
@@ -257,3 +227,15 @@ def test_run_writes_junit_one_testcase_per_criterion(tmp_path: Path) -> None:
     # --set names a bad key like the file would
     res = cli("run", str(paper), "--set", "gait.speed=0.1")
     assert res.returncode == 2 and "gait.speed: needs its unit" in res.stderr
+
+
+def test_conformance_writes_pytest_junit_one_testcase_per_check(tmp_path: Path) -> None:
+    res = cli("conformance", "--link", "emu://", "-q", "-k", "golden or identifies",
+              "--junitxml", str(tmp_path / "c.xml"))
+    assert res.returncode == 0, res.stdout + res.stderr
+    suite = next(iter(JUnitXml.fromfile(str(tmp_path / "c.xml"))))
+    names = [c.name for c in suite]
+    assert suite.name == "lucy-hil conformance" and suite.tests == len(names) >= 2
+    assert any(n.startswith("test_golden_vectors") for n in names)
+    assert any(n.startswith("test_robot_identifies_all_units") for n in names)
+    assert all(c.is_passed for c in suite)
