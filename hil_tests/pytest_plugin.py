@@ -179,7 +179,8 @@ class CriterionItem(pytest.Item):
         result = next(r for r in criterion_results(summary["criteria"]) if r.name == self.name)
         self.user_properties += [(k, exact_text(v)) for k, v in criterion_properties(result)]
         if result.passed is False:
-            raise CriterionFailed(f"{self.name}: {result.message()}")
+            lines = result.message(sep="\n  ")  # one failing value a line
+            raise CriterionFailed(f"{self.name}:\n  {lines}")
         if result.passed is None:
             pytest.skip(f"{self.name}: not judged ({result.worst.get('reason', '')})")
 

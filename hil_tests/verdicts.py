@@ -130,11 +130,18 @@ class CriterionResult:
     def failures(self) -> list[Mapping[str, Any]]:
         return [v for v in self.verdicts if v.get("passed") is False]
 
-    def message(self) -> str:
+    def message(self, sep: str = "; ") -> str:
         """What failed, naming each failing value and its limit (empty when it passed)."""
-        return "; ".join(f"{v['signal']} = {format_value(v.get('value'))}: "
-                         f"{v.get('reason', 'fails ' + format_limit(v.get('limit', {})))}"
-                         for v in self.failures())
+        return sep.join(failure_text(v) for v in self.failures())
+
+
+def failure_text(verdict: Mapping[str, Any]) -> str:
+    """``joints.stance_knee.max_abs_tracking_error_deg: 3.21 > max 3.0``,
+    ``safe_state_entries = 1: not equal to 0.0``: the value and the limit it broke."""
+    reason = verdict.get("reason") or f"fails {format_limit(verdict.get('limit', {}))}"
+    if reason[:1].isdigit() or reason[:1] == "-":  # "3.21 > max 3.0": the value is in it
+        return f"{verdict['signal']}: {reason}"
+    return f"{verdict['signal']} = {format_value(verdict.get('value'))}: {reason}"
 
 
 def criterion_results(verdicts: Iterable[Mapping[str, Any]]) -> list[CriterionResult]:

@@ -30,7 +30,7 @@ def test_a_folder_of_scenarios_runs_each_with_its_criteria_as_items(
     res.stdout.fnmatch_lines(["*scenarios/short.toml::zmp PASSED*",
                               "*scenarios/strict.toml::tight FAILED*"])
     assert "tool.toml" not in res.stdout.str()
-    res.stdout.fnmatch_lines(["*tight: joints.*.max_abs_tracking_error_deg = *: * > max 0.0001*"])
+    res.stdout.fnmatch_lines(["tight:", "  joints.*.max_abs_tracking_error_deg: * > max 0.0001"])
     assert "Traceback" not in res.stdout.str()
     suite = next(iter(JUnitXml.fromfile(str(pytester.path / "j.xml"))))
     cases = {(c.classname, c.name): c for c in suite}
