@@ -4,8 +4,9 @@
 
 Each repetition runs the same N-case sweep (the paper scenario, host model's mass
 and inertia errors in a Latin hypercube of +-15 %) into fresh folders on 1 local
-worker and on K, timed from the call to the last results file (worker start-up
-included), and checks that both give byte-identical results.csv. Then, unless
+worker and on K, timed from the call to the last results file (worker start-up,
+results.csv and the report included) and, apart, the cases alone (pool start-up
+and the cases), and checks that both give byte-identical results.csv. Then, unless
 --no-dask, the same sweep on a Dask LocalCluster of K workers (cluster start-up
 timed apart), and the per-case overhead of each engine alone: N x 10 no-op cases
 that return a summary-sized payload. The last line is
@@ -32,14 +33,16 @@ def _plan(n: int) -> SweepPlan:
                       samples=n, seed=2005)
 
 
-def _timed(plan: SweepPlan, out: Path, engine: str, workers: int) -> tuple[float, float, bytes]:
+def _timed(plan: SweepPlan, out: Path, engine: str,
+           workers: int) -> tuple[float, float, float, bytes]:
+    """(whole sweep s, engine start-up s, running the cases s, results.csv)."""
     t = time.perf_counter()
     result = run_sweep(plan, out, engine, workers=workers,
                        address="local" if engine == "dask" else None)
     wall = time.perf_counter() - t
     if result.invalid:
         raise SystemExit(f"{len(result.invalid)} cases invalid: {result.invalid[0].error}")
-    return wall, result.engine_start_s, (out / RESULTS_CSV).read_bytes()
+    return wall, result.engine_start_s, result.run_s, (out / RESULTS_CSV).read_bytes()
 
 
 def _echo(n: int) -> bytes:
@@ -90,17 +93,20 @@ def main() -> None:
     plan = _plan(args.cases)
     print(f"{args.cases}-case sweep of {plan.name} ({', '.join(plan.keys)}), engines "
           f"{', '.join(ENGINES)}; {args.repeat} repetitions")
-    ratios = []
+    ratios, case_ratios = [], []
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         for r in range(args.repeat):
-            w1, _, csv1 = _timed(plan, Path(tmp) / f"one-{r}", "local", 1)
-            wk, _, csvk = _timed(plan, Path(tmp) / f"k-{r}", "local", k)
+            w1, s1, c1, csv1 = _timed(plan, Path(tmp) / f"one-{r}", "local", 1)
+            wk, sk, ck, csvk = _timed(plan, Path(tmp) / f"k-{r}", "local", k)
             assert csv1 == csvk, "results.csv differs between 1 and K workers"
             ratios.append(w1 / wk)
-            print(f"  run {r + 1}: 1 worker {w1:.1f} s ({w1 / args.cases:.2f} s/case), "
-                  f"{k} workers {wk:.1f} s: x{w1 / wk:.2f}; results.csv identical")
+            case_ratios.append((s1 + c1) / (sk + ck))
+            print(f"  run {r + 1}: 1 worker {w1:.1f} s ({c1 / args.cases:.2f} s/case), "
+                  f"{k} workers {wk:.1f} s: x{w1 / wk:.2f} (the cases alone: {s1 + c1:.1f} s "
+                  f"vs {sk + ck:.1f} s, x{case_ratios[-1]:.2f}; the rest, results and report: "
+                  f"{w1 - s1 - c1:.1f} s); results.csv identical")
         if not args.no_dask:
-            wd, start_d, csvd = _timed(plan, Path(tmp) / "dask", "dask", k)
+            wd, start_d, _, csvd = _timed(plan, Path(tmp) / "dask", "dask", k)
             same = "identical to" if csvd == csv1 else "DIFFERENT from"
             print(f"  Dask LocalCluster, {k} workers: {wd:.1f} s of which {start_d:.1f} s "
                   f"starting the cluster; results.csv {same} the local pool's")
@@ -109,8 +115,8 @@ def main() -> None:
                 start, per = _overhead(engine, k, n)
                 print(f"  {engine} engine alone: start-up {start:.2f} s, {1e3 * per:.2f} ms per "
                       f"no-op case ({n} cases, {PAYLOAD_BYTES // 1000} kB back each)")
-    print(f"speed-ups: {', '.join(f'{x:.2f}' for x in ratios)} (min {min(ratios):.2f}, "
-          f"max {max(ratios):.2f})")
+    print(f"speed-ups of the whole sweep: {', '.join(f'{x:.2f}' for x in ratios)}; of the "
+          f"cases alone (pool start-up included): {', '.join(f'{x:.2f}' for x in case_ratios)}")
     print(f"sweep speed-up on {k} workers: {statistics.median(ratios):.2f}")
 
 

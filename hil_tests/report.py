@@ -124,12 +124,18 @@ def _png(fig: Any) -> bytes:
 
 
 def _figure(width_in: float, height_in: float) -> Any:
+    """A figure with fixed margins in inches (a constrained layout costs as much again as
+    drawing, and the report is drawn after the cases, on the sweep's critical path)."""
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    return Figure(figsize=(width_in, height_in), layout="constrained")
+    fig = Figure(figsize=(width_in, height_in))
+    fig.subplots_adjust(left=0.75 / width_in, right=1 - 0.15 / width_in,
+                        bottom=0.55 / height_in, top=1 - 0.55 / height_in,
+                        wspace=0.3, hspace=0.45)
+    return fig
 
 
 def _view(c: _Criterion, failed: set[str]) -> tuple[float, float]:

@@ -4,6 +4,7 @@ exit codes, results.csv / Parquet / report.html / JUnit, the case commands, comp
 from __future__ import annotations
 
 import csv
+import hashlib
 import html
 import json
 import shlex
@@ -239,3 +240,15 @@ def test_conformance_writes_pytest_junit_one_testcase_per_check(tmp_path: Path) 
     assert any(n.startswith("test_golden_vectors") for n in names)
     assert any(n.startswith("test_robot_identifies_all_units") for n in names)
     assert all(c.is_passed for c in suite)
+
+
+def test_plots_and_logs_when_asked_and_the_log_is_the_digested_one(short: Path,
+                                                                   tmp_path: Path) -> None:
+    res = cli("sweep", str(short), "--vary", "seed=3", "--plots", "--logs", "--workers", "1",
+              "--out", str(tmp_path))
+    assert res.returncode == 0, res.stdout + res.stderr
+    case = tmp_path / "cases" / "0000"
+    summary = json.loads((case / "summary.json").read_text())
+    assert summary["seed"] == 3
+    assert hashlib.sha256((case / "run.mcap").read_bytes()).hexdigest() == summary["log_sha256"]
+    assert len(list(case.glob("fig*.png"))) == 7
