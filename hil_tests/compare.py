@@ -150,8 +150,8 @@ def compare_sweeps(a: Output, b: Output) -> tuple[list[str], bool]:
     differ: list[list[str]] = []
     for i in ids:
         res = []
-        for recs in (ra, rb):
-            rec = recs.get(i)
+        for side_records in (ra, rb):
+            rec = side_records.get(i)
             res.append({r.name: r for r in criterion_results(rec.summary.get("criteria", []))}
                        if rec is not None and rec.summary is not None else None)
         names = list(dict.fromkeys([*(res[0] or {}), *(res[1] or {})]))
@@ -167,8 +167,8 @@ def compare_sweeps(a: Output, b: Output) -> tuple[list[str], bool]:
     for name, pairs in per_crit.items():
         cells = [name]
         for side in (0, 1):
-            rs = [p[side] for p in pairs if p[side] is not None]
-            ms = [r.margin for r in rs if r.margin is not None]
+            rs = [r for r in (p[side] for p in pairs) if r is not None]
+            ms = [m for m in (r.margin for r in rs) if m is not None]
             cells += [f"{sum(1 for r in rs if r.passed)}/{len(rs)}",
                       format_value(min(ms)) if ms else "-"]
         rows.append(cells)

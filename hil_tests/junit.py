@@ -64,8 +64,8 @@ def _suite(root: ET.Element, name: str, cases: Sequence[ET.Element],
     counts = {attr: str(sum(1 for c in cases if c.find(tag) is not None))
               for tag, attr in (("failure", "failures"), ("error", "errors"),
                                 ("skipped", "skipped"))}
-    suite = ET.SubElement(root, "testsuite", name=name, tests=str(len(cases)), **counts,
-                          time=f"{time_s:.3f}")
+    suite = ET.SubElement(root, "testsuite", {"name": name, "tests": str(len(cases)),
+                                              **counts, "time": f"{time_s:.3f}"})
     _properties(suite, props)
     suite.extend(cases)
     root.set("tests", str(len(cases)))

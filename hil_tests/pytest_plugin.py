@@ -126,7 +126,8 @@ class ScenarioFile(pytest.File):
         from hil_tests.scenario import load_scenario
 
         self.scenario = load_scenario(self.path)
-        self._outcome: tuple[Any, BaseException | None] | None = None
+        self._summary: dict[str, Any] | None = None
+        self._error: LucyHilError | None = None
         names = list(dict.fromkeys(c.name for c in self.scenario.criteria))
         for name in names or [RUN_ITEM]:
             yield CriterionItem.from_parent(self, name=name)
@@ -135,25 +136,24 @@ class ScenarioFile(pytest.File):
                      style: Any = None) -> Any:
         if isinstance(excinfo.value, LucyHilError):
             return str(excinfo.value)
-        return super().repr_failure(excinfo, style)
+        return super().repr_failure(excinfo)  # a Collector's takes no style
 
     def summary(self) -> dict[str, Any]:
         """The run's summary (the scenario is run on the first call); a LucyHilError
         from the run is raised again for every item."""
-        if self._outcome is None:
+        if self._summary is None and self._error is None:
             from hil_tests.runner import run_scenario
 
             out = self.config.getoption("hil_out")
             try:
-                result = run_scenario(self.scenario, Path(out) / self.scenario.name
-                                      if out else None, plots=False)
-                self._outcome = (result.summary, None)
+                self._summary = run_scenario(self.scenario, Path(out) / self.scenario.name
+                                             if out else None, plots=False).summary
             except LucyHilError as exc:
-                self._outcome = (None, exc)
-        summary, error = self._outcome
-        if error is not None:
-            raise error
-        return summary  # type: ignore[no-any-return]
+                self._error = exc
+        if self._error is not None:
+            raise self._error
+        assert self._summary is not None
+        return self._summary
 
 
 #: The one item of a scenario without criteria: the run completes.

@@ -106,8 +106,11 @@ def worst_cases(records: Sequence[CaseRecord], criteria: Sequence[_Criterion] | 
         if rec.summary is None:
             continue
         results = [(c.name, c.per_case[rec.id]) for c in ranking if rec.id in c.per_case]
-        rel = [(r.relative_margin, name, r.margin) for name, r in results
-               if r.relative_margin is not None]
+        rel: list[tuple[float, str, float]] = []
+        for name, r in results:
+            m, rm = r.margin, r.relative_margin
+            if m is not None and rm is not None:
+                rel.append((rm, name, m))
         n_failed = sum(1 for c in criteria if rec.id in c.per_case
                        and c.per_case[rec.id].passed is False)
         worst = min(rel) if rel else (math.inf, "", math.nan)
@@ -280,10 +283,10 @@ def render_report(meta: Mapping[str, Any], records: Sequence[CaseRecord],
         ms = sorted(c.margins.values())
         stats = ([format_value(ms[0]), format_value(statistics.median(ms)),
                   format_value(ms[-1])] if ms else ["-", "-", "-"])
-        worst = (min(c.margins, key=lambda cid: (c.margins[cid], cid))
-                 if ms and c.varies else "-")
+        worst_id = (min(c.margins, key=lambda cid: (c.margins[cid], cid))
+                    if ms and c.varies else "-")
         rows.append([_e(c.name), f"<code>{_e(c.pattern)}</code>", _e(format_limit(c.limit)),
-                     _e(c.unit), f"{c.passes} / {len(c.per_case)}", *map(_e, stats), _e(worst),
+                     _e(c.unit), f"{c.passes} / {len(c.per_case)}", *map(_e, stats), _e(worst_id),
                      "" if c.varies else "same in every case"])
     parts.append("<h2>Criteria</h2><p>Margin: how far the worst value lies inside the "
                  "limits, in the signal's unit (negative: outside).</p>" + _table(
@@ -321,8 +324,9 @@ def render_report(meta: Mapping[str, Any], records: Sequence[CaseRecord],
 
 def _span(records: Sequence[CaseRecord], key: str) -> str:
     xs = [r.values.get(key) for r in records]
-    if xs and all(isinstance(x, int | float) and not isinstance(x, bool) for x in xs):
-        return f"{format_value(min(xs))} … {format_value(max(xs))}"
+    nums = [x for x in xs if isinstance(x, int | float) and not isinstance(x, bool)]
+    if xs and len(nums) == len(xs):
+        return f"{format_value(min(nums))} … {format_value(max(nums))}"
     return ", ".join(dict.fromkeys(format_value(x) for x in xs))
 
 

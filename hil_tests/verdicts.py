@@ -68,7 +68,7 @@ def scale(limit: Mapping[str, Any]) -> float:
         return (float(limit["max"]) - float(limit["min"])) / 2.0
     for key in ("min", "max", "equals"):
         x = limit.get(key)
-        if _number(x) and x != 0:
+        if isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) and x:
             return abs(float(x))
     return 1.0
 
