@@ -329,6 +329,7 @@ def _sweep_arguments(parser: argparse.ArgumentParser) -> None:
          "workers or a Dask cluster: DIR/cases/*/summary.json, results.csv, report.html; exit "
          "0 when every case passes, 1 when one fails, 2 on bad input", _sweep_arguments)
 def _sweep(args: argparse.Namespace) -> int:
+    import time
     from pathlib import Path
 
     from tqdm import tqdm
@@ -346,8 +347,11 @@ def _sweep(args: argparse.Namespace) -> int:
         f" of {', '.join(plan.keys)}" if plan.keys else "")
     bar: Any = None
 
+    started = [time.monotonic(), 0]  # when and after how many kept cases the run started
+
     def on_start(kept: int, todo: int, workers: int) -> None:
         nonlocal bar
+        started[:] = [time.monotonic(), kept]
         where = (f"the Dask cluster at {args.dask} ({workers} worker threads)"
                  if args.dask and args.dask != "local" else
                  f"a Dask LocalCluster of {workers} workers" if args.dask else
@@ -356,11 +360,18 @@ def _sweep(args: argparse.Namespace) -> int:
               f"{plan.seed}; {kept} finished before, {todo} to run"
               + (f" on {where}" if todo else ""), flush=True)
         bar = tqdm(total=len(plan.cases), initial=kept, unit="case", desc=plan.name,
-                   file=sys.stderr, mininterval=1.0, dynamic_ncols=True)
+                   file=sys.stderr, mininterval=1.0, dynamic_ncols=True,
+                   disable=not sys.stderr.isatty())
 
     def progress(rec: CaseRecord, done: int, bad: int, total: int) -> None:
         bar.set_postfix_str(f"failed {bad}", refresh=False)
         bar.update(1)
+        if bar.disable and (done == total or done % max(1, total // 10) == 0):
+            # not a terminal (a CI log): a line every tenth of the sweep, with the ETA
+            elapsed = time.monotonic() - started[0]
+            eta = elapsed / max(done - started[1], 1) * (total - done)
+            print(f"lucy-hil sweep: {done} of {total} cases done, {bad} failed, "
+                  f"ETA {eta:.0f} s", file=sys.stderr, flush=True)
 
     try:
         result = run_sweep(plan, out, engine, workers=args.workers, address=args.dask,
