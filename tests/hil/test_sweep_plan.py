@@ -191,3 +191,10 @@ def test_a_sweep_runs_emulated_cases_only() -> None:
     links = ["emu://", "serial://pty"]
     assert [c.task.data["link"] for c in plan_sweep(PAPER, [f"link={','.join(links)}"]).cases] \
         == links
+
+
+def test_more_random_samples_keep_the_first_cases() -> None:
+    """So a random sweep extended with --samples 2N resumes from its first N cases."""
+    few = plan_sweep(PAPER, ["model_errors.mass=-0.15:0.15"], samples=4, sampler="random")
+    more = plan_sweep(PAPER, ["model_errors.mass=-0.15:0.15"], samples=8, sampler="random")
+    assert [c.task.hash for c in more.cases[:4]] == [c.task.hash for c in few.cases]
