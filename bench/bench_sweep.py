@@ -16,13 +16,23 @@ that return a summary-sized payload. The last line is
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
 from hil_tests.scenario import SCENARIO_DIR
-from hil_tests.sweep import ENGINES, RESULTS_CSV, SweepPlan, plan_sweep, run_sweep
+from hil_tests.sweep import (
+    CASE_JSON,
+    CASES_DIR,
+    ENGINES,
+    RESULTS_CSV,
+    SweepPlan,
+    plan_sweep,
+    run_sweep,
+)
 
 PAYLOAD_BYTES = 20_000  #: about one summary.json
 
@@ -34,15 +44,18 @@ def _plan(n: int) -> SweepPlan:
 
 
 def _timed(plan: SweepPlan, out: Path, engine: str,
-           workers: int) -> tuple[float, float, float, bytes]:
-    """(whole sweep s, engine start-up s, running the cases s, results.csv)."""
+           workers: int) -> tuple[float, float, float, float, bytes]:
+    """(whole sweep s, engine start-up s, running the cases s, the workers' CPU s per
+    case, results.csv)."""
     t = time.perf_counter()
     result = run_sweep(plan, out, engine, workers=workers,
                        address="local" if engine == "dask" else None)
     wall = time.perf_counter() - t
     if result.invalid:
         raise SystemExit(f"{len(result.invalid)} cases invalid: {result.invalid[0].error}")
-    return wall, result.engine_start_s, result.run_s, (out / RESULTS_CSV).read_bytes()
+    cpu = statistics.mean(json.loads((out / CASES_DIR / c.id / CASE_JSON).read_text())
+                          ["cpu_time_s"] for c in plan.cases)
+    return wall, result.engine_start_s, result.run_s, cpu, (out / RESULTS_CSV).read_bytes()
 
 
 def _echo(n: int) -> bytes:
@@ -96,17 +109,19 @@ def main() -> None:
     ratios, case_ratios = [], []
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         for r in range(args.repeat):
-            w1, s1, c1, csv1 = _timed(plan, Path(tmp) / f"one-{r}", "local", 1)
-            wk, sk, ck, csvk = _timed(plan, Path(tmp) / f"k-{r}", "local", k)
+            load = os.getloadavg()[0]
+            w1, s1, c1, cpu1, csv1 = _timed(plan, Path(tmp) / f"one-{r}", "local", 1)
+            wk, sk, ck, cpuk, csvk = _timed(plan, Path(tmp) / f"k-{r}", "local", k)
             assert csv1 == csvk, "results.csv differs between 1 and K workers"
             ratios.append(w1 / wk)
             case_ratios.append((s1 + c1) / (sk + ck))
             print(f"  run {r + 1}: 1 worker {w1:.1f} s ({c1 / args.cases:.2f} s/case), "
                   f"{k} workers {wk:.1f} s: x{w1 / wk:.2f} (the cases alone: {s1 + c1:.1f} s "
                   f"vs {sk + ck:.1f} s, x{case_ratios[-1]:.2f}; the rest, results and report: "
-                  f"{w1 - s1 - c1:.1f} s); results.csv identical")
+                  f"{w1 - s1 - c1:.1f} s); CPU per case {cpu1:.2f} s on 1, {cpuk:.2f} s on "
+                  f"{k}; load average before {load:.1f}; results.csv identical")
         if not args.no_dask:
-            wd, start_d, _, csvd = _timed(plan, Path(tmp) / "dask", "dask", k)
+            wd, start_d, _, _, csvd = _timed(plan, Path(tmp) / "dask", "dask", k)
             same = "identical to" if csvd == csv1 else "DIFFERENT from"
             print(f"  Dask LocalCluster, {k} workers: {wd:.1f} s of which {start_d:.1f} s "
                   f"starting the cluster; results.csv {same} the local pool's")

@@ -544,6 +544,7 @@ class CaseOutcome:
     files: dict[str, bytes] = field(default_factory=dict)
     error: str | None = None
     wall_s: float = 0.0
+    cpu_s: float = 0.0  #: the worker process's CPU time for the case
 
 
 def run_case(task: CaseTask) -> CaseOutcome:
@@ -552,7 +553,7 @@ def run_case(task: CaseTask) -> CaseOutcome:
     refuses, a fault after the gait's end) is returned as the case's error."""
     from hil_tests.runner import run_scenario
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     outcome = CaseOutcome(task.id, task.hash, code_version())
     with tempfile.TemporaryDirectory(prefix="lucy-hil-case-") as tmp:
         try:
@@ -566,6 +567,7 @@ def run_case(task: CaseTask) -> CaseOutcome:
                 if f.name != RUN_LOG or task.logs:
                     outcome.files[f.name] = f.read_bytes()
     outcome.wall_s = time.perf_counter() - start
+    outcome.cpu_s = time.process_time() - cpu
     return outcome
 
 
@@ -696,7 +698,7 @@ class CaseRecord:
 def _case_json(plan: SweepPlan, case: Case, outcome: CaseOutcome) -> dict[str, Any]:
     return {"id": case.id, "hash": case.task.hash, "values": case.values, "seed": case.seed,
             "command": plan.case_command(case), "code_version": outcome.code_version,
-            "error": outcome.error, "wall_time_s": outcome.wall_s,
+            "error": outcome.error, "wall_time_s": outcome.wall_s, "cpu_time_s": outcome.cpu_s,
             "scenario": case.task.data}
 
 
