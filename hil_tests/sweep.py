@@ -136,6 +136,9 @@ def set_key(data: Mapping[str, Any], path: KeyPath, value: Any) -> dict[str, Any
         p = path[i]
         where = format_key(path[:i]) or "the scenario"
         if isinstance(p, int):
+            if node is _MISSING:
+                raise ParameterError(f"{where} is not in the scenario; {format_key(path)} "
+                                     "indexes nothing")
             if not isinstance(node, list):
                 raise ParameterError(f"{where} is not an array of tables; {format_key(path)} "
                                      "cannot index it")

@@ -198,3 +198,10 @@ def test_more_random_samples_keep_the_first_cases() -> None:
     few = plan_sweep(PAPER, ["model_errors.mass=-0.15:0.15"], samples=4, sampler="random")
     more = plan_sweep(PAPER, ["model_errors.mass=-0.15:0.15"], samples=8, sampler="random")
     assert [c.task.hash for c in more.cases[:4]] == [c.task.hash for c in few.cases]
+
+
+def test_an_index_into_what_the_scenario_lacks_names_it() -> None:
+    with pytest.raises(LucyHilError, match=r"faults is not in the scenario"):
+        plan_sweep(PAPER, ["faults[0].at_s=0.1"])
+    with pytest.raises(LucyHilError, match=r"gait.pm_bar is a value, not a table"):
+        plan_sweep(PAPER, ["gait.pm_bar.stance_knee=1.8,2.2"])
