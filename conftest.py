@@ -1,4 +1,8 @@
-"""Repository-wide pytest set-up: the HIL fixtures (``bench``) for scenario scripts, and
-pytest's own ``pytester`` (tests of the plugin)."""
+"""Repository-wide pytest set-up.
 
-pytest_plugins = ["hil_tests.pytest_plugin", "pytester"]
+The HIL fixtures (``bench``) and scenario collection come from the ``lucy_hil`` plugin,
+registered by lucy-hil's ``pytest11`` entry point (hil_tests/pytest_plugin.py); pytest's
+own ``pytester`` is for the tests of that plugin.
+"""
+
+pytest_plugins = ["pytester"]

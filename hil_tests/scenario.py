@@ -241,9 +241,28 @@ class Scenario:
 
     def gait_error(self, exc: GaitInfeasibleError) -> ScenarioError:
         """The planner's refusal as a :class:`ScenarioError` naming the key that helps:
-        ``gait.pm_bar`` (the joint's pm), ``plant.upper_body_mass_kg`` (the payload)
-        or ``gait.<parameter>``."""
-        return self.error(infeasible_key(exc), str(exc))
+        ``gait.pm_bar`` (the joint's pm), ``plant.upper_body_mass_kg`` (the payload),
+        ``gait.<parameter>``, or ``model_errors`` when the robot's own parameters carry
+        the gait and only the host's model of them (the planner plans on it) does not."""
+        key = infeasible_key(exc)
+        e = self.model_errors
+        if key != "gait.pm_bar" and any((e.mass, e.com, e.inertia, e.force)):
+            planner = GaitPlanner(self.plant_params())
+            try:
+                if self.configuration == "single_support":
+                    planner.single_support(self.gait, self.plan_request())
+                else:
+                    planner.suspended(self.gait, self.cycles or 2, self.plan_request())
+            except GaitInfeasibleError:
+                pass  # the robot itself cannot: the planner's key stands
+            else:
+                what = re.sub(r"; (?:increase|reduce|change) \w+ \(requested .*\)$", "",
+                              str(exc))
+                return self.error("model_errors", f"{what}; the robot's own parameters carry "
+                                  f"this gait, the host's model of them (mass {e.mass:+g}, com "
+                                  f"{e.com:+g}, inertia {e.inertia:+g}, force {e.force:+g}) "
+                                  f"does not: smaller model errors")
+        return self.error(key, str(exc))
 
     def plan_request(self) -> tuple[float | None, ...]:
         """The pm request for the planner: None where it chose (or is to choose) it."""
@@ -588,6 +607,15 @@ def load_scenario(path: str | Path, *, seed: int | None = None, duration_s: floa
     (all problems at once).
     """
     p = find_scenario(path)
+    return parse_scenario(read_scenario_file(p), str(p), seed=seed,
+                          duration_s=duration_s, link=link)
+
+
+def read_scenario_file(path: str | Path) -> dict[str, Any]:
+    """A scenario file's TOML as a dict, not yet validated (:func:`parse_scenario` does
+    that; ``lucy-hil sweep`` changes keys in between). A ScenarioError names the file
+    when it cannot be read or is not TOML."""
+    p = Path(path)
     try:
         text = p.read_bytes()
     except FileNotFoundError:
@@ -597,12 +625,11 @@ def load_scenario(path: str | Path, *, seed: int | None = None, duration_s: floa
     except OSError as exc:
         raise ScenarioError(f"{p}: cannot read: {exc.strerror}") from None
     try:
-        data = tomllib.loads(text.decode("utf-8"))
+        return tomllib.loads(text.decode("utf-8"))
     except UnicodeDecodeError:
         raise ScenarioError(f"{p}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
-    return parse_scenario(data, str(p), seed=seed, duration_s=duration_s, link=link)
 
 
 def loads_scenario(text: str, source: str = "<string>", **overrides: Any) -> Scenario:

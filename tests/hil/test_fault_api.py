@@ -105,7 +105,7 @@ def test_save_failed_writes_the_benches_of_a_failing_test(pytester: pytest.Pytes
             bench("paper_single_support", duration_s=0.01).run()
     """)
     out = pytester.path / "saved"
-    res = pytester.runpytest("-p", "hil_tests.pytest_plugin", "--lucy-save-failed", str(out))
+    res = pytester.runpytest("--lucy-save-failed", str(out))  # the plugin: its entry point
     res.assert_outcomes(passed=1, failed=1)
     assert (out / "test_fails" / "summary.json").exists()
     assert (out / "test_fails" / "run.mcap").exists()

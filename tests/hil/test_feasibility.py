@@ -101,3 +101,17 @@ def test_auto_pm_in_the_shipped_scenario_is_chosen_at_load() -> None:
     assert all(0 < p <= 3.5e5 for p in s.pm_pa)
     assert s.host_config().pm_pa == s.pm_pa
     assert max(s.pm_pa[1:5]) < 2.0e5  # knee and hips: less than the paper's 2 bar
+
+
+def test_a_refusal_the_host_models_errors_cause_names_them() -> None:
+    """The host plans on its model of the robot: when the robot's own parameters carry
+    the gait and only the model errors make the planner refuse it, the message names
+    model_errors, not a parameter the file did not change."""
+    text = PAPER.read_text().replace("force = 0.05", "force = -0.3")
+    scenario = loads_scenario(text.replace('name = "paper_single_support"', 'name = "m"'),
+                              "m.toml")
+    with pytest.raises(ScenarioError) as err:
+        build_bench(scenario)
+    message = str(err.value)
+    assert message.startswith("m.toml: model_errors: stance_knee needs")
+    assert "force -0.3" in message and "upper_body_mass_kg" not in message
