@@ -60,7 +60,7 @@ TELEMETRY = Telemetry(
         overrun_count=u, seq_echo=SETPOINTS_SEQ - 1, tick=0x8000 + u) for u in range(6)),
     sensor=SensorTelemetry(fy=2940, fx=-35, cop_x=120, body_angle=-87,
                            status=regmap.ST_ENABLED, isr_cycles=3100, overrun_count=0,
-                           tick=0x8006))
+                           tick=0x8006, fy_left=1960, fx_left=-20, fy_right=980, fx_right=-15))
 TELEMETRY_SEQ = 0x0F00
 
 IDENTITY = Identity(

@@ -13,9 +13,11 @@ from dataclasses import dataclass
 from lucy_hil.errors import ParameterError
 
 # --- Protocol ------------------------------------------------------------------------
-#: Protocol version byte: major in the high nibble, minor in the low nibble (v1.0).
+#: Protocol version byte: major in the high nibble, minor in the low nibble (v2.0).
 #: A receiver accepts any minor of its own major; another major is a version error.
-PROTOCOL_VERSION = 0x10
+#: 2.0: TELEMETRY's sensor block grew by the feet's forces (word map 1.1), so a 1.x
+#: receiver, which checks a type's exact length, could not take it: a new major.
+PROTOCOL_VERSION = 0x20
 PROTOCOL_MAJOR = PROTOCOL_VERSION >> 4
 
 #: Control period of host and units (paper §3: both run at 2000 Hz).

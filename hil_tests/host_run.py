@@ -53,6 +53,7 @@ from hil_tests.runlog import write_run_log
 from hil_tests.scenario import Scenario
 from hil_tests.scene import RobotScene
 from hil_tests.spec import (
+    JOINT_NAMES,
     PERIOD_NS,
     BenchSpec,
     build_host,
@@ -68,7 +69,6 @@ from host_pc.port import HostContext, HostPort, make_controller
 from host_pc.realtime import LoopReport, RealTimeLoop, histogram_dict
 from host_pc.startup import start_up
 from lucy_hil.errors import LinkError, WallTimeoutError
-from plant.mechanics import JOINT_NAMES
 
 #: How long the host waits for the robot's identity, s.
 IDENTIFY_TIMEOUT_S = 0.5

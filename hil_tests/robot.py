@@ -47,7 +47,7 @@ from hil_tests.spec import PERIOD_NS, BenchSpec
 from host_pc.delta_p import DeltaPUnit
 from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
-from plant.port import PlantPort, make_plant
+from plant.port import PlantPort, foot_force_source, make_plant
 
 __all__ = ["MICROFRAME_NS", "PERIOD_NS", "EmulatedRobot", "Poll"]
 
@@ -142,6 +142,7 @@ class EmulatedRobot:
         """The sensor unit's ISR event (as :meth:`_make_isr`)."""
         plant, sensor = self.plant, self.sensor
         advance_to, sensor_pins, sensor_isr = plant.advance_to, plant.sensor_pins, sensor.isr
+        feet = foot_force_source(plant)
         clock = sensor.clock
         push = self.sched.push
         pins = SensorPins()
@@ -149,6 +150,7 @@ class EmulatedRobot:
         def isr(t: int) -> None:
             advance_to(t)
             pins.fx_n, pins.fy_n, pins.cop_x_m, pins.body_angle_rad = sensor_pins()
+            pins.fx_left_n, pins.fy_left_n, pins.fx_right_n, pins.fy_right_n = feet()
             sensor_isr(t, pins)
             push(clock.next_isr_ns, isr, PRIO_UNIT_ISR)
 

@@ -32,6 +32,7 @@ from bus.link import DEFAULT_URL, check_url
 from firmware_py.params import ControlParams, CpuParams, ki_q12, kp_q8
 from hil_tests.faults import FAULTS, CrystalError, Fault, read_fault
 from hil_tests.recorder import unit_names
+from hil_tests.spec import CONFIGURATIONS, JOINT_NAMES, PLANT_OF
 from hil_tests.summary import Criterion, check_signal_path
 from hil_tests.tables import (
     MAX_DURATION_S,
@@ -47,11 +48,17 @@ from hil_tests.tables import (
 from host_pc.computed_torque import Gains
 from host_pc.cycle import HostConfig
 from host_pc.errors import GaitInfeasibleError
-from host_pc.gait import PM_SIMULATION_PA, PM_SUSPENDED_PA, SUSPENDED_GAIT, GaitParameters
+from host_pc.gait import (
+    GROUND_STEPS,
+    PM_SIMULATION_PA,
+    PM_SUSPENDED_PA,
+    SUSPENDED_GAIT,
+    GaitParameters,
+)
 from host_pc.port import DEFAULT_CONTROLLER, load_controller
 from host_pc.trajectory import PAYLOAD_PARAMETER, PM_PARAMETER, GaitPlanner
+from host_pc.walking import GroundPlanner
 from lucy_hil.errors import LucyHilError, ParameterError, ScenarioError
-from plant.mechanics import CONFIGURATIONS, JOINT_NAMES
 from plant.params import DEFAULT_JOINT_GEOMETRY, JOINT_GEOMETRY_SETS, PA_PER_BAR, PlantParams
 from plant.port import DEFAULT_PLANT, PLANTS
 
@@ -143,7 +150,7 @@ class Scenario:
     name: str
     description: str
     source: str  #: the file (or "<string>") it came from, for messages
-    configuration: str  #: "single_support" or "suspended"
+    configuration: str  #: "single_support", "suspended" or "ground"
     seed: int
     duration_ns: int | None
     link: str
@@ -158,6 +165,8 @@ class Scenario:
     pm_auto: tuple[bool, ...] = (False,) * 6
     #: The host's controller factory (host_pc.port.load_controller).
     controller: str = DEFAULT_CONTROLLER
+    #: Steps of a walk on the ground (configuration "ground"; None: the default).
+    steps: int | None = None
 
     @property
     def plant_model(self) -> str:
@@ -372,7 +381,7 @@ _GAIT_KEYS = ("step_length_m", "step_height_m", "foot_lift_m", "speed_m_per_s",
               "double_support_fraction", "hip_height_m")
 
 
-def _read_gait(t: Table, ctx: Context) -> tuple[GaitParameters | None, int | None]:
+def _read_gait(t: Table, ctx: Context) -> tuple[GaitParameters | None, int | None, int | None]:
     base = SUSPENDED_GAIT if ctx.configuration == "suspended" else GaitParameters()
     changes = {}
     for key in _GAIT_KEYS:
@@ -387,14 +396,20 @@ def _read_gait(t: Table, ctx: Context) -> tuple[GaitParameters | None, int | Non
         t.known.append("cycles")
         ctx.problems.add(t.key("cycles"), "gait cycles apply to configuration = 'suspended' "
                          "only; a single_support scenario is one single-support phase")
+    steps: int | None = None
+    if ctx.configuration == "ground":
+        steps = t.number("steps", GROUND_STEPS, lo=2, hi=1000, integer=True, unit="steps")
+    elif "steps" in t.data:
+        t.known.append("steps")
+        ctx.problems.add(t.key("steps"), "steps apply to configuration = 'ground' only")
     try:
         gait = replace(base, **changes)
     except ParameterError as exc:
         key = next((k for k in _GAIT_KEYS if f"GaitParameters.{k}" in str(exc)), "")
         ctx.problems.add(f"{t.prefix}{key}" if key else t.prefix.rstrip("."),
                          str(exc).replace(f"GaitParameters.{key} = ", "", 1))
-        return None, cycles
-    return gait, cycles
+        return None, cycles, steps
+    return gait, cycles, steps
 
 
 def _read_control(t: Table) -> ControlSettings | None:
@@ -517,7 +532,15 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>", *,
     t.done()
     ctx = Context(problems, configuration, plant.supply_gauge_pa if plant else None)
     t = section("gait")
-    gait, cycles = _read_gait(t, ctx)
+    gait, cycles, steps = _read_gait(t, ctx)
+    need = PLANT_OF.get(configuration or "")
+    if plant is not None and need is not None and plant.model != need:
+        problems.add("plant.model", f"configuration = {configuration!r} needs model = "
+                     f"{need!r} (got {plant.model!r})")
+    if plant is not None and configuration in ("single_support", "suspended") \
+            and plant.model == "walking":
+        problems.add("plant.model", f"the walking plant stands on the ground: it needs "
+                     f"configuration = 'ground' (got {configuration!r})")
     pm_default = PM_SUSPENDED_PA if configuration == "suspended" else PM_SIMULATION_PA
     pm = _read_pm(t, ctx, pm_default)
     t.done()
@@ -545,7 +568,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>", *,
         plant=plant, gait=gait, pm_pa=tuple(pm_default if p is None else p for p in pm),
         cycles=cycles, control=control, faults=tuple(f for f in faults if f is not None),
         criteria=tuple(c for c in criteria if c is not None), pm_auto=auto,
-        controller=controller)
+        controller=controller, steps=steps)
     _check_builds(scenario, problems)
     problems.raise_if_any()
     if any(auto):
@@ -559,8 +582,11 @@ def _choose_pm(s: Scenario) -> Scenario:
     naming the key that helps."""
     planner = GaitPlanner(s.estimated_params())
     try:
-        if s.configuration == "single_support":
-            plan: Any = planner.single_support(s.gait, s.plan_request())
+        if s.configuration == "ground":
+            plan: Any = GroundPlanner(s.estimated_params(), planner).plan(
+                s.gait, s.steps or GROUND_STEPS, s.plan_request())
+        elif s.configuration == "single_support":
+            plan = planner.single_support(s.gait, s.plan_request())
         else:
             plan = planner.suspended(s.gait, s.cycles or 2, s.plan_request())
     except GaitInfeasibleError as exc:

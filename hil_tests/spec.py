@@ -20,15 +20,38 @@ from bus import messages, regmap
 from firmware_py.params import JointUnitParams, SensorUnitParams
 from firmware_py.qdec import homing_offset
 from host_pc.cycle import HostConfig
-from host_pc.gait import GaitParameters
+from host_pc.gait import GROUND_STEPS, GaitParameters
 from host_pc.port import DEFAULT_CONTROLLER, HostContext, HostPort, make_controller
 from host_pc.trajectory import GaitPlanner, TabulatedTrajectory, Trajectory
+from host_pc.walking import GROUND_JOINT_NAMES, GroundPlanner
+from host_pc.walking_control import WalkingTrajectory
+from lucy_hil.errors import ParameterError
+from plant.mechanics import CONFIGURATIONS as MODEL_CONFIGURATIONS
+from plant.mechanics import JOINT_NAMES as MODEL_JOINT_NAMES
 from plant.mechanics import Mechanics
 from plant.params import PlantParams
 from plant.port import DEFAULT_PLANT
 
 if TYPE_CHECKING:
     from hil_tests.scenario import Scenario
+
+#: A run's configurations: the paper's two (plant.mechanics) and walking on the ground
+#: (the walking plant; the host's coordinates are host_pc.walking's).
+CONFIGURATIONS: tuple[str, ...] = (*MODEL_CONFIGURATIONS, "ground")
+#: The six joints of each configuration, in unit order.
+JOINT_NAMES: dict[str, tuple[str, ...]] = {**MODEL_JOINT_NAMES, "ground": GROUND_JOINT_NAMES}
+#: The plant model a configuration needs (others take any, the paper's by default).
+PLANT_OF: dict[str, str] = {"ground": "walking"}
+#: The controller of a ground run when the scenario names none.
+WALKING_CONTROLLER = "host_pc.walking_control:WalkingController.from_context"
+
+
+def model_configuration(configuration: str) -> str:
+    """The :class:`plant.mechanics.Mechanics` configuration of a run's trajectory
+    coordinates: a ground run's are the single-support ones with the left foot standing
+    (host_pc.walking), so ``joint = B q`` is the single-support B."""
+    return "single_support" if configuration == "ground" else configuration
+
 
 #: The host period and the units' ISR period, ns (2 kHz, paper §3).
 PERIOD_NS = 500_000
@@ -61,6 +84,8 @@ class BenchSpec:
     plant_model: str = DEFAULT_PLANT
     #: The host's controller factory (host_pc.port.load_controller).
     controller: str = DEFAULT_CONTROLLER
+    #: Steps of a walk on the ground (configuration "ground").
+    steps: int = GROUND_STEPS
 
 
 def spec_from_scenario(scenario: Scenario, controller: str | None = None) -> BenchSpec:
@@ -75,7 +100,8 @@ def spec_from_scenario(scenario: Scenario, controller: str | None = None) -> Ben
                      duration_s=scenario.duration_s, link_url=scenario.link,
                      crystal_ppm=scenario.crystal_ppm(), host=scenario.host_config(),
                      plant_model=scenario.plant_model,
-                     controller=controller or scenario.controller)
+                     controller=controller or scenario.controller,
+                     steps=scenario.steps or GROUND_STEPS)
 
 
 def estimated_params(spec: BenchSpec) -> PlantParams:
@@ -93,7 +119,12 @@ def plan_trajectory(spec: BenchSpec, estimated: PlantParams | None = None,
                     ) -> TabulatedTrajectory:
     """The host's trajectory for ``spec``, planned on its model of the robot and
     sampled once per host period."""
-    planner = GaitPlanner(estimated or estimated_params(spec))
+    params = estimated or estimated_params(spec)
+    if spec.configuration == "ground":
+        period = host_config(spec).period_ns
+        walk = GroundPlanner(params).plan(spec.gait, spec.steps, spec.pm_pa, period)
+        return WalkingTrajectory(walk, period)  # type: ignore[return-value]
+    planner = GaitPlanner(params)
     plan: Trajectory
     if spec.configuration == "single_support":
         plan = planner.single_support(spec.gait, spec.pm_pa)
@@ -106,13 +137,24 @@ def build_host(spec: BenchSpec) -> tuple[HostContext, HostPort]:
     """The host of ``spec``: what its controller is given, and the controller."""
     estimated = estimated_params(spec)
     context = HostContext(plan_trajectory(spec, estimated), estimated, host_config(spec))
-    return context, make_controller(spec.controller, context)
+    controller = spec.controller
+    if spec.configuration == "ground" and controller == DEFAULT_CONTROLLER:
+        controller = WALKING_CONTROLLER
+    return context, make_controller(controller, context)
+
+
+def check_plant(spec: BenchSpec) -> None:
+    """A configuration that needs its plant model has it (ParameterError otherwise)."""
+    need = PLANT_OF.get(spec.configuration)
+    if need is not None and spec.plant_model != need:
+        raise ParameterError(f"configuration {spec.configuration!r} needs [plant] model = "
+                             f"{need!r}, not {spec.plant_model!r}")
 
 
 def stand_angles_rad(trajectory: TabulatedTrajectory, plant: PlantParams) -> np.ndarray:
     """The joint angles of the trajectory's first sample: where the stand holds the robot."""
-    return Mechanics(plant, trajectory.configuration).joint_angles(  # type: ignore[arg-type]
-        trajectory.sample(0)[0])
+    return Mechanics(plant, model_configuration(  # type: ignore[arg-type]
+        trajectory.configuration)).joint_angles(trajectory.sample(0)[0])
 
 
 def startup_config(spec: BenchSpec, angles0: np.ndarray) -> messages.Config:

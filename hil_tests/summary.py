@@ -44,7 +44,7 @@ from hil_tests.recorder import (
 from hil_tests.runlog import atomic_output
 from lucy_hil import __version__
 from lucy_hil.errors import ParameterError
-from plant.mechanics import JOINT_NAMES
+from hil_tests.spec import JOINT_NAMES
 from plant.params import PA_PER_BAR, BodyParams
 
 #: Link counters every summary carries (the wiring merges the link's

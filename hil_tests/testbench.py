@@ -61,6 +61,7 @@ from hil_tests.spec import (
     BenchSpec,
     build_host,
     duration_ns_of,
+    model_configuration,
     startup_config,
 )
 from host_pc.link_io import LinkCycle
@@ -140,7 +141,8 @@ class Testbench(RobotFaultTarget):
         #: Every fault scheduled (the scenario's and the scripts').
         self.faults: list[Fault] = []
         self.wall_s = 0.0
-        self._true_mechanics = Mechanics(spec.plant, spec.configuration)  # type: ignore[arg-type]
+        self._true_mechanics = Mechanics(spec.plant, model_configuration(  # type: ignore[arg-type]
+            spec.configuration))
         # --- recording ---------------------------------------------------------------------
         self.recording: RunRecording | None = None
         if record:

@@ -92,6 +92,9 @@ class Telemetry:
     joints: tuple[JointTelemetry, ...]
     #: Running count of errors the link has seen (CRC, framing, lost frames).
     link_errors: int = 0
+    #: The sensor unit's block (ground forces, body angle; the feet's forces since
+    #: protocol 2.0), None when the source has none.
+    sensor: messages.SensorTelemetry | None = None
 
 
 @dataclass(frozen=True)

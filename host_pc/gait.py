@@ -149,3 +149,21 @@ class TorqueMargin:
         (N m per Pa, eq. 4)."""
         return (self.fraction * np.abs(np.asarray(tau_nm, float))
                 + self.pressure_pa * (np.asarray(t1, float) + np.asarray(t2, float)))
+
+
+# --- walking on the ground (host_pc.walking) ------------------------------------------------
+#: Steps of a walk on the ground: the first (a step length), the full ones and the
+#: closing one (the swing foot lands beside the stance foot).
+GROUND_STEPS = 12
+#: Standing in double support before the first lift-off (the left foot takes the load), s.
+GROUND_START_S = 1.0
+#: Double support after the last touch-down (the weight shared equally again), s.
+GROUND_END_S = 0.75
+#: Preview control (Kajita 2003): the cart's grid, preview horizon, jerk weight (the ZMP
+#: error's weight is 1), and the passes of the multibody correction.
+PREVIEW_DT_S = 0.005
+PREVIEW_HORIZON_S = 1.6
+PREVIEW_R = 1e-6
+PREVIEW_PASSES = 3
+#: ZMP reference ahead of the stance ankle's ground point, m (0: below the ankle, as §5).
+ZMP_OFFSET_M = 0.0

@@ -41,7 +41,7 @@ def link_error_count(stats: LinkStats) -> int:
 def telemetry_from_message(msg: messages.Telemetry, link_errors: int = 0) -> Telemetry:
     """The controller's :class:`Telemetry` from a protocol TELEMETRY reply."""
     return Telemetry(tuple(JointTelemetry(j.angle, j.p1_mbar, j.p2_mbar, j.status, j.tick)
-                           for j in msg.joints), link_errors)
+                           for j in msg.joints), link_errors, msg.sensor)
 
 
 def setpoints_message(setpoints: Sequence[JointSetpoint]) -> messages.Setpoints:

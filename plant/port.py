@@ -15,7 +15,7 @@ gauge and absolute ones absolute.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -97,6 +97,27 @@ class PlantPort(Protocol):
 
     def signals(self) -> Mapping[str, Any]:
         """The recorder's plant signals now (:data:`PLANT_SIGNALS`, SI units)."""
+
+
+def foot_force_source(plant: PlantPort) -> Callable[[], tuple[float, float, float, float]]:
+    """What the sensor unit's feet channels see (word map 1.1): a function giving
+    ``(fx_left, fy_left, fx_right, fy_right)`` in N now. A plant with ``foot_forces()``
+    (rows left heel, left toe, right heel, right toe; columns F_x, F_y: the walking
+    plant) sums each foot's heel and toe; otherwise the whole ground force is on the
+    stance foot, the left one (units 0-2, ``single_support``), and none in the air."""
+    forces = getattr(plant, "foot_forces", None)
+    if forces is not None:
+        def feet() -> tuple[float, float, float, float]:
+            f = forces()
+            return (float(f[0, 0] + f[1, 0]), float(f[0, 1] + f[1, 1]),
+                    float(f[2, 0] + f[3, 0]), float(f[2, 1] + f[3, 1]))
+        return feet
+    pins = plant.sensor_pins
+
+    def stance() -> tuple[float, float, float, float]:
+        fx, fy, _, _ = pins()
+        return (fx, fy, 0.0, 0.0)
+    return stance
 
 
 #: Plant model name -> (module, factory); the factory takes ``(params, configuration)``.

@@ -38,6 +38,7 @@ from plant.floating import CONTACT_POINTS, JOINT_NAMES, N_DOF, FloatingMechanics
 from plant.ground import elastic_energy
 from plant.integrator import F_FROZEN, IX_M, IX_P, IX_W
 from plant.joints import AntagonisticJoint, geometry_row
+from plant.mechanics import Mechanics
 from plant.muscle import muscle_vector
 from plant.params import PlantParams
 from plant.plant import LucyPlant, PlantOutputs
@@ -238,6 +239,30 @@ class WalkingPlant(LucyPlant):
             joint_angles_rad = np.radians(STANDING_POSE_DEG)
         self.place(joint_angles_rad, gauge_pressures_pa, joint_rates_rad_s)
 
+    def stand_pose(self, q: FloatArray, w: FloatArray, wdot: FloatArray,
+                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """For a sample of the host's walk (configuration ``"ground"``: the single-support
+        coordinates of :mod:`plant.mechanics` with the left foot standing, eq. 9, both
+        feet flat): the joint angles ``B q`` and rates ``B w`` in unit order, and the
+        joint torques that hold the robot at rest on the stand (:attr:`stand`): "floor" -
+        the statics (virtual work) of the braced pose against the floor's forces where it
+        comes to rest (:meth:`place`), so that the muscles carry what the floor does not;
+        "pinned" - the same (the robot is dropped from there: its muscles hold the
+        pose it will land in).
+        The accelerations ``wdot`` are not used: a stand holds the robot at rest (a
+        walk starts standing, at rest)."""
+        B = _GROUND_B
+        angles = B @ np.asarray(q, float)
+        rates = B @ np.asarray(w, float)
+        saved_x, saved_packed = self.x.copy(), self._packed.copy()
+        try:
+            self.place(angles, hold="braced")
+            tau, _ = self.mechanics.static_joint_torques(self.q, self.foot_forces())
+        finally:
+            self.x[:] = saved_x
+            self._packed[:] = saved_packed
+        return angles, rates, tau
+
     def put_on_stand(self, joint_angles_rad: FloatArray, gauge_pressures_pa: FloatArray,
                      joint_rates_rad_s: FloatArray) -> None:
         """Hold the robot in this pose until :meth:`release` (:attr:`stand` says how):
@@ -405,6 +430,11 @@ class WalkingPlant(LucyPlant):
     def external_work_j(self) -> float:
         """Work done on the robot by :meth:`apply_force` since :meth:`place` (J)."""
         return float(self.x[WX_EXTERNAL])
+
+
+#: Joint angles (unit order) of the ground configuration's coordinates, ``joint = B q``:
+#: the single-support matrix of plant.mechanics with the left foot standing flat.
+_GROUND_B = Mechanics(PlantParams.default(), "single_support").rel_matrix.copy()
 
 
 def _flat_foot_body_angle(mech: FloatingMechanics, phi: FloatArray) -> float:
