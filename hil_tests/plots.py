@@ -24,7 +24,15 @@ dashed line at each: the ZMP's on Fig. 15, the upper body's on Fig. 13, a muscle
 pressure range on its pressure figure, a joint's torque range on its torque
 figure). The valve actions have an axis of their own, on the right.
 
-Both, given the joints' mean pressures: ``pm_air.png``, each joint's pm (eqs.
+Walking on the ground (``ground``, the walking plant): ``walk_stick.png``
+(stick-figure snapshots of the gait every :data:`STICK_EVERY_S`, left leg blue,
+right leg red, the floor, each foot's sole), ``walk_forces.png`` (the floor's
+vertical and horizontal force on each foot, touch-downs marked),
+``walk_zmp.png`` (the ZMP with the support polygon, the rearmost heel to the
+foremost toe of the feet in contact, and the planned ZMP), and Fig. 16 and the
+left knee's pressures as for a suspended run.
+
+Every configuration, given the joints' mean pressures: ``pm_air.png``, each joint's pm (eqs.
 5-6; the ones the planner chose marked "auto") and the air its two muscles
 drew from the supply over the run.
 
@@ -53,7 +61,10 @@ from numpy.typing import NDArray
 from hil_tests.recorder import MUSCLE_FRONT_REAR, TIME_COLUMN, check_arrays, column
 from hil_tests.runlog import atomic_output
 from lucy_hil.errors import ParameterError
-from plant.mechanics import CONFIGURATIONS, JOINT_NAMES, Mechanics
+from hil_tests.spec import CONFIGURATIONS, JOINT_NAMES
+from hil_tests.walk import FEET, track, touchdowns
+from plant.floating import FloatingMechanics
+from plant.mechanics import Mechanics
 from plant.params import PA_PER_BAR, PlantParams
 
 FloatArray = NDArray[np.float64]
@@ -271,6 +282,75 @@ def suspended_figures(arrays: Mapping[str, NDArray[Any]], title: str = "suspende
     return out
 
 
+#: Stick-figure snapshots of a walk, one every this many seconds.
+STICK_EVERY_S = 0.25
+_LEG_COLOURS = ("C0", "C3")
+
+
+def walk_figures(arrays: Mapping[str, NDArray[Any]], title: str = "walk",
+                 marks: Marks | None = None, params: PlantParams | None = None,
+                 ) -> list[tuple[str, Figure]]:
+    """The walking figures (module doc) of a walking-plant run: ``(file name, figure)``."""
+    check_arrays(arrays)
+    marks = marks or Marks()
+    params = params or PlantParams.default()
+    tr = track(arrays, params)
+    t = tr.t_s - (tr.t_s[0] if tr.t_s.size else 0.0)
+    tds = touchdowns(tr)
+    out: list[tuple[str, Figure]] = []
+    # stick figures
+    mech = FloatingMechanics(params)
+    fig = Figure(figsize=(12.0, 3.6), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    fig.suptitle(f"{title}: the gait every {STICK_EVERY_S:g} s (left leg blue, right red)",
+                 fontsize=10)
+    rows = np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, STICK_EVERY_S)) if t.size else []
+    for k in rows:
+        q = tr.q[min(int(k), len(t) - 1)]
+        if not np.isfinite(q).all():
+            continue
+        p = {name: mech.point(name, q) for name in mech.K_points}
+        ax.plot(*np.array([p["hip"], p["head"]]).T, color="0.3", lw=1.2)
+        for f, side in enumerate(FEET):
+            chain = [p["hip"], p[f"{side}_knee"], p[f"{side}_ankle"]]
+            ax.plot(*np.array(chain).T, color=_LEG_COLOURS[f], lw=0.9)
+            ax.plot(*np.array([p[f"{side}_heel"], p[f"{side}_toe"], p[f"{side}_ankle"],
+                               p[f"{side}_heel"]]).T, color=_LEG_COLOURS[f], lw=0.6)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(True, alpha=0.3)
+    out.append(("walk_stick.png", fig))
+    # ground forces per foot
+    fig, (a1, a2) = _figure(f"{title}: the floor's force on each foot", rows=2)
+    fx = np.stack([column(arrays, "fx_left_n"), column(arrays, "fx_right_n")], axis=-1)
+    for f, side in enumerate(FEET):
+        a1.plot(t, tr.fy_n[:, f], color=_LEG_COLOURS[f], lw=1.0, label=side)
+        a2.plot(t, fx[:, f], color=_LEG_COLOURS[f], lw=1.0, label=side)
+    for k, f in tds:
+        a1.axvline(t[k], color=_LEG_COLOURS[f], lw=0.5, ls=":")
+    a1.set_ylabel("vertical (N)")
+    a2.set_ylabel("horizontal (N)")
+    a1.legend(loc="upper right", fontsize=7)
+    marks.decorate([a1, a2])
+    out.append(("walk_forces.png", fig))
+    # the ZMP and the support polygon
+    fig, (ax,) = _figure(f"{title}: ZMP and support polygon")
+    ax.fill_between(t, tr.support_lo_m, tr.support_hi_m, color="0.85",
+                    label="support polygon (feet in contact)")
+    ax.plot(t, tr.zmp_x_m, color="C0", lw=1.0, label="ZMP (centre of pressure)")
+    planned = column(arrays, "zmp_des_x_m")
+    if np.isfinite(planned).any():
+        ax.plot(t, planned, color="C1", lw=0.9, ls="--", label="planned (perfect tracking)")
+    ax.set_ylabel("x (m)")
+    ax.legend(loc="upper left", fontsize=7)
+    marks.decorate([ax])
+    out.append(("walk_zmp.png", fig))
+    return out
+
+
 def _save_all(figures: Sequence[tuple[str, Figure]], out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     return [_save(fig, out / name) for name, fig in figures]
@@ -336,6 +416,9 @@ def plot_run(arrays: Mapping[str, NDArray[Any]], configuration: str, out_dir: st
                              f"{', '.join(CONFIGURATIONS)}")
     if configuration == "single_support":
         written = plot_single_support(arrays, out_dir, title or "single support", marks)
+    elif configuration == "ground":
+        written = _save_all([*walk_figures(arrays, title or "walk", marks),
+                             *suspended_figures(arrays, title or "walk", marks=marks)], out_dir)
     else:
         written = plot_suspended(arrays, out_dir, title or "suspended", marks=marks)
     if pm_pa is not None:
@@ -346,4 +429,4 @@ def plot_run(arrays: Mapping[str, NDArray[Any]], configuration: str, out_dir: st
 
 __all__: Sequence[str] = ("Marks", "plot_pm_air", "plot_run", "plot_single_support",
                           "plot_suspended", "single_support_figures", "suspended_figures",
-                          "valve_levels")
+                          "valve_levels", "walk_figures")

@@ -109,6 +109,23 @@ SIGNALS: tuple[Signal, ...] = (
     Signal("air_drawn_joint_kg", "joint", "f8", "kg", "plant",
            "air mass each joint's two muscles drew from the supply since the start",
            required=False),
+    # the walking plant (plant.walking.WALKING_SIGNALS): world frame, floor at y = 0
+    Signal("hip_x_m", "scalar", "f8", "m", "plant", "hip position, world x (walking plant)",
+           required=False),
+    Signal("hip_y_m", "scalar", "f8", "m", "plant", "hip height above the floor (walking plant)",
+           required=False),
+    Signal("fx_left_n", "scalar", "f8", "N", "plant",
+           "floor's horizontal force on the left foot, heel + toe (walking plant)",
+           required=False),
+    Signal("fy_left_n", "scalar", "f8", "N", "plant",
+           "floor's vertical force on the left foot (walking plant)", required=False),
+    Signal("fx_right_n", "scalar", "f8", "N", "plant",
+           "floor's horizontal force on the right foot (walking plant)", required=False),
+    Signal("fy_right_n", "scalar", "f8", "N", "plant",
+           "floor's vertical force on the right foot (walking plant)", required=False),
+    Signal("fallen", "scalar", "f8", "", "plant",
+           "1 once the robot has fallen (plant.walking: a knee, the hip or the head on the "
+           "floor, or the upper body past its limit), else 0", required=False),
 )
 SIGNAL_BY_NAME: dict[str, Signal] = {s.name: s for s in SIGNALS}
 #: The time column every ``as_arrays()`` result carries, integer virtual ns.

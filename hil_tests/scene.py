@@ -106,6 +106,8 @@ class RobotScene:
     """
 
     def __init__(self, body: BodyParams, configuration: str) -> None:
+        if configuration == "ground":  # its coordinates (hil_tests.spec.model_configuration)
+            configuration = "single_support"
         self.mechanics = Mechanics(body, configuration)  # type: ignore[arg-type]
         self.body = body
         self.single = configuration == "single_support"

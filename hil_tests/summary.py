@@ -42,6 +42,7 @@ from hil_tests.recorder import (
     unit_names,
 )
 from hil_tests.runlog import atomic_output
+from hil_tests.walk import is_walk, no_walk, walk_figures
 from lucy_hil import __version__
 from lucy_hil.errors import ParameterError
 from hil_tests.spec import JOINT_NAMES
@@ -114,6 +115,11 @@ SUMMARY_SCHEMA: dict[str, Any] = {
     "steps": "number",
     "air_used_per_step_kg": "number",
     "safe_state_entries": "integer",
+    "walk": {"fallen": "boolean", "fall_time_s": "number", "steps_completed": "integer",
+             "distance_m": "number", "zmp_margin_min_m": "number",
+             "max_foot_slip_m": "number", "step_time_s": _MINMAX, "step_length_m": _MINMAX,
+             "double_support_time_s": _MINMAX, "step_zmp_margin_m": _MINMAX,
+             "air_per_step_kg": _MINMAX, "peak_impact_force_n": _MINMAX, "per_step": "array"},
     "joints": {JOINT: {
         "max_abs_tracking_error_deg": "number",
         "rms_tracking_error_deg": "number",
@@ -576,8 +582,13 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
     planned = scenario.planned_single_support_time_s
     within, edge = _stability(arrays, scenario.configuration, body)
     # A step's air: the single-support phase stands for its step; a suspended run
-    # covers sim_time / T_step steps.
-    steps = (1.0 if single else sim_time_s / scenario.step_time_s) if sim_time_s > 0 else 0.0
+    # covers sim_time / T_step steps; a walk on the ground counts its touch-downs.
+    walk = walk_figures(arrays, body) if is_walk(arrays) else no_walk()
+    if walk["steps_completed"] is not None:
+        steps = float(walk["steps_completed"])
+    else:
+        steps = ((1.0 if single else sim_time_s / scenario.step_time_s) if sim_time_s > 0
+                 else 0.0)
     summary: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
         "scenario": scenario.name,
@@ -601,6 +612,7 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
         "steps": steps,
         "air_used_per_step_kg": air / steps if steps > 0 else None,
         "safe_state_entries": sum(f["safe_state_entries"] for f in unit_figs.values()),
+        "walk": walk,
         "joints": {name: _joint_figures(arrays, k, scenario.pm_pa[k], scenario.pm_auto[k], steps)
                    for k, name in enumerate(joints)},
         "link": {k: _number(v, f"link stat {k}") for k, v in link_stats.items()},

@@ -75,6 +75,10 @@ WALKING_CONFIGURATIONS: tuple[str, ...] = ("ground",)
 #: foot point just touching the floor, nothing moves, until the release (a drop).
 STANDS: tuple[str, ...] = ("floor", "pinned")
 _HOLDS = {None: HOLD_FREE, "braced": HOLD_BRACED, "pinned": HOLD_PINNED}
+#: The walking plant's signals beyond plant.port.PLANT_SIGNALS (hil_tests.recorder):
+#: the hip's world position, each foot's ground force (heel + toe), the fall flag.
+WALKING_SIGNALS: tuple[str, ...] = ("hip_x_m", "hip_y_m", "fx_left_n", "fy_left_n",
+                                    "fx_right_n", "fy_right_n", "fallen")
 #: A standing pose (joint angles, deg, unit order): feet flat side by side, knees
 #: bent 20 deg, upper body upright; the default of the constructor.
 STANDING_POSE_DEG = (10.0, 20.0, -10.0, -10.0, 20.0, 10.0)
@@ -365,15 +369,22 @@ class WalkingPlant(LucyPlant):
                             (fx, fy), cop, body, self.air_drawn_kg)
 
     def signals(self) -> dict[str, Any]:
-        """The recorder's plant signals now (:data:`plant.port.PLANT_SIGNALS`); zmp_x_m
-        is the centre of pressure of the contact forces (nan without contact)."""
+        """The recorder's plant signals now (:data:`plant.port.PLANT_SIGNALS`, and
+        :data:`WALKING_SIGNALS`); zmp_x_m is the centre of pressure of the contact forces
+        (world x, nan without contact)."""
         mech = self.mechanics
         _, tau = self.derivatives()
         _, _, cop, body = self.sensor_pins()
-        return {"q_rad": mech.joint_angles(self.x[0:6]), "qd_rad_s": mech.joint_rates(self.x[6:12]),
-                "tau_nm": tau, "p_pa": self.x[IX_P].copy(), "valves": self._n_in - self._n_out,
+        f = self._contacts  # sensor_pins evaluated the contacts now
+        x = self.x
+        return {"q_rad": mech.joint_angles(x[0:6]), "qd_rad_s": mech.joint_rates(x[6:12]),
+                "tau_nm": tau, "p_pa": x[IX_P].copy(), "valves": self._n_in - self._n_out,
                 "zmp_x_m": cop, "body_angle_rad": body, "air_drawn_kg": self.air_drawn_kg,
-                "air_drawn_joint_kg": self.air_drawn_joints_kg()}
+                "air_drawn_joint_kg": self.air_drawn_joints_kg(),
+                "hip_x_m": float(x[WX_BASE]), "hip_y_m": float(x[WX_BASE + 1]),
+                "fx_left_n": float(f[0, 0] + f[1, 0]), "fy_left_n": float(f[0, 1] + f[1, 1]),
+                "fx_right_n": float(f[2, 0] + f[3, 0]), "fy_right_n": float(f[2, 1] + f[3, 1]),
+                "fallen": 0.0 if self._packed[WP_FALL] == FALL_NONE else 1.0}
 
     # --- fall -------------------------------------------------------------------------------
     @property
