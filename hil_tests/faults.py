@@ -165,7 +165,7 @@ def _joint(t: Table, ctx: Context) -> Any:
     names = JOINT_NAMES[ctx.configuration]
     other = [c for c in CONFIGURATIONS if c != ctx.configuration and t.data.get("joint") in
              JOINT_NAMES[c]]
-    if other:
+    if other and t.data.get("joint") not in names:  # ground and suspended share names
         t.known.append("joint")
         t.problems.add(t.key("joint"), f"{t.data['joint']!r} is a joint of the {other[0]} "
                        f"configuration; this scenario is {ctx.configuration}: "

@@ -48,7 +48,7 @@ from bus.link import Link, open_link, parse_url
 from firmware_py.params import AdcParams
 from hil_tests.recorder import FAULT_EVENT, Recorder
 from hil_tests.recording import HostSignals, RunRecording, TelemetrySignals
-from hil_tests.results import host_link_figures
+from hil_tests.results import host_figures, host_link_figures
 from hil_tests.runlog import write_run_log
 from hil_tests.scenario import Scenario
 from hil_tests.scene import RobotScene
@@ -317,7 +317,8 @@ def _recording(scenario: Scenario, spec: BenchSpec, context: HostContext,
     rec = RunRecording(scenario.joint_names, capacity=max(1, len(rows)))
     host_signals = HostSignals(context.trajectory, spec.plant, spec.configuration)
     telemetry = TelemetrySignals()
-    single = spec.configuration == "single_support"
+    # a walk's sensor unit reports the world x of the centre of pressure: the ZMP too
+    single = spec.configuration in ("single_support", "ground")
     for k, msg, tau_cmd, angle, on_stand in rows:
         telemetry.update(msg, on_stand)
         host = host_signals(k, angle, None)
@@ -356,8 +357,7 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
     summary = build_summary(
         arrays, scenario, sim_time_ns=duration_ns, wall_time_s=report.wall_ns / 1e9,
         link_stats=link, unit_stats=units, log_sha256=sha, events=recorder.events,
-        host_stats={"saturations": int(sum(host.stats.saturation_counts)),
-                    "compute_ns_max": host.stats.compute_ns_max},
+        host_stats=host_figures(host),
         extra={"link_url": url, "link_kind": "external", "side": "host",
                "null_over_link": [*NULL_OVER_LINK,
                                   *(f"joints.*.{k}" for k in NULL_PER_JOINT_OVER_LINK)]},

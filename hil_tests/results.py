@@ -48,6 +48,17 @@ class RunResult:
         return bool(self.summary["passed"])
 
 
+def host_figures(host: Any) -> dict[str, int | float]:
+    """The summary's ``host`` table: saturations, the longest compute, and a walking
+    controller's touch-down figures (:meth:`host_pc.walking_control.WalkStats.figures`)."""
+    out: dict[str, int | float] = {"saturations": int(sum(host.stats.saturation_counts)),
+                                   "compute_ns_max": host.stats.compute_ns_max}
+    walk = getattr(host, "walk", None)
+    if walk is not None:
+        out.update(walk.figures())
+    return out
+
+
 def host_link_figures(st: LinkStats, host_stats: Any) -> dict[str, int]:
     """The summary's link statistics the host side can count (every run has them)."""
     return {
@@ -158,8 +169,7 @@ def bench_result(bench: Testbench, out_dir: str | Path | None = None,
         arrays, scenario, sim_time_ns=end, wall_time_s=bench.wall_s,
         link_stats=link_figures(bench), unit_stats=unit_figures(bench), log_sha256=sha,
         events=events,
-        host_stats={"saturations": int(sum(bench.host.stats.saturation_counts)),
-                    "compute_ns_max": bench.host.stats.compute_ns_max},
+        host_stats=host_figures(bench.host),
         extra={"planned_single_support_time_s": getattr(bench.trajectory, "duration_s", None),
                **extra},
         body=bench.spec.plant.body)

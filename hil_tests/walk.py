@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hil_tests.recorder import TIME_COLUMN, column
+from hil_tests.recorder import TIME_COLUMN, column, finite_or_none
 from plant.floating import FloatingMechanics
 from plant.params import BodyParams, PlantParams
 
@@ -87,9 +87,10 @@ _HEEL_SHARE = _BODY.foot_heel_m / (_BODY.foot_heel_m + _BODY.foot_toe_m)
 
 
 def is_walk(arrays: Mapping[str, NDArray[Any]]) -> bool:
-    """Whether the recording has the walking plant's signals."""
-    hip = arrays.get("hip_x_m")
-    return hip is not None and bool(np.isfinite(np.asarray(hip, float)).any())
+    """Whether the recording has the feet's forces (the walking plant's signals, or over
+    a link the sensor unit's feet words standing in for them)."""
+    fy = arrays.get("fy_left_n")
+    return fy is not None and bool(np.isfinite(np.asarray(fy, float)).any())
 
 
 def track(arrays: Mapping[str, NDArray[Any]],
@@ -177,14 +178,15 @@ def walk_figures(arrays: Mapping[str, NDArray[Any]],
             "foot": FEET[f],
             "t_s": float(t[k]),
             "step_time_s": float(t[end] - t[k]) if i + 1 < len(tds) else None,
-            "length_m": float(ankle[k, f] - ankle[k, other]),
+            "length_m": finite_or_none(ankle[k, f] - ankle[k, other]),
             "double_support_time_s": ds_time,
             "zmp_margin_m": float(m.min()) if m.size else None,
-            "air_kg": float(air[end] - air[k]),
+            "air_kg": finite_or_none(air[end] - air[k]),
             "peak_impact_force_n": float(impact.max()) if impact.size else None,
         })
     fallen_col = column(arrays, "fallen")
-    fell = bool(np.nansum(fallen_col) > 0)
+    observed = bool(np.isfinite(fallen_col).any())  # not over a link
+    fell = bool(np.nansum(fallen_col) > 0) if observed else None
     fall_t = float(t[int(np.argmax(fallen_col > 0))]) if fell else None
     all_m = margin[np.isfinite(margin)]
     full = [s for s in steps if s["step_time_s"] is not None]
@@ -199,7 +201,7 @@ def walk_figures(arrays: Mapping[str, NDArray[Any]],
         "fallen": fell,
         "fall_time_s": fall_t,
         "steps_completed": len(steps),
-        "distance_m": float(finite_hip[-1] - finite_hip[0]) if finite_hip.size else None,
+        "distance_m": float(finite_hip[-1] - finite_hip[0]) if finite_hip.size > 1 else None,
         "zmp_margin_min_m": float(all_m.min()) if all_m.size else None,
         "max_foot_slip_m": max_slip(tr, tds),
         "step_time_s": minmax("step_time_s", full),

@@ -73,7 +73,7 @@ from host_pc.polynomial import Condition, quintic, septic
 from host_pc.trajectory import GaitPlanner, PmChoice, PmRequest, TorqueDemand
 from lucy_hil.errors import ParameterError
 from plant.mechanics import Mechanics
-from plant.params import BodyParams, PlantParams
+from plant.params import BodyParams, LinkParams, PlantParams
 
 FloatArray = NDArray[np.float64]
 
@@ -101,9 +101,16 @@ def root_coordinates(q_left: FloatArray) -> FloatArray:
 
 def mirrored_body(body: BodyParams) -> BodyParams:
     """The body with the legs' links exchanged, for the single-support model rooted on the
-    right foot (the walking plant's left leg is Table 1 links 1-2, the right 4-5)."""
+    right foot (the walking plant's left leg is Table 1 links 1-2, the right 4-5). Table 1
+    measures a stance link's centre of gravity from its lower joint (J1, J2) and a swing
+    link's from its upper one (J4, J5): a link changing role changes its end."""
     L = body.links
-    return replace(body, links=(L[4], L[3], L[2], L[1], L[0], L[5]))
+
+    def flipped(link: LinkParams) -> LinkParams:
+        return replace(link, com_m=link.length_m - link.com_m)
+
+    return replace(body, links=(flipped(L[4]), flipped(L[3]), L[2], flipped(L[1]),
+                                flipped(L[0]), L[5]))
 
 
 def root_mechanics(params: PlantParams) -> tuple[Mechanics, Mechanics]:
@@ -401,6 +408,12 @@ class GroundPlanner:
         q0 = self._angles(hip0, (Motion2(zero, np.full(1, self._ankle_h), zero, zero, zero, zero),
                                  Motion2(zero, np.full(1, self._ankle_h), zero, zero, zero,
                                          zero)))[0][0]
+        if not np.isfinite(q0).all():
+            raise GaitInfeasibleError(
+                f"the legs cannot reach the hip standing (feet side by side, the hip "
+                f"{gait.hip_height_m} m above the ankles: they would have to stretch beyond "
+                f"straight); lower hip_height_m (requested {gait.hip_height_m})",
+                joint="left_knee", parameter="hip_height_m")
         com0 = self._com(q0)
         z_c = com0[1] + self._ankle_h  # above the floor
         preview = PreviewController(z_c, g)

@@ -90,6 +90,16 @@ class WalkStats:
     #: Periods in double support (closed chain).
     double_support_periods: int = 0
 
+    def figures(self) -> dict[str, int | float]:
+        """The host's walk figures for summary.json's ``host`` table."""
+        detected = [t for t in self.touchdown_s if t is not None]
+        early = [p - t for t, p in zip(self.touchdown_s, self.planned_touchdown_s,
+                                       strict=False) if t is not None]
+        return {"touchdowns_by_force": len(detected), "touchdowns_by_clock": self.by_clock,
+                "touchdown_early_max_s": max(early) if early else 0.0,
+                "touchdown_late_max_s": max(0.0, -min(early)) if early else 0.0,
+                "double_support_periods": self.double_support_periods}
+
 
 class WalkingTrajectory:
     """The host-port trajectory of a walk (configuration ``"ground"``): the plan's
@@ -312,6 +322,9 @@ class WalkingController(Controller):
         if closed:
             self.walk.double_support_periods += 1
         out = self.delta_p.compute(theta, tau)
+        sat = self.stats.saturation_counts
+        for i in np.flatnonzero(out.saturated).tolist():
+            sat[i] += 1
         reset = self.reset_requested(telemetry)
         counts = self._counts[row].copy()
         if closed:  # the other leg's units hold where they are: the floor closes the chain
