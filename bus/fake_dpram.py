@@ -166,7 +166,8 @@ class FakeJointUnit(_FakeUnit):
 
 
 class FakeSensorUnit(_FakeUnit):
-    """The sensor unit: a deterministic foot force and body angle from its tick."""
+    """The sensor unit: a deterministic ground force (and its share on each foot) and body
+    angle from its tick."""
 
     kind = regmap.KIND_SENSOR
 
@@ -175,8 +176,9 @@ class FakeSensorUnit(_FakeUnit):
             return
         self.tick = (self.tick + 1) & 0xFFFF
         k = self.tick
+        left = 1900 + k % 5  # the feet's share of the 2900 (word map 1.1)
         values = (2900 + k % 7, -(k % 11), 150 + k % 13, -(k % 17), regmap.ST_ENABLED, 3000,
-                  0, k)
+                  0, k, left, 2900 + k % 7 - left)
         self._write_telemetry(SENSOR_TM_REGS, values, t_ns)
 
 

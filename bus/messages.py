@@ -76,10 +76,9 @@ JOINT_TM_NAMES = ("TM_ANGLE", "TM_P1_CODE", "TM_P2_CODE", "TM_P1_MBAR", "TM_P2_M
                   "TM_TICK")
 #: The sensor unit has no valves and no setpoints: its SN_* words and the four
 #: TM_* words that still mean something for it.
-#: Protocol 2.0 appends the feet's forces (word map 1.1) at the end of the block.
+#: Protocol 2.0 appends each foot's vertical force (word map 1.1) at the end of the block.
 SENSOR_TM_NAMES = ("SN_FY", "SN_FX", "SN_COP_X", "SN_BODY_ANGLE", "TM_STATUS",
-                   "TM_ISR_CYCLES", "TM_OVERRUN_COUNT", "TM_TICK", "SN_FY_LEFT", "SN_FX_LEFT",
-                   "SN_FY_RIGHT", "SN_FX_RIGHT")
+                   "TM_ISR_CYCLES", "TM_OVERRUN_COUNT", "TM_TICK", "SN_FY_LEFT", "SN_FY_RIGHT")
 ID_NAMES = ("ID_MAGIC", "ID_KIND", "ID_UNIT", "ID_REGMAP_VERSION", "ID_FW_VERSION")
 
 _SIGNED = {r.name: r.signed for r in regmap.JOINT_REGISTERS + regmap.SENSOR_REGISTERS}
@@ -151,7 +150,7 @@ class JointTelemetry(NamedTuple):
 
 class SensorTelemetry(NamedTuple):
     """The sensor unit's telemetry: 0.1 N, 0.1 N, 0.1 mm, 1e-4 rad, then TM_* words,
-    then (protocol 2.0) each foot's vertical and horizontal force, 0.1 N."""
+    then (protocol 2.0) each foot's vertical force, 0.1 N."""
 
     fy: int = 0
     fx: int = 0
@@ -162,9 +161,7 @@ class SensorTelemetry(NamedTuple):
     overrun_count: int = 0
     tick: int = 0
     fy_left: int = 0
-    fx_left: int = 0
     fy_right: int = 0
-    fx_right: int = 0
 
 
 class UnitIdentity(NamedTuple):

@@ -74,10 +74,12 @@ SEQLOCK_RETRIES = 1
 # --- Serial --------------------------------------------------------------------------
 #: 8N1: start bit, 8 data bits, stop bit.
 SERIAL_BITS_PER_BYTE = 10
-#: **substitute** default baud of ``serial://``: 6 Mbaud, which FTDI high-speed
-#: bridges (FT232H, FT2232H) run; the full 2 kHz schedule needs 4.2 Mbaud. A link
-#: refuses a baud too slow for its schedule and says what it needs.
-SERIAL_DEFAULT_BAUD = 6_000_000
+#: **substitute** default baud of ``serial://``: 8 Mbaud, which FTDI high-speed
+#: bridges (FT232H, FT2232H: 12 MHz / 1.5) run; the full 2 kHz schedule needs
+#: 4.28 Mbaud (protocol 2.0). It was 6 Mbaud (exactly 70 % of protocol 1.0's
+#: schedule, the warning limit): the feet's forces in TELEMETRY would have pushed it
+#: past the limit. A link refuses a baud too slow for its schedule and says what it needs.
+SERIAL_DEFAULT_BAUD = 8_000_000
 
 # --- CAN -----------------------------------------------------------------------------
 #: Classic CAN and the CAN FD arbitration phase (ISO 11898-1 maximum).

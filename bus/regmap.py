@@ -27,9 +27,9 @@ import math
 from dataclasses import dataclass
 
 #: Version of this word map; a unit reports it in ``ID_REGMAP_VERSION`` and the
-#: host refuses to run against a unit with another major version. 1.1 added the
-#: feet's ground forces (SN_FY_LEFT .. SN_FX_RIGHT) in words the sensor unit left
-#: unused: a 1.0 reader of the sensor window sees what it always saw.
+#: host refuses to run against a unit with another major version. 1.1 added each
+#: foot's vertical ground force (SN_FY_LEFT, SN_FY_RIGHT) in words the sensor unit
+#: left unused: a 1.0 reader of the sensor window sees what it always saw.
 REGMAP_VERSION = 0x0101
 
 #: Words per unit window on the parallel bus.
@@ -113,11 +113,9 @@ SN_FY = 0x41  #: vertical ground reaction force on the stance foot, 0.1 N (signe
 SN_FX = 0x42  #: horizontal ground reaction force, 0.1 N (signed)
 SN_COP_X = 0x43  #: centre of pressure x, 0.1 mm from the ankle (signed)
 SN_BODY_ANGLE = 0x44  #: absolute upper-body angle, 1e-4 rad (signed)
-# Word map 1.1: each foot's ground force (walking on the ground: touch-down, load share).
+# Word map 1.1: each foot's vertical ground force (walking on the ground: touch-down).
 SN_FY_LEFT = 0x45  #: vertical ground force on the left foot, 0.1 N (signed)
-SN_FX_LEFT = 0x46  #: horizontal ground force on the left foot, 0.1 N (signed)
-SN_FY_RIGHT = 0x47  #: vertical ground force on the right foot, 0.1 N (signed)
-SN_FX_RIGHT = 0x48  #: horizontal ground force on the right foot, 0.1 N (signed)
+SN_FY_RIGHT = 0x46  #: vertical ground force on the right foot, 0.1 N (signed)
 
 # --- Valve port bit layout (TM_VALVES and the unit's output port) -------------------
 #: bits 0-1: muscle 1 inlets; bits 2-5: muscle 1 outlets;
@@ -189,8 +187,7 @@ def _rows(prefixes: tuple[str, ...], writer_of: dict[str, str]) -> tuple[Registe
 _SIGNED = {
     "CFG_KP_Q", "CFG_KI_Q", "CFG_ENC_OFFSET", "SP_THETA_DES", "SP_PM_MBAR", "SP_DP_MBAR",
     "TM_ANGLE", "TM_P1_MBAR", "TM_P2_MBAR", "TM_P1_DES_MBAR", "TM_P2_DES_MBAR",
-    "SN_FY", "SN_FX", "SN_COP_X", "SN_BODY_ANGLE", "SN_FY_LEFT", "SN_FX_LEFT", "SN_FY_RIGHT",
-    "SN_FX_RIGHT",
+    "SN_FY", "SN_FX", "SN_COP_X", "SN_BODY_ANGLE", "SN_FY_LEFT", "SN_FY_RIGHT",
 }
 _UNITS = {
     "CFG_KP_Q": "Q8.8 mbar/count", "CFG_KI_Q": "Q4.12", "CFG_BB_CLOSE_MBAR": "mbar",
@@ -200,7 +197,7 @@ _UNITS = {
     "TM_P2_CODE": "code", "TM_P1_MBAR": "mbar", "TM_P2_MBAR": "mbar", "TM_P1_DES_MBAR": "mbar",
     "TM_P2_DES_MBAR": "mbar", "TM_ISR_CYCLES": "cycles", "TM_STALE_COUNT": "periods",
     "SN_FY": "0.1 N", "SN_FX": "0.1 N", "SN_COP_X": "0.1 mm", "SN_BODY_ANGLE": "1e-4 rad",
-    "SN_FY_LEFT": "0.1 N", "SN_FX_LEFT": "0.1 N", "SN_FY_RIGHT": "0.1 N", "SN_FX_RIGHT": "0.1 N",
+    "SN_FY_LEFT": "0.1 N", "SN_FY_RIGHT": "0.1 N",
 }
 
 #: Documentation rows for a joint unit's window.

@@ -6,8 +6,8 @@ ISR samples its four channels (:class:`SensorPins`), quantises them to the
 register LSBs of :mod:`bus.regmap` (0.1 N, 0.1 mm, 1e-4 rad, int16 with
 saturation, seeded Gaussian noise) and writes its telemetry block with the
 same seqlock as a joint unit: ``TM_SEQ_BEGIN``, ``SN_FY``, ``SN_FX``,
-``SN_COP_X``, ``SN_BODY_ANGLE``, ``SN_FY_LEFT``, ``SN_FX_LEFT``, ``SN_FY_RIGHT``,
-``SN_FX_RIGHT`` (word map 1.1: each foot's ground force), ``TM_STATUS``,
+``SN_COP_X``, ``SN_BODY_ANGLE``, ``SN_FY_LEFT``, ``SN_FY_RIGHT`` (word map 1.1:
+each foot's vertical ground force), zeros up to ``TM_VALVES``, ``TM_STATUS``,
 ``TM_ISR_CYCLES``, ``TM_STALE_COUNT`` (0), ``TM_OVERRUN_COUNT``,
 ``TM_SEQ_ECHO`` (0), ``TM_TICK``, ``TM_SEQ``.
 
@@ -36,12 +36,12 @@ from firmware_py.fixed import INT16_MAX, INT16_MIN, sat_u16_jit
 from firmware_py.params import SensorUnitParams
 from lucy_hil.errors import ParameterError
 
-_N_CHANNELS = 8
+_N_CHANNELS = 6
 _TM_WORDS = regmap.TM_SEQ - regmap.TM_SEQ_BEGIN + 1
 _NOISE_BLOCK = 4096
 #: Register of each channel, in sampling order (the noise stream's order too).
 _CHANNEL_REGS = (regmap.SN_FY, regmap.SN_FX, regmap.SN_COP_X, regmap.SN_BODY_ANGLE,
-                 regmap.SN_FY_LEFT, regmap.SN_FX_LEFT, regmap.SN_FY_RIGHT, regmap.SN_FX_RIGHT)
+                 regmap.SN_FY_LEFT, regmap.SN_FY_RIGHT)
 _N_PER_FORCE_LSB, _M_PER_COP_LSB = regmap.N_PER_FORCE_LSB, regmap.M_PER_COP_LSB
 _RAD_PER_BODY_ANGLE_LSB = regmap.RAD_PER_BODY_ANGLE_LSB
 
@@ -49,9 +49,8 @@ _RAD_PER_BODY_ANGLE_LSB = regmap.RAD_PER_BODY_ANGLE_LSB
 _TM_BASE = regmap.TM_SEQ_BEGIN
 _I_FY, _I_FX = regmap.SN_FY - _TM_BASE, regmap.SN_FX - _TM_BASE
 _I_COP, _I_ANGLE = regmap.SN_COP_X - _TM_BASE, regmap.SN_BODY_ANGLE - _TM_BASE
-_I_FEET = regmap.SN_FY_LEFT - _TM_BASE  # SN_FY_LEFT, SN_FX_LEFT, SN_FY_RIGHT, SN_FX_RIGHT
-assert (regmap.SN_FX_LEFT, regmap.SN_FY_RIGHT, regmap.SN_FX_RIGHT) == tuple(
-    regmap.SN_FY_LEFT + i for i in (1, 2, 3))
+_I_FEET = regmap.SN_FY_LEFT - _TM_BASE  # SN_FY_LEFT, SN_FY_RIGHT
+assert regmap.SN_FY_RIGHT == regmap.SN_FY_LEFT + 1
 _I_STATUS, _I_CYCLES = regmap.TM_STATUS - _TM_BASE, regmap.TM_ISR_CYCLES - _TM_BASE
 _I_OVERRUNS, _I_TICK = regmap.TM_OVERRUN_COUNT - _TM_BASE, regmap.TM_TICK - _TM_BASE
 _SP_SEQ, _SP_SEQ_BEGIN, _SP_FLAGS = regmap.SP_SEQ, regmap.SP_SEQ_BEGIN, regmap.SP_FLAGS
@@ -70,15 +69,13 @@ class SensorPins:
     """What the sensor unit measures at the sample instant: the ground reaction
     force on the stance foot (N; ``fy_n`` vertical, up positive), the centre of
     pressure's x from the ankle (m; ``nan`` when undefined), the absolute
-    upper-body angle (rad), and the ground force on each foot (N; word map 1.1)."""
+    upper-body angle (rad), and the vertical ground force on each foot (N; word map 1.1)."""
 
     fx_n: float = 0.0
     fy_n: float = 0.0
     cop_x_m: float = 0.0
     body_angle_rad: float = 0.0
-    fx_left_n: float = 0.0
     fy_left_n: float = 0.0
-    fx_right_n: float = 0.0
     fy_right_n: float = 0.0
 
 
@@ -100,15 +97,13 @@ quantise_jit = nb.njit(cache=True)(quantise)
 
 @nb.njit(cache=True)
 def _sample_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int, fx_n: float,
-                   fy_n: float, cop_x_m: float, body_angle_rad: float, fx_left_n: float,
-                   fy_left_n: float, fx_right_n: float, fy_right_n: float,
-                   sigma_lsb: np.ndarray,
+                   fy_n: float, cop_x_m: float, body_angle_rad: float, fy_left_n: float,
+                   fy_right_n: float, sigma_lsb: np.ndarray,
                    noise: np.ndarray, noise_ix: int, stuck_mask: int, stuck: np.ndarray,
                    cop_min_fy_n: float, extra_cycles: int) -> None:
     """The channels' quantisation, then the firmware's part (:func:`_isr_kernel`).
 
-    Channel c (order Fy, Fx, CoP, body angle, left Fy, left Fx, right Fy, right Fx)
-    in LSBs plus ``noise[i] *
+    Channel c (order Fy, Fx, CoP, body angle, left Fy, right Fy) in LSBs plus ``noise[i] *
     sigma_lsb[c]`` (the next draw of the stream, only for a channel with
     noise), :func:`quantise`; where bit c of ``stuck_mask`` is set, ``stuck[c]``
     replaces it (a stuck channel)."""
@@ -118,9 +113,7 @@ def _sample_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int, f
     x[2] = cop_x_m / _M_PER_COP_LSB
     x[3] = body_angle_rad / _RAD_PER_BODY_ANGLE_LSB
     x[4] = fy_left_n / _N_PER_FORCE_LSB
-    x[5] = fx_left_n / _N_PER_FORCE_LSB
-    x[6] = fy_right_n / _N_PER_FORCE_LSB
-    x[7] = fx_right_n / _N_PER_FORCE_LSB
+    x[5] = fy_right_n / _N_PER_FORCE_LSB
     q = np.empty(_N_CHANNELS, dtype=np.int64)
     for c in range(_N_CHANNELS):
         v = x[c]
@@ -167,7 +160,7 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int,
     tm[_I_FX] = fx & 0xFFFF
     tm[_I_COP] = cop & 0xFFFF
     tm[_I_ANGLE] = angle & 0xFFFF
-    for i in range(4):
+    for i in range(2):
         tm[_I_FEET + i] = feet[i] & 0xFFFF
     tm[_I_STATUS] = status
     tm[_I_CYCLES] = sat_u16_jit(s[S_LAST_CYCLES])
@@ -205,11 +198,11 @@ class SensorUnit:
         self._rng = rng
         n = params.noise
         # Noise sigma of each channel in register LSBs (Fy, Fx, CoP, body angle, then
-        # the feet's Fy, Fx: the same force sensors' noise).
+        # the feet's Fy: the same force sensors' noise).
         force = n.force_sigma_n / regmap.N_PER_FORCE_LSB
         self._sigma_lsb = np.array([force, force, n.cop_sigma_m / regmap.M_PER_COP_LSB,
                                     n.body_angle_sigma_rad / regmap.RAD_PER_BODY_ANGLE_LSB,
-                                    force, force, force, force])
+                                    force, force])
         # The noise stream: standard normal draws in blocks of _NOISE_BLOCK, one per
         # noisy channel and ISR, in channel order; _noise[_noise_ix] is the next.
         self._draws_per_isr = int(np.count_nonzero(self._sigma_lsb))
@@ -277,6 +270,6 @@ class SensorUnit:
                     self._stuck[c] = stuck_words[reg]
                     mask |= 1 << c
         _sample_kernel(self._s, self.dpram.mem, self.clock.state, t_ns, pins.fx_n, pins.fy_n,
-                       pins.cop_x_m, pins.body_angle_rad, pins.fx_left_n, pins.fy_left_n,
-                       pins.fx_right_n, pins.fy_right_n, self._sigma_lsb, self._noise, ix,
+                       pins.cop_x_m, pins.body_angle_rad, pins.fy_left_n, pins.fy_right_n,
+                       self._sigma_lsb, self._noise, ix,
                        mask, self._stuck, self._cop_min_fy_n, faults.extra_isr_cycles)

@@ -124,8 +124,8 @@ class TelemetrySignals:
         self.p_meas = _NAN12.copy()
         self.status = np.zeros(regmap.N_UNITS, np.int64)
         self.zmp = self.body = np.nan
-        #: The sensor unit's feet forces (protocol 2.0): fx, fy left, fx, fy right, N.
-        self.feet = np.full(4, np.nan)
+        #: The sensor unit's feet forces (protocol 2.0): fy left, fy right, N.
+        self.feet = np.full(2, np.nan)
 
     def update(self, msg: Any, on_stand: bool) -> None:
         """Take a reply (anything but TELEMETRY is ignored); ``on_stand``: measured while
@@ -142,7 +142,7 @@ class TelemetrySignals:
         self.zmp = (np.nan if s.status & regmap.ST_COP_INVALID or on_stand
                     else regmap.to_int16(s.cop_x) * 1e-4)
         self.feet[:] = [regmap.to_int16(w) * regmap.N_PER_FORCE_LSB
-                        for w in (s.fx_left, s.fy_left, s.fx_right, s.fy_right)]
+                        for w in (s.fy_left, s.fy_right)]
 
     def units(self) -> dict[str, Any]:
         return {"p_des_pa": self.p_des * regmap.PA_PER_MBAR,
@@ -159,8 +159,7 @@ class TelemetrySignals:
                "zmp_x_m": self.zmp if single_support else np.nan,
                "body_angle_rad": self.body, "air_drawn_kg": np.nan}
         if np.isfinite(self.feet).all():  # the sensor unit's feet forces (walking)
-            out.update(zip(("fx_left_n", "fy_left_n", "fx_right_n", "fy_right_n"),
-                           self.feet.tolist(), strict=True))
+            out.update(zip(("fy_left_n", "fy_right_n"), self.feet.tolist(), strict=True))
         return out
 
 

@@ -150,7 +150,7 @@ class EmulatedRobot:
         def isr(t: int) -> None:
             advance_to(t)
             pins.fx_n, pins.fy_n, pins.cop_x_m, pins.body_angle_rad = sensor_pins()
-            pins.fx_left_n, pins.fy_left_n, pins.fx_right_n, pins.fy_right_n = feet()
+            pins.fy_left_n, pins.fy_right_n = feet()
             sensor_isr(t, pins)
             push(clock.next_isr_ns, isr, PRIO_UNIT_ISR)
 

@@ -9,7 +9,10 @@ true geometry) and finds what summary.json's ``walk`` table reports
 
 * a foot is **in contact** while the floor pushes it with more than
   :data:`CONTACT_FORCE_N`; a **step** is a touch-down: a foot coming into
-  contact after at least :data:`MIN_AIR_S` off the floor;
+  contact after at least :data:`MIN_AIR_S` off the floor, during which its sole
+  rose at least :data:`LIFT_M` (where the feet's positions are known: a foot
+  unloaded but still on the floor, as at the start's weight shift, has not
+  stepped);
 * per step: its time (to the next touch-down), its length (the landing ankle
   ahead of the other ankle), its double support (until the other foot leaves
   the floor), its ZMP margin (the ZMP's smallest distance inside the support
@@ -38,8 +41,10 @@ FloatArray = NDArray[np.float64]
 
 #: A foot is in contact above this vertical force, N (the sensor's noise is 0.5 N).
 CONTACT_FORCE_N = 5.0
-#: A touch-down follows at least this long off the floor, s.
+#: A touch-down follows at least this long off the floor, s ...
 MIN_AIR_S = 0.05
+#: ... with the sole lifted at least this high meanwhile, m (a quarter of the gait's 2 cm).
+LIFT_M = 0.005
 #: The impact's peak is looked for in this long after touch-down, s.
 IMPACT_WINDOW_S = 0.1
 #: Slip is measured while the foot carries more than this, N (a tenth of the weight).
@@ -125,17 +130,23 @@ def track(arrays: Mapping[str, NDArray[Any]],
 def touchdowns(tr: WalkTrack) -> list[tuple[int, int]]:
     """(row, foot) of every touch-down, in time order (module doc)."""
     out = []
+    lowest = tr.sole_y_m.min(axis=2)  # (n, 2): each sole's lowest point, NaN over a link
     for f in (0, 1):
         c = tr.contact[:, f]
         last_contact_t = -np.inf
+        lifted = False
         was = bool(c[0]) if len(c) else False
         if was:
             last_contact_t = tr.t_s[0]
         for k in range(1, len(c)):
-            if c[k] and not was and tr.t_s[k] - last_contact_t >= MIN_AIR_S:
+            if not c[k]:
+                h = lowest[k, f]
+                lifted = lifted or not np.isfinite(h) or h > LIFT_M
+            elif not was and lifted and tr.t_s[k] - last_contact_t >= MIN_AIR_S:
                 out.append((k, f))
             if c[k]:
                 last_contact_t = tr.t_s[k]
+                lifted = False
             was = bool(c[k])
     return sorted(out)
 

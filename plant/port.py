@@ -99,24 +99,23 @@ class PlantPort(Protocol):
         """The recorder's plant signals now (:data:`PLANT_SIGNALS`, SI units)."""
 
 
-def foot_force_source(plant: PlantPort) -> Callable[[], tuple[float, float, float, float]]:
-    """What the sensor unit's feet channels see (word map 1.1): a function giving
-    ``(fx_left, fy_left, fx_right, fy_right)`` in N now. A plant with ``foot_forces()``
-    (rows left heel, left toe, right heel, right toe; columns F_x, F_y: the walking
-    plant) sums each foot's heel and toe; otherwise the whole ground force is on the
-    stance foot, the left one (units 0-2, ``single_support``), and none in the air."""
+def foot_force_source(plant: PlantPort) -> Callable[[], tuple[float, float]]:
+    """What the sensor unit's feet channels see (word map 1.1): a function giving each
+    foot's vertical ground force ``(fy_left, fy_right)`` in N now. A plant with
+    ``foot_forces()`` (rows left heel, left toe, right heel, right toe; columns F_x, F_y:
+    the walking plant) sums each foot's heel and toe; otherwise the whole ground force
+    is on the stance foot, the left one (units 0-2, ``single_support``), and none in
+    the air."""
     forces = getattr(plant, "foot_forces", None)
     if forces is not None:
-        def feet() -> tuple[float, float, float, float]:
+        def feet() -> tuple[float, float]:
             f = forces()
-            return (float(f[0, 0] + f[1, 0]), float(f[0, 1] + f[1, 1]),
-                    float(f[2, 0] + f[3, 0]), float(f[2, 1] + f[3, 1]))
+            return (float(f[0, 1] + f[1, 1]), float(f[2, 1] + f[3, 1]))
         return feet
     pins = plant.sensor_pins
 
-    def stance() -> tuple[float, float, float, float]:
-        fx, fy, _, _ = pins()
-        return (fx, fy, 0.0, 0.0)
+    def stance() -> tuple[float, float]:
+        return (pins()[1], 0.0)
     return stance
 
 

@@ -166,7 +166,7 @@ _CORE_CASES: dict[str, tuple[str, Callable[[bytes], bytes], str]] = {
     "oversized": ("TELEMETRY", lambda f: mutate.reseal_core(f[:-2] * 3), "length_errors"),
     "extra-block": ("TELEMETRY", lambda f: mutate.reseal_core(f[:-2] + f[8:38]),
                     "length_errors"),
-    "wrong-version": ("TELEMETRY", lambda f: mutate.reseal_core(b"\x20" + f[1:]),
+    "wrong-version": ("TELEMETRY", lambda f: mutate.reseal_core(b"\x30" + f[1:]),
                       "version_errors"),
     "unknown-type": ("TELEMETRY", lambda f: mutate.reseal_core(f[:1] + b"\x7f" + f[2:]),
                      "type_errors"),
@@ -200,7 +200,7 @@ def _can_cases(framing: CanFraming) -> dict[str, tuple[list[can.Message], str]]:
     d = next(f for f in framing.frames if f.can_id == gw.arbitration_id)
     gw_index = d.header + 2 * d.words.index(1)  # image word 1: flags | version << 8
     data = bytearray(gw.data)
-    data[gw_index + 1] = 0x20
+    data[gw_index + 1] = 0x30
     wrong_version = mutate.reseal_can(mutate.clone(gw, data=bytes(data)))
     foreign_id = 0x239 if not framing.fd else 0x484
     return {
@@ -307,7 +307,7 @@ def test_robot_drops_bad_frames_and_keeps_the_last_good_setpoint(robot: Robot) -
     if not isinstance(framing, CanFraming):
         core = framing.encode(evil, ep.take_seq())[0]
         core = mutate.core_of_serial(core) if isinstance(framing, CobsFraming) else core
-        bad += _core_to_units(framing, mutate.reseal_core(b"\x20" + core[1:]))  # version 2
+        bad += _core_to_units(framing, mutate.reseal_core(b"\x30" + core[1:]))  # version 3
         bad += _core_to_units(framing, core[:-9])  # truncated
         n_damaged += 2
     tm = _sent_then_good(robot, bad)

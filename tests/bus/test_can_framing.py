@@ -13,6 +13,7 @@ from bus import can_framing as cf
 from bus import golden, mutate
 from bus.endpoint import Endpoint
 from bus.messages import REPLY_TYPES, SPECS, MsgType
+from bus.params import PROTOCOL_VERSION
 
 DBC = Path(__file__).resolve().parents[2] / "bus" / "lucy.dbc"
 
@@ -40,7 +41,7 @@ def test_layout_shapes() -> None:
     assert [d.length for d in per_period] == [64, 64, 64, 64, 32]
     classic = [d for d in cf.CLASSIC_LAYOUT if d.mtype in (MsgType.SETPOINTS,
                                                             MsgType.TELEMETRY)]
-    assert len(classic) == 13 + 34  # SETPOINTS: 2 per joint unit + 1 for the sensor flags
+    assert len(classic) == 13 + 35  # SETPOINTS: 2 per joint unit + 1 for the sensor flags
     # classic: an ID map per unit and message
     assert cf.CLASSIC_LAYOUT[0].can_id == 0x100 and cf.CLASSIC_LAYOUT[2].can_id == 0x108
 
@@ -69,7 +70,7 @@ def test_bus_load_figures() -> None:
     assert cf.classic_frame_bits(8) == 135 and cf.classic_frame_bits(0) == 55
     assert cf.fd_frame_bits(64) == (34, 678) and cf.fd_frame_bits(8) == (34, 113)
     classic = cf.load_report(False, 1_000_000, 1_000_000, 2000)
-    assert classic.max_rate_hz == 165 and classic.load > 12
+    assert classic.max_rate_hz == 162 and classic.load > 12
     fd5 = cf.load_report(True, 1_000_000, 5_000_000, 2000)
     assert fd5.max_rate_hz == 1275
     fd10 = cf.load_report(True, 1_000_000, 10_000_000, 2000)
@@ -88,7 +89,7 @@ def test_cantools_decodes_every_frame_with_the_dbc(fd: bool) -> None:
         spec = SPECS[MsgType[name]]
         image = list(spec.image(msg))
         if spec.reply:
-            image[1] = (image[1] & 0xFF) | 0x10 << 8  # the gateway word carries the version
+            image[1] = (image[1] & 0xFF) | PROTOCOL_VERSION << 8  # the gateway word: the version
         for m, d in zip(framing.encode(msg, seq), [f for f in framing.frames
                                                    if f.mtype == spec.mtype], strict=True):
             dbc_msg = db.get_message_by_frame_id(m.arbitration_id)

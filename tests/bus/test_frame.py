@@ -49,7 +49,7 @@ def test_setpoints_layout_by_hand() -> None:
 
 def test_frame_sizes_fit_one_packet() -> None:
     assert frame.FRAME_BYTES == {MsgType.SETPOINTS: 74, MsgType.CONFIG: 118,
-                                 MsgType.IDENT_REQUEST: 10, MsgType.TELEMETRY: 208,
+                                 MsgType.IDENT_REQUEST: 10, MsgType.TELEMETRY: 212,
                                  MsgType.IDENTITY: 94}
     assert frame.LARGEST_FRAME_BYTES < params.HS_BULK_PACKET
 
@@ -74,7 +74,7 @@ TM = bytes.fromhex(golden.CORE["TELEMETRY"])
     (TM[:-1], CrcError),
     (TM + bytes(400), LengthError),
     (mutate.reseal_core(TM[:-2] + TM[8:38]), LengthError),
-    (mutate.reseal_core(b"\x21" + TM[1:]), VersionError),
+    (mutate.reseal_core(b"\x31" + TM[1:]), VersionError),
     (mutate.reseal_core(TM[:1] + b"\x05" + TM[2:]), MessageTypeError),
     (mutate.reseal_core(TM[:6] + b"\x08" + TM[7:]), LengthError),
     (mutate.reseal_core(TM[:8] + b"\x07" + TM[9:]), UnitError),
@@ -86,7 +86,7 @@ def test_decode_rejects(bad: bytes, error: type[Exception]) -> None:
 
 
 def test_minor_version_is_accepted() -> None:
-    msg = frame.decode(mutate.reseal_core(b"\x17" + TM[1:]))[1]
+    msg = frame.decode(mutate.reseal_core(b"\x27" + TM[1:]))[1]
     assert msg == golden.TELEMETRY
 
 

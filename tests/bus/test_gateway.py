@@ -50,7 +50,7 @@ def test_setpoints_are_written_as_a_seqlock_writer_then_telemetry_read_as_a_read
     events = [e for u in range(7) for e in ports[u].log]
     assert len({e[3] for e in events}) == len(events)  # one cycle after another
     assert max(e[3] for e in events if e[0] == "w") < min(e[3] for e in events if e[0] == "r")
-    words = 6 * (6 + 16) + (3 + 1 + 8 + 1)  # the sensor: SP_FLAGS written, 8 words read
+    words = 6 * (6 + 16) + (3 + 1 + 10 + 1)  # the sensor: SP_FLAGS written, 10 words read
     assert t_end == words * bus.timing.cycle_ns == bus.stats.last_transaction_ns
     assert image[0] == 0x1234
 

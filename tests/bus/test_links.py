@@ -57,8 +57,8 @@ def test_serial_refuses_a_baud_too_slow_and_says_what_it_carries() -> None:
     with pytest.raises(LinkError) as err:
         open_link("serial://loop://?baud=115200")
     text = str(err.value)
-    assert "carries at most 54 Hz" in text and "2000 Hz needs 4200000 baud" in text
-    with pytest.raises(LinkError, match="at most 1428 Hz"):
+    assert "carries at most 53 Hz" in text and "2000 Hz needs 4280000 baud" in text
+    with pytest.raises(LinkError, match="at most 1401 Hz"):
         open_link("serial://loop://?baud=3000000")
     report = check_url("serial://loop://?baud=115200&rate_hz=30")
     assert report.load < 1.0
@@ -67,7 +67,7 @@ def test_serial_refuses_a_baud_too_slow_and_says_what_it_carries() -> None:
 def test_can_classic_cannot_carry_2khz_and_says_what_it_can() -> None:
     with pytest.raises(LinkError) as err:
         check_url("can://virtual/x")
-    assert "carries at most 165 Hz" in str(err.value)
+    assert "carries at most 162 Hz" in str(err.value)
     with pytest.raises(LinkError, match="at most 1275 Hz"):
         check_url("can://virtual/x?fd=1")
     with pytest.raises(LinkError, match="data phase of at least 9.30 Mbit/s"):
@@ -82,7 +82,7 @@ def test_loads_above_70_percent_warn() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_url("can://virtual/x?fd=1&rate_hz=800")
-        check_url("serial://loop://")  # 6 Mbaud default: exactly 70 %
+        check_url("serial://loop://")  # 8 Mbaud default: 53.5 %
         check_url("emu://")
 
 
@@ -204,7 +204,7 @@ def test_can_with_the_can_gateway(can_channel: str, fd: bool) -> None:
             reply = link.exchange(setpoints([(1, k, 2000, -k)] * 6), timeout_s=0.5)
         assert isinstance(reply.msg, Telemetry)
         assert reply.msg.joints[5].angle == 18
-        telemetry, identity = (4, 2) if fd else (34, 15)
+        telemetry, identity = (4, 2) if fd else (35, 15)
         assert link.stats.wire_frames_received == 20 * telemetry + identity
         assert link.stats.decode_errors == 0 and gw.stats.decode_errors == 0
     finally:

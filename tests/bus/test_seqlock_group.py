@@ -244,10 +244,10 @@ def test_gateway_fast_path_matches_on_the_standard_plan() -> None:
     oks, passes, t = bus.exchange_seqlocked((*sp.units, sp.sensor), 9, regmap.SP_SEQ_BEGIN,
                                             regmap.SP_FLAGS, regmap.SP_SEQ, _TM_READ_RUNS, 1, 0)
     assert oks == [True] * 7
-    assert [len(p) for p in passes if p is not None] == [16] * 6 + [10]
-    words = 6 * (6 + 16) + (3 + 10)
+    assert [len(p) for p in passes if p is not None] == [16] * 6 + [12]
+    words = 6 * (6 + 16) + (3 + 12)
     assert t == words * bus.timing.cycle_ns
-    assert bus.stats.word_writes == 6 * 6 + 3 and bus.stats.word_reads == 6 * 16 + 10
+    assert bus.stats.word_writes == 6 * 6 + 3 and bus.stats.word_reads == 6 * 16 + 12
 
 
 @pytest.mark.parametrize("group", [True, False])

@@ -57,15 +57,15 @@ def test_pyserial_settings_reach_the_port() -> None:
 
 
 def test_a_parity_bit_and_stop_bits_count_in_the_load() -> None:
-    # 8N1 at 4.2 Mbaud carries 2 kHz exactly; a parity bit makes it 11 bits a byte
+    # 8N1 at 4.28 Mbaud carries 2 kHz exactly; a parity bit makes it 11 bits a byte
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BusLoadWarning)
-        assert check_url("serial://loop://?baudrate=4200000").load == pytest.approx(1.0)
-    with pytest.raises(LinkError, match="11 bits a byte.*4620000 baud"):
-        check_url("serial://loop://?baudrate=4200000&parity=E")
-    with pytest.warns(BusLoadWarning, match="84.0 %"):
+        assert check_url("serial://loop://?baudrate=4280000").load == pytest.approx(1.0)
+    with pytest.raises(LinkError, match="11 bits a byte.*4708000 baud"):
+        check_url("serial://loop://?baudrate=4280000&parity=E")
+    with pytest.warns(BusLoadWarning, match="85.6 %"):
         report = check_url("serial://loop://?baudrate=6000000&parity=O&stopbits=2")
-    assert report.load == pytest.approx(12 / 10 * 0.7)
+    assert report.load == pytest.approx(12 / 10 * 4.28 / 6)
     assert "12 bits a byte" in report.detail
 
 

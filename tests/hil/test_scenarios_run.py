@@ -13,7 +13,8 @@ from hil_tests.pytest_plugin import SCENARIOS
 from hil_tests.runner import run_scenario
 from hil_tests.scenario import load_scenario
 
-FILES = sorted(SCENARIOS.glob("*.toml"))
+#: walk_ground runs once, in tests/hil/test_walk_ground.py (a module fixture).
+FILES = sorted(p for p in SCENARIOS.glob("*.toml") if p.stem != "walk_ground")
 
 
 @pytest.mark.slow

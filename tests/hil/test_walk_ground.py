@@ -1,0 +1,80 @@
+"""walk_ground: ten steps and more on the floor, the walking plant behind the whole stack
+(issue 15). One in-process run is shared by the module (it takes about a minute)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jsonschema
+import pytest
+
+from hil_tests.pytest_plugin import SCENARIOS
+from hil_tests.results import RunResult
+from hil_tests.runner import run_scenario
+from hil_tests.scenario import load_scenario
+from hil_tests.summary import JSON_SCHEMA_PATH
+
+WALK = SCENARIOS / "walk_ground.toml"
+#: The gait's step (paper §5): 0.15 m in 0.75 s, 0.169 s of it in double support.
+STEP_LENGTH_M, STEP_TIME_S, DOUBLE_SUPPORT_S = 0.15, 0.75, 0.16875
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    return run_scenario(load_scenario(WALK), tmp_path_factory.mktemp("walk_ground"))
+
+
+def test_walk_ground_passes_every_criterion(walk: RunResult) -> None:
+    failed = [v for v in walk.summary["criteria"] if not v["passed"]]
+    assert walk.passed, failed
+    names = {v["name"] for v in walk.summary["criteria"]}
+    assert {"no_fall", "steps", "zmp_margin", "tracking", "no_slip", "no_safe_state"} <= names
+
+
+def test_every_planned_step_lands_with_its_figures(walk: RunResult) -> None:
+    """Twelve touch-downs (the first step, ten full ones, the closing one), alternating
+    right and left, each detected by the host from the sensor unit's foot forces; the
+    full steps' time, length and double support near the plan's (the robot walks the
+    gait it was given)."""
+    w = walk.summary["walk"]
+    steps = w["per_step"]
+    assert w["fallen"] is False and w["steps_completed"] == len(steps) == 12
+    assert [s["foot"] for s in steps] == ["right", "left"] * 6
+    assert walk.summary["host"]["touchdowns_by_force"] == 12
+    full = steps[1:-1]
+    for s in full:
+        assert abs(s["step_time_s"] - STEP_TIME_S) < 0.05, s
+        assert abs(s["length_m"] - STEP_LENGTH_M) < 0.015, s
+        assert 0.5 * DOUBLE_SUPPORT_S < s["double_support_time_s"] < 2.5 * DOUBLE_SUPPORT_S, s
+        assert s["zmp_margin_m"] > 0.02 and s["air_kg"] > 0 and s["peak_impact_force_n"] > 30
+    assert abs(steps[-1]["length_m"]) < 0.01  # the closing step lands beside the other foot
+    assert w["distance_m"] == pytest.approx(11 * STEP_LENGTH_M, abs=0.1)
+
+
+def test_the_walk_figures_are_written(walk: RunResult) -> None:
+    names = {p.name for p in walk.files}
+    for name in ("walk_stick.png", "walk_forces.png", "walk_zmp.png", "fig16_joint_tracking.png",
+                 "pm_air.png"):
+        assert name in names
+    for p in walk.files:
+        if p.suffix == ".png":
+            assert p.stat().st_size > 10_000, p
+
+
+def test_the_walk_summary_matches_the_shipped_schema(walk: RunResult) -> None:
+    schema = json.loads(JSON_SCHEMA_PATH.read_text())
+    jsonschema.validate(walk.summary, schema)
+    walk_props = schema["properties"]["walk"]["properties"]
+    assert {"per_step", "steps_completed", "zmp_margin_min_m"} <= set(walk_props)
+
+
+def test_same_walk_and_seed_give_the_same_bytes(tmp_path: Path) -> None:
+    """The walk's first two seconds (start, weight shift, first step) twice with the
+    seed, once with another: the same log bytes, then different ones."""
+    runs = [run_scenario(load_scenario(WALK, duration_s=2.0, seed=seed), tmp_path / str(i),
+                         plots=False) for i, seed in enumerate((1, 1, 2))]
+    a, b, c = (r.summary["log_sha256"] for r in runs)
+    assert a == b != ""
+    assert (tmp_path / "0" / "run.mcap").read_bytes() == (tmp_path / "1" / "run.mcap").read_bytes()
+    assert c != a
