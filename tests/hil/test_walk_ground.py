@@ -78,3 +78,82 @@ def test_same_walk_and_seed_give_the_same_bytes(tmp_path: Path) -> None:
     assert a == b != ""
     assert (tmp_path / "0" / "run.mcap").read_bytes() == (tmp_path / "1" / "run.mcap").read_bytes()
     assert c != a
+
+
+# --- over a pty against lucy-hil serve (tests/hil/test_serve.py's machinery) -----------------
+def _served_plant(mcap: Path, t0_s: float, t1_s: float) -> tuple[list[float], list[float]]:
+    """serve's recording of the robot between ``t0_s`` and ``t1_s`` (its virtual time):
+    the hip's x and the fall flag, per row."""
+    from mcap.reader import make_reader
+    hip, fallen = [], []
+    with open(mcap, "rb") as f:
+        for _schema, _channel, message in make_reader(f).iter_messages(topics=["/plant"]):
+            if t0_s <= message.log_time * 1e-9 < t1_s:
+                row = json.loads(message.data)
+                hip.append(row["hip_x_m"])
+                fallen.append(row["fallen"])
+    return hip, fallen
+
+
+@pytest.mark.slow
+def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path) -> None:
+    """``lucy-hil serve walk_ground --link serial://pty`` in another process, the host in
+    this one on the wall clock: the host judges what it can observe (the encoders'
+    tracking, the units' safe states, ten steps and more from the sensor unit's foot
+    forces), serve's own recording of the robot says it walked and never fell. The
+    real-time run may need another attempt (test_serve.py: MAX_ATTEMPTS, skipped when no
+    attempt kept real time on this machine)."""
+    import signal
+    import time
+
+    from hil_tests.host_run import run_host_over_link
+    from tests.hil.test_serve import (
+        HOST_REALTIME,
+        MAX_ATTEMPTS,
+        RESTAND_WAIT_S,
+        SERVE_REALTIME,
+        START_TIMEOUT_S,
+        _cli,
+        _figures,
+        _read_until,
+        _stop,
+        kept_real_time,
+    )
+    serve = _cli("serve", str(WALK), "--link", "serial://pty", "--duration", "200",
+                 "--out", str(tmp_path / "serve"), *SERVE_REALTIME)
+    attempts = []
+    try:
+        _head, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
+        url = line.split("host URL:")[1].strip()
+        while len(attempts) < MAX_ATTEMPTS:
+            if attempts:
+                time.sleep(RESTAND_WAIT_S)  # the robot goes back on its stand
+            attempts.append(run_host_over_link(load_scenario(WALK), tmp_path / f"host{len(attempts)}",
+                                               url=url, **HOST_REALTIME))
+            if attempts[-1].passed:
+                break
+        time.sleep(RESTAND_WAIT_S)
+        _stop(serve, signal.SIGINT)
+    finally:
+        if serve.poll() is None:
+            _stop(serve, signal.SIGKILL)
+    report = json.loads((tmp_path / "serve" / "serve.json").read_text())
+    sessions = report["sessions"]
+    figures = "; ".join(f"attempt {i + 1}: {_figures(a.summary)}"
+                        for i, a in enumerate(attempts))
+    passing = [i for i, a in enumerate(attempts) if a.passed]
+    if not passing:
+        if not any(kept_real_time(a.summary, ses)
+                   for a, ses in zip(attempts, sessions, strict=False)):
+            pytest.skip(f"no host run kept real time in {len(attempts)} attempts: {figures}")
+        failed = [v for v in attempts[-1].summary["criteria"] if v["passed"] is False]
+        raise AssertionError(f"walk_ground failed over {url}: {failed}; {figures}")
+    i = passing[0]
+    host = attempts[i].summary
+    assert host["walk"]["steps_completed"] >= 10, figures  # from the sensor unit's forces
+    assert host["walk"]["fallen"] is None  # the host cannot see the plant ...
+    judged = {v["name"]: v["passed"] for v in host["criteria"]}
+    assert judged["no_fall"] is None and judged["steps"] is True and judged["tracking"] is True
+    hip, fallen = _served_plant(tmp_path / "serve" / "run.mcap", sessions[i]["release_s"],
+                                sessions[i]["end_s"])  # ... serve's recording can
+    assert max(fallen) == 0.0 and max(hip) - min(hip) > 10 * STEP_LENGTH_M, figures
