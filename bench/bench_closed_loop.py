@@ -26,7 +26,8 @@ def build(scenario: str | None) -> Testbench:
     from hil_tests.scenario import load_scenario
     from hil_tests.spec import spec_from_scenario
 
-    return Testbench(spec_from_scenario(load_scenario(scenario)))
+    sc = load_scenario(scenario)
+    return Testbench(spec_from_scenario(sc), scenario=sc)
 
 
 #: (label, module file suffix, function name) of the entry points the breakdown reports.
@@ -37,6 +38,9 @@ COMPONENTS = (
     ("sensor-unit ISR", "firmware_py/sensor_unit.py", "isr"),
     ("FX2 microframes, gateway, parallel bus", "bus/fx2.py", "microframe"),
     ("host cycle: computed torque, delta-p", "host_pc/cycle.py", "step"),
+    ("walking host: roles, touch-down, eq. 3, delta-p", "host_pc/walking_control.py", "control"),
+    ("walking plant: sensor pins, feet forces", "plant/walking.py", "sensor_pins"),
+    ("walking plant: the feet's forces", "plant/walking.py", "foot_forces"),
     ("host link send: framing, CRC", "bus/link.py", "send"),
     ("host link receive: CRC, decode", "bus/link.py", "recv_latest"),
 )
@@ -59,17 +63,21 @@ def main() -> None:
     profile.disable()
     wall = tb.wall_s
     stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
-    print(f"paper single support: {sim_s:.3f} s simulated, {tb.sched.events_run} events; "
+    name = tb.scenario.name if tb.scenario is not None else "paper single support"
+    print(f"{name}: {sim_s:.3f} s simulated, {tb.sched.events_run} events; "
           f"breakdown from a profiled run ({wall:.2f} s wall with the profiler)")
-    print(f"{'component':42s} {'share':>6s}  wall per simulated s")
+    print(f"{'component':48s} {'share':>6s}  wall per simulated s")
     accounted = 0.0
     for label, path, func in COMPONENTS:
         cum = sum(v[3] for (file, _line, name), v in stats.items()
                   if file.endswith(path) and name == func)
         accounted += cum
-        print(f"{label:42s} {cum / wall:6.1%}  {cum / sim_s * 1e3:7.1f} ms")
+        if cum == 0.0:
+            continue  # not this run's (the paper's host or plant, or the walking ones)
+        print(f"{label:48s} {cum / wall:6.1%}  {cum / sim_s * 1e3:7.1f} ms")
     rest = wall - accounted
-    print(f"{'scheduler, wiring, probes':42s} {rest / wall:6.1%}  {rest / sim_s * 1e3:7.1f} ms")
+    print(f"{'scheduler, wiring, probes, recording':48s} {rest / wall:6.1%}  "
+          f"{rest / sim_s * 1e3:7.1f} ms")
     print(f"closed-loop real-time factor: {rtf:.2f}")
 
 

@@ -57,6 +57,7 @@ from hil_tests.spec import (
     PERIOD_NS,
     BenchSpec,
     build_host,
+    controller_of,
     duration_ns_of,
     spec_from_scenario,
     stand_angles_rad,
@@ -303,7 +304,7 @@ def _warm_up(spec: BenchSpec, context: HostContext, angles0: np.ndarray) -> None
     happens here, not in the real-time loop (a 3 ms first period made it skip six).
     The link's framing is warmed by the identify and start-up exchanges.
     """
-    trial = make_controller(spec.controller, context)
+    trial = make_controller(controller_of(spec), context)
     trial.step(None, 0)
     for k in range(1, 4):
         setpoints, _stats = trial.step(telemetry_from_angles(angles0, seq=k), k)

@@ -61,29 +61,32 @@ class HostSignals:
     def __init__(self, trajectory: TabulatedTrajectory, true_params: PlantParams,
                  configuration: str) -> None:
         self.trajectory = trajectory
-        self._walk = None
-        if configuration == "ground":  # a walk: its own inverse dynamics (host_pc.walking)
+        self._tau_ff: NDArray[np.float64] | None = None
+        if configuration == "ground":  # a walk: its own inverse dynamics (host_pc.walking),
+            # every row once (a real-time host records each period in its loop)
             from host_pc.walking import GroundPlanner
-            self._walk = GroundPlanner(true_params)
+            plan = trajectory.plan  # type: ignore[attr-defined]
+            walk = GroundPlanner(true_params)
+            self._tau_ff = np.array([walk.joint_torques(plan, k) for k in range(len(plan.t_s))])
+            self._zmp = plan.zmp_plan_m
             configuration = "single_support"  # its coordinates (hil_tests.spec)
         self.mechanics = Mechanics(true_params, configuration)  # type: ignore[arg-type]
         self._B = self.mechanics.rel_matrix
         self._off = self.mechanics.rel_offset
-        self._single = configuration == "single_support" and self._walk is None
+        self._single = configuration == "single_support" and self._tau_ff is None
 
     def __call__(self, k: int, measured_rad: NDArray[np.float64] | None,
                  stats: CycleStats | None) -> dict[str, Any]:
         mech = self.mechanics
         q_des, w_des, wd_des = self.trajectory.sample(k)
-        if self._walk is not None:
-            plan = self.trajectory.plan  # type: ignore[attr-defined]
-            row = min(max(k, 0), len(plan.t_s) - 1)
+        if self._tau_ff is not None:
+            row = min(max(k, 0), len(self._tau_ff) - 1)
             return {
                 "q_des_rad": self._B @ q_des, "qd_des_rad_s": self._B @ w_des,
                 "q_meas_rad": measured_rad if measured_rad is not None else _NAN6,
-                "tau_ff_nm": self._walk.joint_torques(plan, row),
+                "tau_ff_nm": self._tau_ff[row],
                 "tau_cmd_nm": np.array(stats.tau_nm) if stats is not None else _NAN6,
-                "zmp_des_x_m": float(plan.zmp_plan_m[row]),
+                "zmp_des_x_m": float(self._zmp[row]),
             }
         return {
             "q_des_rad": self._B @ q_des + self._off, "qd_des_rad_s": self._B @ w_des,

@@ -74,7 +74,13 @@ from hil_tests.runlog import atomic_output, write_candump, write_run_log
 from hil_tests.scenario import Scenario
 from hil_tests.scene import RobotScene
 from hil_tests.scheduler import PRIO_FAULT, PRIO_HOST, PRIO_PROBE, Scheduler
-from hil_tests.spec import BenchSpec, plan_trajectory, spec_from_scenario, startup_config
+from hil_tests.spec import (
+    BenchSpec,
+    model_configuration,
+    plan_trajectory,
+    spec_from_scenario,
+    startup_config,
+)
 from host_pc.delta_p import DeltaPUnit
 from host_pc.realtime import apply_realtime, histogram_dict, latency_histogram
 from host_pc.startup import stand_setpoints
@@ -446,8 +452,8 @@ def warm_up(spec: BenchSpec, kind: str, url: str) -> None:
         robot = EmulatedRobot(spec, sched, trajectory.sample(0), pair.poll)
         estimated = spec.estimated or spec.plant
         delta_p = DeltaPUnit(lucy_joints(estimated), spec.pm_pa, estimated.muscle.max_gauge_pa)
-        hold = stand_setpoints(trajectory, Mechanics(estimated, spec.configuration),  # type: ignore[arg-type]
-                               delta_p)
+        hold = stand_setpoints(trajectory, Mechanics(  # type: ignore[arg-type]
+            estimated, model_configuration(spec.configuration)), delta_p)
         run = hold._replace(units=tuple(u._replace(flags=u.flags & ~regmap.SPF_RESET_FAULTS)
                                         for u in hold.units))
         link = pair.link

@@ -137,10 +137,15 @@ def build_host(spec: BenchSpec) -> tuple[HostContext, HostPort]:
     """The host of ``spec``: what its controller is given, and the controller."""
     estimated = estimated_params(spec)
     context = HostContext(plan_trajectory(spec, estimated), estimated, host_config(spec))
-    controller = spec.controller
-    if spec.configuration == "ground" and controller == DEFAULT_CONTROLLER:
-        controller = WALKING_CONTROLLER
-    return context, make_controller(controller, context)
+    return context, make_controller(controller_of(spec), context)
+
+
+def controller_of(spec: BenchSpec) -> str:
+    """The controller factory of ``spec``: its own, or the walking controller for a
+    ground run that names none (the paper's controller is single support's)."""
+    if spec.configuration == "ground" and spec.controller == DEFAULT_CONTROLLER:
+        return WALKING_CONTROLLER
+    return spec.controller
 
 
 def check_plant(spec: BenchSpec) -> None:

@@ -168,6 +168,10 @@ class WalkingController(Controller):
         self._B_inv = np.linalg.inv(B)
         self._theta_des = traj.q @ B.T  # physical joint angles of every row
         self._counts = rad_to_counts(self._theta_des)
+        geometries = context.estimated.joint_geometries()
+        self._theta_lo = np.array([g.theta_min_rad for g in geometries])
+        self._theta_hi = np.array([g.theta_max_rad for g in geometries])
+        self._period = -1
         self.root = LEFT
         self._next = 0  # the step whose touch-down is awaited
         self._t_touch: float | None = None  # when the awaited... the last touch-down
@@ -292,6 +296,10 @@ class WalkingController(Controller):
         t = period * plan.period_s
         obs = self.observer
         fresh = np.zeros(6, np.bool_)
+        if obs.initialised:  # periods the caller skipped (a real-time overrun): predicted
+            for _ in range(period - self._period - 1):
+                obs.update(obs.angle, fresh, self._accel)
+        self._period = period
         if telemetry is not None:
             measured = counts_to_rad([j.angle_counts for j in telemetry.joints])
             if not obs.initialised:
@@ -321,7 +329,9 @@ class WalkingController(Controller):
         self._accel = acc if root == LEFT else acc[REVERSED]
         if closed:
             self.walk.double_support_periods += 1
-        out = self.delta_p.compute(theta, tau)
+        # eq. 7 at the joint's angle inside its range (a joint pushed beyond it, in a
+        # fall, has no torque functions there)
+        out = self.delta_p.compute(np.clip(theta, self._theta_lo, self._theta_hi), tau)
         sat = self.stats.saturation_counts
         for i in np.flatnonzero(out.saturated).tolist():
             sat[i] += 1

@@ -81,6 +81,9 @@ def test_same_walk_and_seed_give_the_same_bytes(tmp_path: Path) -> None:
 
 
 # --- over a pty against lucy-hil serve (tests/hil/test_serve.py's machinery) -----------------
+#: Attempts of the real-time walk (test_serve.py runs the paper's 0.58 s up to 3 times;
+#: a walk is 10.6 s and serve's log of it takes tens of seconds to write).
+WALK_ATTEMPTS = 2
 def _served_plant(mcap: Path, t0_s: float, t1_s: float) -> tuple[list[float], list[float]]:
     """serve's recording of the robot between ``t0_s`` and ``t1_s`` (its virtual time):
     the hip's x and the fall flag, per row."""
@@ -96,20 +99,21 @@ def _served_plant(mcap: Path, t0_s: float, t1_s: float) -> tuple[list[float], li
 
 
 @pytest.mark.slow
-def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path) -> None:
+def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     """``lucy-hil serve walk_ground --link serial://pty`` in another process, the host in
     this one on the wall clock: the host judges what it can observe (the encoders'
     tracking, the units' safe states, ten steps and more from the sensor unit's foot
     forces), serve's own recording of the robot says it walked and never fell. The
-    real-time run may need another attempt (test_serve.py: MAX_ATTEMPTS, skipped when no
-    attempt kept real time on this machine)."""
+    real-time run may need another attempt (test_serve.py's rule: skipped when no attempt
+    kept real time on this machine; :data:`WALK_ATTEMPTS` of them, each 11 s of walk)."""
     import signal
     import time
 
     from hil_tests.host_run import run_host_over_link
+    from tests.hil import test_serve
     from tests.hil.test_serve import (
         HOST_REALTIME,
-        MAX_ATTEMPTS,
         RESTAND_WAIT_S,
         SERVE_REALTIME,
         START_TIMEOUT_S,
@@ -119,13 +123,15 @@ def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path) -> None:
         _stop,
         kept_real_time,
     )
+    # serve writes its log of every session when it stops: ten seconds a session here
+    monkeypatch.setattr(test_serve, "STOP_TIMEOUT_S", 240.0)
     serve = _cli("serve", str(WALK), "--link", "serial://pty", "--duration", "200",
                  "--out", str(tmp_path / "serve"), *SERVE_REALTIME)
     attempts = []
     try:
         _head, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
         url = line.split("host URL:")[1].strip()
-        while len(attempts) < MAX_ATTEMPTS:
+        while len(attempts) < WALK_ATTEMPTS:
             if attempts:
                 time.sleep(RESTAND_WAIT_S)  # the robot goes back on its stand
             attempts.append(run_host_over_link(load_scenario(WALK), tmp_path / f"host{len(attempts)}",
