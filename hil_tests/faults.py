@@ -26,9 +26,9 @@ from bus import params, regmap
 from bus.medium import Medium, corrupter, lose_all
 from firmware_py.params import AdcParams, CpuParams
 from hil_tests.recorder import MUSCLE_FRONT_REAR, unit_names
+from hil_tests.spec import CONFIGURATIONS, JOINT_NAMES
 from hil_tests.tables import MAX_DURATION_S, MISSING, Context, Problems, Table, ns_of
 from lucy_hil.errors import ParameterError, ScenarioError
-from hil_tests.spec import CONFIGURATIONS, JOINT_NAMES
 from plant.params import PA_PER_BAR
 
 if TYPE_CHECKING:

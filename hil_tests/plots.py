@@ -60,9 +60,9 @@ from numpy.typing import NDArray
 
 from hil_tests.recorder import MUSCLE_FRONT_REAR, TIME_COLUMN, check_arrays, column
 from hil_tests.runlog import atomic_output
-from lucy_hil.errors import ParameterError
 from hil_tests.spec import CONFIGURATIONS, JOINT_NAMES
-from hil_tests.walk import FEET, track, touchdowns
+from hil_tests.walk import FEET, touchdowns, track
+from lucy_hil.errors import ParameterError
 from plant.floating import FloatingMechanics
 from plant.mechanics import Mechanics
 from plant.params import PA_PER_BAR, PlantParams
@@ -305,7 +305,8 @@ def walk_figures(arrays: Mapping[str, NDArray[Any]], title: str = "walk",
     ax = fig.add_subplot(1, 1, 1)
     fig.suptitle(f"{title}: the gait every {STICK_EVERY_S:g} s (left leg blue, right red)",
                  fontsize=10)
-    rows = np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, STICK_EVERY_S)) if t.size else []
+    rows: Sequence[int] = (np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, STICK_EVERY_S))
+                           .tolist() if t.size else [])
     for k in rows:
         q = tr.q[min(int(k), len(t) - 1)]
         if not np.isfinite(q).all():

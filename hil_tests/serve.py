@@ -452,8 +452,8 @@ def warm_up(spec: BenchSpec, kind: str, url: str) -> None:
         robot = EmulatedRobot(spec, sched, trajectory.sample(0), pair.poll)
         estimated = spec.estimated or spec.plant
         delta_p = DeltaPUnit(lucy_joints(estimated), spec.pm_pa, estimated.muscle.max_gauge_pa)
-        hold = stand_setpoints(trajectory, Mechanics(  # type: ignore[arg-type]
-            estimated, model_configuration(spec.configuration)), delta_p)
+        hold = stand_setpoints(trajectory, Mechanics(
+            estimated, model_configuration(spec.configuration)), delta_p)  # type: ignore[arg-type]
         run = hold._replace(units=tuple(u._replace(flags=u.flags & ~regmap.SPF_RESET_FAULTS)
                                         for u in hold.units))
         link = pair.link

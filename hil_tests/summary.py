@@ -42,10 +42,10 @@ from hil_tests.recorder import (
     unit_names,
 )
 from hil_tests.runlog import atomic_output
+from hil_tests.spec import JOINT_NAMES
 from hil_tests.walk import is_walk, no_walk, walk_figures
 from lucy_hil import __version__
 from lucy_hil.errors import ParameterError
-from hil_tests.spec import JOINT_NAMES
 from plant.params import PA_PER_BAR, BodyParams
 
 #: Link counters every summary carries (the wiring merges the link's

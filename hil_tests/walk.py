@@ -102,7 +102,7 @@ def track(arrays: Mapping[str, NDArray[Any]],
           params: PlantParams | BodyParams | None = None) -> WalkTrack:
     """The feet, forces and support polygon of a walking-plant recording."""
     mech = FloatingMechanics(params or PlantParams.default())
-    t = np.asarray(arrays[TIME_COLUMN], np.int64) * 1e-9
+    t = np.asarray(np.asarray(arrays[TIME_COLUMN], np.int64) * 1e-9, np.float64)
     joint = column(arrays, "q_rad")
     base = np.stack([column(arrays, "hip_x_m"), column(arrays, "hip_y_m"),
                      column(arrays, "body_angle_rad")], axis=-1)

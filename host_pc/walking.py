@@ -396,7 +396,7 @@ class GroundPlanner:
         period_s = period_ns * 1e-9
         dt = PREVIEW_DT_S
         n_grid = int(math.floor(duration / dt + 1e-9)) + 1
-        tg = np.arange(n_grid) * dt
+        tg = np.arange(n_grid, dtype=np.float64) * dt
         feet_g = self._feet(steps, tg, gait)
         root_g, share_g, _ = self._schedule(steps, tg, start_s)
         ankle_g = np.stack([feet_g[LEFT].x, feet_g[RIGHT].x], axis=-1)
@@ -432,7 +432,7 @@ class GroundPlanner:
             jerks = jerks + corr_j
         # the host period grid: exact cubic pieces of the cart, exact IK derivatives
         n = int(math.floor(duration / period_s + 1e-9)) + 1
-        t = np.arange(n) * period_s
+        t = np.arange(n, dtype=np.float64) * period_s
         hx, hxd, hxdd = _cubic_eval(states, jerks, dt, t)
         hip = Motion2(hx, np.full(n, hip_y), hxd, np.zeros(n), hxdd, np.zeros(n))
         feet = self._feet(steps, t, gait)
@@ -480,7 +480,7 @@ class GroundPlanner:
         y = (m * pos[:, 1]).sum() + mech.stance_foot_mass_kg * mech.stance_foot_com[1]
         return np.array([x / total, y / total])
 
-    # --- torques ------------------------------------------------------------------------------------
+    # --- torques ----------------------------------------------------------------------------
     def joint_torques(self, plan: GroundPlan, k: int) -> FloatArray:
         """Perfect-tracking joint torques of row k in unit order (N m): inverse dynamics on
         the model rooted on the stance foot, the other foot's share of the total ground

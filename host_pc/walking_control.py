@@ -56,8 +56,8 @@ from host_pc.walking import (
     GroundPlan,
     Step,
     root_mechanics,
-    sole_generalized_force,
     smooth_share,
+    sole_generalized_force,
 )
 from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints

@@ -110,7 +110,7 @@ def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path,
     import signal
     import time
 
-    from hil_tests.host_run import run_host_over_link
+    from hil_tests.host_run import HostRunResult, run_host_over_link
     from tests.hil import test_serve
     from tests.hil.test_serve import (
         HOST_REALTIME,
@@ -127,15 +127,16 @@ def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path,
     monkeypatch.setattr(test_serve, "STOP_TIMEOUT_S", 240.0)
     serve = _cli("serve", str(WALK), "--link", "serial://pty", "--duration", "200",
                  "--out", str(tmp_path / "serve"), *SERVE_REALTIME)
-    attempts = []
+    attempts: list[HostRunResult] = []
     try:
         _head, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
         url = line.split("host URL:")[1].strip()
         while len(attempts) < WALK_ATTEMPTS:
             if attempts:
                 time.sleep(RESTAND_WAIT_S)  # the robot goes back on its stand
-            attempts.append(run_host_over_link(load_scenario(WALK), tmp_path / f"host{len(attempts)}",
-                                               url=url, **HOST_REALTIME))
+            attempts.append(run_host_over_link(load_scenario(WALK),
+                                               tmp_path / f"host{len(attempts)}", url=url,
+                                               **HOST_REALTIME))
             if attempts[-1].passed:
                 break
         time.sleep(RESTAND_WAIT_S)
