@@ -123,7 +123,7 @@ def plan_trajectory(spec: BenchSpec, estimated: PlantParams | None = None,
     if spec.configuration == "ground":
         period = host_config(spec).period_ns
         walk = GroundPlanner(params).plan(spec.gait, spec.steps, spec.pm_pa, period)
-        return WalkingTrajectory(walk, period)  # type: ignore[return-value]
+        return WalkingTrajectory(walk, period)
     planner = GaitPlanner(params)
     plan: Trajectory
     if spec.configuration == "single_support":

@@ -247,6 +247,12 @@ def footstep_plan(gait: GaitParameters, n_steps: int, start_s: float, end_s: flo
     return steps
 
 
+def walk_duration_s(gait: GaitParameters, n_steps: int = GROUND_STEPS,
+                    start_s: float = GROUND_START_S, end_s: float = GROUND_END_S) -> float:
+    """How long a walk of ``n_steps`` lasts, from standing to standing (s)."""
+    return footstep_plan(gait, n_steps, start_s, end_s)[-1].t_end_s
+
+
 # --- the plan -------------------------------------------------------------------------------------
 @dataclass
 class GroundPlan:

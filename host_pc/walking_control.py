@@ -49,6 +49,7 @@ from host_pc.cycle import CycleStats, JointSetpoint, Telemetry
 from host_pc.delta_p import DeltaPUnit
 from host_pc.port import HostContext
 from host_pc.state import AlphaBetaObserver, counts_to_rad, rad_to_counts
+from host_pc.trajectory import TabulatedTrajectory
 from host_pc.walking import (
     LEFT,
     PHASE_DOUBLE,
@@ -101,34 +102,21 @@ class WalkStats:
                 "double_support_periods": self.double_support_periods}
 
 
-class WalkingTrajectory:
+class WalkingTrajectory(TabulatedTrajectory):
     """The host-port trajectory of a walk (configuration ``"ground"``): the plan's
-    left-rooted samples, one per period (:class:`host_pc.trajectory.TabulatedTrajectory`'s
-    members), and the plan itself."""
-
-    configuration = "ground"
+    left-rooted samples, one per period (the plan is on the period grid already: its rows
+    are the table), and the plan itself."""
 
     def __init__(self, plan: GroundPlan, period_ns: int) -> None:
+        if abs(plan.period_s * 1e9 - period_ns) > 1e-3:
+            raise ParameterError(f"the walk is planned every {plan.period_s * 1e9:.0f} ns, "
+                                 f"the host period is {period_ns} ns")
         self.plan = plan
+        self.configuration = "ground"
         self.period_ns = period_ns
         self.duration_s = plan.duration_s
         self.q, self.w, self.wdot = plan.q, plan.w, plan.wdot
         self._hold = (self.q[-1].copy(), np.zeros(6), np.zeros(6))
-
-    def __len__(self) -> int:
-        return len(self.q)
-
-    def sample(self, cycle: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-        if 0 <= cycle < len(self.q):
-            return self.q[cycle], self.w[cycle], self.wdot[cycle]
-        if cycle < 0:
-            return self.q[0], self.w[0], self.wdot[0]
-        return self._hold
-
-    def states(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        k = np.clip(np.rint(np.asarray(t_s, float) * 1e9 / self.period_ns).astype(int), 0,
-                    len(self.q) - 1)
-        return self.q[k], self.w[k], self.wdot[k]
 
 
 class WalkingController(Controller):

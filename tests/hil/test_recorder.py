@@ -29,8 +29,8 @@ from hil_tests.recorder import (
     safe_state_events,
     unit_names,
 )
+from hil_tests.spec import JOINT_NAMES
 from lucy_hil.errors import ParameterError
-from plant.mechanics import JOINT_NAMES
 from plant.params import PlantParams
 
 PERIOD_NS = 500_000

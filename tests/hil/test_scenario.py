@@ -34,6 +34,7 @@ from hil_tests.tables import split_unit
 from host_pc.errors import GaitInfeasibleError
 from host_pc.gait import SUSPENDED_GAIT, GaitParameters
 from host_pc.trajectory import PAYLOAD_PARAMETER, PM_PARAMETER
+from host_pc.walking import walk_duration_s
 from lucy_hil.errors import LucyHilError, ScenarioError
 from plant.mechanics import JOINT_NAMES
 from plant.params import PlantParams
@@ -76,6 +77,7 @@ def test_shipped_scenario_loads(path: Path) -> None:
     # its faults fit in the run the gait gives (the rule of host_pc.trajectory)
     g = s.gait
     duration_s = (g.single_support_time_s if s.configuration == "single_support"
+                  else walk_duration_s(g, s.steps or 0) if s.configuration == "ground"
                   else 2 * (s.cycles or 0) * g.step_time_s)
     s.check_timing(round(duration_s * 1e9))
     # and what the wiring builds from it is valid

@@ -13,6 +13,7 @@ import pytest
 
 from hil_tests.recorder import TIME_COLUMN, RunEvent, unit_names
 from hil_tests.scenario import load_scenario, shipped_scenarios
+from hil_tests.spec import JOINT_NAMES
 from hil_tests.summary import (
     ANY,
     JOINT,
@@ -30,7 +31,6 @@ from hil_tests.summary import (
     write_summary,
 )
 from lucy_hil.errors import ParameterError
-from plant.mechanics import JOINT_NAMES
 from tests.hil.test_recorder import PERIOD_NS, synthetic_recorder
 
 SS = JOINT_NAMES["single_support"]
