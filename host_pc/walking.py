@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -119,10 +120,18 @@ def root_mechanics(params: PlantParams) -> tuple[Mechanics, Mechanics]:
     return Mechanics(params, "single_support"), Mechanics(right, "single_support")
 
 
+def _smoothstep(u: Any) -> Any:
+    return u * u * (3.0 - 2.0 * u)
+
+
 def smooth_share(u: FloatArray) -> FloatArray:
     """``3u^2 - 2u^3`` on [0, 1] (0 before, 1 after): a C1 load share."""
-    u = np.clip(np.asarray(u, float), 0.0, 1.0)
-    return u * u * (3.0 - 2.0 * u)
+    return np.asarray(_smoothstep(np.clip(np.asarray(u, float), 0.0, 1.0)), np.float64)
+
+
+def share_at(u: float) -> float:
+    """:func:`smooth_share` of one number (the controller's per-period path)."""
+    return float(_smoothstep(min(max(u, 0.0), 1.0)))
 
 
 # --- preview control (Kajita 2003) ---------------------------------------------------------

@@ -57,7 +57,7 @@ from host_pc.walking import (
     GroundPlan,
     Step,
     root_mechanics,
-    smooth_share,
+    share_at,
     sole_generalized_force,
 )
 from lucy_hil.errors import ParameterError
@@ -168,6 +168,7 @@ class WalkingController(Controller):
         self.walk = WalkStats(planned_touchdown_s=[s.t_touch_s for s in self.plan.steps])
         self.last: CycleStats | None = None
         self._flags = regmap.SPF_ENABLE | (regmap.SPF_PI_ENABLE if self.config.pi_enable else 0)
+        self._pm_mbar = [int(round(p / regmap.PA_PER_MBAR)) for p in self.delta_p.pm_pa]
 
     @classmethod
     def from_context(cls, context: HostContext) -> WalkingController:
@@ -200,7 +201,7 @@ class WalkingController(Controller):
         plan = self.plan
         steps = plan.steps
         if t < steps[0].t_lift_s:
-            other = 0.5 * (1.0 - float(smooth_share(np.array(t / steps[0].t_lift_s))))
+            other = 0.5 * (1.0 - share_at(t / steps[0].t_lift_s))
             return (1.0 - other, other)
         # the latest step whose touch-down happened (detected or by the clock)
         done = self._next - 1
@@ -213,7 +214,7 @@ class WalkingController(Controller):
             new = 1.0
         else:
             u = (t - t_d) / max(st.t_end_s - t_d, 1e-3)
-            new = float(smooth_share(np.array(u)))
+            new = share_at(u)
             if last:
                 new *= 0.5
         out = [0.0, 0.0]
@@ -328,15 +329,14 @@ class WalkingController(Controller):
         if closed:  # the other leg's units hold where they are: the floor closes the chain
             other = [3, 4, 5] if root == LEFT else [2, 1, 0]
             counts[other] = rad_to_counts(theta[other])
-        pm = [int(round(p / regmap.PA_PER_MBAR)) for p in self.delta_p.pm_pa]
-        setpoints = [JointSetpoint(self._flags | (regmap.SPF_RESET_FAULTS if reset[i] else 0),
-                                   int(counts[i]), pm[i],
-                                   int(round(out.dp_pa[i] / regmap.PA_PER_MBAR)))
-                     for i in range(6)]
+        pm, flags = self._pm_mbar, self._flags
+        dp = np.rint(out.dp_pa / regmap.PA_PER_MBAR).astype(np.int64).tolist()
+        setpoints = [JointSetpoint(flags | (regmap.SPF_RESET_FAULTS if reset[i] else 0),
+                                   c, pm[i], dp[i]) for i, c in enumerate(counts.tolist())]
         self.last = CycleStats(period, period * self.config.period_ns,
-                               time.perf_counter_ns() - t0, tuple(bool(s) for s in out.saturated),
-                               tuple(not f for f in fresh), 0, tuple(float(x) for x in tau),
-                               tuple(float(x) for x in theta - self._theta_des[row]))
+                               time.perf_counter_ns() - t0, tuple(out.saturated.tolist()),
+                               tuple((~fresh).tolist()), 0, tuple(tau.tolist()),
+                               tuple((theta - self._theta_des[row]).tolist()))
         return setpoints
 
     def _stale(self, telemetry: Telemetry) -> list[bool]:
