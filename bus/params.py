@@ -13,9 +13,11 @@ from dataclasses import dataclass
 from lucy_hil.errors import ParameterError
 
 # --- Protocol ------------------------------------------------------------------------
-#: Protocol version byte: major in the high nibble, minor in the low nibble (v1.0).
+#: Protocol version byte: major in the high nibble, minor in the low nibble (v2.0).
 #: A receiver accepts any minor of its own major; another major is a version error.
-PROTOCOL_VERSION = 0x10
+#: 2.0: TELEMETRY's sensor block grew by the feet's forces (word map 1.1), so a 1.x
+#: receiver, which checks a type's exact length, could not take it: a new major.
+PROTOCOL_VERSION = 0x20
 PROTOCOL_MAJOR = PROTOCOL_VERSION >> 4
 
 #: Control period of host and units (paper §3: both run at 2000 Hz).
@@ -72,10 +74,12 @@ SEQLOCK_RETRIES = 1
 # --- Serial --------------------------------------------------------------------------
 #: 8N1: start bit, 8 data bits, stop bit.
 SERIAL_BITS_PER_BYTE = 10
-#: **substitute** default baud of ``serial://``: 6 Mbaud, which FTDI high-speed
-#: bridges (FT232H, FT2232H) run; the full 2 kHz schedule needs 4.2 Mbaud. A link
-#: refuses a baud too slow for its schedule and says what it needs.
-SERIAL_DEFAULT_BAUD = 6_000_000
+#: **substitute** default baud of ``serial://``: 8 Mbaud, which FTDI high-speed
+#: bridges (FT232H, FT2232H: 12 MHz / 1.5) run; the full 2 kHz schedule needs
+#: 4.28 Mbaud (protocol 2.0). It was 6 Mbaud (exactly 70 % of protocol 1.0's
+#: schedule, the warning limit): the feet's forces in TELEMETRY would have pushed it
+#: past the limit. A link refuses a baud too slow for its schedule and says what it needs.
+SERIAL_DEFAULT_BAUD = 8_000_000
 
 # --- CAN -----------------------------------------------------------------------------
 #: Classic CAN and the CAN FD arbitration phase (ISO 11898-1 maximum).

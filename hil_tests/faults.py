@@ -26,9 +26,9 @@ from bus import params, regmap
 from bus.medium import Medium, corrupter, lose_all
 from firmware_py.params import AdcParams, CpuParams
 from hil_tests.recorder import MUSCLE_FRONT_REAR, unit_names
+from hil_tests.spec import CONFIGURATIONS, JOINT_NAMES
 from hil_tests.tables import MAX_DURATION_S, MISSING, Context, Problems, Table, ns_of
 from lucy_hil.errors import ParameterError, ScenarioError
-from plant.mechanics import CONFIGURATIONS, JOINT_NAMES
 from plant.params import PA_PER_BAR
 
 if TYPE_CHECKING:
@@ -165,7 +165,7 @@ def _joint(t: Table, ctx: Context) -> Any:
     names = JOINT_NAMES[ctx.configuration]
     other = [c for c in CONFIGURATIONS if c != ctx.configuration and t.data.get("joint") in
              JOINT_NAMES[c]]
-    if other:
+    if other and t.data.get("joint") not in names:  # ground and suspended share names
         t.known.append("joint")
         t.problems.add(t.key("joint"), f"{t.data['joint']!r} is a joint of the {other[0]} "
                        f"configuration; this scenario is {ctx.configuration}: "

@@ -48,14 +48,16 @@ from bus.link import Link, open_link, parse_url
 from firmware_py.params import AdcParams
 from hil_tests.recorder import FAULT_EVENT, Recorder
 from hil_tests.recording import HostSignals, RunRecording, TelemetrySignals
-from hil_tests.results import host_link_figures
+from hil_tests.results import host_figures, host_link_figures
 from hil_tests.runlog import write_run_log
 from hil_tests.scenario import Scenario
 from hil_tests.scene import RobotScene
 from hil_tests.spec import (
+    JOINT_NAMES,
     PERIOD_NS,
     BenchSpec,
     build_host,
+    controller_of,
     duration_ns_of,
     spec_from_scenario,
     stand_angles_rad,
@@ -68,7 +70,6 @@ from host_pc.port import HostContext, HostPort, make_controller
 from host_pc.realtime import LoopReport, RealTimeLoop, histogram_dict
 from host_pc.startup import start_up
 from lucy_hil.errors import LinkError, WallTimeoutError
-from plant.mechanics import JOINT_NAMES
 
 #: How long the host waits for the robot's identity, s.
 IDENTIFY_TIMEOUT_S = 0.5
@@ -303,7 +304,7 @@ def _warm_up(spec: BenchSpec, context: HostContext, angles0: np.ndarray) -> None
     happens here, not in the real-time loop (a 3 ms first period made it skip six).
     The link's framing is warmed by the identify and start-up exchanges.
     """
-    trial = make_controller(spec.controller, context)
+    trial = make_controller(controller_of(spec), context)
     trial.step(None, 0)
     for k in range(1, 4):
         setpoints, _stats = trial.step(telemetry_from_angles(angles0, seq=k), k)
@@ -317,7 +318,8 @@ def _recording(scenario: Scenario, spec: BenchSpec, context: HostContext,
     rec = RunRecording(scenario.joint_names, capacity=max(1, len(rows)))
     host_signals = HostSignals(context.trajectory, spec.plant, spec.configuration)
     telemetry = TelemetrySignals()
-    single = spec.configuration == "single_support"
+    # a walk's sensor unit reports the world x of the centre of pressure: the ZMP too
+    single = spec.configuration in ("single_support", "ground")
     for k, msg, tau_cmd, angle, on_stand in rows:
         telemetry.update(msg, on_stand)
         host = host_signals(k, angle, None)
@@ -356,8 +358,7 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
     summary = build_summary(
         arrays, scenario, sim_time_ns=duration_ns, wall_time_s=report.wall_ns / 1e9,
         link_stats=link, unit_stats=units, log_sha256=sha, events=recorder.events,
-        host_stats={"saturations": int(sum(host.stats.saturation_counts)),
-                    "compute_ns_max": host.stats.compute_ns_max},
+        host_stats=host_figures(host),
         extra={"link_url": url, "link_kind": "external", "side": "host",
                "null_over_link": [*NULL_OVER_LINK,
                                   *(f"joints.*.{k}" for k in NULL_PER_JOINT_OVER_LINK)]},

@@ -61,15 +61,33 @@ class HostSignals:
     def __init__(self, trajectory: TabulatedTrajectory, true_params: PlantParams,
                  configuration: str) -> None:
         self.trajectory = trajectory
+        self._tau_ff: NDArray[np.float64] | None = None
+        if configuration == "ground":  # a walk: its own inverse dynamics (host_pc.walking),
+            # every row once (a real-time host records each period in its loop)
+            from host_pc.walking import GroundPlanner
+            plan = trajectory.plan  # type: ignore[attr-defined]
+            walk = GroundPlanner(true_params)
+            self._tau_ff = np.array([walk.joint_torques(plan, k) for k in range(len(plan.t_s))])
+            self._zmp = plan.zmp_plan_m
+            configuration = "single_support"  # its coordinates (hil_tests.spec)
         self.mechanics = Mechanics(true_params, configuration)  # type: ignore[arg-type]
         self._B = self.mechanics.rel_matrix
         self._off = self.mechanics.rel_offset
-        self._single = configuration == "single_support"
+        self._single = configuration == "single_support" and self._tau_ff is None
 
     def __call__(self, k: int, measured_rad: NDArray[np.float64] | None,
                  stats: CycleStats | None) -> dict[str, Any]:
         mech = self.mechanics
         q_des, w_des, wd_des = self.trajectory.sample(k)
+        if self._tau_ff is not None:
+            row = min(max(k, 0), len(self._tau_ff) - 1)
+            return {
+                "q_des_rad": self._B @ q_des, "qd_des_rad_s": self._B @ w_des,
+                "q_meas_rad": measured_rad if measured_rad is not None else _NAN6,
+                "tau_ff_nm": self._tau_ff[row],
+                "tau_cmd_nm": np.array(stats.tau_nm) if stats is not None else _NAN6,
+                "zmp_des_x_m": float(self._zmp[row]),
+            }
         return {
             "q_des_rad": self._B @ q_des + self._off, "qd_des_rad_s": self._B @ w_des,
             "q_meas_rad": measured_rad if measured_rad is not None else _NAN6,
@@ -109,6 +127,8 @@ class TelemetrySignals:
         self.p_meas = _NAN12.copy()
         self.status = np.zeros(regmap.N_UNITS, np.int64)
         self.zmp = self.body = np.nan
+        #: The sensor unit's feet forces (protocol 2.0): fy left, fy right, N.
+        self.feet = np.full(2, np.nan)
 
     def update(self, msg: Any, on_stand: bool) -> None:
         """Take a reply (anything but TELEMETRY is ignored); ``on_stand``: measured while
@@ -124,6 +144,8 @@ class TelemetrySignals:
         self.body = regmap.to_int16(s.body_angle) * 1e-4
         self.zmp = (np.nan if s.status & regmap.ST_COP_INVALID or on_stand
                     else regmap.to_int16(s.cop_x) * 1e-4)
+        self.feet[:] = [regmap.to_int16(w) * regmap.N_PER_FORCE_LSB
+                        for w in (s.fy_left, s.fy_right)]
 
     def units(self) -> dict[str, Any]:
         return {"p_des_pa": self.p_des * regmap.PA_PER_MBAR,
@@ -135,10 +157,13 @@ class TelemetrySignals:
         """Measured values in the plant's signals: the encoders' angles, the units'
         ADC pressures, the sensor unit's centre of pressure and body angle
         (docs/summary.md, "Over a link"); what the host cannot observe is NaN."""
-        return {"q_rad": q_meas, "qd_rad_s": _NAN6, "tau_nm": _NAN6,
-                "p_pa": self.p_meas * regmap.PA_PER_MBAR, "valves": np.zeros(12),
-                "zmp_x_m": self.zmp if single_support else np.nan,
-                "body_angle_rad": self.body, "air_drawn_kg": np.nan}
+        out = {"q_rad": q_meas, "qd_rad_s": _NAN6, "tau_nm": _NAN6,
+               "p_pa": self.p_meas * regmap.PA_PER_MBAR, "valves": np.zeros(12),
+               "zmp_x_m": self.zmp if single_support else np.nan,
+               "body_angle_rad": self.body, "air_drawn_kg": np.nan}
+        if np.isfinite(self.feet).all():  # the sensor unit's feet forces (walking)
+            out.update(zip(("fy_left_n", "fy_right_n"), self.feet.tolist(), strict=True))
+        return out
 
 
 #: ``(t_ns, row) -> None``: sees every recorded row (its signals by name), e.g. the live view.

@@ -38,6 +38,7 @@ from plant.floating import CONTACT_POINTS, JOINT_NAMES, N_DOF, FloatingMechanics
 from plant.ground import elastic_energy
 from plant.integrator import F_FROZEN, IX_M, IX_P, IX_W
 from plant.joints import AntagonisticJoint, geometry_row
+from plant.mechanics import Mechanics
 from plant.muscle import muscle_vector
 from plant.params import PlantParams
 from plant.plant import LucyPlant, PlantOutputs
@@ -74,6 +75,10 @@ WALKING_CONFIGURATIONS: tuple[str, ...] = ("ground",)
 #: foot point just touching the floor, nothing moves, until the release (a drop).
 STANDS: tuple[str, ...] = ("floor", "pinned")
 _HOLDS = {None: HOLD_FREE, "braced": HOLD_BRACED, "pinned": HOLD_PINNED}
+#: The walking plant's signals beyond plant.port.PLANT_SIGNALS (hil_tests.recorder):
+#: the hip's world position, each foot's ground force (heel + toe), the fall flag.
+WALKING_SIGNALS: tuple[str, ...] = ("hip_x_m", "hip_y_m", "fx_left_n", "fy_left_n",
+                                    "fx_right_n", "fy_right_n", "fallen")
 #: A standing pose (joint angles, deg, unit order): feet flat side by side, knees
 #: bent 20 deg, upper body upright; the default of the constructor.
 STANDING_POSE_DEG = (10.0, 20.0, -10.0, -10.0, 20.0, 10.0)
@@ -238,6 +243,30 @@ class WalkingPlant(LucyPlant):
             joint_angles_rad = np.radians(STANDING_POSE_DEG)
         self.place(joint_angles_rad, gauge_pressures_pa, joint_rates_rad_s)
 
+    def stand_pose(self, q: FloatArray, w: FloatArray, wdot: FloatArray,
+                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """For a sample of the host's walk (configuration ``"ground"``: the single-support
+        coordinates of :mod:`plant.mechanics` with the left foot standing, eq. 9, both
+        feet flat): the joint angles ``B q`` and rates ``B w`` in unit order, and the
+        joint torques that hold the robot at rest on the stand (:attr:`stand`): "floor" -
+        the statics (virtual work) of the braced pose against the floor's forces where it
+        comes to rest (:meth:`place`), so that the muscles carry what the floor does not;
+        "pinned" - the same (the robot is dropped from there: its muscles hold the
+        pose it will land in).
+        The accelerations ``wdot`` are not used: a stand holds the robot at rest (a
+        walk starts standing, at rest)."""
+        B = _GROUND_B
+        angles = B @ np.asarray(q, float)
+        rates = B @ np.asarray(w, float)
+        saved_x, saved_packed = self.x.copy(), self._packed.copy()
+        try:
+            self.place(angles, hold="braced")
+            tau, _ = self.mechanics.static_joint_torques(self.q, self.foot_forces())
+        finally:
+            self.x[:] = saved_x
+            self._packed[:] = saved_packed
+        return angles, rates, tau
+
     def put_on_stand(self, joint_angles_rad: FloatArray, gauge_pressures_pa: FloatArray,
                      joint_rates_rad_s: FloatArray) -> None:
         """Hold the robot in this pose until :meth:`release` (:attr:`stand` says how):
@@ -340,15 +369,22 @@ class WalkingPlant(LucyPlant):
                             (fx, fy), cop, body, self.air_drawn_kg)
 
     def signals(self) -> dict[str, Any]:
-        """The recorder's plant signals now (:data:`plant.port.PLANT_SIGNALS`); zmp_x_m
-        is the centre of pressure of the contact forces (nan without contact)."""
+        """The recorder's plant signals now (:data:`plant.port.PLANT_SIGNALS`, and
+        :data:`WALKING_SIGNALS`); zmp_x_m is the centre of pressure of the contact forces
+        (world x, nan without contact)."""
         mech = self.mechanics
         _, tau = self.derivatives()
         _, _, cop, body = self.sensor_pins()
-        return {"q_rad": mech.joint_angles(self.x[0:6]), "qd_rad_s": mech.joint_rates(self.x[6:12]),
-                "tau_nm": tau, "p_pa": self.x[IX_P].copy(), "valves": self._n_in - self._n_out,
+        f = self._contacts  # sensor_pins evaluated the contacts now
+        x = self.x
+        return {"q_rad": mech.joint_angles(x[0:6]), "qd_rad_s": mech.joint_rates(x[6:12]),
+                "tau_nm": tau, "p_pa": x[IX_P].copy(), "valves": self._n_in - self._n_out,
                 "zmp_x_m": cop, "body_angle_rad": body, "air_drawn_kg": self.air_drawn_kg,
-                "air_drawn_joint_kg": self.air_drawn_joints_kg()}
+                "air_drawn_joint_kg": self.air_drawn_joints_kg(),
+                "hip_x_m": float(x[WX_BASE]), "hip_y_m": float(x[WX_BASE + 1]),
+                "fx_left_n": float(f[0, 0] + f[1, 0]), "fy_left_n": float(f[0, 1] + f[1, 1]),
+                "fx_right_n": float(f[2, 0] + f[3, 0]), "fy_right_n": float(f[2, 1] + f[3, 1]),
+                "fallen": 0.0 if self._packed[WP_FALL] == FALL_NONE else 1.0}
 
     # --- fall -------------------------------------------------------------------------------
     @property
@@ -405,6 +441,11 @@ class WalkingPlant(LucyPlant):
     def external_work_j(self) -> float:
         """Work done on the robot by :meth:`apply_force` since :meth:`place` (J)."""
         return float(self.x[WX_EXTERNAL])
+
+
+#: Joint angles (unit order) of the ground configuration's coordinates, ``joint = B q``:
+#: the single-support matrix of plant.mechanics with the left foot standing flat.
+_GROUND_B = Mechanics(PlantParams.default(), "single_support").rel_matrix.copy()
 
 
 def _flat_foot_body_angle(mech: FloatingMechanics, phi: FloatArray) -> float:
