@@ -58,17 +58,22 @@ def _wait_for_line(proc: subprocess.Popen[bytes], marker: str, timeout_s: float)
 
 def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) -> int:
     passed = 0
+    stale: list[float] = []
     for i in range(n):
         time.sleep(0.5)  # the units' safe timeout and serve's restand (200 ms)
         s = run_host_over_link(load_scenario(path, link=url), out / f"host{i}", **rt_host).summary
         passed += bool(s["passed"])
+        stale.append(s["realtime"]["replies"]["stale_share"])
         worst = max(j["max_abs_tracking_error_deg"] for j in s["joints"].values())
         rt = s["realtime"]
         print(f"run {i + 1}: {'PASS' if s['passed'] else 'FAIL'}  ZMP "
               f"{s['zmp_x_m']['min'] * 100:+.2f}..{s['zmp_x_m']['max'] * 100:+.2f} cm  "
               f"max tracking error {worst:.2f} deg  deadline misses {rt['deadline_misses']} "
               f"({rt['periods_skipped']} periods skipped) of {rt['periods_run']}  periods "
-              f"without telemetry {s['link']['periods_without_telemetry']}", flush=True)
+              f"without telemetry {s['link']['periods_without_telemetry']}  stale fraction "
+              f"{rt['replies']['stale_share']:.4f}", flush=True)
+    print(f"stale fraction per run: {min(stale):.4f}..{max(stale):.4f} "
+          f"(mean {sum(stale) / n:.4f})")
     print(f"passed {passed} of {n} runs ({passed / n:.0%})")
     return 0
 
@@ -113,7 +118,11 @@ def main() -> int:
           f"{link['deadline_misses']}, skipped {result.loop.periods_skipped}")
     print("host wake-up latency (us): " + json.dumps(rt.get("latency_us")))
     print("host compute (us): " + json.dumps(rt.get("compute_us")))
-    print(f"stale telemetry periods: {link['stale_periods']}")
+    print(f"stale telemetry joint-periods: {link['stale_periods']}")
+    rep = rt.get("replies", {})
+    print(f"host telemetry answering the previous request: {rep.get('previous_request')}, "
+          f"an older one: {rep.get('older')}, none new: {rep.get('none')}; "
+          f"stale fraction {rep.get('stale_share', float('nan')):.4f}")
     serve_json = out / "serve" / "serve.json"
     if serve_json.exists():
         s = json.loads(serve_json.read_text())

@@ -56,6 +56,8 @@ class CobsDecoder(Decoder):
 
     def _feed(self, unit: bytes, core: Callable[[bytes, Collection[int]], _R],
               ) -> list[_R | BusProtocolError]:
+        if type(unit) is not bytes and not isinstance(unit, bytearray):
+            unit = bytes(unit)  # a memoryview (or any buffer) has no find()
         out: list[_R | BusProtocolError] = []
         buf = self._buf
         start = 0

@@ -12,13 +12,14 @@ mod M`` for a framing whose sequence field holds ``M`` values:
 
 * ``d == 0``: duplicate, dropped;
 * ``1 <= d <= M/2``: accepted; ``d - 1`` frames were lost (``sequence_gaps``);
-* ``M - d <= REORDER_WINDOW``: a late (reordered) frame, dropped — unless it is
-  the third late frame in a row, which means the peer restarted with numbers
-  just behind its old ones: accepted, ``resyncs`` counted;
-* otherwise the peer restarted its numbering: accepted, ``resyncs`` counted.
+* ``M - d <= REORDER_WINDOW``: a late (reordered or delayed) frame, dropped,
+  however many come in a row: an older setpoint is never applied;
+* otherwise (further back than the window): the peer restarted its numbering,
+  or more than half the sequence space was lost: accepted, ``resyncs`` counted.
 
 An IDENT_REQUEST or IDENTITY frame (a session starts with one) is always
-accepted and restarts the tracking from its number.
+accepted and restarts the tracking from its number: it is how a sender that
+restarted with numbers just behind its old ones re-syncs.
 """
 
 from __future__ import annotations
@@ -112,13 +113,12 @@ class Framing(ABC):
 class SeqTracker:
     """Applies the sequence rules to one peer's stream."""
 
-    __slots__ = ("modulus", "window", "newest", "_late_run")
+    __slots__ = ("modulus", "window", "newest")
 
     def __init__(self, modulus: int, window: int = params.REORDER_WINDOW) -> None:
         self.modulus = modulus
         self.window = min(window, modulus // 4)
         self.newest: int | None = None
-        self._late_run = 0
 
     def check(self, seq: int, stats: LinkStats, sync: bool = False) -> bool:
         """Whether to accept ``seq``; counts gaps, duplicates, late frames, resyncs.
@@ -127,7 +127,6 @@ class SeqTracker:
             if self.newest is not None and seq != (self.newest + 1) % self.modulus:
                 stats.resyncs += 1
             self.newest = seq
-            self._late_run = 0
             return True
         m = self.modulus
         d = (seq - self.newest) % m
@@ -136,19 +135,16 @@ class SeqTracker:
             return False
         if d <= m // 2:
             stats.sequence_gaps += d - 1
-        elif m - d <= self.window and self._late_run + 1 < params.LATE_RESYNC:
+        elif m - d <= self.window:
             stats.late_frames += 1
-            self._late_run += 1
             return False
         else:
             stats.resyncs += 1
         self.newest = seq
-        self._late_run = 0
         return True
 
     def reset(self) -> None:
         self.newest = None
-        self._late_run = 0
 
 
 class Endpoint:
@@ -268,3 +264,7 @@ class Endpoint:
     def reset_sequence(self) -> None:
         """Forget the peer's numbering (e.g. after the peer was replaced)."""
         self._rx.reset()
+
+    def reset_decoder(self) -> None:
+        """Forget any partial frame received so far (a new session's stream)."""
+        self._decoder = self.framing.decoder(self.accept)

@@ -163,6 +163,10 @@ class Link(ABC):
     def _close(self) -> None:  # noqa: B027 - a medium with nothing to release keeps it
         """Release the medium."""
 
+    def _start_session(self) -> None:  # noqa: B027 - a medium with sessions of its own
+        """Prepare the medium before a session's first request (:meth:`identify`);
+        a byte stream discards stale input and ends any frame left open."""
+
     def _now_ns(self) -> int:
         """The clock timeouts are measured on (the wall clock, or :meth:`use_clock`'s)."""
         clock = self._clock
@@ -319,10 +323,24 @@ class Link(ABC):
                     (frame.msg.ack - seq) % modulus == 0:  # type: ignore[union-attr]
                 return frame
 
+    #: IDENT_REQUESTs the newest :meth:`identify` sent (1: answered at the first).
+    identify_attempts = 0
+
     def identify(self, timeout_s: float = 0.5) -> Identity:
-        """Ask every unit for its identity; raises :class:`LinkError` saying what is
+        """Start a session: ask every unit for its identity (the IDENT_REQUEST re-syncs
+        the robot's sequence tracking, docs/protocol.md §7). Up to
+        :data:`bus.params.IDENTIFY_ATTEMPTS` requests, ``timeout_s`` each; the
+        timeout of the last one is raised. Raises :class:`LinkError` saying what is
         missing or mismatched."""
-        frame = self.exchange(IdentRequest(), timeout_s)
+        for attempt in range(1, params.IDENTIFY_ATTEMPTS + 1):
+            self.identify_attempts = attempt
+            self._start_session()
+            try:
+                frame = self.exchange(IdentRequest(), timeout_s)
+                break
+            except (WallTimeoutError, SimTimeoutError):
+                if attempt == params.IDENTIFY_ATTEMPTS:
+                    raise
         assert isinstance(frame.msg, Identity)
         problems = identity_problems(frame.msg)
         if problems:

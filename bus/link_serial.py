@@ -19,6 +19,7 @@ the other wrote before, :class:`bus.medium.SettledPort`).
 from __future__ import annotations
 
 import select
+import time
 from typing import Any
 
 import serial
@@ -55,6 +56,7 @@ class SerialLink(Link):
         """``(baud, rate_hz)`` of a URL (:class:`LinkError` when wrong)."""
         if not u.target:
             raise LinkError(f"{u.url!r}: serial:// needs {cls.TARGET_HELP}")
+        _check_url_target(u)
         p = UrlParams(u, cls.URL_PARAMS)
         return p.int("baud", params.SERIAL_DEFAULT_BAUD, 50, 100_000_000), rate_param(p)
 
@@ -73,6 +75,26 @@ class SerialLink(Link):
 
     def load(self) -> LoadReport:
         return cobs_framing.load_report(self.baud, self.rate_hz)
+
+    def _start_session(self) -> None:
+        """Before a session's first request: on the wall clock, discard the input
+        (replies meant for an earlier host; twice, :data:`bus.params.SESSION_SETTLE_NS`
+        apart, so the end of a reply the robot had queued goes too), forget any
+        partial frame, and send a leading delimiter, which ends whatever frame a
+        client that died mid-write left open in the robot's decoder (the robot
+        takes the empty frame for idle fill)."""
+        if self._clock is None:
+            reset = getattr(self.port, "reset_input_buffer", None)
+            if reset is not None:
+                try:
+                    reset()
+                    time.sleep(params.SESSION_SETTLE_NS / 1e9)
+                    reset()
+                except (serial.SerialException, OSError) as exc:
+                    raise LinkError(f"{self.url}: link lost: {exc}") from None
+        self.endpoint.reset_decoder()
+        self._write_unit(cobs_framing.DELIMITER)
+        self.stats.bytes_sent += len(cobs_framing.DELIMITER)
 
     def _write_unit(self, unit: bytes) -> None:
         try:
@@ -110,12 +132,37 @@ class SerialLink(Link):
         self.port.close()
 
 
+#: pyserial URL schemes whose target is HOST:PORT.
+_HOST_PORT_URLS = ("socket://", "rfc2217://")
+
+
+def _check_url_target(u: LinkUrl) -> None:
+    """A pyserial URL's HOST:PORT checked here (pyserial's own message for a bad
+    port names its logging options)."""
+    for prefix in _HOST_PORT_URLS:
+        if u.target.startswith(prefix):
+            host, sep, port = u.target[len(prefix):].partition("/")[0].rpartition(":")
+            if not sep or not host:
+                raise LinkError(f"{u.url!r}: {prefix} needs HOST:PORT")
+            if not port.isdigit() or not 1 <= int(port) <= 65535:
+                raise LinkError(f"{u.url!r}: PORT must be 1..65535, got {port!r}")
+
+
 def open_serial_port(url: str, target: str, baud: int) -> serial.SerialBase:
     """A pyserial port on ``target`` (a device or a pyserial URL), raw 8N1 at ``baud``,
-    never blocking on reads (:class:`LinkError` naming ``url`` when it cannot open)."""
+    never blocking on reads (:class:`LinkError` naming ``url`` when it cannot open).
+
+    A device is opened for this process alone (pyserial's ``exclusive``: an
+    advisory lock every lucy-hil process takes; a tool that ignores locks can
+    still open it): a second host on the same line would take half the replies."""
+    device = "://" not in target
     try:
-        return serial.serial_for_url(target, baudrate=baud, timeout=0, write_timeout=0.5)
+        return serial.serial_for_url(target, baudrate=baud, timeout=0, write_timeout=0.5,
+                                     **({"exclusive": True} if device else {}))
     except (serial.SerialException, ValueError, OSError) as exc:
+        if device and "exclusively lock" in str(exc):
+            raise LinkError(f"{url!r}: another process has {target} open (a host already "
+                            f"running on it?); one host per line") from None
         raise LinkError(f"{url!r}: cannot open {target!r}: {exc}") from None
 
 

@@ -7,7 +7,9 @@ too, so both apply a fault the same way): every unit the robot reads (direction
 :attr:`Medium.fault` hook, a :data:`MediumFault`, which may alter it or lose it
 (counted in :attr:`Medium.lost_units`). A unit is a USB packet on ``emu://``
 (in the FX2 channel's microframe), the bytes of one read or write on a byte
-stream, a ``can.Message`` on CAN. A CAN medium keeps a :attr:`Medium.trace` of
+stream, a ``can.Message`` on CAN. A unit the robot writes that its port could
+not send (a host that stopped reading: the port drops it whole rather than
+block) is counted in :attr:`Medium.dropped_units`. A CAN medium keeps a :attr:`Medium.trace` of
 every frame the robot received or sent, after the fault, stamped with the
 medium's clock (a sniffer at the robot's connector).
 
@@ -87,6 +89,8 @@ class Medium:
         self.fault: MediumFault | None = None
         self.lost_units = 0
         self.corrupted_units = 0
+        #: Units the robot wrote that its port dropped (the peer did not drain it).
+        self.dropped_units = 0
         #: ``(t_ns, unit)`` of every unit received or sent at the robot (when traced).
         self.trace: list[tuple[int, Any]] | None = [] if traced else None
         #: The interface name a trace log gives these units (CAN: candump's).
@@ -136,7 +140,11 @@ class MediumBytePort:
         out = self.medium.pass_unit("in", data)
         if not out:
             return 0
-        return self.port.write(out) or 0
+        n = self.port.write(out)
+        if n == 0:  # the port dropped it (None: pyserial took it)
+            self.medium.dropped_units += 1
+            return 0
+        return len(out) if n is None else n
 
     def fileno(self) -> int:
         return int(self.port.fileno())  # type: ignore[attr-defined]
@@ -157,7 +165,12 @@ class MediumFramePort:
     def send(self, msg: Any, timeout: float | None = None) -> None:
         out = self.medium.pass_unit("in", msg)
         if out is not None:
-            self.bus.send(out)
+            import can
+
+            try:
+                self.bus.send(out, timeout=0)
+            except can.CanError:  # the transmit queue is full: nobody takes the frames
+                self.medium.dropped_units += 1
 
     def recv(self, timeout: float | None = None) -> Any:
         while True:

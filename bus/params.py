@@ -23,12 +23,18 @@ RATE_HZ = 2000
 PERIOD_NS = 1_000_000_000 // RATE_HZ
 
 #: Sequence numbers: a frame whose sequence is at most this many behind the newest
-#: accepted one is a late (reordered) frame and dropped; a jump further back is
-#: taken as the peer restarting (a resync): accepted and counted.
+#: accepted one is a late (reordered) frame and dropped, however many come; a jump
+#: further back is taken as the peer restarting (a resync): accepted and counted. A
+#: peer that restarts with numbers just behind its old ones re-syncs through IDENT
+#: (docs/protocol.md §7).
 REORDER_WINDOW = 16
-#: The third late frame in a row is taken as the peer having restarted with
-#: numbers just behind its old ones: accepted, and the tracking follows it.
-LATE_RESYNC = 3
+#: IDENT_REQUESTs :meth:`bus.link.Link.identify` sends before it gives up: a first one
+#: lost (say, to a line in a state nobody foresaw) does not end the session.
+IDENTIFY_ATTEMPTS = 2
+#: A serial host starting a session discards its input twice, this far apart, so that
+#: the end of a reply the robot had queued for a host that died (written as soon as the
+#: emptied buffer has room: the robot polls every 125 us) goes too.
+SESSION_SETTLE_NS = 2_000_000
 #: First sequence number a sender uses (never 0: a DPRAM powers up with its
 #: sequence words at 0, and a unit ignores a block whose sequence it already holds).
 FIRST_SEQ = 1

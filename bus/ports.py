@@ -16,7 +16,6 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
-import select
 import socket
 import struct
 import termios
@@ -61,22 +60,64 @@ class FramePort(Protocol):
         """Release the bus."""
 
 
-class FdPort:
+class _WholeWrites:
+    """Writes that never block and never cut a frame: what the kernel does not take
+    at once waits (:attr:`_rest`, the end of one write at most) and is sent before
+    anything else; a write that finds such a rest still waiting is dropped whole and
+    counted (:attr:`dropped_writes`, :attr:`dropped_bytes`). A serial gateway writes
+    one reply per call, so a reader that stops reading loses whole replies, each
+    counted, and one that reads on gets every reply it is sent intact."""
+
+    dropped_writes: int
+    dropped_bytes: int
+    _rest: bytes
+
+    def _send_now(self, data: bytes | memoryview) -> int:  # pragma: no cover - overridden
+        """Bytes of ``data`` the kernel took without waiting (0 when none)."""
+        raise NotImplementedError
+
+    def flush_rest(self) -> bool:
+        """Send what is left of the previous write; True when nothing is left."""
+        rest = self._rest
+        if rest:
+            self._rest = rest[self._send_now(rest):]
+        return not self._rest
+
+    def write(self, data: bytes, /) -> int:
+        if not self.flush_rest():
+            self.dropped_writes += 1
+            self.dropped_bytes += len(data)
+            return 0
+        n = self._send_now(data)
+        if n == 0 and data:
+            self.dropped_writes += 1
+            self.dropped_bytes += len(data)
+            return 0
+        if n < len(data):
+            self._rest = bytes(data[n:])
+        return len(data)
+
+
+class FdPort(_WholeWrites):
     """A non-blocking file descriptor as a :class:`BytePort` (the master side of a pty).
 
-    Writes that the other side does not drain are dropped (``dropped_bytes``)
-    rather than block the caller. The descriptor is closed by :meth:`close` only
+    Writes never block: a reply the other side does not drain is dropped whole and
+    counted (:class:`_WholeWrites`). The descriptor is closed by :meth:`close` only
     when ``owns`` is true.
     """
 
     def __init__(self, fd: int, owns: bool = True) -> None:
         self.fd = fd
         self.owns = owns
+        self.dropped_writes = 0
         self.dropped_bytes = 0
+        self._rest = b""
         os.set_blocking(fd, False)
 
     @property
     def in_waiting(self) -> int:
+        if self._rest:
+            self.flush_rest()
         buf = fcntl.ioctl(self.fd, termios.FIONREAD, b"\0\0\0\0")
         return int(struct.unpack("i", buf)[0])
 
@@ -90,17 +131,15 @@ class FdPort:
                 return b""
             raise
 
-    def write(self, data: bytes, /) -> int:
-        view = memoryview(data)
-        done = 0
-        while done < len(view):
-            try:
-                done += os.write(self.fd, view[done:])
-            except BlockingIOError:
-                if not select.select([], [self.fd], [], 0.01)[1]:
-                    self.dropped_bytes += len(view) - done
-                    break
-        return done
+    def _send_now(self, data: bytes | memoryview) -> int:
+        try:
+            return os.write(self.fd, data)
+        except BlockingIOError:
+            return 0
+        except OSError as exc:  # EIO: nobody holds the other side of the pty
+            if exc.errno == errno.EIO:
+                return 0
+            raise
 
     def fileno(self) -> int:
         return self.fd
@@ -147,17 +186,25 @@ def open_pty(url: str, keep_slave: bool = False) -> PtyPair:
     return PtyPair(FdPort(master), path, slave if keep_slave else None)
 
 
-class TcpServerPort:
-    """A listening TCP socket as a :class:`BytePort` for a serial gateway: it accepts
-    one host at a time (pyserial ``socket://`` URLs); while none is connected
-    nothing arrives and replies are dropped."""
+class TcpServerPort(_WholeWrites):
+    """A listening TCP socket as a :class:`BytePort` for a serial gateway: it serves
+    one host connection at a time (``tcp://HOST:PORT``, pyserial ``socket://``).
+
+    Nothing here blocks: the listener and the connection are non-blocking, an idle
+    poll leaves the host connected, and a reply the host does not drain is dropped
+    whole and counted (:class:`_WholeWrites`). While a host is connected, another
+    one is accepted and closed at once (it reads end-of-file; :attr:`refused`
+    counts them) rather than left waiting in the backlog. While none is connected
+    nothing arrives and replies are dropped (not counted: nobody asked for them).
+    :meth:`fileno` is the descriptor to wait on: the connection's, else the
+    listener's (a new host)."""
 
     def __init__(self, bind: str, port: int) -> None:
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         try:
             self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self.listener.bind((bind, port))
-            self.listener.listen(1)
+            self.listener.listen(4)
         except OSError:
             self.listener.close()
             raise
@@ -165,37 +212,53 @@ class TcpServerPort:
         self.address: tuple[str, int] = self.listener.getsockname()[:2]
         self.conn: socket.socket | None = None
         self.connections = 0
+        #: Hosts that connected while another was served (closed at once).
+        self.refused = 0
+        self.dropped_writes = 0
+        self.dropped_bytes = 0
+        self._rest = b""
         self._buf = bytearray()
 
     def _accept(self) -> None:
-        try:
-            conn, _ = self.listener.accept()
-        except (BlockingIOError, InterruptedError):
-            return
-        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.settimeout(0.05)  # sends; receives never block (MSG_DONTWAIT)
-        self.conn = conn
-        self.connections += 1
+        while True:
+            try:
+                conn, _ = self.listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ECONNABORTED: the host gave up before we took it
+                continue
+            if self.conn is not None:
+                conn.close()  # one host at a time: the second reads end-of-file
+                self.refused += 1
+                continue
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.conn = conn
+            self.connections += 1
+            self._rest = b""  # the end of a reply meant for the previous host
 
     def _drop(self) -> None:
         if self.conn is not None:
             self.conn.close()
             self.conn = None
+        self._rest = b""
 
     @property
     def in_waiting(self) -> int:
-        if self.conn is None:
-            self._accept()
-        if self.conn is not None:
+        self._accept()
+        conn = self.conn
+        if conn is not None:
+            if self._rest:
+                self.flush_rest()
             try:
-                data = self.conn.recv(65536, socket.MSG_DONTWAIT)
+                data = conn.recv(65536)
                 if data:
                     self._buf += data
                 else:
                     self._drop()  # the host hung up
             except (BlockingIOError, InterruptedError):
                 pass
-            except OSError:
+            except OSError:  # reset by the host
                 self._drop()
         return len(self._buf)
 
@@ -207,12 +270,23 @@ class TcpServerPort:
     def write(self, data: bytes, /) -> int:
         if self.conn is None:
             return 0
+        return super().write(data)
+
+    def _send_now(self, data: bytes | memoryview) -> int:
+        conn = self.conn
+        if conn is None:
+            return 0
         try:
-            self.conn.sendall(data)
+            return conn.send(data)
+        except (BlockingIOError, InterruptedError):
+            return 0
         except OSError:
             self._drop()
             return 0
-        return len(data)
+
+    def fileno(self) -> int:
+        conn = self.conn
+        return conn.fileno() if conn is not None else self.listener.fileno()
 
     def close(self) -> None:
         self._drop()

@@ -114,6 +114,11 @@ class _TapLink:
         self._first = first
         #: Sequence number of the first request sent through it (period 0's).
         self.first_seq: int | None = None
+        #: Sequence number of the newest request sent through it.
+        self.last_seq: int | None = None
+        #: Periods whose telemetry answered the newest request before them
+        #: (``previous_request``), an older one (``older``), or none came (``none``).
+        self.replies = {"previous_request": 0, "older": 0, "none": 0}
         self._stand_tick: int | None = None
 
     @property
@@ -137,7 +142,22 @@ class _TapLink:
         seq = self.link.send(msg)
         if self.first_seq is None:
             self.first_seq = seq
+        self.last_seq = seq
         return seq
+
+    def classify(self, previous_seq: int | None) -> None:
+        """Count what this period's telemetry answered (:attr:`replies`);
+        ``previous_seq``: the newest request sent before the period began (None at
+        period 0: the start-up's, not counted)."""
+        frame = self.last
+        if previous_seq is None:
+            return
+        if frame is None:
+            self.replies["none"] += 1
+        elif getattr(frame.msg, "ack", None) == previous_seq:
+            self.replies["previous_request"] += 1
+        else:
+            self.replies["older"] += 1
 
     def on_stand(self, msg: Any) -> bool:
         """Whether a reply was measured while the stand held the robot: it answers a
@@ -218,8 +238,8 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        ident, report, link_stats = _host_session(url, spec, context, host, duration_ns, skip,
-                                                  rows, cpu, rt_priority, on_start)
+        ident, report, link_stats, replies = _host_session(
+            url, spec, context, host, duration_ns, skip, rows, cpu, rt_priority, on_start)
     finally:
         if gc_was_enabled:
             gc.enable()
@@ -239,7 +259,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
                                       "side": "host (real time over a link)", "link": url})
         files.append(log)
     summary = _summary(scenario, spec, host, arrays, recorder, rows, report, link_stats, url,
-                       sha, missed, duration_ns)
+                       sha, missed, duration_ns, replies)
     summary["notes"] = notes
     if out_dir is not None:
         write_summary(Path(out_dir) / "summary.json", summary)
@@ -250,7 +270,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
 def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPort,
                   duration_ns: int, skip: set[int], rows: list[Row], cpu: int | None,
                   rt_priority: int | None, on_start: Callable[[], None] | None,
-                  ) -> tuple[messages.Identity, LoopReport, Any]:
+                  ) -> tuple[messages.Identity, LoopReport, Any, dict[str, int]]:
     """Identify, start up, run the loop; the link is closed when it returns."""
     with open_link(url) as link:
         ident = identify(link)
@@ -271,7 +291,9 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
             if k in skip:
                 rows.append((k, None, None, observed(), False))
                 return
+            previous = tap.last_seq
             stats = cycle(k)  # re-homing configuration included
+            tap.classify(previous)
             msg = tap.last.msg if tap.last is not None else None
             rows.append((k, msg, stats.tau_nm if stats is not None else None, observed(),
                          tap.on_stand(msg)))
@@ -280,7 +302,7 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
         if on_start is not None:
             on_start()
         report = loop.run(work, duration_ns)
-        return ident, report, link.stats
+        return ident, report, link.stats, dict(tap.replies)
 
 
 #: (period, telemetry, torques, joint angles, telemetry measured while the stand held the
@@ -327,7 +349,8 @@ def _recording(scenario: Scenario, spec: BenchSpec, context: HostContext,
 
 def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], recorder: Recorder,
              rows: list[Row], report: LoopReport, st: Any,
-             url: str, sha: str, missed: int, duration_ns: int) -> dict[str, Any]:
+             url: str, sha: str, missed: int, duration_ns: int,
+             replies: dict[str, int]) -> dict[str, Any]:
     link = {
         **host_link_figures(st, host.stats),
         "deadline_misses": report.deadline_misses,
@@ -347,6 +370,8 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
                        "max": float(report.compute_ns.max()) / 1e3 if report.compute_ns.size
                        else 0.0},
         "histogram_us": histogram_dict(report.histogram),
+        "replies": {**replies, "stale_share": (replies["older"] + replies["none"])
+                    / max(sum(replies.values()), 1)},
         "setup": {"affinity": report.setup.affinity, "scheduler": report.setup.scheduler,
                   "gc": report.setup.gc, "timer_slack": report.setup.timer_slack},
     }

@@ -350,6 +350,60 @@ def test_robot_sequence_rules(robot: Robot) -> None:
         assert after["sequence_gaps"] - before["sequence_gaps"] >= 2
 
 
+def _send_at(robot: Robot, msg: Message, seq: int) -> None:
+    for u in _framing(robot).encode(msg, seq):
+        robot.link.send_raw(u)
+    robot.settle(2)
+
+
+def test_robot_never_applies_late_setpoints_however_many(robot: Robot) -> None:
+    """docs/protocol.md §7: a setpoint frame older than the newest accepted one (within
+    the reorder window) is never applied, however many come in a row (the rule once
+    took the third late frame in a row as a restarted host)."""
+    m = _framing(robot).seq_modulus
+    ep = robot.link.endpoint
+    _echo_after(robot, _sp(70))
+    newest = ep.take_seq()
+    _send_at(robot, _sp(80), newest)
+    gw = robot.gateway_endpoint
+    before = gw.stats.as_dict() if gw is not None else None
+    late = [(newest - k) % m for k in (3, 6, 9, 12, 15)]
+    for i, seq in enumerate(late):
+        _send_at(robot, _sp(900 + i), seq)
+    robot.link.recv_all()
+    # the next request continues after the newest: in order, no gap
+    ep._next_seq = (newest + 1) % m
+    tm = robot.exchange(_sp(80)).msg
+    assert isinstance(tm, Telemetry)
+    assert all((j.seq_echo - newest) % m <= m // 2 for j in tm.joints), \
+        [j.seq_echo for j in tm.joints]
+    if robot.fake is not None:  # the units still hold the newest values, not a late one
+        assert [j.angle for j in tm.joints] == [80 + u for u in range(6)]
+    if gw is not None and before is not None:
+        after = gw.stats.as_dict()
+        assert after["late_frames"] - before["late_frames"] == len(late)
+        assert after["resyncs"] == before["resyncs"]
+
+
+def test_a_restarted_host_resyncs_through_identify(robot: Robot) -> None:
+    """A host that starts again numbers its frames just behind the old newest; its
+    IDENT_REQUEST is always accepted and restarts the tracking, so its setpoints
+    apply at once (docs/protocol.md §7)."""
+    m = _framing(robot).seq_modulus
+    ep = robot.link.endpoint
+    _echo_after(robot, _sp(110))
+    newest = ep.take_seq()
+    _send_at(robot, _sp(120), newest)
+    robot.link.recv_all()
+    ep._next_seq = (newest - 10) % m  # the new session's numbers: behind the old ones
+    ident = robot.link.identify(robot.reply_timeout_s)
+    assert len(ident.units) == regmap.N_UNITS
+    tm = _echo_after(robot, _sp(130))
+    assert all((j.seq_echo - newest) % m > m // 2 for j in tm.joints)  # behind: the new ones
+    if robot.fake is not None:
+        assert [j.angle for j in tm.joints] == [130 + u for u in range(6)]
+
+
 def test_robot_survives_garbage(robot: Robot) -> None:
     framing = _framing(robot)
     rng = random.Random(9)

@@ -1,0 +1,221 @@
+"""The live links under abuse (issue 13): the TCP endpoint, replies a host does not read,
+half frames left by a dead client, a second process on the port, the sequence rule and
+COBS decoding of any buffer. Every port here is loopback or a pty of this process."""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import time
+
+import pytest
+
+from bus import golden
+from bus.cobs_framing import CobsDecoder, CobsFraming
+from bus.endpoint import SeqTracker
+from bus.link import open_link
+from bus.messages import REQUEST_TYPES
+from bus.ports import FdPort, TcpServerPort, open_pty
+from bus.stats import LinkStats
+from hil_tests.conformance.harness import PairedRobot
+from lucy_hil.errors import LinkError
+
+TELEMETRY_UNIT = CobsFraming().encode(golden.TELEMETRY, 7)[0]
+SETPOINTS_UNIT = CobsFraming().encode(golden.SETPOINTS, 7)[0]
+
+
+def _wait_readable(sock: socket.socket, timeout_s: float = 2.0) -> bytes:
+    ready, _, _ = select.select([sock], [], [], timeout_s)
+    return sock.recv(65536) if ready else b"<nothing>"
+
+
+# --- item 9: COBS decoding of any buffer ------------------------------------------------------
+@pytest.mark.parametrize("kind", [bytes, bytearray, memoryview])
+def test_cobs_decoder_takes_any_buffer(kind: type) -> None:
+    stream = SETPOINTS_UNIT * 2
+    want = CobsDecoder(REQUEST_TYPES).feed(stream)
+    assert len(want) == 2 and all(isinstance(r, tuple) for r in want)
+    for feed in ("feed", "feed_images"):
+        dec = CobsDecoder(REQUEST_TYPES)
+        got = getattr(dec, feed)(kind(stream[:5])) + getattr(dec, feed)(kind(stream[5:]))
+        assert len(got) == 2 and all(isinstance(r, tuple) for r in got), got
+
+
+# --- item 5: the sequence rule -------------------------------------------------------------------
+def test_late_frames_are_never_accepted_however_many_in_a_row() -> None:
+    """seq 998, 995, 992 after 1001: all late (the third was once taken as a resync)."""
+    st = LinkStats()
+    rx = SeqTracker(1 << 16)
+    assert rx.check(1001, st)
+    assert [rx.check(s, st) for s in (998, 995, 992, 990, 987, 986)] == [False] * 6
+    assert st.late_frames == 6 and st.resyncs == 0
+    assert rx.check(1002, st) and st.sequence_gaps == 0
+    # a jump further back than the window is a sender that restarted: accepted
+    assert rx.check(100, st) and st.resyncs == 1
+    # and a session start (IDENT) restarts the tracking whatever its number
+    assert rx.check(97, st, sync=True) and rx.check(98, st)
+
+
+def test_the_rule_is_the_same_for_messages_and_word_images() -> None:
+    from bus.endpoint import Endpoint
+
+    framing = CobsFraming()
+    for feed in ("feed", "feed_images"):
+        ep = Endpoint(framing, "robot")
+        accepted = []
+        for seq in (1001, 998, 995, 992, 1002):
+            for unit in framing.encode(golden.SETPOINTS, seq):
+                accepted += [f.seq for f in getattr(ep, feed)(unit, 0)]
+        assert accepted == [1001, 1002], feed
+        assert ep.stats.late_frames == 3 and ep.stats.resyncs == 0
+
+
+# --- item 1: the TCP endpoint ---------------------------------------------------------------
+def test_tcp_endpoint_keeps_a_quiet_host_and_carries_its_bytes() -> None:
+    """An idle poll neither blocks nor drops the connection (it once waited 50 ms and
+    then hung up on the host)."""
+    port = TcpServerPort("127.0.0.1", 0)
+    client = socket.create_connection(port.address, timeout=2.0)
+    try:
+        deadline = time.monotonic() + 2.0
+        while port.conn is None and time.monotonic() < deadline:
+            assert port.in_waiting == 0
+        assert port.conn is not None
+        for _ in range(5):  # nothing sent: the host stays connected
+            assert port.in_waiting == 0
+        assert port.conn is not None and port.connections == 1
+        client.sendall(SETPOINTS_UNIT)
+        deadline = time.monotonic() + 2.0
+        while port.in_waiting < len(SETPOINTS_UNIT) and time.monotonic() < deadline:
+            pass
+        assert port.read(1000) == SETPOINTS_UNIT
+        assert port.write(TELEMETRY_UNIT) == len(TELEMETRY_UNIT)
+        assert _wait_readable(client) == TELEMETRY_UNIT
+    finally:
+        client.close()
+        port.close()
+
+
+def test_tcp_endpoint_refuses_a_second_host_and_says_so() -> None:
+    port = TcpServerPort("127.0.0.1", 0)
+    first = socket.create_connection(port.address, timeout=2.0)
+    second = None
+    try:
+        deadline = time.monotonic() + 2.0
+        while port.conn is None and time.monotonic() < deadline:
+            port.in_waiting  # noqa: B018 - accepts
+        second = socket.create_connection(port.address, timeout=2.0)
+        deadline = time.monotonic() + 2.0
+        while port.refused == 0 and time.monotonic() < deadline:
+            port.in_waiting  # noqa: B018
+        assert port.refused == 1 and port.connections == 1
+        assert _wait_readable(second) == b""  # closed at once: not starved silently
+        first.sendall(SETPOINTS_UNIT)  # the first host is still served
+        deadline = time.monotonic() + 2.0
+        while port.in_waiting < len(SETPOINTS_UNIT) and time.monotonic() < deadline:
+            pass
+        assert port.read(1000) == SETPOINTS_UNIT
+    finally:
+        first.close()
+        if second is not None:
+            second.close()
+        port.close()
+
+
+def test_tcp_reply_to_a_host_that_does_not_read_is_dropped_whole_and_counted() -> None:
+    port = TcpServerPort("127.0.0.1", 0)
+    client = socket.create_connection(port.address, timeout=2.0)
+    client.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    try:
+        deadline = time.monotonic() + 2.0
+        while port.conn is None and time.monotonic() < deadline:
+            port.in_waiting  # noqa: B018
+        assert port.conn is not None
+        port.conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)  # fill it soon
+        n = 3000
+        for _ in range(n):
+            port.write(TELEMETRY_UNIT)
+        assert port.dropped_writes > 0
+        _drain_and_check(client.fileno(), n, port, sock=client)
+    finally:
+        client.close()
+        port.close()
+
+
+# --- item 2: a pty whose host stopped reading -----------------------------------------------
+def _drain_and_check(fd: int, n: int, port: FdPort | TcpServerPort,
+                     sock: socket.socket | None = None) -> None:
+    """Read everything the reader side holds while the port flushes what it queued:
+    every reply arrives whole, and arrived + dropped = written."""
+    from bus.messages import REPLY_TYPES
+
+    dec = CobsDecoder(REPLY_TYPES)
+    frames = errors = 0
+    idle_since = time.monotonic()
+    while time.monotonic() - idle_since < 0.3:
+        port.in_waiting  # noqa: B018 - serve's poll: flushes the queued rest
+        if select.select([fd], [], [], 0.01)[0]:
+            data = sock.recv(65536) if sock is not None else os.read(fd, 65536)
+            if not data:
+                break
+            for r in dec.feed(data):
+                if isinstance(r, tuple):
+                    frames += 1
+                else:
+                    errors += 1
+            idle_since = time.monotonic()
+    assert errors == 0, "a reply was cut: the host would see a damaged frame"
+    assert frames + port.dropped_writes == n, (frames, port.dropped_writes)
+    assert port.dropped_bytes == port.dropped_writes * len(TELEMETRY_UNIT)
+
+
+def test_pty_replies_nobody_reads_are_dropped_whole_and_counted() -> None:
+    pty = open_pty("serial://pty", keep_slave=True)
+    try:
+        slave = os.open(pty.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            n = 2000  # far more than the pty holds
+            for _ in range(n):
+                pty.master.write(TELEMETRY_UNIT)
+            assert pty.master.dropped_writes > 0
+            _drain_and_check(slave, n, pty.master)
+        finally:
+            os.close(slave)
+    finally:
+        pty.close()
+
+
+# --- item 3: a half frame left by a client that died ---------------------------------------
+def test_identify_after_a_half_frame_left_on_the_line() -> None:
+    robot = PairedRobot("serial://pty")
+    try:
+        robot.link.identify(robot.reply_timeout_s)
+        half = CobsFraming().encode(golden.SETPOINTS, 99)[0][:20]
+        robot.link.send_raw(half)  # a client died mid-frame
+        robot.settle()
+        ident = robot.link.identify(robot.reply_timeout_s)  # first try, no retry needed
+        assert len(ident.units) == 7
+        assert robot.link.identify_attempts == 1
+    finally:
+        robot.close()
+
+
+# --- item 4: one host per port -----------------------------------------------------------------
+def test_a_second_host_on_the_same_serial_device_is_refused() -> None:
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    try:
+        with open_link(f"serial://{path}"):
+            with pytest.raises(LinkError, match="another process"):
+                open_link(f"serial://{path}")
+        with open_link(f"serial://{path}"):  # released when the first host closed
+            pass
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_socket_url_with_a_bad_port_is_one_line() -> None:
+    with pytest.raises(LinkError, match="PORT must be 1..65535"):
+        open_link("serial://socket://127.0.0.1:99999")
