@@ -132,13 +132,8 @@ def _run_arguments(parser: argparse.ArgumentParser) -> None:
          "figures; exit 0 when every criterion passes, 1 when one fails, 2 on bad input",
          _run_arguments)
 def _run(args: argparse.Namespace) -> int:
-    import time
-
-    from tqdm import tqdm
-
-    from hil_tests.runner import run_scenario
+    from hil_tests.runlog import abandon_output, begin_output
     from hil_tests.scenario import load_scenario
-    from hil_tests.summary import format_summary
 
     scenario = load_scenario(args.scenario, seed=args.seed, duration_s=args.duration,
                              link=args.link)
@@ -146,10 +141,35 @@ def _run(args: argparse.Namespace) -> int:
         from host_pc.port import load_controller
 
         load_controller(args.controller)  # a bad name is one line, before anything runs
-    out = args.out or f"out/{scenario.name}"
+    out = f"out/{scenario.name}" if args.out is None else args.out
     from hil_tests.host_run import needs_external_robot
 
-    if needs_external_robot(scenario.link):
+    over_link = needs_external_robot(scenario.link)
+    if over_link:
+        _check_realtime(args)
+    # the folder is checked, and marked in progress, before anything runs
+    for note in begin_output(out, f"lucy-hil run {scenario.name} (seed {scenario.seed})"
+                             + (f" --link {scenario.link}" if over_link else "")):
+        print(f"lucy-hil run: note: {note}", file=sys.stderr)
+    try:
+        return _run_in_folder(scenario, out, args, over_link)
+    except LucyHilError:
+        abandon_output(out)  # the folder as it was, unless something was written
+        raise
+
+
+def _run_in_folder(scenario: object, out: str, args: argparse.Namespace,
+                   over_link: bool) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from hil_tests.runner import run_scenario
+    from hil_tests.scenario import Scenario
+    from hil_tests.summary import format_summary
+
+    assert isinstance(scenario, Scenario)
+    if over_link:
         return _run_over_link(scenario, out, args)
     bar = tqdm(total=None, unit="ms", desc=f"{scenario.name} (virtual time)", delay=2.0,
                leave=False, file=sys.stderr, mininterval=0.5)
@@ -179,7 +199,6 @@ def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
     from hil_tests.summary import format_summary
 
     assert isinstance(scenario, Scenario)
-    _check_realtime(args)
     print(f"lucy-hil run: host in real time over {scenario.link}; identifying the robot...",
           flush=True)
     result = run_host_over_link(
@@ -234,12 +253,15 @@ def _serve(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    from hil_tests.runlog import check_output_dir
     from hil_tests.scenario import load_scenario
-    from hil_tests.serve import ServedRobot
+    from hil_tests.serve import ServedRobot, check_duration
 
     _check_realtime(args)
+    check_duration(args.duration, "--duration")
     scenario = load_scenario(args.scenario, seed=args.seed)
-    out = args.out or f"out/serve-{scenario.name}"
+    out = f"out/serve-{scenario.name}" if args.out is None else args.out
+    check_output_dir(out)  # before the warm-up; marked in progress when serving starts
     robot = ServedRobot(scenario, args.link, bind=args.bind)
     port = robot.port
     print(f"lucy-hil serve: {scenario.name} robot on {port.description}", flush=True)

@@ -3,7 +3,7 @@
 ``lucy-hil run SCENARIO --link URL`` with a URL the in-process bench cannot
 serve itself (:func:`needs_external_robot`: a serial device or pyserial URL
 other than ``serial://pty`` and ``loop://``, a CAN interface other than
-``virtual``) comes here: ``lucy-hil serve`` in another process, or the real
+``virtual``, any ``tcp://HOST:PORT``) comes here: ``lucy-hil serve`` in another process, or the real
 robot, is on the other end.
 
 1. ``link.identify()``: every unit answers with the right kind, index and
@@ -48,7 +48,7 @@ from firmware_py.params import AdcParams
 from hil_tests.recorder import FAULT_EVENT, Recorder
 from hil_tests.recording import HostSignals, RunRecording, TelemetrySignals
 from hil_tests.results import host_link_figures
-from hil_tests.runlog import write_run_log
+from hil_tests.runlog import begin_output, end_output, write_run_log
 from hil_tests.scenario import Scenario
 from hil_tests.spec import (
     PERIOD_NS,
@@ -83,7 +83,7 @@ def needs_external_robot(url: str) -> bool:
         return u.target != "pty" and not u.target.startswith("loop://")
     if u.scheme == "can":
         return u.target.partition("/")[0] != "virtual"
-    return False
+    return u.scheme == "tcp"  # lucy-hil serve --link tcp://:PORT listens
 
 
 @dataclass
@@ -229,6 +229,8 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     target = _HostFaults(spec)
     notes = [note for fault in scenario.timed_faults()
              if (note := fault.schedule(target)) is not None]
+    if out_dir is not None:  # writable, and marked in progress, before the robot is asked
+        notes += begin_output(out_dir, f"lucy-hil run {scenario.name} --link {url}")
     skip = target.skip
     rows: list[Row] = []
     # The garbage collector is paused from before the start-up on (the loop would pause
@@ -251,7 +253,6 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     sha = ""
     if out_dir is not None:
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
         log = out / "run.mcap"
         sha = write_run_log(log, arrays, scenario.joint_names, events=recorder.events,
                             groups=("host", "units"),
@@ -264,6 +265,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     if out_dir is not None:
         write_summary(Path(out_dir) / "summary.json", summary)
         files.append(Path(out_dir) / "summary.json")
+        end_output(out_dir, files)
     return HostRunResult(summary, arrays, report, ident, files)
 
 

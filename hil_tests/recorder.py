@@ -250,33 +250,58 @@ new one of the same size started, so recording never copies what it holds
         return ev
 
     def as_arrays(self) -> dict[str, NDArray[Any]]:
-        """Copies of the recorded columns: :data:`TIME_COLUMN` and every signal,
-        each in its declared dtype ((n,) for scalars, (n, width) otherwise)."""
+        """Copies of the recorded columns held (every row not handed out by
+        :meth:`take_full`): :data:`TIME_COLUMN` and every signal, each in its
+        declared dtype ((n,) for scalars, (n, width) otherwise)."""
         i = self._i
         bufs = [b for b, _ in self._full] + [self._buf[:i]]
         buf = np.concatenate(bufs) if len(bufs) > 1 else bufs[0]
         t_all = np.concatenate([t for _, t in self._full] + [self._t[:i]])
-        out: dict[str, NDArray[Any]] = {TIME_COLUMN: t_all}
-        for s in SIGNALS:
-            raw = buf[:, self._slots[s.name]]
-            dtype = np.dtype(s.dtype)
-            if dtype.kind != "f":
-                lo, hi = (0, 1) if dtype.kind == "b" else (np.iinfo(dtype).min,
-                                                          np.iinfo(dtype).max)
-                bad = ~((raw == np.round(raw)) & (raw >= lo) & (raw <= hi))
-                if bad.any():
-                    r = int(np.argwhere(bad)[0][0])
-                    raise ParameterError(f"signal {s.name} at {int(t_all[r])} ns holds "
-                                         f"{raw[r].tolist()}; {s.dtype} needs whole numbers "
-                                         f"in {lo}..{hi}")
-            out[s.name] = raw.astype(dtype)
-        return out
+        return block_arrays(buf, t_all)
+
+    def take_full(self, partial: bool = False,
+                  ) -> Sequence[tuple[NDArray[np.float64], NDArray[np.int64]]]:
+        """Hand out the full blocks, ``(rows, times)`` each (the row buffer of
+        :data:`ROW_WIDTH` float64 columns, and int64 ns), and forget them: a run
+        that streams its log (``lucy-hil serve``) keeps one block in memory, not
+        the whole run. ``partial``: the rows of the block being filled too (it
+        starts again). :func:`block_arrays` turns a block into columns."""
+        if partial and self._i:
+            self._full.append((self._buf[:self._i], self._t[:self._i]))
+            self._buf = np.full((self._cap, _ROW_WIDTH), np.nan)
+            self._t = np.zeros(self._cap, np.int64)
+            self._i = 0
+        if not self._full:
+            return ()
+        full, self._full = self._full, []
+        return full
 
     def _next_buffer(self) -> None:
         self._full.append((self._buf, self._t))
         self._buf = np.full((self._cap, _ROW_WIDTH), np.nan)
         self._t = np.zeros(self._cap, np.int64)
         self._i = 0
+
+
+def block_arrays(buf: NDArray[np.float64], t: NDArray[np.int64]) -> dict[str, NDArray[Any]]:
+    """Rows of the recorder's row buffer (``(n, ROW_WIDTH)`` float64, times ``t``) as
+    :meth:`Recorder.as_arrays` columns, each in its declared dtype; a ParameterError
+    when an integer or boolean signal holds a value its dtype cannot."""
+    out: dict[str, NDArray[Any]] = {TIME_COLUMN: np.asarray(t, np.int64)}
+    for s in SIGNALS:
+        raw = buf[:, _SLOTS[s.name]]
+        dtype = np.dtype(s.dtype)
+        if dtype.kind != "f":
+            lo, hi = (0, 1) if dtype.kind == "b" else (np.iinfo(dtype).min,
+                                                      np.iinfo(dtype).max)
+            bad = ~((raw == np.round(raw)) & (raw >= lo) & (raw <= hi))
+            if bad.any():
+                r = int(np.argwhere(bad)[0][0])
+                raise ParameterError(f"signal {s.name} at {int(t[r])} ns holds "
+                                     f"{raw[r].tolist()}; {s.dtype} needs whole numbers "
+                                     f"in {lo}..{hi}")
+        out[s.name] = raw.astype(dtype)
+    return out
 
 
 def _row_layout() -> tuple[dict[str, slice | int], int]:
@@ -289,6 +314,8 @@ def _row_layout() -> tuple[dict[str, slice | int], int]:
 
 
 _SLOTS, _ROW_WIDTH = _row_layout()
+#: Columns of the recorder's float64 row buffer (every signal's values side by side).
+ROW_WIDTH = _ROW_WIDTH
 
 
 def _bad_value(signals: Mapping[str, ArrayLike]) -> ParameterError:

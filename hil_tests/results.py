@@ -18,7 +18,7 @@ import numpy as np
 
 from bus.stats import LinkStats
 from hil_tests.recorder import FAULT_EVENT, Recorder, RunEvent
-from hil_tests.runlog import write_candump, write_run_log
+from hil_tests.runlog import begin_output, end_output, write_candump, write_run_log
 from hil_tests.summary import build_summary, write_summary
 from lucy_hil.errors import ParameterError
 
@@ -98,7 +98,8 @@ def unit_figures(bench: Testbench) -> dict[str, dict[str, int | float]]:
 def bench_result(bench: Testbench, out_dir: str | Path | None = None,
                  plots: bool = True) -> RunResult:
     """What ``bench`` recorded, as a :class:`RunResult` (summary with the scenario's
-    criteria); with ``out_dir``: summary.json, run.mcap, bus.candump on CAN, figures."""
+    criteria); with ``out_dir``: summary.json, run.mcap, bus.candump on CAN, figures,
+    the folder marked in progress until all are written (:func:`~hil_tests.runlog.begin_output`)."""
     scenario = bench.scenario
     if scenario is None:
         raise ParameterError("this bench was built from a BenchSpec, not a scenario: build it "
@@ -118,7 +119,7 @@ def bench_result(bench: Testbench, out_dir: str | Path | None = None,
     trace = bench.medium.trace
     if out_dir is not None:
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        begin_output(out, f"lucy-hil run {scenario.name} (seed {scenario.seed})")
         log_path = out / "run.mcap"
         sha = write_run_log(log_path, arrays, scenario.joint_names, events=events,
                             metadata={"scenario": scenario.name, "seed": str(scenario.seed)})
@@ -145,4 +146,5 @@ def bench_result(bench: Testbench, out_dir: str | Path | None = None,
         files.append(out / "summary.json")
         if plots:
             files += plot_run(arrays, scenario.configuration, out, title=scenario.name)
+        end_output(out, files)
     return RunResult(summary, arrays, bench, recorder, files)

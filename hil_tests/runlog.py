@@ -24,6 +24,16 @@ Determinism: nothing from the wall clock or the host enters the file (the
 MCAP library field is ``lucy-hil <version>``), so identical inputs give
 identical bytes. Files are written under a temporary name and renamed when
 complete (:class:`AtomicFile`): an interrupted run leaves no truncated log.
+
+Output folders (:func:`begin_output`, :func:`end_output`): a run first checks
+that its folder can be written (one clear line if not, before anything runs),
+removes the ``.part`` files a killed writer left there, and marks the folder
+:data:`IN_PROGRESS_NAME` (its pid, start time, what runs) until it has written
+everything; a run killed on the way leaves the mark, so the files of an
+earlier run beside it cannot pass for this run's. The earlier run's files stay
+until this run's replace them (never lost silently), and the files an earlier
+run wrote that this one does not (a CAN trace, figures) are removed at the end
+(:data:`MANIFEST_NAME` lists what each run wrote; nothing else is touched).
 """
 
 from __future__ import annotations
@@ -31,6 +41,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -105,6 +116,148 @@ def sha256_file(path: str | Path) -> str:
     """Hex sha256 of a file's bytes."""
     with open(path, "rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+# --- output folders ----------------------------------------------------------------------------
+#: Present in an output folder while a run writes it (module docstring).
+IN_PROGRESS_NAME = "RUN_IN_PROGRESS.json"
+#: The names of the files the last finished run wrote into its folder.
+MANIFEST_NAME = ".lucy-hil-files.json"
+
+
+def _pid_alive(pid: int, started: str | None = None) -> bool:
+    """Whether process ``pid`` runs (and, given ``started``, is the one that started
+    then: a pid is reused once its process is gone)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        pass
+    return started is None or _process_start(pid) in (started, None)
+
+
+def _process_start(pid: int) -> str | None:
+    """The kernel's start time of ``pid`` (Linux ``/proc/PID/stat``), None elsewhere."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rpartition(")")[2].split()[19]
+
+
+def check_output_dir(path: str | Path, option: str = "--out") -> Path:
+    """``path`` as a folder this process can write (created when missing); one
+    :class:`ParameterError` line naming the problem otherwise: an empty name, a
+    file (or a file on the way), a place that cannot be created or written, a
+    folder another live lucy-hil process is writing."""
+    if str(path).strip() == "":
+        raise ParameterError(f"{option} must name a folder, got an empty string")
+    p = Path(path)
+    for parent in [p, *p.parents]:
+        if parent.exists() and not parent.is_dir():
+            what = "is a file, not a folder" if parent == p else f"is under {parent}, a file"
+            raise ParameterError(f"{option} {path}: {what}")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"{option} {path}: cannot create the folder: "
+                             f"{exc.strerror or exc}") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ParameterError(f"{option} {path}: the folder is not writable")
+    mark, pid = _read_mark(p)
+    if pid not in (-1, os.getpid()) and _pid_alive(pid, mark.get("process_start")):
+        raise ParameterError(f"{option} {path}: another lucy-hil process (pid {pid}: "
+                             f"{mark.get('what', '?')}) is writing this folder; give "
+                             f"another {option}")
+    return p
+
+
+def _read_mark(folder: Path) -> tuple[dict[str, Any], int]:
+    """The in-progress mark of ``folder`` and its pid (``{}, -1`` when none or unreadable)."""
+    try:
+        mark = json.loads((folder / IN_PROGRESS_NAME).read_text())
+        return mark, int(mark["pid"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}, -1
+
+
+def begin_output(path: str | Path, what: str, option: str = "--out") -> list[str]:
+    """Check ``path`` (:func:`check_output_dir`), remove the ``.part`` files of writers
+    that are gone, and mark the folder as written by this process (``what`` runs);
+    the notes to tell the user. Again from the same process: only the clean-up."""
+    p = check_output_dir(path, option)
+    notes: list[str] = []
+    marker = p / IN_PROGRESS_NAME
+    mark, pid = _read_mark(p)
+    if pid == os.getpid():
+        _remove_stale_parts(p)
+        return notes
+    if marker.exists():
+        notes.append(f"{path}: an earlier run (pid {pid}, {mark.get('what', '?')}, started "
+                     f"{mark.get('started', '?')}) did not finish; the files beside its mark "
+                     f"were not all its own")
+    removed = _remove_stale_parts(p)
+    if removed:
+        notes.append(f"{path}: removed {removed} half-written file(s) of a killed writer")
+    try:
+        with atomic_output(marker) as f:
+            f.write(json.dumps({"pid": os.getpid(), "process_start": _process_start(os.getpid()),
+                                "what": what,
+                                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                "note": "a lucy-hil run is writing this folder, or died "
+                                        "doing so: the other files here are not (all) "
+                                        "its own"}, indent=1).encode())
+    except OSError as exc:
+        raise ParameterError(f"{option} {path}: cannot write into the folder: "
+                             f"{exc.strerror or exc}") from None
+    return notes
+
+
+def _remove_stale_parts(folder: Path) -> int:
+    """Remove ``.<name>.<pid>.part`` files (:class:`AtomicFile`) whose writer is gone."""
+    removed = 0
+    for part in folder.glob(".*.part"):
+        pid_text = part.name[:-len(".part")].rpartition(".")[2]
+        if pid_text.isdigit() and not _pid_alive(int(pid_text)):
+            part.unlink(missing_ok=True)
+            removed += 1
+    return removed
+
+
+def abandon_output(path: str | Path) -> None:
+    """A run that began ``path`` stopped on an error: its mark goes if it is this
+    process's and nothing was written beside it since (the folder is as it was);
+    otherwise it stays and says the run did not finish."""
+    marker = Path(path) / IN_PROGRESS_NAME
+    try:
+        mark = json.loads(marker.read_text())
+        t_mark = marker.stat().st_mtime_ns
+        touched = any(f.stat().st_mtime_ns > t_mark for f in Path(path).iterdir()
+                      if f.name != IN_PROGRESS_NAME)
+    except (OSError, ValueError):
+        return
+    if mark.get("pid") == os.getpid() and not touched:
+        marker.unlink(missing_ok=True)
+
+
+def end_output(path: str | Path, files: Iterable[str | Path]) -> None:
+    """The run that began ``path`` wrote ``files`` (into it) and is done: files an
+    earlier run wrote there and this one did not are removed, the list is kept for
+    the next run, and the in-progress mark goes."""
+    p = Path(path)
+    names = sorted({Path(f).name for f in files if Path(f).parent.resolve() == p.resolve()})
+    manifest = p / MANIFEST_NAME
+    try:
+        previous = set(json.loads(manifest.read_text()))
+    except (OSError, ValueError, TypeError):
+        previous = set()
+    for name in previous - set(names) - {IN_PROGRESS_NAME, MANIFEST_NAME}:
+        if "/" not in name and name not in (".", ".."):
+            (p / name).unlink(missing_ok=True)
+    with atomic_output(manifest) as f:
+        f.write(json.dumps(names).encode())
+    (p / IN_PROGRESS_NAME).unlink(missing_ok=True)
 
 
 # --- MCAP ------------------------------------------------------------------------------------

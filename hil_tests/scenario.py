@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import re
+import stat
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -511,6 +512,14 @@ def load_scenario(path: str | Path, *, seed: int | None = None, duration_s: floa
     """
     p = Path(path)
     try:
+        st = p.stat()
+        if stat.S_ISDIR(st.st_mode):
+            raise IsADirectoryError
+        if not stat.S_ISREG(st.st_mode):  # /dev/zero never ends, a FIFO may never open
+            raise ScenarioError(f"{p}: not a regular file (a device, FIFO or socket)")
+        if st.st_size > MAX_SCENARIO_BYTES:
+            raise ScenarioError(f"{p}: {st.st_size} bytes is not a scenario file (at most "
+                                f"{MAX_SCENARIO_BYTES} bytes)")
         text = p.read_bytes()
     except FileNotFoundError:
         raise ScenarioError(f"{p}: no such scenario file") from None
@@ -518,8 +527,8 @@ def load_scenario(path: str | Path, *, seed: int | None = None, duration_s: floa
         raise ScenarioError(f"{p}: is a directory, not a scenario file") from None
     except OSError as exc:
         raise ScenarioError(f"{p}: cannot read: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text.decode("utf-8"))
+    try:  # utf-8-sig: a byte-order mark some editors write is not TOML's business
+        data = tomllib.loads(text.decode("utf-8-sig"))
     except UnicodeDecodeError:
         raise ScenarioError(f"{p}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
@@ -536,6 +545,9 @@ def loads_scenario(text: str, source: str = "<string>", **overrides: Any) -> Sce
     return parse_scenario(data, source, **overrides)
 
 
+#: A scenario file larger than this is refused before it is read (the shipped ones
+#: are a few kB).
+MAX_SCENARIO_BYTES = 1 << 20
 #: The shipped scenario files.
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 

@@ -40,21 +40,32 @@ connector where link faults act. The scenario's faults schedule themselves
 (:mod:`hil_tests.faults`) on the served robot, which is their
 :class:`~hil_tests.faults.FaultTarget` (robot and medium; no host).
 
+Waiting: between events the loop waits on the port's descriptor (``select``,
+up to the next robot event), and a request is served the moment it arrives:
+the robot is run up to that instant and the gateway takes it there (the
+125 us poll stays, for ports without a descriptor and while the loop catches
+up). A batch of events covers at most one period of virtual time, so the lag
+is sampled at least once a period even while the loop catches up after a stall;
+the lag is kept as a histogram (bounded memory over hours).
+
 Logs (``out_dir``): ``run.mcap`` with the units' and the plant's signals (no
 ``/host`` channel) stamped in virtual ns since serve started; ``bus.candump`` for
-CAN; ``serve.json`` with :meth:`ServeReport.as_dict`. Each is written atomically
-when serving stops (:mod:`hil_tests.runlog`): a Ctrl-C leaves complete files or
-none. The rows are kept in memory until then (about 100 MB per minute served;
-docs/testbench.md, "Serving the emulated robot").
+CAN; ``serve.json`` with :meth:`ServeReport.as_dict`. The log and the trace are
+streamed while serving (:mod:`hil_tests.logstream`: a helper process writes them;
+the serving process holds one block of rows), each file atomic
+(:mod:`hil_tests.runlog`): a Ctrl-C leaves complete files, a killed serve a
+complete log up to its death (or, if the helper died too, the previous files).
+The folder is marked in progress meanwhile (:func:`hil_tests.runlog.begin_output`).
 """
 
 from __future__ import annotations
 
 import gc
 import json
+import math
+import select
 import threading
 import time
-from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,17 +76,19 @@ import numpy as np
 from bus import regmap
 from bus.medium import Medium
 from bus.parallel_bus import ParallelBus
+from bus.ports import fileno_of
 from bus.scheme import open_robot_end, pair_link, robot_forms
 from hil_tests.faults import RobotFaultTarget
-from hil_tests.recorder import FAULT_EVENT
+from hil_tests.logstream import LogStream
+from hil_tests.recorder import FAULT_EVENT, ROW_WIDTH, RunEvent
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
 from hil_tests.robot import PERIOD_NS, EmulatedRobot
-from hil_tests.runlog import atomic_output, write_candump, write_run_log
+from hil_tests.runlog import atomic_output, begin_output, end_output
 from hil_tests.scenario import Scenario
 from hil_tests.scheduler import PRIO_FAULT, PRIO_HOST, PRIO_PROBE, Scheduler
 from hil_tests.spec import BenchSpec, plan_trajectory, spec_from_scenario, startup_config
 from host_pc.delta_p import DeltaPUnit
-from host_pc.realtime import apply_realtime, histogram_dict, latency_histogram
+from host_pc.realtime import HISTOGRAM_MAX_US, apply_realtime, histogram_dict
 from host_pc.startup import stand_setpoints
 from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
@@ -96,8 +109,11 @@ WARM_UP_NS = 20_000_000
 #: SCHED_FIFO, a small sample: spinning below 150 us, 1 of 3 failed; sleeping, 3 of 3
 #: passed).
 SPIN_BELOW_NS = 20_000
-#: Rows per block of the recorder: a new block is allocated while serving (~0.3 ms).
+#: Rows per block of the recorder: each full block goes to the log's writer (0.25 s).
 RECORDER_BLOCK_ROWS = 500
+#: The longest stretch of virtual time one batch of events covers: the loop reads the
+#: clock (and samples the lag) at least this often, even while it catches up.
+MAX_BATCH_NS = PERIOD_NS
 
 
 def serve_schemes() -> str:
@@ -120,6 +136,91 @@ class SafeEntry:
                 else self.since_last_request_ns / 1e6}
 
 
+#: Upper edges of the lag histogram's bin groups and their widths, ns: 1 us bins to
+#: 1 ms (the host's latency histogram), 100 us to 100 ms, 10 ms to 10 s, then one bin.
+_LAG_GROUPS = ((1_000_000, 1_000), (100_000_000, 100_000), (10_000_000_000, 10_000_000))
+
+
+def _lag_edges() -> list[int]:
+    edges: list[int] = []
+    lo = 0
+    for hi, width in _LAG_GROUPS:
+        edges += range(lo, hi, width)
+        lo = hi
+    return [*edges, lo]
+
+
+#: Lower edge of every lag bin, ns (the last bin holds everything from 10 s on).
+LAG_BIN_EDGES_NS = tuple(_lag_edges())
+
+
+@dataclass
+class LagStats:
+    """The lag samples of a stretch of serving as a histogram (:data:`LAG_BIN_EDGES_NS`):
+    bounded memory however long serve runs; percentiles to the bin (1 us below 1 ms),
+    the maximum exact."""
+
+    counts: list[int] = field(default_factory=lambda: [0] * len(LAG_BIN_EDGES_NS))
+    n: int = 0
+    max_ns: int = 0
+    #: Samples more than one period late.
+    late: int = 0
+
+    def add(self, lag_ns: int) -> None:
+        if lag_ns < 1_000_000:
+            b = lag_ns // 1_000 if lag_ns > 0 else 0
+        elif lag_ns < 100_000_000:
+            b = 1_000 + (lag_ns - 1_000_000) // 100_000
+        elif lag_ns < 10_000_000_000:
+            b = 1_990 + (lag_ns - 100_000_000) // 10_000_000
+        else:
+            b = 2_980
+        self.counts[b] += 1
+        self.n += 1
+        if lag_ns > self.max_ns:
+            self.max_ns = lag_ns
+        if lag_ns > PERIOD_NS:
+            self.late += 1
+
+    def percentile_us(self, percent: float) -> float | None:
+        """The lower edge of the bin holding the ``percent`` percentile (nearest rank),
+        us; None without samples."""
+        if not self.n:
+            return None
+        rank = max(1, math.ceil(percent / 100 * self.n))
+        seen = 0
+        for b, c in enumerate(self.counts):
+            seen += c
+            if seen >= rank:
+                return LAG_BIN_EDGES_NS[b] / 1e3
+        return LAG_BIN_EDGES_NS[-1] / 1e3  # pragma: no cover - the counts sum to n
+
+    def histogram_us(self) -> dict[str, int]:
+        """The 1 us bins to 1 ms and one for the rest (as the host's latency histogram)."""
+        fine = np.array(self.counts[:HISTOGRAM_MAX_US] + [sum(self.counts[HISTOGRAM_MAX_US:])])
+        return histogram_dict(fine)
+
+    def as_dict(self) -> dict[str, Any]:
+        """p50/p99/max in us (null without a sample: never a silent 0), the batches and
+        those more than a period late."""
+        return {"p50": self.percentile_us(50), "p99": self.percentile_us(99),
+                "max": self.max_ns / 1e3 if self.n else None, "batches": self.n,
+                "batches_later_than_period": self.late}
+
+
+@dataclass
+class ServeSession:
+    """One host's run: a release to the next restand (or the end)."""
+
+    t_release_ns: int
+    t_end_ns: int | None = None
+    lag: LagStats = field(default_factory=LagStats)
+
+
+def _us(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f} us"
+
+
 @dataclass
 class ServeReport:
     """What a serve session did (times in ns unless named otherwise)."""
@@ -128,17 +229,24 @@ class ServeReport:
     host_url: str
     virtual_ns: int = 0
     wall_ns: int = 0
-    batches: int = 0
-    lag_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    #: Virtual time of each lag's batch.
-    lag_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: Every batch's lag (wall time minus the virtual time of its first event).
+    lag: LagStats = field(default_factory=LagStats)
+    host_sessions: list[ServeSession] = field(default_factory=list)
     requests_served: int = 0
     frames_received: int = 0
     frames_sent: int = 0
+    #: Units (a reply on serial/TCP, a frame on CAN) the port dropped: the host did not
+    #: drain them.
+    frames_dropped: int = 0
     crc_errors: int = 0
     decode_errors: int = 0
     sequence_gaps: int = 0
+    late_frames: int = 0
     lost_units: int = 0
+    #: TCP: hosts that connected while another was served (closed at once).
+    refused_connections: int = 0
+    #: Rows of the log the writer fell too far behind to take (logstream).
+    log_rows_dropped: int = 0
     t_release_ns: int | None = None
     releases_ns: list[int] = field(default_factory=list)
     restands_ns: list[int] = field(default_factory=list)
@@ -148,12 +256,16 @@ class ServeReport:
     files: list[Path] = field(default_factory=list)
     stopped_by: str = ""
 
-    def lag_us(self, percent: float) -> float:
-        return float(np.percentile(self.lag_ns, percent)) / 1e3 if self.lag_ns.size else 0.0
+    @property
+    def batches(self) -> int:
+        return self.lag.n
+
+    def lag_us(self, percent: float) -> float | None:
+        return self.lag.percentile_us(percent)
 
     @property
-    def max_lag_us(self) -> float:
-        return float(self.lag_ns.max()) / 1e3 if self.lag_ns.size else 0.0
+    def max_lag_us(self) -> float | None:
+        return self.lag.max_ns / 1e3 if self.lag.n else None
 
     @property
     def real_time_factor(self) -> float | None:
@@ -162,35 +274,29 @@ class ServeReport:
 
     def sessions(self) -> list[dict[str, Any]]:
         """Per host session (a release to the next restand, or the end): its times and
-        the lag while it ran (p50/p99/max, us; batches more than a period late)."""
-        out = []
-        for t0 in self.releases_ns:
-            restand = next((t for t in self.restands_ns if t > t0), None)
-            t1 = self.virtual_ns if restand is None else restand
-            lag = self.lag_ns[(self.lag_t_ns >= t0) & (self.lag_t_ns < t1)]
-            out.append({
-                "release_s": t0 * 1e-9, "end_s": t1 * 1e-9,
-                "ended_by": "stop" if restand is None else "restand",
-                "lag_us": {"p50": float(np.percentile(lag, 50)) / 1e3 if lag.size else 0.0,
-                           "p99": float(np.percentile(lag, 99)) / 1e3 if lag.size else 0.0,
-                           "max": float(lag.max()) / 1e3 if lag.size else 0.0,
-                           "batches_later_than_period": int((lag > PERIOD_NS).sum())}})
-        return out
+        the lag while it ran (p50/p99/max, us, null when no batch fell in it; batches
+        more than a period late)."""
+        return [{"release_s": ses.t_release_ns * 1e-9,
+                 "end_s": (self.virtual_ns if ses.t_end_ns is None else ses.t_end_ns) * 1e-9,
+                 "ended_by": "stop" if ses.t_end_ns is None else "restand",
+                 "lag_us": ses.lag.as_dict()}
+                for ses in self.host_sessions if ses.t_release_ns <= self.virtual_ns]
 
     def as_dict(self) -> dict[str, Any]:
-        late = int((self.lag_ns > PERIOD_NS).sum()) if self.lag_ns.size else 0
         return {
             "link": self.link, "host_url": self.host_url, "stopped_by": self.stopped_by,
             "virtual_time_s": self.virtual_ns * 1e-9, "wall_time_s": self.wall_ns * 1e-9,
             "real_time_factor": self.real_time_factor,
             "periods": self.virtual_ns // PERIOD_NS,
-            "lag_us": {"p50": self.lag_us(50), "p99": self.lag_us(99), "max": self.max_lag_us,
-                       "batches": self.batches, "batches_later_than_period": late,
-                       "histogram": histogram_dict(latency_histogram(self.lag_ns))},
+            "lag_us": {**self.lag.as_dict(), "histogram": self.lag.histogram_us()},
             "requests_served": self.requests_served,
             "frames": {"received": self.frames_received, "sent": self.frames_sent,
+                       "dropped": self.frames_dropped,
                        "crc_errors": self.crc_errors, "decode_errors": self.decode_errors,
-                       "sequence_gaps": self.sequence_gaps, "lost_units": self.lost_units},
+                       "sequence_gaps": self.sequence_gaps, "late_frames": self.late_frames,
+                       "lost_units": self.lost_units,
+                       "refused_connections": self.refused_connections},
+            "log_rows_dropped": self.log_rows_dropped,
             "release_s": None if self.t_release_ns is None else self.t_release_ns * 1e-9,
             "releases_s": [t * 1e-9 for t in self.releases_ns],
             "restands_s": [t * 1e-9 for t in self.restands_ns],
@@ -201,17 +307,20 @@ class ServeReport:
 
     def format(self) -> str:
         d = self.as_dict()
+        lag = d["lag_us"]
         lines = [
             f"served {d['virtual_time_s']:.3f} s of robot time in {d['wall_time_s']:.3f} s "
             f"of wall time ({d['periods']} periods, real-time factor "
             f"{(self.real_time_factor or 0):.3f}); stopped by {self.stopped_by}",
-            f"lag behind real time: p50 {d['lag_us']['p50']:.0f} us, p99 "
-            f"{d['lag_us']['p99']:.0f} us, max {d['lag_us']['max']:.0f} us; "
-            f"{d['lag_us']['batches_later_than_period']} of {self.batches} batches more than "
-            f"one period late",
+            f"lag behind real time: p50 {_us(lag['p50'])}, p99 {_us(lag['p99'])}, max "
+            f"{_us(lag['max'])}; {lag['batches_later_than_period']} of {self.batches} "
+            f"batches more than one period late",
             f"requests served {self.requests_served}; frames received {self.frames_received}, "
-            f"sent {self.frames_sent}; CRC errors {self.crc_errors}, decode errors "
-            f"{self.decode_errors}, sequence gaps {self.sequence_gaps}, lost {self.lost_units}",
+            f"sent {self.frames_sent}, dropped (host not reading) {self.frames_dropped}; CRC "
+            f"errors {self.crc_errors}, decode errors {self.decode_errors}, sequence gaps "
+            f"{self.sequence_gaps}, late {self.late_frames}, lost to a fault {self.lost_units}"
+            + (f"; refused connections {self.refused_connections}"
+               if self.refused_connections else ""),
             "released at " + (", ".join(f"{t:.4f} s" for t in d["releases_s"]) or "-")
             + ("; back on the stand at " + ", ".join(f"{t:.4f} s" for t in d["restands_s"])
                if self.restands_ns else ""),
@@ -219,9 +328,11 @@ class ServeReport:
         for i, ses in enumerate(d["sessions"], 1):
             lag = ses["lag_us"]
             lines.append(f"host session {i}: {ses['release_s']:.4f}..{ses['end_s']:.4f} s "
-                         f"(ended by {ses['ended_by']}), lag p50 {lag['p50']:.0f} us, p99 "
-                         f"{lag['p99']:.0f} us, max {lag['max']:.0f} us, "
-                         f"{lag['batches_later_than_period']} batches more than a period late")
+                         f"(ended by {ses['ended_by']}), "
+                         + (f"lag p50 {_us(lag['p50'])}, p99 {_us(lag['p99'])}, max "
+                            f"{_us(lag['max'])}, {lag['batches_later_than_period']} batches "
+                            f"more than a period late" if lag["batches"]
+                            else "no lag sample (no batch started in it)"))
         if self.safe_entries:
             lines.append("safe-state entries: " + "; ".join(
                 f"{e.unit} at {e.t_ns * 1e-9:.4f} s"
@@ -230,6 +341,8 @@ class ServeReport:
                 for e in self.safe_entries))
         else:
             lines.append("safe-state entries: none")
+        if self.log_rows_dropped:
+            lines.append(f"log: {self.log_rows_dropped} rows dropped (the writer fell behind)")
         lines += [f"fault: {f}" for f in self.faults] + [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
@@ -271,6 +384,11 @@ class ServedRobot(RobotFaultTarget):
         self._unit_signals = UnitSignals(self.robot.units, self.robot.sensor)
         self._last_request_ns: int | None = None
         self._all_safe_since: int | None = None
+        #: The lag of the stretch being served (a host session's, or between hosts).
+        self._lag_now = LagStats()
+        self._log: LogStream | None = None
+        self._events_sent = 0  # robot.events already handed to the log
+        self._stand_events: list[RunEvent] = []  # releases and restands not yet handed
         sched.every(0, PERIOD_NS, self._probe, PRIO_PROBE)
 
     # --- the FaultTarget of hil_tests.faults (seed, adc, at, event: shared) --------------
@@ -291,12 +409,16 @@ class ServedRobot(RobotFaultTarget):
                     and u.status & _UP_MASK == regmap.ST_ENABLED for u in robot.units):
                 robot.t_release_ns = t
                 self.report.releases_ns.append(t)
+                session = ServeSession(t)
+                self.report.host_sessions.append(session)
+                self._lag_now = session.lag
+                self._stand_events.append(RunEvent(t, "release", "stand"))
                 self.sched.at(t, robot.release, PRIO_FAULT)
 
     def _probe(self, t: int) -> None:
         """Once per period: safe-state entries, the stand, one row of the log (the
         units' pressure words read straight from their DPRAM arrays: this runs 2000
-        times a second on the wall clock)."""
+        times a second on the wall clock), the log's writer fed."""
         robot = self.robot
         robot.plant.advance_to(t)
         units = self._unit_signals()
@@ -312,10 +434,40 @@ class ServedRobot(RobotFaultTarget):
             elif t - self._all_safe_since >= RESTAND_AFTER_NS:
                 robot.restand(t)
                 self.report.restands_ns.append(t)
+                if self.report.host_sessions:
+                    self.report.host_sessions[-1].t_end_ns = t
+                self._lag_now = LagStats()
+                self._stand_events.append(RunEvent(t, "restand", "stand"))
                 self._all_safe_since = None
         else:
             self._all_safe_since = None
         self.recording.row(t, NAN_HOST, units, robot.plant.signals())
+        log = self._log
+        blocks = self.recording.recorder.take_full()  # a block every RECORDER_BLOCK_ROWS
+        if log is not None:
+            for buf, ts in blocks:
+                log.rows(buf, ts, self._new_events(), self._new_frames())
+            log.pump()
+
+    def _new_events(self) -> list[RunEvent]:
+        """The releases, restands and faults since the last block (for the log)."""
+        out, self._stand_events = self._stand_events, []
+        robot = self.robot
+        t_rel = self.report.releases_ns[0] if self.report.releases_ns else 0
+        for t_ev, text in robot.events[self._events_sent:]:
+            if text != "release":  # the scenario's faults belong to the first run
+                out.append(RunEvent(t_ev + t_rel, FAULT_EVENT, "serve", {"text": text}))
+        self._events_sent = len(robot.events)
+        return sorted(out, key=lambda e: e.t_ns)
+
+    def _new_frames(self) -> list[tuple[int, Any]]:
+        """The CAN frames traced since the last block (the trace is handed out)."""
+        trace = self.port.medium.trace
+        if not trace:
+            return []
+        frames = list(trace)
+        trace.clear()
+        return frames
 
     # --- serving -------------------------------------------------------------------------------
     def serve(self, duration_s: float | None = None, stop: threading.Event | None = None,
@@ -323,18 +475,28 @@ class ServedRobot(RobotFaultTarget):
               clock_ns: Callable[[], int] = time.monotonic_ns, *, cpu: int | None = None,
               rt_priority: int | None = None) -> ServeReport:
         """Serve until ``stop`` is set, ``duration_s`` of wall time passed, or Ctrl-C;
-        then close the port, write the logs and return the report.
+        then close the port, finish the logs and return the report.
 
         ``cpu``, ``rt_priority``: pin the loop and run it SCHED_FIFO, when permitted
         (:func:`host_pc.realtime.apply_realtime`; what was applied is in the notes).
         """
-        if duration_s is not None and duration_s <= 0:
-            raise ParameterError(f"duration must be > 0 s, got {duration_s}")
+        check_duration(duration_s)
         end_ns = None if duration_s is None else int(duration_s * 1e9)
-        sched = self.sched
-        lags = array("q")
-        lag_at = array("q")  # virtual time of each batch's first event
         report = self.report
+        if out_dir is not None:
+            out = Path(out_dir)
+            report.notes += begin_output(out, f"lucy-hil serve {self.scenario.name} "
+                                              f"--link {self.url}")
+            trace = self.port.medium.trace
+            self._log = LogStream(
+                out / "run.mcap", self.scenario.joint_names, groups=("units", "plant"),
+                metadata={"scenario": self.scenario.name, "seed": str(self.scenario.seed),
+                          "side": "robot (lucy-hil serve)", "link": self.url},
+                candump=None if trace is None else
+                (out / "bus.candump", self.port.medium.trace_name or "can0"))
+            self._log.wait_ready()
+        elif self.port.medium.trace is not None:
+            self.port.medium.trace = None  # nobody writes it: do not hold it
         # Long-lived set-up objects leave the collector's generations: a full collection
         # then walks only what serving allocates (milliseconds, not tens).
         gc.collect()
@@ -344,23 +506,7 @@ class ServedRobot(RobotFaultTarget):
                             f"{setup.timer_slack}")
         t0 = clock_ns()
         try:
-            while stop is None or not stop.is_set():
-                now = clock_ns() - t0
-                if end_ns is not None and now >= end_ns:
-                    now = end_ns
-                nxt = sched.next_event_ns()
-                if nxt is not None and nxt <= now:
-                    lags.append(now - nxt)
-                    lag_at.append(nxt)
-                    sched.run_until(now)
-                if end_ns is not None and now >= end_ns:
-                    break
-                nxt = sched.next_event_ns()
-                if nxt is None:
-                    break
-                wait = nxt - (clock_ns() - t0)
-                if wait > SPIN_BELOW_NS:
-                    time.sleep((wait - SPIN_BELOW_NS // 2) * 1e-9)
+            self._loop(t0, end_ns, stop, clock_ns)
             if not report.stopped_by:  # a signal handler may have named itself
                 report.stopped_by = ("stop request" if stop is not None and stop.is_set()
                                      else "duration")
@@ -368,55 +514,107 @@ class ServedRobot(RobotFaultTarget):
             report.stopped_by = "Ctrl-C"
         finally:
             report.wall_ns = clock_ns() - t0
-            report.virtual_ns = sched.now_ns
-            report.lag_ns = np.array(lags, np.int64)
-            report.lag_t_ns = np.array(lag_at, np.int64)
-            report.batches = len(lags)
+            report.virtual_ns = self.sched.now_ns
             gc.unfreeze()
             restore_setup()
             self._finish(out_dir)
         return report
+
+    def _loop(self, t0: int, end_ns: int | None, stop: threading.Event | None,
+              clock_ns: Callable[[], int]) -> None:
+        """Run the robot on the wall clock (module docstring, "Waiting")."""
+        sched = self.sched
+        report = self.report
+        bus = self.robot.bus
+        gateway = self.port.gateway
+        port = getattr(gateway, "port", None) or getattr(gateway, "can_bus", None)
+        while stop is None or not stop.is_set():
+            now = clock_ns() - t0
+            if end_ns is not None and now >= end_ns:
+                now = end_ns
+            nxt = sched.next_event_ns()
+            if nxt is not None and nxt <= now:
+                lag = now - nxt
+                report.lag.add(lag)
+                self._lag_now.add(lag)
+                sched.run_until(min(now, nxt + MAX_BATCH_NS))
+                continue
+            if end_ns is not None and now >= end_ns:
+                break
+            if nxt is None:
+                break
+            wait = nxt - (clock_ns() - t0)
+            fd = fileno_of(port)
+            if fd is None:
+                if wait > SPIN_BELOW_NS:
+                    time.sleep((wait - SPIN_BELOW_NS // 2) * 1e-9)
+                continue
+            ready = select.select([fd], [], [],
+                                  (wait - SPIN_BELOW_NS // 2) * 1e-9 if wait > SPIN_BELOW_NS
+                                  else 0)[0]
+            if ready:  # a request: serve it now, the robot run up to this instant
+                now = clock_ns() - t0
+                if end_ns is not None:
+                    now = min(now, end_ns)
+                if now > sched.now_ns:
+                    nxt = sched.next_event_ns()
+                    if nxt is not None and nxt <= now:
+                        continue  # events are due first: the next turn runs them
+                    sched.run_until(now)
+                self._poll(sched.now_ns, bus)
 
     def _finish(self, out_dir: str | Path | None) -> None:
         self.port.close()
         r = self.report
         gw = self.port.gateway
         st = gw.stats
+        medium = self.port.medium
         r.requests_served = gw.requests_served
-        r.frames_received, r.frames_sent = st.frames_received, st.frames_sent
+        r.frames_dropped = medium.dropped_units
+        stream = self.port.kind in ("serial", "tcp")  # one unit per reply
+        r.frames_received = st.frames_received
+        r.frames_sent = st.frames_sent - (medium.dropped_units if stream else 0)
         r.crc_errors, r.decode_errors = st.crc_errors, st.decode_errors
-        r.sequence_gaps, r.lost_units = st.sequence_gaps, self.port.medium.lost_units
+        r.sequence_gaps, r.late_frames = st.sequence_gaps, st.late_frames
+        r.lost_units = medium.lost_units
+        raw = getattr(getattr(gw, "port", None), "port", None)  # under the medium's wrapper
+        r.refused_connections = int(getattr(raw, "refused", 0))
         r.releases_ns = [t for t in r.releases_ns if t <= r.virtual_ns]
         r.t_release_ns = r.releases_ns[0] if r.releases_ns else None
         t_rel = r.t_release_ns or 0  # the scenario's faults belong to the first run
-        recorder = self.recording.recorder
-        for t_ev, text in self.robot.events:
-            if text != "release":
-                r.faults.append(f"{(t_ev + t_rel) * 1e-9:.4f} s: {text}")
-                recorder.event(t_ev + t_rel, FAULT_EVENT, "serve", text=text)
-        for t in r.releases_ns:
-            recorder.event(t, "release", "stand")
-        for t in r.restands_ns:
-            recorder.event(t, "restand", "stand")
+        r.faults = [f"{(t_ev + t_rel) * 1e-9:.4f} s: {text}" for t_ev, text in self.robot.events
+                    if text != "release"]
         if out_dir is None:
             return
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        log = out / "run.mcap"
-        write_run_log(log, recorder.as_arrays(), self.scenario.joint_names,
-                      events=recorder.events, groups=("units", "plant"),
-                      metadata={"scenario": self.scenario.name, "seed": str(self.scenario.seed),
-                                "side": "robot (lucy-hil serve)", "link": self.url})
-        r.files.append(log)
-        trace = self.port.medium.trace
-        if trace is not None:
-            path = out / "bus.candump"
-            write_candump(path, trace, self.port.medium.trace_name or "can0")
-            r.files.append(path)
+        log = self._log
+        if log is not None:
+            for buf, ts in self.recording.recorder.take_full(partial=True):
+                log.rows(buf, ts, self._new_events(), self._new_frames())
+            rest = self._new_events()  # after the last row
+            if rest:
+                log.rows(np.zeros((0, ROW_WIDTH)), np.zeros(0, np.int64), rest)
+            try:
+                written = log.close()
+            except ParameterError as exc:  # the writer failed: say so, keep serve.json
+                r.notes.append(str(exc))
+            else:
+                r.files.append(log.log_path)
+                if log.candump_path is not None and "candump_sha256" in written:
+                    r.files.append(log.candump_path)
+            r.log_rows_dropped = log.rows_dropped
         stats = out / "serve.json"
         with atomic_output(stats) as f:
             f.write(json.dumps(r.as_dict(), indent=2).encode())
         r.files.append(stats)
+        end_output(out, r.files)
+
+
+def check_duration(duration_s: float | None, option: str = "duration") -> None:
+    """A serving time must be a finite number of seconds > 0 (ParameterError)."""
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise ParameterError(f"{option} must be a finite number of seconds > 0, "
+                             f"got {duration_s:g}")
 
 
 def warm_up(spec: BenchSpec, kind: str, url: str) -> None:

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import json
+import os
+import re
+import shlex
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from hil_tests.cli import main
+from hil_tests.runlog import IN_PROGRESS_NAME
+from hil_tests.scenario import SCENARIO_DIR
 from lucy_hil import __version__
 
 
@@ -41,3 +48,74 @@ def test_plant_demo_runs(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["plant-demo", "--duration", "0.1"]) == 0
     out = capsys.readouterr().out
     assert "stance_knee" in out and "air mass change with closed valves: 0.000e+00 kg" in out
+
+
+# --- bad input: the table in docs/testbench.md, "Bad input on the command line" ------------
+DOC = Path(__file__).parents[1] / "docs" / "testbench.md"
+_ROW = re.compile(r"^\| `(?P<cmd>[^`]+)` \| (?P<code>\d+) \| `(?P<msg>[^`]+)` \|$")
+
+
+def _edge_rows() -> list[tuple[str, int, str]]:
+    text = DOC.read_text()
+    table = text.split("<!-- cli-edges:begin -->")[1].split("<!-- cli-edges:end -->")[0]
+    rows = [m.groups() for line in table.splitlines() if (m := _ROW.match(line))]
+    assert len(rows) == sum(line.startswith("| `") for line in table.splitlines())
+    return [(cmd, int(code), msg) for cmd, code, msg in rows]
+
+
+EDGE_ROWS = _edge_rows()
+
+
+@pytest.fixture(scope="module")
+def edge_paths(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    root = tmp_path_factory.mktemp("cli_edges")
+    (root / "file").write_text("x")
+    (root / "dir").mkdir()
+    os.mkfifo(root / "fifo")
+    (root / "big.toml").write_bytes(b"#" * (2 << 20))
+    (root / "binary.toml").write_bytes(b"\xff\xfe\x00name = 1\n")
+    (root / "unreadable.toml").write_text("name = 'x'\n")
+    (root / "unreadable.toml").chmod(0)
+    busy = root / "busy"
+    busy.mkdir()
+    start = Path("/proc/1/stat").read_text().rpartition(")")[2].split()[19]
+    (busy / IN_PROGRESS_NAME).write_text(json.dumps({"pid": 1, "process_start": start,
+                                                     "what": "a test's stand-in"}))
+    return {"paper": str(SCENARIO_DIR / "paper_single_support.toml"),
+            "file": str(root / "file"), "dir": str(root / "dir"), "fifo": str(root / "fifo"),
+            "missing": str(root / "missing.toml"), "big": str(root / "big.toml"),
+            "binary": str(root / "binary.toml"), "unreadable": str(root / "unreadable.toml"),
+            "busy": str(busy), "root": str(root)}
+
+
+@pytest.mark.parametrize(("command", "code", "message"), EDGE_ROWS,
+                         ids=[row[0] for row in EDGE_ROWS])
+def test_bad_input_is_one_line_and_exit_2(command: str, code: int, message: str,
+                                          edge_paths: dict[str, str], tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str],
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    if "{unreadable}" in command and os.geteuid() == 0:
+        pytest.skip("root reads a file without read permission")
+    paths = {**edge_paths, "tmp": str(tmp_path / "out")}
+    monkeypatch.chdir(tmp_path)  # defaults (out/...) land here
+    argv = shlex.split(command.format(**paths))
+    try:
+        got = main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        got = int(exc.code or 0)
+    err = capsys.readouterr().err
+    assert got == code, err
+    assert "Traceback" not in err
+    assert message.format(**paths) in err, err
+    assert sum(1 for line in err.splitlines() if ": error: " in line) == 1, err
+    if "{tmp}" in command:  # the folder was marked in progress, then given back as it was
+        assert not (tmp_path / "out" / IN_PROGRESS_NAME).exists()
+
+
+def test_a_byte_order_mark_is_accepted(tmp_path: Path) -> None:
+    from hil_tests.scenario import load_scenario
+
+    text = (SCENARIO_DIR / "paper_single_support.toml").read_bytes()
+    (tmp_path / "bom.toml").write_bytes(b"\xef\xbb\xbf" + text)
+    assert load_scenario(tmp_path / "bom.toml").name == \
+        load_scenario(SCENARIO_DIR / "paper_single_support.toml").name
