@@ -84,6 +84,8 @@ def main() -> int:
     ap.add_argument("--scenario", default="air_walk", help="shipped scenario or TOML path")
     ap.add_argument("--repeat", type=int, default=0, metavar="N",
                     help="run the scenario (its own duration) N times; print the pass rate")
+    ap.add_argument("--link", default="serial://pty", metavar="URL",
+                    help="where serve answers (serial://pty, tcp://:0)")
     ap.add_argument("--cpu-pair", default="0,1", metavar="S,H",
                     help="CPUs for serve and the host (SCHED_FIFO 20 each); 'none' to leave "
                     "affinity and scheduling alone")
@@ -97,7 +99,7 @@ def main() -> int:
     path = scenario_path(args.scenario)
     out = Path(tempfile.mkdtemp(prefix="lucy-served-"))
     serve = subprocess.Popen(
-        [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", "serial://pty",
+        [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", args.link,
          "--duration", str(max(args.duration, 2.0 * max(args.repeat, 1)) + 30), "--out",
          str(out / "serve"), *rt_serve],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -132,7 +134,9 @@ def main() -> int:
         lag["share_up_to_100us"] = round(sum(v for k, v in hist.items() if k <= 100) / total, 4)
         lag["share_from_1ms"] = round(hist.get(1000, 0) / total, 5)
         print("served robot: " + json.dumps({"real_time_factor": s["real_time_factor"],
-                                             "lag_us": lag}))
+                                             "lag_us": lag,
+                                             "requests_served": s.get("requests_served"),
+                                             "on_arrival": s.get("requests_on_arrival")}))
     else:
         print("served robot (its output):\n" + tail[-2000:])
     print(f"figures and logs in {out}")

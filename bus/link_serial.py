@@ -42,6 +42,8 @@ class SerialLink(Link):
                   "baud": f"bit rate, 8N1 (default {params.SERIAL_DEFAULT_BAUD})"}
     TARGET_HELP = ("a device path (/dev/ttyUSB0, COM3) or a pyserial URL (loop://, "
                    "socket://HOST:PORT, rfc2217://HOST:PORT)")
+    #: Added to a "link lost" message.
+    LOST_HINT = ""
 
     def __init__(self, url: str, port: BytePort, baud: int,
                  rate_hz: int = params.RATE_HZ) -> None:
@@ -50,6 +52,9 @@ class SerialLink(Link):
         self.baud = baud
         self._timeout_s: float | None = getattr(port, "timeout", 0.0)
         self._fd = fileno_of(port)
+        # pyserial's socket:// says 1 when anything is waiting, not how much: read a chunk
+        self._read_at_least = 1 << 16 if type(port).__module__.endswith("protocol_socket") \
+            else 0
 
     @classmethod
     def parse(cls, u: LinkUrl) -> tuple[int, int]:
@@ -102,20 +107,21 @@ class SerialLink(Link):
         except serial.SerialTimeoutException:
             raise LinkError(f"{self.url}: write timed out: nobody reads the port") from None
         except serial.SerialException as exc:
-            raise LinkError(f"{self.url}: link lost: {exc}") from None
+            raise LinkError(f"{self.url}: link lost: {exc}{self.LOST_HINT}") from None
 
     def _read_unit(self, timeout_ns: int) -> bytes | None:
         port = self.port
+        chunk = self._read_at_least
         try:
             n = port.in_waiting
             if n:
-                return bytes(port.read(n))
+                return bytes(port.read(max(n, chunk)))
             if timeout_ns <= 0:
                 return None
             if self._fd is not None:
                 ready, _, _ = select.select([self._fd], [], [], timeout_ns / 1e9)
                 n = port.in_waiting if ready else 0
-                return bytes(port.read(n)) if n else None
+                return bytes(port.read(max(n, chunk))) if n else None
             t = timeout_ns / 1e9
             if self._timeout_s != t:
                 port.timeout = t
@@ -124,9 +130,9 @@ class SerialLink(Link):
             if not data:
                 return None
             n = port.in_waiting
-            return bytes(data) + (bytes(port.read(n)) if n else b"")
+            return bytes(data) + (bytes(port.read(max(n, chunk))) if n else b"")
         except serial.SerialException as exc:
-            raise LinkError(f"{self.url}: link lost: {exc}") from None
+            raise LinkError(f"{self.url}: link lost: {exc}{self.LOST_HINT}") from None
 
     def _close(self) -> None:
         self.port.close()

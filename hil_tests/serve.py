@@ -233,6 +233,9 @@ class ServeReport:
     lag: LagStats = field(default_factory=LagStats)
     host_sessions: list[ServeSession] = field(default_factory=list)
     requests_served: int = 0
+    #: Requests served the moment they arrived (the loop woke on the port's descriptor);
+    #: the rest by the 125 us poll (while catching up, or a port without a descriptor).
+    requests_on_arrival: int = 0
     frames_received: int = 0
     frames_sent: int = 0
     #: Units (a reply on serial/TCP, a frame on CAN) the port dropped: the host did not
@@ -290,6 +293,7 @@ class ServeReport:
             "periods": self.virtual_ns // PERIOD_NS,
             "lag_us": {**self.lag.as_dict(), "histogram": self.lag.histogram_us()},
             "requests_served": self.requests_served,
+            "requests_on_arrival": self.requests_on_arrival,
             "frames": {"received": self.frames_received, "sent": self.frames_sent,
                        "dropped": self.frames_dropped,
                        "crc_errors": self.crc_errors, "decode_errors": self.decode_errors,
@@ -315,7 +319,8 @@ class ServeReport:
             f"lag behind real time: p50 {_us(lag['p50'])}, p99 {_us(lag['p99'])}, max "
             f"{_us(lag['max'])}; {lag['batches_later_than_period']} of {self.batches} "
             f"batches more than one period late",
-            f"requests served {self.requests_served}; frames received {self.frames_received}, "
+            f"requests served {self.requests_served} ({self.requests_on_arrival} on "
+            f"arrival); frames received {self.frames_received}, "
             f"sent {self.frames_sent}, dropped (host not reading) {self.frames_dropped}; CRC "
             f"errors {self.crc_errors}, decode errors {self.decode_errors}, sequence gaps "
             f"{self.sequence_gaps}, late {self.late_frames}, lost to a fault {self.lost_units}"
@@ -400,8 +405,10 @@ class ServedRobot(RobotFaultTarget):
         return False  # the host is in another process
 
     # --- events on the robot's clock -------------------------------------------------------
-    def _poll(self, t: int, bus: ParallelBus) -> None:
-        if self.port.poll(t, bus):
+    def _poll(self, t: int, bus: ParallelBus) -> int:
+        """The gateway's turn at ``t``: serve what arrived; how many requests."""
+        served = self.port.poll(t, bus)
+        if served:
             self._last_request_ns = t
             robot = self.robot
             if robot.t_release_ns is None and all(
@@ -414,6 +421,7 @@ class ServedRobot(RobotFaultTarget):
                 self._lag_now = session.lag
                 self._stand_events.append(RunEvent(t, "release", "stand"))
                 self.sched.at(t, robot.release, PRIO_FAULT)
+        return served
 
     def _probe(self, t: int) -> None:
         """Once per period: safe-state entries, the stand, one row of the log (the
@@ -561,7 +569,7 @@ class ServedRobot(RobotFaultTarget):
                     if nxt is not None and nxt <= now:
                         continue  # events are due first: the next turn runs them
                     sched.run_until(now)
-                self._poll(sched.now_ns, bus)
+                report.requests_on_arrival += self._poll(sched.now_ns, bus)
 
     def _finish(self, out_dir: str | Path | None) -> None:
         self.port.close()

@@ -1,0 +1,197 @@
+"""``lucy-hil serve`` under abuse (issue 13): the lag is never a silent 0, replies a host
+does not read are counted, a second TCP host is refused in one line, serve holds one block
+of its log and streams the rest, a killed serve still leaves a readable log, and the
+paper scenario passes over TCP as over the pty. Loopback and ptys of this process only;
+every process is stopped by its PID."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+
+from bus import golden
+from bus.cobs_framing import CobsDecoder, CobsFraming
+from bus.link import open_link
+from bus.messages import REPLY_TYPES, IdentRequest
+from hil_tests.pytest_plugin import SCENARIOS
+from hil_tests.runlog import IN_PROGRESS_NAME, MANIFEST_NAME
+from hil_tests.scenario import load_scenario
+from hil_tests.serve import LAG_BIN_EDGES_NS, LagStats, ServedRobot, ServeReport, ServeSession
+from lucy_hil.errors import LinkError
+from tests.hil.test_serve import (
+    START_TIMEOUT_S,
+    _cli,
+    _read_until,
+    _stop,
+    assert_paper_passes_like_in_process,
+    two_process_session,
+)
+
+PAPER = SCENARIOS / "paper_single_support.toml"
+
+
+# --- the lag: a histogram, never a silent 0 ------------------------------------------------
+def test_lag_stats_percentiles_and_an_empty_stretch() -> None:
+    empty = LagStats()
+    assert empty.as_dict() == {"p50": None, "p99": None, "max": None, "batches": 0,
+                               "batches_later_than_period": 0}
+    lag = LagStats()
+    for us in [*range(1, 100), 250, 2_000, 400_000]:
+        lag.add(us * 1000 + 500)
+    assert lag.n == 102 and lag.late == 2
+    assert lag.percentile_us(50) == 51.0  # 1 us bins below 1 ms
+    assert lag.percentile_us(99) == 2000.0  # 100 us bins to 100 ms
+    assert lag.max_ns == 400_000_500
+    assert sum(lag.histogram_us().values()) == lag.n
+    assert lag.histogram_us()["1000"] == 2  # everything from 1 ms on, as the host's
+    assert LAG_BIN_EDGES_NS[-1] == 10_000_000_000
+
+
+def test_a_host_session_without_a_batch_reads_null_not_zero() -> None:
+    report = ServeReport("serial://pty", "serial:///dev/pts/9", virtual_ns=10**9)
+    report.host_sessions.append(ServeSession(400_000_000, 400_500_000))
+    ses = report.sessions()[0]
+    assert ses["lag_us"]["p50"] is None and ses["lag_us"]["batches"] == 0
+    assert "no lag sample" in report.format()
+    assert report.as_dict()["lag_us"]["p50"] is None
+
+
+# --- a served robot in a thread of this process --------------------------------------------
+class _Served:
+    """ServedRobot.serve in a thread, stopped by an event (the test's thread is the host)."""
+
+    def __init__(self, url: str, out: Path | None) -> None:
+        self.robot = ServedRobot(load_scenario(PAPER), url)
+        self.stop = threading.Event()
+        self.reports: list[ServeReport] = []
+        self.thread = threading.Thread(target=lambda: self.reports.append(
+            self.robot.serve(120.0, self.stop, out)), name="serve")
+        self.thread.start()
+
+    def finish(self) -> ServeReport:
+        self.stop.set()
+        self.thread.join(60)
+        assert not self.thread.is_alive()
+        return self.reports[0]
+
+
+def test_replies_a_host_does_not_read_are_dropped_whole_and_counted(tmp_path: Path) -> None:
+    """A host that sends and stops reading: serve never blocks on it (it once waited 10 ms
+    per reply and fell seconds behind), every reply it could not send is counted as
+    dropped, not sent, and what the host reads later are whole replies, as many as
+    serve says it sent."""
+    served = _Served("serial://pty", None)
+    fd = os.open(served.robot.port.host_url.removeprefix("serial://"),
+                 os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    try:
+        framing = CobsFraming()
+        n = 1500
+        for k in range(n):  # IDENT_REQUESTs: each is answered, none moves the robot
+            os.write(fd, framing.encode(IdentRequest(), 1 + k)[0])
+            if k % 50 == 49:
+                time.sleep(0.002)
+        time.sleep(0.3)
+        dec = CobsDecoder(REPLY_TYPES)
+        got = errors = 0
+        idle_since = time.monotonic()
+        while time.monotonic() - idle_since < 0.5:  # now read it all (serve flushes its rest)
+            try:
+                data = os.read(fd, 65536)
+            except BlockingIOError:
+                time.sleep(0.005)
+                continue
+            idle_since = time.monotonic()
+            for r in dec.feed(data):
+                got, errors = (got + 1, errors) if isinstance(r, tuple) else (got, errors + 1)
+    finally:
+        report = served.finish()
+        os.close(fd)
+    assert report.requests_served == n
+    assert report.frames_dropped > 0
+    assert report.frames_sent + report.frames_dropped == n
+    assert errors == 0 and got == report.frames_sent
+    assert report.as_dict()["frames"]["dropped"] == report.frames_dropped
+
+
+def test_a_second_tcp_host_is_refused_in_one_line_while_the_first_runs() -> None:
+    served = _Served("tcp://:0", None)
+    url = served.robot.port.host_url
+    try:
+        with open_link(url) as first:
+            first.identify(0.5)
+            with open_link(url) as second:
+                with pytest.raises(LinkError, match="one host at a time"):
+                    second.identify(0.5)
+            assert first.exchange(golden.SETPOINTS, 0.5).msg.ack  # the first is still served
+    finally:
+        report = served.finish()
+    assert report.refused_connections == 1
+    assert report.as_dict()["frames"]["refused_connections"] == 1
+
+
+def test_serve_streams_its_log_and_holds_no_rows(tmp_path: Path) -> None:
+    """The rows go to the log's writer block by block: the serving process holds none at
+    the end (it once held every row, ~100 MB a minute), and the log has them all."""
+    out = tmp_path / "serve"
+    served = _Served("serial://pty", out)
+    time.sleep(3.0)
+    assert (out / IN_PROGRESS_NAME).exists()  # marked while it serves
+    report = served.finish()
+    recorder = served.robot.recording.recorder
+    assert len(recorder.as_arrays()["t_ns"]) == 0 and len(recorder) == report.virtual_ns // 500_000 + 1
+    assert not (out / IN_PROGRESS_NAME).exists()
+    assert json.loads((out / MANIFEST_NAME).read_text()) == ["run.mcap", "serve.json"]
+    with open(out / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None
+        n = sum(1 for _ in reader.iter_messages(topics=["/plant"]))
+    assert n == len(recorder)
+    assert not list(out.glob(".*.part"))
+
+
+def test_a_killed_serve_leaves_a_complete_readable_log(tmp_path: Path) -> None:
+    out = tmp_path / "serve"
+    serve = _cli("serve", str(PAPER), "--link", "serial://pty", "--duration", "60",
+                 "--out", str(out))
+    try:
+        _read_until(serve, "host URL:", START_TIMEOUT_S)
+        time.sleep(2.0)
+    finally:
+        _stop(serve, signal.SIGKILL)
+    log = out / "run.mcap"
+    deadline = time.monotonic() + 60
+    while not log.exists() and time.monotonic() < deadline:
+        time.sleep(0.2)  # the log's writer completes the file with what it received
+    with open(log, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        n = sum(1 for _ in reader.iter_messages(topics=["/plant"]))
+    assert n >= 500  # at least the first block
+    assert (out / IN_PROGRESS_NAME).exists()  # serve did not finish: the mark says so
+    assert not (out / "serve.json").exists()
+
+
+# --- two processes over TCP -------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def tcp_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return two_process_session(tmp_path_factory.mktemp("serve_tcp"), "tcp://:0", faults=False)
+
+
+def test_paper_scenario_passes_over_tcp_like_the_in_process_run(
+        tcp_session: dict[str, Any]) -> None:
+    """The TCP endpoint carries a host (it once dropped every host within 50 ms)."""
+    assert tcp_session["url"].startswith("tcp://127.0.0.1:")
+    assert tcp_session["serve_rc"] == 0, tcp_session["serve_out"]
+    st = tcp_session["serve"]
+    assert st["frames"]["crc_errors"] == 0 and st["frames"]["dropped"] == 0
+    assert st["requests_on_arrival"] > st["requests_served"] // 2  # woken by the socket
+    assert_paper_passes_like_in_process(tcp_session)
