@@ -240,7 +240,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        ident, report, link_stats, replies = _host_session(
+        ident, report, link_stats, session = _host_session(
             url, spec, context, host, duration_ns, skip, rows, cpu, rt_priority, on_start)
     finally:
         if gc_was_enabled:
@@ -260,7 +260,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
                                       "side": "host (real time over a link)", "link": url})
         files.append(log)
     summary = _summary(scenario, spec, host, arrays, recorder, rows, report, link_stats, url,
-                       sha, missed, duration_ns, replies)
+                       sha, missed, duration_ns, session)
     summary["notes"] = notes
     if out_dir is not None:
         write_summary(Path(out_dir) / "summary.json", summary)
@@ -272,7 +272,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
 def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPort,
                   duration_ns: int, skip: set[int], rows: list[Row], cpu: int | None,
                   rt_priority: int | None, on_start: Callable[[], None] | None,
-                  ) -> tuple[messages.Identity, LoopReport, Any, dict[str, int]]:
+                  ) -> tuple[messages.Identity, LoopReport, Any, dict[str, Any]]:
     """Identify, start up, run the loop; the link is closed when it returns."""
     with open_link(url) as link:
         ident = identify(link)
@@ -304,7 +304,8 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
         if on_start is not None:
             on_start()
         report = loop.run(work, duration_ns)
-        return ident, report, link.stats, dict(tap.replies)
+        return ident, report, link.stats, {"replies": dict(tap.replies),
+                                           "identify_attempts": link.identify_attempts}
 
 
 #: (period, telemetry, torques, joint angles, telemetry measured while the stand held the
@@ -352,7 +353,7 @@ def _recording(scenario: Scenario, spec: BenchSpec, context: HostContext,
 def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], recorder: Recorder,
              rows: list[Row], report: LoopReport, st: Any,
              url: str, sha: str, missed: int, duration_ns: int,
-             replies: dict[str, int]) -> dict[str, Any]:
+             session: dict[str, Any]) -> dict[str, Any]:
     link = {
         **host_link_figures(st, host.stats),
         "deadline_misses": report.deadline_misses,
@@ -361,7 +362,9 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
     }
     units = _unit_figures(scenario, arrays, rows, spec.unit.cpu.budget_cycles)
     lat_us = report.latency_ns / 1e3
+    replies = session["replies"]
     realtime = {
+        "identify_attempts": session["identify_attempts"],
         "periods_run": report.periods_run, "deadline_misses": report.deadline_misses,
         "periods_skipped": report.periods_skipped,
         "latency_us": {"p50": report.latency_percentile_us(50),

@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 from bus import golden
 from bus.cobs_framing import CobsDecoder, CobsFraming
 from bus.link import open_link
-from bus.messages import REPLY_TYPES, IdentRequest
+from bus.messages import REPLY_TYPES, IdentRequest, Telemetry
 from hil_tests.pytest_plugin import SCENARIOS
 from hil_tests.runlog import IN_PROGRESS_NAME, MANIFEST_NAME
 from hil_tests.scenario import load_scenario
@@ -130,7 +130,8 @@ def test_a_second_tcp_host_is_refused_in_one_line_while_the_first_runs() -> None
             with open_link(url) as second:
                 with pytest.raises(LinkError, match="one host at a time"):
                     second.identify(0.5)
-            assert first.exchange(golden.SETPOINTS, 0.5).msg.ack  # the first is still served
+            reply = first.exchange(golden.SETPOINTS, 0.5).msg  # the first is still served
+            assert isinstance(reply, Telemetry)
     finally:
         report = served.finish()
     assert report.refused_connections == 1
@@ -146,7 +147,8 @@ def test_serve_streams_its_log_and_holds_no_rows(tmp_path: Path) -> None:
     assert (out / IN_PROGRESS_NAME).exists()  # marked while it serves
     report = served.finish()
     recorder = served.robot.recording.recorder
-    assert len(recorder.as_arrays()["t_ns"]) == 0 and len(recorder) == report.virtual_ns // 500_000 + 1
+    assert len(recorder.as_arrays()["t_ns"]) == 0
+    assert len(recorder) == report.virtual_ns // 500_000 + 1
     assert not (out / IN_PROGRESS_NAME).exists()
     assert json.loads((out / MANIFEST_NAME).read_text()) == ["run.mcap", "serve.json"]
     with open(out / "run.mcap", "rb") as f:
