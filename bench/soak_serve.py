@@ -346,7 +346,11 @@ def child(kind: str, seconds: float, out: Path, seed: int) -> int:
     robot = ServedRobot(load_scenario(PAPER), URLS[kind])
     orch = Orchestrator(robot, kind, seconds, out, seed)
     print(f"[{kind}] serving at {robot.port.host_url} for {seconds:.0f} s", flush=True)
-    thread = threading.Thread(target=lambda: (time.sleep(1.0), orch.run()), name="soak")
+    def abuse() -> None:
+        time.sleep(1.0)  # serving has started
+        orch.run()
+
+    thread = threading.Thread(target=abuse, name="soak")
     thread.start()
     report = robot.serve(None, orch.stop, out / "serve")
     thread.join(300)
