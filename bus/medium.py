@@ -149,7 +149,19 @@ class MediumBytePort:
     def fileno(self) -> int:
         return int(self.port.fileno())  # type: ignore[attr-defined]
 
+    @property
+    def rest_pending(self) -> bool:
+        """The port holds the end of a unit it could not send whole yet."""
+        return bool(getattr(self.port, "rest_pending", False))
+
+    def flush_rest(self) -> bool:
+        """Send what the port holds of an earlier unit; True when nothing is left."""
+        flush = getattr(self.port, "flush_rest", None)
+        return True if flush is None else bool(flush())
+
     def close(self) -> None:
+        if self.rest_pending:  # a unit cut short on the line: the peer never gets it whole
+            self.medium.dropped_units += 1
         self.port.close()
 
 
@@ -223,7 +235,16 @@ class SettledPort:
         return int(self.port.fileno())  # type: ignore[attr-defined]
 
     def write(self, data: bytes, /) -> int:
-        self.written += self.port.write(data) or 0
+        n = self.port.write(data) or 0
+        flush = getattr(self.port, "flush_rest", None)  # bus.ports.FdPort: a rest queued
+        if flush is not None and not flush():
+            deadline = time.monotonic() + PTY_SETTLE_S
+            while not flush():  # the peer reads only when this side returns: wait here
+                if time.monotonic() > deadline:
+                    raise LinkError(f"{self.what}: the pty took no bytes for "
+                                    f"{PTY_SETTLE_S:g} s")
+                time.sleep(20e-6)
+        self.written += n
         return len(data)
 
     @property

@@ -76,6 +76,12 @@ class _WholeWrites:
         """Bytes of ``data`` the kernel took without waiting (0 when none)."""
         raise NotImplementedError
 
+    @property
+    def rest_pending(self) -> bool:
+        """Whether the end of a write waits for the kernel to take it (wait until the
+        descriptor is writable, then :meth:`flush_rest`)."""
+        return bool(self._rest)
+
     def flush_rest(self) -> bool:
         """Send what is left of the previous write; True when nothing is left."""
         rest = self._rest

@@ -54,7 +54,7 @@ from lucy_hil.errors import ParameterError
 #: (about 50 s of serve's log).
 MAX_BUFFERED_BYTES = 64 << 20
 #: Most bytes one :meth:`LogStream.pump` hands to the pipe (a few tens of us).
-PUMP_BYTES = 256 << 10
+PUMP_BYTES = 64 << 10
 #: The pipe's size asked of the kernel (Linux F_SETPIPE_SZ; its default is 64 KiB).
 PIPE_BYTES = 1 << 20
 #: How long :meth:`LogStream.close` waits for the helper to finish the files, s.
@@ -123,16 +123,20 @@ class LogStream:
             line += chunk
 
     # --- the serving side: never blocks --------------------------------------------------
-    def _queue(self, kind: int, payload: bytes) -> None:
-        self._out.append(memoryview(_HEADER.pack(kind, len(payload)) + payload))
-        self._held += _HEADER.size + len(payload)
+    def _queue(self, kind: int, *parts: bytes | memoryview) -> None:
+        """One record: its header, then ``parts`` (not copied: the caller hands them over)."""
+        views = [memoryview(p).cast("B") for p in parts]  # bytes, whatever the items
+        length = sum(v.nbytes for v in views)
+        self._out.append(memoryview(_HEADER.pack(kind, length)))
+        self._out.extend(views)
+        self._held += _HEADER.size + length
 
     def rows(self, buf: NDArray[np.float64], t: NDArray[np.int64],
              events: Sequence[RunEvent] = (),
              frames: Sequence[tuple[int, Any]] = ()) -> None:
-        """Queue one block of rows (the recorder's row buffer and times) with the
-        events and CAN frames ``(t_ns, can.Message)`` of its time (events go before
-        the rows of their instant)."""
+        """Queue one block of rows (the recorder's row buffer and times, handed over: not
+        copied, not to be changed after) with the events and CAN frames
+        ``(t_ns, can.Message)`` of its time (events go before the rows of their instant)."""
         if self.failure is not None:
             return
         n = len(t)
@@ -145,8 +149,8 @@ class LogStream:
         if frames:
             self._queue(_FRAMES, json.dumps([_frame_record(t_ns, m) for t_ns, m in frames])
                         .encode())
-        self._queue(_ROWS, struct.pack("<I", n) + np.ascontiguousarray(t, np.int64).tobytes()
-                    + np.ascontiguousarray(buf, np.float64).tobytes())
+        self._queue(_ROWS, struct.pack("<I", n), np.ascontiguousarray(t, np.int64).data,
+                    np.ascontiguousarray(buf, np.float64).data)
         self.rows_sent += n
 
     def pump(self, limit: int = PUMP_BYTES) -> None:

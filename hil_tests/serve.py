@@ -373,7 +373,7 @@ class ServedRobot(RobotFaultTarget):
         #: The robot's end of the link (registry): gateway, medium, host URL.
         self.port = open_robot_end(url, lambda: sched.now_ns, **options)
         try:
-            self.robot = EmulatedRobot(spec, sched, trajectory.sample(0), self._poll)
+            self.robot = EmulatedRobot(spec, sched, trajectory.sample(0), self._grid_poll)
             self.report = ServeReport(url, self.port.host_url, notes=list(self.port.notes))
             for fault in scenario.timed_faults():
                 note = fault.schedule(self)
@@ -405,6 +405,15 @@ class ServedRobot(RobotFaultTarget):
         return False  # the host is in another process
 
     # --- events on the robot's clock -------------------------------------------------------
+    #: The loop waits on the port's descriptor and serves a request when it arrives; the
+    #: 125 us poll then stands aside (it would serve a request the loop has not caught up
+    #: with, at a virtual instant before it arrived).
+    _on_arrival = False
+
+    def _grid_poll(self, t: int, bus: ParallelBus) -> None:
+        if not self._on_arrival:
+            self._poll(t, bus)
+
     def _poll(self, t: int, bus: ParallelBus) -> int:
         """The gateway's turn at ``t``: serve what arrived; how many requests."""
         served = self.port.poll(t, bus)
@@ -535,41 +544,58 @@ class ServedRobot(RobotFaultTarget):
         report = self.report
         bus = self.robot.bus
         gateway = self.port.gateway
-        port = getattr(gateway, "port", None) or getattr(gateway, "can_bus", None)
-        while stop is None or not stop.is_set():
-            now = clock_ns() - t0
-            if end_ns is not None and now >= end_ns:
-                now = end_ns
-            nxt = sched.next_event_ns()
-            if nxt is not None and nxt <= now:
-                lag = now - nxt
-                report.lag.add(lag)
-                self._lag_now.add(lag)
-                sched.run_until(min(now, nxt + MAX_BATCH_NS))
-                continue
-            if end_ns is not None and now >= end_ns:
-                break
-            if nxt is None:
-                break
-            wait = nxt - (clock_ns() - t0)
-            fd = fileno_of(port)
-            if fd is None:
-                if wait > SPIN_BELOW_NS:
-                    time.sleep((wait - SPIN_BELOW_NS // 2) * 1e-9)
-                continue
-            ready = select.select([fd], [], [],
-                                  (wait - SPIN_BELOW_NS // 2) * 1e-9 if wait > SPIN_BELOW_NS
-                                  else 0)[0]
-            if ready:  # a request: serve it now, the robot run up to this instant
+        port: Any = getattr(gateway, "port", None) or getattr(gateway, "can_bus", None)
+        self._on_arrival = fileno_of(port) is not None
+        try:
+            while stop is None or not stop.is_set():
                 now = clock_ns() - t0
-                if end_ns is not None:
-                    now = min(now, end_ns)
-                if now > sched.now_ns:
-                    nxt = sched.next_event_ns()
-                    if nxt is not None and nxt <= now:
-                        continue  # events are due first: the next turn runs them
-                    sched.run_until(now)
-                report.requests_on_arrival += self._poll(sched.now_ns, bus)
+                if end_ns is not None and now >= end_ns:
+                    now = end_ns
+                nxt = sched.next_event_ns()
+                if nxt is not None and nxt <= now:
+                    lag = now - nxt
+                    report.lag.add(lag)
+                    self._lag_now.add(lag)
+                    sched.run_until(min(now, nxt + MAX_BATCH_NS))
+                    continue
+                if end_ns is not None and now >= end_ns:
+                    break
+                if nxt is None:
+                    break
+                wait = nxt - (clock_ns() - t0)
+                fd = fileno_of(port) if self._on_arrival else None
+                if fd is None:
+                    if wait > SPIN_BELOW_NS:
+                        time.sleep((wait - SPIN_BELOW_NS // 2) * 1e-9)
+                    continue
+                timeout_s = (wait - SPIN_BELOW_NS // 2) * 1e-9 if wait > SPIN_BELOW_NS else 0
+                rest = getattr(port, "rest_pending", False)  # a reply's end to send
+                readable, writable, _ = select.select([fd], [fd] if rest else [], [],
+                                                      timeout_s)
+                if writable:
+                    port.flush_rest()
+                if readable:
+                    self._serve_arrival(clock_ns() - t0, end_ns, bus)
+        finally:
+            self._on_arrival = False
+
+    def _serve_arrival(self, now: int, end_ns: int | None, bus: ParallelBus) -> None:
+        """Bytes arrived at wall time ``now``: run the robot up to that instant (the
+        events due first), then let the gateway serve them there."""
+        sched = self.sched
+        if end_ns is not None:
+            now = min(now, end_ns)
+        while True:
+            nxt = sched.next_event_ns()
+            if nxt is None or nxt > now:
+                break
+            lag = now - nxt
+            self.report.lag.add(lag)
+            self._lag_now.add(lag)
+            sched.run_until(min(now, nxt + MAX_BATCH_NS))
+        if now > sched.now_ns:
+            sched.run_until(now)
+        self.report.requests_on_arrival += self._poll(sched.now_ns, bus)
 
     def _finish(self, out_dir: str | Path | None) -> None:
         self.port.close()

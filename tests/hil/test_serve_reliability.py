@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -22,6 +23,7 @@ from bus.cobs_framing import CobsDecoder, CobsFraming
 from bus.link import open_link
 from bus.messages import REPLY_TYPES, IdentRequest, Telemetry
 from hil_tests.pytest_plugin import SCENARIOS
+from hil_tests.recorder import ROW_WIDTH
 from hil_tests.runlog import IN_PROGRESS_NAME, MANIFEST_NAME
 from hil_tests.scenario import load_scenario
 from hil_tests.serve import LAG_BIN_EDGES_NS, LagStats, ServedRobot, ServeReport, ServeSession
@@ -194,6 +196,44 @@ def test_paper_scenario_passes_over_tcp_like_the_in_process_run(
     assert tcp_session["url"].startswith("tcp://127.0.0.1:")
     assert tcp_session["serve_rc"] == 0, tcp_session["serve_out"]
     st = tcp_session["serve"]
-    assert st["frames"]["crc_errors"] == 0 and st["frames"]["dropped"] == 0
-    assert st["requests_on_arrival"] > st["requests_served"] // 2  # woken by the socket
+    assert st["frames"]["crc_errors"] == 0
+    # at most the reply to each host's last request, sent after it hung up
+    assert st["frames"]["dropped"] <= len(tcp_session["attempts"])
+    assert st["requests_on_arrival"] == st["requests_served"] > 0  # woken by the socket
     assert_paper_passes_like_in_process(tcp_session)
+
+
+def test_the_streamed_log_is_the_log_written_at_once(tmp_path: Path) -> None:
+    """The helper writes block by block what write_run_log writes in one go: the same
+    bytes, events and safe-state changes across block edges included."""
+    from hil_tests.logstream import LogStream
+    from hil_tests.recorder import FAULT_EVENT, SIGNALS, Recorder, RunEvent
+    from hil_tests.runlog import sha256_file, write_run_log
+    from hil_tests.runner import run_scenario
+
+    run = run_scenario(load_scenario(SCENARIOS / "fault_link_loss_50ms.toml"), None,
+                       plots=False)
+    arrays, names = run.arrays, run.recorder.joint_names
+    events = [*run.recorder.events, RunEvent(int(arrays["t_ns"][300]) + 1, FAULT_EVENT,
+                                             "serve", {"text": "between two rows"})]
+    meta = {"scenario": "x", "seed": "1"}
+    want = write_run_log(tmp_path / "once.mcap", arrays, names, events=events,
+                         groups=("units", "plant"), metadata=meta)
+    rec = Recorder(names, capacity=97)  # block edges everywhere
+    stream = LogStream(tmp_path / "streamed.mcap", names, groups=("units", "plant"),
+                       metadata=meta)
+    stream.wait_ready()
+    pending = sorted(events, key=lambda e: e.t_ns)
+    t_all = arrays["t_ns"]
+    for i, t in enumerate(t_all):
+        rec.record(int(t), **{s.name: arrays[s.name][i] for s in SIGNALS if s.name in arrays})
+        for buf, ts in rec.take_full(partial=i == len(t_all) - 1):
+            mine = [e for e in pending if e.t_ns <= ts[-1]]
+            pending = pending[len(mine):]
+            stream.rows(buf, ts, mine)
+            stream.pump()
+    if pending:
+        stream.rows(np.zeros((0, ROW_WIDTH)), np.zeros(0, np.int64), pending)
+    got = stream.close()
+    assert got["rows"] == len(t_all)
+    assert got["log_sha256"] == want == sha256_file(tmp_path / "streamed.mcap")
