@@ -42,10 +42,11 @@ connector where link faults act. The scenario's faults schedule themselves
 
 Waiting: between events the loop waits on the port's descriptor (``select``,
 up to the next robot event), and a request is served the moment it arrives:
-the robot is run up to that instant and the gateway takes it there (the
-125 us poll stays, for ports without a descriptor and while the loop catches
-up). A batch of events covers at most one period of virtual time, so the lag
-is sampled at least once a period even while the loop catches up after a stall;
+the robot is run up to that instant and the gateway takes it there; the
+125 us poll then stands aside (it serves ports without a descriptor: CAN). The
+end of a reply the kernel took in part goes out when the port is writable. A
+batch of events covers at most one period of virtual time, so the lag is
+sampled at least once a period even while the loop catches up after a stall;
 the lag is kept as a histogram (bounded memory over hours).
 
 Logs (``out_dir``): ``run.mcap`` with the units' and the plant's signals (no
@@ -234,7 +235,7 @@ class ServeReport:
     host_sessions: list[ServeSession] = field(default_factory=list)
     requests_served: int = 0
     #: Requests served the moment they arrived (the loop woke on the port's descriptor);
-    #: the rest by the 125 us poll (while catching up, or a port without a descriptor).
+    #: the rest by the 125 us poll (a port without a descriptor: CAN).
     requests_on_arrival: int = 0
     frames_received: int = 0
     frames_sent: int = 0
