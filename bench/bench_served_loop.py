@@ -78,6 +78,35 @@ def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) ->
     return 0
 
 
+def _round_trips(url: str, n: int, rt_host: dict[str, Any]) -> int:
+    """Time ``n`` IDENT_REQUEST -> IDENTITY exchanges: how fast serve answers a request."""
+    import random
+
+    import numpy as np
+
+    from bus.link import open_link
+    from bus.messages import IdentRequest
+    from host_pc.realtime import apply_realtime
+
+    _setup, restore = apply_realtime(rt_host.get("cpu"), rt_host.get("rt_priority"))
+    rng = random.Random(1)
+    rtt = np.zeros(n, np.int64)
+    try:
+        with open_link(url) as link:
+            link.identify(0.5)
+            for i in range(n):
+                time.sleep(rng.uniform(0.5e-3, 1e-3))
+                t0 = time.perf_counter_ns()
+                link.exchange(IdentRequest(), 0.5)
+                rtt[i] = time.perf_counter_ns() - t0
+    finally:
+        restore()
+    us = rtt / 1e3
+    print(f"round trip (us) over {n} requests: p50 {np.percentile(us, 50):.0f}, p90 "
+          f"{np.percentile(us, 90):.0f}, p99 {np.percentile(us, 99):.0f}, max {us.max():.0f}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=10.0, help="host loop, seconds")
@@ -86,6 +115,11 @@ def main() -> int:
                     help="run the scenario (its own duration) N times; print the pass rate")
     ap.add_argument("--link", default="serial://pty", metavar="URL",
                     help="where serve answers (serial://pty, tcp://:0)")
+    ap.add_argument("--rtt", type=int, default=0, metavar="N",
+                    help="measure N request -> reply round trips (IDENT_REQUEST, one every "
+                    "0.5..1 ms at a random phase) instead of running a host")
+    ap.add_argument("--no-serve-log", action="store_true",
+                    help="serve without --out (no run log written while serving)")
     ap.add_argument("--cpu-pair", default="0,1", metavar="S,H",
                     help="CPUs for serve and the host (SCHED_FIFO 20 each); 'none' to leave "
                     "affinity and scheduling alone")
@@ -100,12 +134,14 @@ def main() -> int:
     out = Path(tempfile.mkdtemp(prefix="lucy-served-"))
     serve = subprocess.Popen(
         [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", args.link,
-         "--duration", str(max(args.duration, 2.0 * max(args.repeat, 1)) + 30), "--out",
-         str(out / "serve"), *rt_serve],
+         "--duration", str(max(args.duration, 2.0 * max(args.repeat, 1)) + 30),
+         *(() if args.no_serve_log else ("--out", str(out / "serve"))), *rt_serve],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         url = _wait_for_line(serve, "host URL:", 60).split("host URL:")[1].strip()
         print(f"runs against: lucy-hil serve (pid {serve.pid}) at {url}")
+        if args.rtt:
+            return _round_trips(url, args.rtt, rt_host)
         if args.repeat:
             return _repeat(path, url, args.repeat, out, rt_host)
         scenario = load_scenario(path, duration_s=args.duration, link=url)

@@ -83,6 +83,12 @@ SERIAL_BITS_PER_BYTE = 10
 #: refuses a baud too slow for its schedule and says what it needs.
 SERIAL_DEFAULT_BAUD = 6_000_000
 
+# --- TCP -----------------------------------------------------------------------------
+#: A connected host that sent nothing for this long is taken for gone when another
+#: connects (a half-open connection whose machine vanished); within it the newcomer is
+#: refused (one host at a time). 2000 periods: a running host sends every 0.5 ms.
+TCP_HOST_SILENT_NS = 1_000_000_000
+
 # --- CAN -----------------------------------------------------------------------------
 #: Classic CAN and the CAN FD arbitration phase (ISO 11898-1 maximum).
 CAN_DEFAULT_BITRATE = 1_000_000

@@ -19,9 +19,11 @@ import os
 import socket
 import struct
 import termios
+import time
 import tty
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
+from bus import params
 from lucy_hil.errors import LinkError
 
 if TYPE_CHECKING:
@@ -198,12 +200,14 @@ class TcpServerPort(_WholeWrites):
 
     Nothing here blocks: the listener and the connection are non-blocking, an idle
     poll leaves the host connected, and a reply the host does not drain is dropped
-    whole and counted (:class:`_WholeWrites`). While a host is connected, another
-    one is accepted and closed at once (it reads end-of-file; :attr:`refused`
-    counts them) rather than left waiting in the backlog. While none is connected
-    nothing arrives and replies are dropped (not counted: nobody asked for them).
-    :meth:`fileno` is the descriptor to wait on: the connection's, else the
-    listener's (a new host)."""
+    whole and counted (:class:`_WholeWrites`). While a host is connected and has
+    sent something within :data:`bus.params.TCP_HOST_SILENT_NS`, another one is
+    accepted and closed at once (it reads end-of-file; :attr:`refused` counts
+    them) rather than left waiting in the backlog; a host silent for longer is
+    taken for gone (a half-open connection whose machine vanished) and the
+    newcomer replaces it. While none is connected nothing arrives and replies are
+    dropped. :meth:`fileno` is the descriptor to wait on: the connection's, else
+    the listener's (a new host)."""
 
     def __init__(self, bind: str, port: int) -> None:
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -220,6 +224,7 @@ class TcpServerPort(_WholeWrites):
         self.connections = 0
         #: Hosts that connected while another was served (closed at once).
         self.refused = 0
+        self._heard_ns = 0  # wall clock of the newest bytes from the host
         self.dropped_writes = 0
         self.dropped_bytes = 0
         self._rest = b""
@@ -234,13 +239,16 @@ class TcpServerPort(_WholeWrites):
             except OSError:  # e.g. ECONNABORTED: the host gave up before we took it
                 continue
             if self.conn is not None:
-                conn.close()  # one host at a time: the second reads end-of-file
-                self.refused += 1
-                continue
+                if time.monotonic_ns() - self._heard_ns < params.TCP_HOST_SILENT_NS:
+                    conn.close()  # one host at a time: the second reads end-of-file
+                    self.refused += 1
+                    continue
+                self._drop()  # the host went silent long ago: the newcomer takes over
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.conn = conn
             self.connections += 1
+            self._heard_ns = time.monotonic_ns()
             self._rest = b""  # the end of a reply meant for the previous host
 
     def _drop(self) -> None:
@@ -260,6 +268,7 @@ class TcpServerPort(_WholeWrites):
                 data = conn.recv(65536)
                 if data:
                     self._buf += data
+                    self._heard_ns = time.monotonic_ns()
                 else:
                     self._drop()  # the host hung up
             except (BlockingIOError, InterruptedError):

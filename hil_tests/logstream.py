@@ -8,8 +8,8 @@ thread would take it from the loop through the interpreter lock. So the serving
 process only copies each full block of the recorder (:meth:`Recorder.take_full`,
 500 rows, 0.25 s) and the events and CAN frames of that time into a pipe, without
 ever blocking (:meth:`LogStream.pump`, once per period, writes what the pipe
-takes); a helper process (``python -m hil_tests.logstream``, niced, in its own
-session so a terminal's Ctrl-C reaches only serve) decodes them and writes the
+takes); a helper process (``python -m hil_tests.logstream``, SCHED_IDLE (else
+niced), in its own session so a terminal's Ctrl-C reaches only serve) decodes them and writes the
 MCAP log and the candump trace as they come.
 
 What an interruption leaves: the files are :class:`hil_tests.runlog.AtomicFile`
@@ -61,7 +61,7 @@ PIPE_BYTES = 1 << 20
 CLOSE_TIMEOUT_S = 600.0
 #: How long the helper may take to start (imports, files opened), s.
 READY_TIMEOUT_S = 60.0
-#: Nice value of the helper: it takes idle time, not the loops'.
+#: Nice value of the helper where SCHED_IDLE is not available: idle time, not the loops'.
 HELPER_NICE = 10
 
 _HEADER = struct.Struct("<BI")
@@ -267,10 +267,13 @@ def helper_main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)  # serve decides when the log ends
-    try:
-        os.nice(HELPER_NICE)
-    except OSError:
-        pass
+    try:  # idle time only: the serving loop and the host come first, always
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        try:
+            os.nice(HELPER_NICE)
+        except OSError:
+            pass
     log = RunLogWriter(args.log, args.joints.split(","), metadata=json.loads(args.metadata),
                        groups=args.groups.split(","))
     trace = None if args.candump is None else CandumpWriter(args.candump, args.interface)

@@ -8,6 +8,7 @@ import os
 import select
 import socket
 import time
+from collections.abc import Callable
 
 import pytest
 
@@ -23,6 +24,20 @@ from lucy_hil.errors import LinkError
 
 TELEMETRY_UNIT = CobsFraming().encode(golden.TELEMETRY, 7)[0]
 SETPOINTS_UNIT = CobsFraming().encode(golden.SETPOINTS, 7)[0]
+
+
+def _poll_until(port: TcpServerPort, done: Callable[[], bool], timeout_s: float = 2.0) -> None:
+    """Poll ``port`` as serve does (accepting, receiving) until ``done()`` or the time is up."""
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        port.in_waiting  # noqa: B018 - the poll accepts and receives
+
+
+def _served(port: TcpServerPort, sock: socket.socket) -> None:
+    """``sock``'s host is served: what it sends arrives whole."""
+    sock.sendall(SETPOINTS_UNIT)
+    _poll_until(port, lambda: len(port._buf) >= len(SETPOINTS_UNIT))
+    assert port.read(1000) == SETPOINTS_UNIT
 
 
 def _wait_readable(sock: socket.socket, timeout_s: float = 2.0) -> bytes:
@@ -78,18 +93,12 @@ def test_tcp_endpoint_keeps_a_quiet_host_and_carries_its_bytes() -> None:
     port = TcpServerPort("127.0.0.1", 0)
     client = socket.create_connection(port.address, timeout=2.0)
     try:
-        deadline = time.monotonic() + 2.0
-        while port.conn is None and time.monotonic() < deadline:
-            assert port.in_waiting == 0
+        _poll_until(port, lambda: port.conn is not None)
         assert port.conn is not None
         for _ in range(5):  # nothing sent: the host stays connected
             assert port.in_waiting == 0
         assert port.conn is not None and port.connections == 1
-        client.sendall(SETPOINTS_UNIT)
-        deadline = time.monotonic() + 2.0
-        while port.in_waiting < len(SETPOINTS_UNIT) and time.monotonic() < deadline:
-            pass
-        assert port.read(1000) == SETPOINTS_UNIT
+        _served(port, client)
         assert port.write(TELEMETRY_UNIT) == len(TELEMETRY_UNIT)
         assert _wait_readable(client) == TELEMETRY_UNIT
     finally:
@@ -102,20 +111,37 @@ def test_tcp_endpoint_refuses_a_second_host_and_says_so() -> None:
     first = socket.create_connection(port.address, timeout=2.0)
     second = None
     try:
-        deadline = time.monotonic() + 2.0
-        while port.conn is None and time.monotonic() < deadline:
-            port.in_waiting  # noqa: B018 - accepts
+        _poll_until(port, lambda: port.conn is not None)
         second = socket.create_connection(port.address, timeout=2.0)
-        deadline = time.monotonic() + 2.0
-        while port.refused == 0 and time.monotonic() < deadline:
-            port.in_waiting  # noqa: B018
+        _poll_until(port, lambda: port.refused > 0)
         assert port.refused == 1 and port.connections == 1
         assert _wait_readable(second) == b""  # closed at once: not starved silently
-        first.sendall(SETPOINTS_UNIT)  # the first host is still served
-        deadline = time.monotonic() + 2.0
-        while port.in_waiting < len(SETPOINTS_UNIT) and time.monotonic() < deadline:
-            pass
-        assert port.read(1000) == SETPOINTS_UNIT
+        _served(port, first)  # the first host is still served
+    finally:
+        first.close()
+        if second is not None:
+            second.close()
+        port.close()
+
+
+def test_a_tcp_host_silent_for_long_gives_way_to_a_new_one(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A connection whose host went silent (a machine that vanished leaves it half
+    open) does not lock the robot away from the next host."""
+    from bus import params
+
+    monkeypatch.setattr(params, "TCP_HOST_SILENT_NS", 50_000_000)
+    port = TcpServerPort("127.0.0.1", 0)
+    first = socket.create_connection(port.address, timeout=2.0)
+    second = None
+    try:
+        _poll_until(port, lambda: port.conn is not None)
+        time.sleep(0.1)  # silent for longer than TCP_HOST_SILENT_NS
+        second = socket.create_connection(port.address, timeout=2.0)
+        _poll_until(port, lambda: port.connections == 2)
+        assert port.connections == 2 and port.refused == 0
+        assert _wait_readable(first) == b""  # the old connection was closed
+        _served(port, second)
     finally:
         first.close()
         if second is not None:
@@ -128,9 +154,7 @@ def test_tcp_reply_to_a_host_that_does_not_read_is_dropped_whole_and_counted() -
     client = socket.create_connection(port.address, timeout=2.0)
     client.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     try:
-        deadline = time.monotonic() + 2.0
-        while port.conn is None and time.monotonic() < deadline:
-            port.in_waiting  # noqa: B018
+        _poll_until(port, lambda: port.conn is not None)
         assert port.conn is not None
         port.conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)  # fill it soon
         n = 3000
