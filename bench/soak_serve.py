@@ -70,6 +70,13 @@ SAFE_WITHIN_MS = 11.5
 RESTAND_S = 0.5
 HOST_TIMEOUT_S = 120.0
 URLS = {"pty": "serial://pty", "tcp": "tcp://:0"}
+#: serve on the first CPU and every host on the second, both SCHED_FIFO 20 (each falls
+#: back, and says so, where not permitted): the figures say what serve does, not how a
+#: shared machine schedules it (``--no-realtime``: both SCHED_OTHER, unpinned).
+_CPUS = sorted(os.sched_getaffinity(0))
+SERVE_RT: dict[str, int] = {"cpu": _CPUS[0], "rt_priority": 20} if len(_CPUS) >= 2 else {}
+HOST_RT: tuple[str, ...] = (("--cpu", str(_CPUS[1]), "--rt-priority", "20")
+                            if len(_CPUS) >= 2 else ())
 
 
 def rss_mb(pid: int | str = "self") -> float:
@@ -135,7 +142,7 @@ class Orchestrator:
     def _host(self, tag: str) -> subprocess.Popen[bytes]:
         self.n += 1
         return _cli("run", str(PAPER), "--link", self.url, "--no-plots",
-                    "--out", str(self.out / "hosts" / f"{self.n:04d}-{tag}"))
+                    "--out", str(self.out / "hosts" / f"{self.n:04d}-{tag}"), *HOST_RT)
 
     def _finish_host(self, proc: subprocess.Popen[bytes], tag: str) -> dict[str, Any] | None:
         try:
@@ -352,7 +359,8 @@ def child(kind: str, seconds: float, out: Path, seed: int) -> int:
 
     thread = threading.Thread(target=abuse, name="soak")
     thread.start()
-    report = robot.serve(None, orch.stop, out / "serve")
+    report = robot.serve(None, orch.stop, out / "serve", cpu=SERVE_RT.get("cpu"),
+                         rt_priority=SERVE_RT.get("rt_priority"))
     thread.join(300)
     d = report.as_dict()
     hosts = orch.hosts
@@ -377,7 +385,10 @@ def child(kind: str, seconds: float, out: Path, seed: int) -> int:
         "lag_us": {k: d["lag_us"][k] for k in ("p50", "p99", "max", "batches")},
         "sessions": len(d["sessions"]), "sessions_without_lag_sample": len(empty),
         "session_lag_us": [s["lag_us"] for s in d["sessions"]],
-        "hosts": len(hosts), "hosts_passed": sum(bool(h["passed"]) for h in hosts),
+        "hosts": len(hosts),
+        # the link-loss hosts' units go safe by design (no_safe_state fails there)
+        "plain_hosts": sum(h["tag"] != "link-loss" for h in hosts),
+        "hosts_passed": sum(bool(h["passed"]) for h in hosts if h["tag"] != "link-loss"),
         "hosts_identified_first_try": sum(h["identify_attempts"] == 1 for h in hosts),
         "deaths": len(orch.kills_ns), "safe_latency_ms": latencies,
         "safe_missing": missing, "slow_readers": orch.slow,
@@ -409,8 +420,9 @@ def parent(args: argparse.Namespace) -> int:
     for i, kind in enumerate(links):
         proc = subprocess.Popen([sys.executable, __file__, "--child", kind, "--seconds",
                                  str(seconds), "--out", str(out / kind), "--seed",
-                                 str(args.seed + i)], cwd=ROOT, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT)
+                                 str(args.seed + i),
+                                 *(("--no-realtime",) if args.no_realtime else ())],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         assert proc.stdout is not None
         fig = None
         for raw in proc.stdout:
@@ -435,10 +447,11 @@ def parent(args: argparse.Namespace) -> int:
         for i, s in enumerate(f["session_lag_us"], 1):
             print(f"[{f['link']}]   host session {i}: lag p50 {s['p50']} us, p99 {s['p99']} us, "
                   f"max {s['max']} us ({s['batches']} batches)")
-        print(f"[{f['link']}] hosts {f['hosts']} (passed {f['hosts_passed']}, identified at the "
-              f"first try {f['hosts_identified_first_try']}); deaths {f['deaths']}, safe within "
-              f"{_range(f['safe_latency_ms'])} ms of the last request ({f['safe_missing']} "
-              f"missing); slow readers {f['slow_readers']}")
+        print(f"[{f['link']}] hosts {f['hosts']} (without link loss {f['plain_hosts']}, of which "
+              f"passed the paper's criteria {f['hosts_passed']}; identified at the first try "
+              f"{f['hosts_identified_first_try']} of {f['hosts']}); deaths {f['deaths']}, "
+              f"safe within {_range(f['safe_latency_ms'])} ms of the last request "
+              f"({f['safe_missing']} missing); slow readers {f['slow_readers']}")
         print(f"[{f['link']}] rss serve {r['serve_start']:.1f} -> {r['serve_end']:.1f} MB (max "
               f"{r['serve_max']:.1f}), log writer {r['writer_start']:.1f} -> "
               f"{r['writer_end']:.1f} MB; problems: {f['problems'] or 'none'}")
@@ -468,9 +481,14 @@ def main() -> int:
     ap.add_argument("--links", default="pty,tcp", help="pty, tcp or both (default)")
     ap.add_argument("--out", default=None, help="folder for serve's and the hosts' files")
     ap.add_argument("--seed", type=int, default=13, help="seed of the abuse (default 13)")
+    ap.add_argument("--no-realtime", action="store_true",
+                    help="serve and hosts SCHED_OTHER and unpinned (default: pinned, FIFO)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--seconds", type=float, default=0.0, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.no_realtime:
+        global SERVE_RT, HOST_RT
+        SERVE_RT, HOST_RT = {}, ()
     if args.child:
         return child(args.child, args.seconds, Path(args.out), args.seed)
     return parent(args)
