@@ -5,8 +5,10 @@ every signal of :data:`SIGNALS` (the one declared table the MCAP schemas
 (:mod:`hil_tests.runlog`), the summary (:mod:`hil_tests.summary`) and the
 plots (:mod:`hil_tests.plots`) derive from) and :meth:`Recorder.event` for
 discrete happenings (a fault injected, a phase change). Rows go into
-preallocated numpy columns that double when full, so a call costs a few
-microseconds and the recorder never holds references to the caller's arrays.
+preallocated blocks of one float64 row buffer (a full block is kept, or handed
+out to a log written as the run goes, :meth:`Recorder.take_full`), so a call
+costs a few microseconds and the recorder never holds references to the
+caller's arrays.
 
 Array layouts (SI units; the unit is in each signal's name):
 

@@ -84,7 +84,7 @@ from hil_tests.logstream import LogStream
 from hil_tests.recorder import FAULT_EVENT, ROW_WIDTH, RunEvent
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
 from hil_tests.robot import PERIOD_NS, EmulatedRobot
-from hil_tests.runlog import atomic_output, begin_output, end_output
+from hil_tests.runlog import abandon_output, atomic_output, begin_output, end_output
 from hil_tests.scenario import Scenario
 from hil_tests.scheduler import PRIO_FAULT, PRIO_HOST, PRIO_PROBE, Scheduler
 from hil_tests.spec import BenchSpec, plan_trajectory, spec_from_scenario, startup_config
@@ -211,11 +211,22 @@ class LagStats:
 
 @dataclass
 class ServeSession:
-    """One host's run: a release to the next restand (or the end)."""
+    """One host's run: a release to the next restand (or the end). When it ends its lag
+    is kept as figures only (:meth:`end`): a session costs bytes, not a histogram, and
+    serve hundreds of hosts in an hour."""
 
     t_release_ns: int
     t_end_ns: int | None = None
     lag: LagStats = field(default_factory=LagStats)
+    _lag_figures: dict[str, Any] | None = None
+
+    def end(self, t_ns: int) -> None:
+        self.t_end_ns = t_ns
+        self._lag_figures = self.lag.as_dict()
+        self.lag = LagStats(counts=[])  # nothing more is added to it
+
+    def lag_figures(self) -> dict[str, Any]:
+        return self.lag.as_dict() if self._lag_figures is None else self._lag_figures
 
 
 def _us(x: float | None) -> str:
@@ -283,7 +294,7 @@ class ServeReport:
         return [{"release_s": ses.t_release_ns * 1e-9,
                  "end_s": (self.virtual_ns if ses.t_end_ns is None else ses.t_end_ns) * 1e-9,
                  "ended_by": "stop" if ses.t_end_ns is None else "restand",
-                 "lag_us": ses.lag.as_dict()}
+                 "lag_us": ses.lag_figures()}
                 for ses in self.host_sessions if ses.t_release_ns <= self.virtual_ns]
 
     def as_dict(self) -> dict[str, Any]:
@@ -453,7 +464,7 @@ class ServedRobot(RobotFaultTarget):
                 robot.restand(t)
                 self.report.restands_ns.append(t)
                 if self.report.host_sessions:
-                    self.report.host_sessions[-1].t_end_ns = t
+                    self.report.host_sessions[-1].end(t)
                 self._lag_now = LagStats()
                 self._stand_events.append(RunEvent(t, "restand", "stand"))
                 self._all_safe_since = None
@@ -506,13 +517,19 @@ class ServedRobot(RobotFaultTarget):
             report.notes += begin_output(out, f"lucy-hil serve {self.scenario.name} "
                                               f"--link {self.url}")
             trace = self.port.medium.trace
-            self._log = LogStream(
-                out / "run.mcap", self.scenario.joint_names, groups=("units", "plant"),
-                metadata={"scenario": self.scenario.name, "seed": str(self.scenario.seed),
-                          "side": "robot (lucy-hil serve)", "link": self.url},
-                candump=None if trace is None else
-                (out / "bus.candump", self.port.medium.trace_name or "can0"))
-            self._log.wait_ready()
+            try:
+                self._log = LogStream(
+                    out / "run.mcap", self.scenario.joint_names, groups=("units", "plant"),
+                    metadata={"scenario": self.scenario.name,
+                              "seed": str(self.scenario.seed),
+                              "side": "robot (lucy-hil serve)", "link": self.url},
+                    candump=None if trace is None else
+                    (out / "bus.candump", self.port.medium.trace_name or "can0"))
+                self._log.wait_ready()
+            except BaseException:  # nothing served: the port closed, the folder as it was
+                self.port.close()
+                abandon_output(out)
+                raise
         elif self.port.medium.trace is not None:
             self.port.medium.trace = None  # nobody writes it: do not hold it
         # Long-lived set-up objects leave the collector's generations: a full collection

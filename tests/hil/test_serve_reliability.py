@@ -66,6 +66,16 @@ def test_a_host_session_without_a_batch_reads_null_not_zero() -> None:
     assert report.as_dict()["lag_us"]["p50"] is None
 
 
+def test_an_ended_host_session_keeps_its_figures_not_its_histogram() -> None:
+    ses = ServeSession(0)
+    for lag_ns in (5_000, 7_000, 2_000_000):
+        ses.lag.add(lag_ns)
+    before = ses.lag_figures()
+    ses.end(10**9)
+    assert ses.lag_figures() == before and before["batches"] == 3 and before["p50"] == 7.0
+    assert ses.lag.counts == []  # hundreds of hosts an hour: figures only
+
+
 # --- a served robot in a thread of this process --------------------------------------------
 class _Served:
     """ServedRobot.serve in a thread, stopped by an event (the test's thread is the host)."""
