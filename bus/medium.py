@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from bus.ports import BytePort, FramePort
+from bus.ports import BytePort, FramePort, wait_fds_of
 from lucy_hil.errors import LinkError, ParameterError
 
 #: ``(direction, unit, t_ns) -> unit | None``: a fault on a link's medium. ``direction``
@@ -148,6 +148,9 @@ class MediumBytePort:
 
     def fileno(self) -> int:
         return int(self.port.fileno())  # type: ignore[attr-defined]
+
+    def wait_fds(self) -> list[int]:
+        return wait_fds_of(self.port)
 
     @property
     def rest_pending(self) -> bool:

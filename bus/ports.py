@@ -303,9 +303,27 @@ class TcpServerPort(_WholeWrites):
         conn = self.conn
         return conn.fileno() if conn is not None else self.listener.fileno()
 
+    def wait_fds(self) -> list[int]:
+        """Every descriptor to wait on: the connection's and the listener's, so a
+        second host is answered (refused, or taken in for a silent one) while the
+        first is quiet, not left in the backlog until the first sends."""
+        conn = self.conn
+        listener = self.listener.fileno()
+        return [conn.fileno(), listener] if conn is not None else [listener]
+
     def close(self) -> None:
         self._drop()
         self.listener.close()
+
+
+def wait_fds_of(port: Any) -> list[int]:
+    """The descriptors to ``select`` on for ``port`` (its ``wait_fds()`` if it has
+    more than one, else :func:`fileno_of`'s), empty when it has none."""
+    more = getattr(port, "wait_fds", None)
+    if more is not None:
+        return list(more())
+    fd = fileno_of(port)
+    return [] if fd is None else [fd]
 
 
 def fileno_of(port: Any) -> int | None:

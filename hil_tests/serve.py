@@ -77,7 +77,7 @@ import numpy as np
 from bus import regmap
 from bus.medium import Medium
 from bus.parallel_bus import ParallelBus
-from bus.ports import fileno_of
+from bus.ports import wait_fds_of
 from bus.scheme import open_robot_end, pair_link, robot_forms
 from hil_tests.faults import RobotFaultTarget
 from hil_tests.logstream import LogStream
@@ -563,7 +563,7 @@ class ServedRobot(RobotFaultTarget):
         bus = self.robot.bus
         gateway = self.port.gateway
         port: Any = getattr(gateway, "port", None) or getattr(gateway, "can_bus", None)
-        self._on_arrival = fileno_of(port) is not None
+        self._on_arrival = bool(wait_fds_of(port))
         try:
             while stop is None or not stop.is_set():
                 now = clock_ns() - t0
@@ -581,14 +581,14 @@ class ServedRobot(RobotFaultTarget):
                 if nxt is None:
                     break
                 wait = nxt - (clock_ns() - t0)
-                fd = fileno_of(port) if self._on_arrival else None
-                if fd is None:
+                fds = wait_fds_of(port) if self._on_arrival else []
+                if not fds:
                     if wait > SPIN_BELOW_NS:
                         time.sleep((wait - SPIN_BELOW_NS // 2) * 1e-9)
                     continue
                 timeout_s = (wait - SPIN_BELOW_NS // 2) * 1e-9 if wait > SPIN_BELOW_NS else 0
                 rest = getattr(port, "rest_pending", False)  # a reply's end to send
-                readable, writable, _ = select.select([fd], [fd] if rest else [], [],
+                readable, writable, _ = select.select(fds, fds[:1] if rest else [], [],
                                                       timeout_s)
                 if writable:
                     port.flush_rest()
