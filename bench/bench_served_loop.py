@@ -58,18 +58,52 @@ def _wait_for_line(proc: subprocess.Popen[bytes], marker: str, timeout_s: float)
 
 def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) -> int:
     passed = 0
+    stale: list[float] = []
     for i in range(n):
         time.sleep(0.5)  # the units' safe timeout and serve's restand (200 ms)
         s = run_host_over_link(load_scenario(path, link=url), out / f"host{i}", **rt_host).summary
         passed += bool(s["passed"])
+        stale.append(s["realtime"]["replies"]["stale_share"])
         worst = max(j["max_abs_tracking_error_deg"] for j in s["joints"].values())
         rt = s["realtime"]
         print(f"run {i + 1}: {'PASS' if s['passed'] else 'FAIL'}  ZMP "
               f"{s['zmp_x_m']['min'] * 100:+.2f}..{s['zmp_x_m']['max'] * 100:+.2f} cm  "
               f"max tracking error {worst:.2f} deg  deadline misses {rt['deadline_misses']} "
               f"({rt['periods_skipped']} periods skipped) of {rt['periods_run']}  periods "
-              f"without telemetry {s['link']['periods_without_telemetry']}", flush=True)
+              f"without telemetry {s['link']['periods_without_telemetry']}  stale fraction "
+              f"{rt['replies']['stale_share']:.4f}", flush=True)
+    print(f"stale fraction per run: {min(stale):.4f}..{max(stale):.4f} "
+          f"(mean {sum(stale) / n:.4f})")
     print(f"passed {passed} of {n} runs ({passed / n:.0%})")
+    return 0
+
+
+def _round_trips(url: str, n: int, rt_host: dict[str, Any]) -> int:
+    """Time ``n`` IDENT_REQUEST -> IDENTITY exchanges: how fast serve answers a request."""
+    import random
+
+    import numpy as np
+
+    from bus.link import open_link
+    from bus.messages import IdentRequest
+    from host_pc.realtime import apply_realtime
+
+    _setup, restore = apply_realtime(rt_host.get("cpu"), rt_host.get("rt_priority"))
+    rng = random.Random(1)
+    rtt = np.zeros(n, np.int64)
+    try:
+        with open_link(url) as link:
+            link.identify(0.5)
+            for i in range(n):
+                time.sleep(rng.uniform(0.5e-3, 1e-3))
+                t0 = time.perf_counter_ns()
+                link.exchange(IdentRequest(), 0.5)
+                rtt[i] = time.perf_counter_ns() - t0
+    finally:
+        restore()
+    us = rtt / 1e3
+    print(f"round trip (us) over {n} requests: p50 {np.percentile(us, 50):.0f}, p90 "
+          f"{np.percentile(us, 90):.0f}, p99 {np.percentile(us, 99):.0f}, max {us.max():.0f}")
     return 0
 
 
@@ -79,6 +113,13 @@ def main() -> int:
     ap.add_argument("--scenario", default="air_walk", help="shipped scenario or TOML path")
     ap.add_argument("--repeat", type=int, default=0, metavar="N",
                     help="run the scenario (its own duration) N times; print the pass rate")
+    ap.add_argument("--link", default="serial://pty", metavar="URL",
+                    help="where serve answers (serial://pty, tcp://:0)")
+    ap.add_argument("--rtt", type=int, default=0, metavar="N",
+                    help="measure N request -> reply round trips (IDENT_REQUEST, one every "
+                    "0.5..1 ms at a random phase) instead of running a host")
+    ap.add_argument("--no-serve-log", action="store_true",
+                    help="serve without --out (no run log written while serving)")
     ap.add_argument("--cpu-pair", default="0,1", metavar="S,H",
                     help="CPUs for serve and the host (SCHED_FIFO 20 each); 'none' to leave "
                     "affinity and scheduling alone")
@@ -92,13 +133,15 @@ def main() -> int:
     path = scenario_path(args.scenario)
     out = Path(tempfile.mkdtemp(prefix="lucy-served-"))
     serve = subprocess.Popen(
-        [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", "serial://pty",
-         "--duration", str(max(args.duration, 2.0 * max(args.repeat, 1)) + 30), "--out",
-         str(out / "serve"), *rt_serve],
+        [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", args.link,
+         "--duration", str(max(args.duration, 2.0 * max(args.repeat, 1)) + 30),
+         *(() if args.no_serve_log else ("--out", str(out / "serve"))), *rt_serve],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         url = _wait_for_line(serve, "host URL:", 60).split("host URL:")[1].strip()
         print(f"runs against: lucy-hil serve (pid {serve.pid}) at {url}")
+        if args.rtt:
+            return _round_trips(url, args.rtt, rt_host)
         if args.repeat:
             return _repeat(path, url, args.repeat, out, rt_host)
         scenario = load_scenario(path, duration_s=args.duration, link=url)
@@ -113,7 +156,11 @@ def main() -> int:
           f"{link['deadline_misses']}, skipped {result.loop.periods_skipped}")
     print("host wake-up latency (us): " + json.dumps(rt.get("latency_us")))
     print("host compute (us): " + json.dumps(rt.get("compute_us")))
-    print(f"stale telemetry periods: {link['stale_periods']}")
+    print(f"stale telemetry joint-periods: {link['stale_periods']}")
+    rep = rt.get("replies", {})
+    print(f"host telemetry answering the previous request: {rep.get('previous_request')}, "
+          f"an older one: {rep.get('older')}, none new: {rep.get('none')}; "
+          f"stale fraction {rep.get('stale_share', float('nan')):.4f}")
     serve_json = out / "serve" / "serve.json"
     if serve_json.exists():
         s = json.loads(serve_json.read_text())
@@ -123,7 +170,9 @@ def main() -> int:
         lag["share_up_to_100us"] = round(sum(v for k, v in hist.items() if k <= 100) / total, 4)
         lag["share_from_1ms"] = round(hist.get(1000, 0) / total, 5)
         print("served robot: " + json.dumps({"real_time_factor": s["real_time_factor"],
-                                             "lag_us": lag}))
+                                             "lag_us": lag,
+                                             "requests_served": s.get("requests_served"),
+                                             "on_arrival": s.get("requests_on_arrival")}))
     else:
         print("served robot (its output):\n" + tail[-2000:])
     print(f"figures and logs in {out}")

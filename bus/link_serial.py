@@ -36,6 +36,7 @@ the other wrote before, :class:`bus.medium.SettledPort`).
 from __future__ import annotations
 
 import select
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -118,12 +119,22 @@ class SerialSettings:
 
     def open(self, url: str, port: str | None = None) -> serial.SerialBase:
         """Open the port (or ``port`` instead, with the same settings), never blocking on
-        reads (:class:`LinkError` naming ``url`` when it cannot open)."""
+        reads (:class:`LinkError` naming ``url`` when it cannot open).
+
+        A device is opened for this process alone (pyserial's ``exclusive``, unless the
+        URL says ``exclusive=0``: an advisory lock every lucy-hil process takes; a tool
+        that ignores locks can still open it): a second host on the same line would
+        take half the replies."""
         target = self.port if port is None else port
+        device = "://" not in target
+        settings = {"exclusive": True, **self.settings} if device else self.settings
         try:
             return serial.serial_for_url(target, baudrate=self.baudrate, timeout=0,
-                                         write_timeout=_WRITE_TIMEOUT_S, **self.settings)
+                                         write_timeout=_WRITE_TIMEOUT_S, **settings)
         except (serial.SerialException, ValueError, OSError) as exc:
+            if device and "exclusively lock" in str(exc):
+                raise LinkError(f"{url!r}: another process has {target} open (a host already "
+                                f"running on it?); one host per line") from None
             raise LinkError(f"{url!r}: cannot open {target!r}: {exc}") from None
 
 
@@ -143,6 +154,8 @@ class SerialLink(Link):
     ALIASES = {"baud": "baudrate"}
     TARGET_HELP = ("a device path (/dev/ttyUSB0, COM3) or a pyserial URL (loop://, "
                    "socket://HOST:PORT, rfc2217://HOST:PORT)")
+    #: Added to a "link lost" message.
+    LOST_HINT = ""
 
     def __init__(self, url: str, port: BytePort, baud: int,
                  rate_hz: int = params.RATE_HZ, bits_per_byte: float = 10.0) -> None:
@@ -152,6 +165,9 @@ class SerialLink(Link):
         self.bits_per_byte = bits_per_byte
         self._timeout_s: float | None = getattr(port, "timeout", 0.0)
         self._fd = fileno_of(port)
+        # pyserial's socket:// says 1 when anything is waiting, not how much: read a chunk
+        self._read_at_least = 1 << 16 if type(port).__module__.endswith("protocol_socket") \
+            else 0
 
     @classmethod
     def settings(cls, u: LinkUrl) -> SerialSettings:
@@ -159,6 +175,7 @@ class SerialLink(Link):
         naming the parameter and what is valid)."""
         if not u.target:
             raise LinkError(f"{u.url!r}: serial:// needs {cls.TARGET_HELP}")
+        _check_url_target(u)
         owned = sorted(set(u.params) & set(_LINK_OWNS))
         handler = _handler(u.target)
         url_options = PYSERIAL_URL_OPTIONS.get(handler, ())
@@ -210,26 +227,47 @@ class SerialLink(Link):
     def load(self) -> LoadReport:
         return cobs_framing.load_report(self.baud, self.rate_hz, self.bits_per_byte)
 
+    def _start_session(self) -> None:
+        """Before a session's first request: on the wall clock, discard the input
+        (replies meant for an earlier host; twice, :data:`bus.params.SESSION_SETTLE_NS`
+        apart, so the end of a reply the robot had queued goes too), forget any
+        partial frame, and send a leading delimiter, which ends whatever frame a
+        client that died mid-write left open in the robot's decoder (the robot
+        takes the empty frame for idle fill)."""
+        if self._clock is None:
+            reset = getattr(self.port, "reset_input_buffer", None)
+            if reset is not None:
+                try:
+                    reset()
+                    time.sleep(params.SESSION_SETTLE_NS / 1e9)
+                    reset()
+                except (serial.SerialException, OSError) as exc:
+                    raise LinkError(f"{self.url}: link lost: {exc}") from None
+        self.endpoint.reset_decoder()
+        self._write_unit(cobs_framing.DELIMITER)
+        self.stats.bytes_sent += len(cobs_framing.DELIMITER)
+
     def _write_unit(self, unit: bytes) -> None:
         try:
             self.port.write(unit)
         except serial.SerialTimeoutException:
             raise LinkError(f"{self.url}: write timed out: nobody reads the port") from None
         except serial.SerialException as exc:
-            raise LinkError(f"{self.url}: link lost: {exc}") from None
+            raise LinkError(f"{self.url}: link lost: {exc}{self.LOST_HINT}") from None
 
     def _read_unit(self, timeout_ns: int) -> bytes | None:
         port = self.port
+        chunk = self._read_at_least
         try:
             n = port.in_waiting
             if n:
-                return bytes(port.read(n))
+                return bytes(port.read(max(n, chunk)))
             if timeout_ns <= 0:
                 return None
             if self._fd is not None:
                 ready, _, _ = select.select([self._fd], [], [], timeout_ns / 1e9)
                 n = port.in_waiting if ready else 0
-                return bytes(port.read(n)) if n else None
+                return bytes(port.read(max(n, chunk))) if n else None
             t = timeout_ns / 1e9
             if self._timeout_s != t:
                 port.timeout = t
@@ -238,12 +276,28 @@ class SerialLink(Link):
             if not data:
                 return None
             n = port.in_waiting
-            return bytes(data) + (bytes(port.read(n)) if n else b"")
+            return bytes(data) + (bytes(port.read(max(n, chunk))) if n else b"")
         except serial.SerialException as exc:
-            raise LinkError(f"{self.url}: link lost: {exc}") from None
+            raise LinkError(f"{self.url}: link lost: {exc}{self.LOST_HINT}") from None
 
     def _close(self) -> None:
         self.port.close()
+
+
+#: pyserial URL schemes whose target is HOST:PORT.
+_HOST_PORT_URLS = ("socket://", "rfc2217://")
+
+
+def _check_url_target(u: LinkUrl) -> None:
+    """A pyserial URL's HOST:PORT checked here (pyserial's own message for a bad
+    port names its logging options)."""
+    for prefix in _HOST_PORT_URLS:
+        if u.target.startswith(prefix):
+            host, sep, port = u.target[len(prefix):].partition("/")[0].rpartition(":")
+            if not sep or not host:
+                raise LinkError(f"{u.url!r}: {prefix} needs HOST:PORT")
+            if not port.isdigit() or not 1 <= int(port) <= 65535:
+                raise LinkError(f"{u.url!r}: PORT must be 1..65535, got {port!r}")
 
 
 def open_serial_port(url: str, target: str, baud: int) -> serial.SerialBase:

@@ -7,7 +7,9 @@ too, so both apply a fault the same way): every unit the robot reads (direction
 :attr:`Medium.fault` hook, a :data:`MediumFault`, which may alter it or lose it
 (counted in :attr:`Medium.lost_units`). A unit is a USB packet on ``emu://``
 (in the FX2 channel's microframe), the bytes of one read or write on a byte
-stream, a ``can.Message`` on CAN. A CAN medium keeps a :attr:`Medium.trace` of
+stream, a ``can.Message`` on CAN. A unit the robot writes that its port could
+not send (a host that stopped reading: the port drops it whole rather than
+block) is counted in :attr:`Medium.dropped_units`. A CAN medium keeps a :attr:`Medium.trace` of
 every frame the robot received or sent, after the fault, stamped with the
 medium's clock (a sniffer at the robot's connector), and hands each to its
 :attr:`Medium.taps` as it passes (python-can listeners, the in-process pair's
@@ -24,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from bus.ports import BytePort, FramePort
+from bus.ports import BytePort, FramePort, wait_fds_of
 from lucy_hil.errors import LinkError, ParameterError
 
 #: ``(direction, unit, t_ns) -> unit | None``: a fault on a link's medium. ``direction``
@@ -93,6 +95,8 @@ class Medium:
         self.fault: MediumFault | None = None
         self.lost_units = 0
         self.corrupted_units = 0
+        #: Units the robot wrote that its port dropped (the peer did not drain it).
+        self.dropped_units = 0
         #: ``(t_ns, unit, direction)`` of every unit received ("out") or sent ("in") at
         #: the robot (when traced).
         self.trace: list[TraceEntry] | None = [] if traced else None
@@ -148,12 +152,31 @@ class MediumBytePort:
         out = self.medium.pass_unit("in", data)
         if not out:
             return 0
-        return self.port.write(out) or 0
+        n = self.port.write(out)
+        if n == 0:  # the port dropped it (None: pyserial took it)
+            self.medium.dropped_units += 1
+            return 0
+        return len(out) if n is None else n
 
     def fileno(self) -> int:
         return int(self.port.fileno())  # type: ignore[attr-defined]
 
+    def wait_fds(self) -> list[int]:
+        return wait_fds_of(self.port)
+
+    @property
+    def rest_pending(self) -> bool:
+        """The port holds the end of a unit it could not send whole yet."""
+        return bool(getattr(self.port, "rest_pending", False))
+
+    def flush_rest(self) -> bool:
+        """Send what the port holds of an earlier unit; True when nothing is left."""
+        flush = getattr(self.port, "flush_rest", None)
+        return True if flush is None else bool(flush())
+
     def close(self) -> None:
+        if self.rest_pending:  # a unit cut short on the line: the peer never gets it whole
+            self.medium.dropped_units += 1
         self.port.close()
 
 
@@ -169,7 +192,12 @@ class MediumFramePort:
     def send(self, msg: Any, timeout: float | None = None) -> None:
         out = self.medium.pass_unit("in", msg)
         if out is not None:
-            self.bus.send(out)
+            import can
+
+            try:
+                self.bus.send(out, timeout=0)
+            except can.CanError:  # the transmit queue is full: nobody takes the frames
+                self.medium.dropped_units += 1
 
     def recv(self, timeout: float | None = None) -> Any:
         while True:
@@ -222,7 +250,16 @@ class SettledPort:
         return int(self.port.fileno())  # type: ignore[attr-defined]
 
     def write(self, data: bytes, /) -> int:
-        self.written += self.port.write(data) or 0
+        n = self.port.write(data) or 0
+        flush = getattr(self.port, "flush_rest", None)  # bus.ports.FdPort: a rest queued
+        if flush is not None and not flush():
+            deadline = time.monotonic() + PTY_SETTLE_S
+            while not flush():  # the peer reads only when this side returns: wait here
+                if time.monotonic() > deadline:
+                    raise LinkError(f"{self.what}: the pty took no bytes for "
+                                    f"{PTY_SETTLE_S:g} s")
+                time.sleep(20e-6)
+        self.written += n
         return len(data)
 
     @property

@@ -204,6 +204,36 @@ def _run_arguments(parser: argparse.ArgumentParser) -> None:
          "figures; exit 0 when every criterion passes, 1 when one fails, 2 on bad input",
          _run_arguments)
 def _run(args: argparse.Namespace) -> int:
+    from hil_tests.host_run import needs_external_robot
+    from hil_tests.runlog import abandon_output, begin_output
+
+    scenario = _load_with_settings(args)
+    if args.controller is not None:
+        from host_pc.port import load_controller
+
+        load_controller(args.controller)  # a bad name is one line, before anything runs
+    out = f"out/{scenario.name}" if args.out is None else args.out
+    over_link = needs_external_robot(scenario.link)
+    if over_link:
+        if args.can_trace or args.listeners or args.live is not None:
+            from lucy_hil.errors import ParameterError
+
+            raise ParameterError("--can-trace, --listener and --live watch the robot's end: "
+                                 "give them to lucy-hil serve, not to a host over a link")
+        _check_realtime(args)
+    # the folder is checked, and marked in progress, before anything runs
+    for note in begin_output(out, f"lucy-hil run {scenario.name} (seed {scenario.seed})"
+                             + (f" --link {scenario.link}" if over_link else "")):
+        print(f"lucy-hil run: note: {note}", file=sys.stderr)
+    try:
+        return _run_in_folder(scenario, out, args, over_link)
+    except LucyHilError:
+        abandon_output(out)  # the folder as it was, unless something was written
+        raise
+
+
+def _run_in_folder(scenario: Scenario, out: str, args: argparse.Namespace,
+                   over_link: bool) -> int:
     import time
 
     from tqdm import tqdm
@@ -213,20 +243,7 @@ def _run(args: argparse.Namespace) -> int:
     from hil_tests.summary import format_summary
     from hil_tests.testbench import Testbench
 
-    scenario = _load_with_settings(args)
-    if args.controller is not None:
-        from host_pc.port import load_controller
-
-        load_controller(args.controller)  # a bad name is one line, before anything runs
-    out = args.out or f"out/{scenario.name}"
-    from hil_tests.host_run import needs_external_robot
-
-    if needs_external_robot(scenario.link):
-        if args.can_trace or args.listeners or args.live is not None:
-            from lucy_hil.errors import ParameterError
-
-            raise ParameterError("--can-trace, --listener and --live watch the robot's end: "
-                                 "give them to lucy-hil serve, not to a host over a link")
+    if over_link:
         return _run_over_link(scenario, out, args)
     listeners = _can_outputs(args, scenario.link)
     bar = tqdm(total=None, unit="ms", desc=f"{scenario.name} (virtual time)", delay=2.0,
@@ -322,7 +339,6 @@ def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
     from hil_tests.summary import format_summary
 
     assert isinstance(scenario, Scenario)
-    _check_realtime(args)
     print(f"lucy-hil run: host in real time over {scenario.link}; identifying the robot...",
           flush=True)
     result = run_host_over_link(
@@ -380,12 +396,15 @@ def _serve(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    from hil_tests.runlog import check_output_dir
     from hil_tests.scenario import load_scenario
-    from hil_tests.serve import ServedRobot
+    from hil_tests.serve import ServedRobot, check_duration
 
     _check_realtime(args)
+    check_duration(args.duration, "--duration")
     scenario = load_scenario(args.scenario, seed=args.seed)
-    out = args.out or f"out/serve-{scenario.name}"
+    out = f"out/serve-{scenario.name}" if args.out is None else args.out
+    check_output_dir(out)  # before the warm-up; marked in progress when serving starts
     listeners = _can_outputs(args, args.link)
     robot = ServedRobot(scenario, args.link, bind=args.bind)
     port = robot.port
@@ -401,6 +420,14 @@ def _serve(args: argparse.Namespace) -> int:
                        row_period_ns=SERVE_ROW_PERIOD_NS)
     if live is not None:
         robot.recording.taps.append(live.queued_tap)
+    trace_tap = None
+    if args.can_trace:  # written as the frames pass (serve keeps no trace)
+        from bus.link_can import CanLink
+        from bus.scheme import parse_url
+        from hil_tests.listeners import CanTraceTap
+
+        trace_tap = CanTraceTap(args.can_trace, port.medium,
+                                CanLink.settings(parse_url(args.link)).fd)
     print(f"lucy-hil serve: {scenario.name} robot on {port.description}", flush=True)
     for note in robot.report.notes:
         print(f"lucy-hil serve: note: {note}", flush=True)
@@ -422,17 +449,14 @@ def _serve(args: argparse.Namespace) -> int:
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
-        if listeners:
+        if listeners or trace_tap is not None:
             from hil_tests.listeners import stop_listeners
 
-            stop_listeners(port.medium)
+            stop_listeners(port.medium)  # the trace renamed into place
         if live is not None:
             live.close()
-    if args.can_trace and port.medium.trace is not None:
-        from hil_tests.listeners import write_can_trace
-
-        report.files.append(write_can_trace(args.can_trace, port.medium.trace,
-                                            port.medium.trace_name or "can0"))
+    if trace_tap is not None:
+        report.files.append(trace_tap.path)
     print(report.format(), flush=True)
     print(f"lucy-hil serve: wrote {', '.join(str(f) for f in report.files)}", flush=True)
     return EXIT_OK

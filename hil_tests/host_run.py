@@ -3,7 +3,7 @@
 ``lucy-hil run SCENARIO --link URL`` with a URL the in-process bench cannot
 serve itself (:func:`needs_external_robot`: a serial device or pyserial URL
 other than ``serial://pty`` and ``loop://``, a CAN interface other than
-``virtual``) comes here: ``lucy-hil serve`` in another process, or the real
+``virtual``, any ``tcp://HOST:PORT``) comes here: ``lucy-hil serve`` in another process, or the real
 robot, is on the other end.
 
 1. ``link.identify()``: every unit answers with the right kind, index and
@@ -49,7 +49,7 @@ from firmware_py.params import AdcParams
 from hil_tests.recorder import FAULT_EVENT, Recorder
 from hil_tests.recording import HostSignals, RunRecording, TelemetrySignals
 from hil_tests.results import host_figures, host_link_figures
-from hil_tests.runlog import write_run_log
+from hil_tests.runlog import begin_output, end_output, write_run_log
 from hil_tests.scenario import Scenario
 from hil_tests.scene import RobotScene
 from hil_tests.spec import (
@@ -86,7 +86,7 @@ def needs_external_robot(url: str) -> bool:
         return u.target != "pty" and not u.target.startswith("loop://")
     if u.scheme == "can":
         return u.target.partition("/")[0] != "virtual"
-    return False
+    return u.scheme == "tcp"  # lucy-hil serve --link tcp://:PORT listens
 
 
 @dataclass
@@ -117,6 +117,11 @@ class _TapLink:
         self._first = first
         #: Sequence number of the first request sent through it (period 0's).
         self.first_seq: int | None = None
+        #: Sequence number of the newest request sent through it.
+        self.last_seq: int | None = None
+        #: Periods whose telemetry answered the newest request before them
+        #: (``previous_request``), an older one (``older``), or none came (``none``).
+        self.replies = {"previous_request": 0, "older": 0, "none": 0}
         self._stand_tick: int | None = None
 
     @property
@@ -140,7 +145,22 @@ class _TapLink:
         seq = self.link.send(msg)
         if self.first_seq is None:
             self.first_seq = seq
+        self.last_seq = seq
         return seq
+
+    def classify(self, previous_seq: int | None) -> None:
+        """Count what this period's telemetry answered (:attr:`replies`);
+        ``previous_seq``: the newest request sent before the period began (None at
+        period 0: the start-up's, not counted)."""
+        frame = self.last
+        if previous_seq is None:
+            return
+        if frame is None:
+            self.replies["none"] += 1
+        elif getattr(frame.msg, "ack", None) == previous_seq:
+            self.replies["previous_request"] += 1
+        else:
+            self.replies["older"] += 1
 
     def on_stand(self, msg: Any) -> bool:
         """Whether a reply was measured while the stand held the robot: it answers a
@@ -212,6 +232,8 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     target = _HostFaults(spec)
     notes = [note for fault in scenario.timed_faults()
              if (note := fault.schedule(target)) is not None]
+    if out_dir is not None:  # writable, and marked in progress, before the robot is asked
+        notes += begin_output(out_dir, f"lucy-hil run {scenario.name} --link {url}")
     skip = target.skip
     rows: list[Row] = []
     # The garbage collector is paused from before the start-up on (the loop would pause
@@ -221,8 +243,8 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        ident, report, link_stats = _host_session(url, spec, context, host, duration_ns, skip,
-                                                  rows, cpu, rt_priority, on_start)
+        ident, report, link_stats, session = _host_session(
+            url, spec, context, host, duration_ns, skip, rows, cpu, rt_priority, on_start)
     finally:
         if gc_was_enabled:
             gc.enable()
@@ -234,7 +256,6 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     sha = ""
     if out_dir is not None:
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
         log = out / "run.mcap"
         sha = write_run_log(log, arrays, scenario.joint_names, events=recorder.events,
                             groups=("host", "units"),
@@ -243,18 +264,19 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
                                       "side": "host (real time over a link)", "link": url})
         files.append(log)
     summary = _summary(scenario, spec, host, arrays, recorder, rows, report, link_stats, url,
-                       sha, missed, duration_ns)
+                       sha, missed, duration_ns, session)
     summary["notes"] = notes
     if out_dir is not None:
         write_summary(Path(out_dir) / "summary.json", summary)
         files.append(Path(out_dir) / "summary.json")
+        end_output(out_dir, files)
     return HostRunResult(summary, arrays, report, ident, files)
 
 
 def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPort,
                   duration_ns: int, skip: set[int], rows: list[Row], cpu: int | None,
                   rt_priority: int | None, on_start: Callable[[], None] | None,
-                  ) -> tuple[messages.Identity, LoopReport, Any]:
+                  ) -> tuple[messages.Identity, LoopReport, Any, dict[str, Any]]:
     """Identify, start up, run the loop; the link is closed when it returns."""
     with open_link(url) as link:
         ident = identify(link)
@@ -275,7 +297,9 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
             if k in skip:
                 rows.append((k, None, None, observed(), False))
                 return
+            previous = tap.last_seq
             stats = cycle(k)  # re-homing configuration included
+            tap.classify(previous)
             msg = tap.last.msg if tap.last is not None else None
             rows.append((k, msg, stats.tau_nm if stats is not None else None, observed(),
                          tap.on_stand(msg)))
@@ -284,7 +308,8 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
         if on_start is not None:
             on_start()
         report = loop.run(work, duration_ns)
-        return ident, report, link.stats
+        return ident, report, link.stats, {"replies": dict(tap.replies),
+                                           "identify_attempts": link.identify_attempts}
 
 
 #: (period, telemetry, torques, joint angles, telemetry measured while the stand held the
@@ -332,7 +357,8 @@ def _recording(scenario: Scenario, spec: BenchSpec, context: HostContext,
 
 def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], recorder: Recorder,
              rows: list[Row], report: LoopReport, st: Any,
-             url: str, sha: str, missed: int, duration_ns: int) -> dict[str, Any]:
+             url: str, sha: str, missed: int, duration_ns: int,
+             session: dict[str, Any]) -> dict[str, Any]:
     link = {
         **host_link_figures(st, host.stats),
         "deadline_misses": report.deadline_misses,
@@ -341,7 +367,9 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
     }
     units = _unit_figures(scenario, arrays, rows, spec.unit.cpu.budget_cycles)
     lat_us = report.latency_ns / 1e3
+    replies = session["replies"]
     realtime = {
+        "identify_attempts": session["identify_attempts"],
         "periods_run": report.periods_run, "deadline_misses": report.deadline_misses,
         "periods_skipped": report.periods_skipped,
         "latency_us": {"p50": report.latency_percentile_us(50),
@@ -352,6 +380,8 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
                        "max": float(report.compute_ns.max()) / 1e3 if report.compute_ns.size
                        else 0.0},
         "histogram_us": histogram_dict(report.histogram),
+        "replies": {**replies, "stale_share": (replies["older"] + replies["none"])
+                    / max(sum(replies.values()), 1)},
         "setup": {"affinity": report.setup.affinity, "scheduler": report.setup.scheduler,
                   "gc": report.setup.gc, "timer_slack": report.setup.timer_slack},
     }

@@ -13,7 +13,10 @@ view (True: the host sent it). Its ``stop()`` is called when the run ends.
 
 :func:`write_can_trace` writes a finished trace in any format python-can writes
 (by the file's suffix, as ``can.Logger``: ``.asc``, ``.blf``, ``.log``, ``.csv``,
-``.trc``, ...), atomically (``lucy-hil run/serve --can-trace FILE``).
+``.trc``, ...), atomically (``lucy-hil run --can-trace FILE``); :class:`CanTraceTap`
+writes one as the frames pass (``lucy-hil serve --can-trace FILE``: serve hands its
+trace to the streamed log block by block and keeps none of it), renamed into place
+when it stops.
 """
 
 from __future__ import annotations
@@ -59,6 +62,36 @@ def attach_listener(medium: Medium, listener: can.Listener) -> ListenerTap:
     tap = ListenerTap(listener, medium.trace_name or "can0")
     medium.taps.append(tap)
     return tap
+
+
+class CanTraceTap(ListenerTap):
+    """A CAN trace written through ``can.Logger`` while the frames pass, under a
+    temporary name of ``path``'s suffix; :meth:`stop` renames it onto ``path``
+    (:meth:`abort` removes it). Attach with :func:`attach_listener`'s medium."""
+
+    def __init__(self, path: str | Path, medium: Medium, fd: bool = False) -> None:
+        if medium.trace is None or medium.kind != "can":
+            raise ParameterError(f"--can-trace takes CAN frames: this link is {medium.kind}, "
+                                 f"not can://")
+        self.path = check_can_trace_path(path, fd)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(f".{self.path.stem}.{os.getpid()}.part"
+                                        f"{self.path.suffix}")
+        try:
+            logger: Any = can.Logger(str(self._tmp))
+        except (ImportError, ValueError) as exc:
+            raise ParameterError(f"CAN trace {str(self.path)!r}: python-can cannot write it: "
+                                 f"{exc}") from None
+        super().__init__(logger, medium.trace_name or "can0")
+        medium.taps.append(self)
+
+    def stop(self) -> None:
+        self.listener.stop()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        self.listener.stop()
+        self._tmp.unlink(missing_ok=True)
 
 
 def stop_listeners(medium: Medium) -> None:

@@ -19,7 +19,7 @@ import numpy as np
 
 from bus.stats import LinkStats
 from hil_tests.recorder import FAULT_EVENT, Recorder, RunEvent
-from hil_tests.runlog import write_candump, write_run_log
+from hil_tests.runlog import begin_output, end_output, write_candump, write_run_log
 from hil_tests.scene import RobotScene
 from hil_tests.summary import build_summary, write_summary
 from lucy_hil.errors import ParameterError
@@ -136,7 +136,8 @@ def fault_events(events: Iterable[tuple[int, str]], faults: Sequence[Fault],
 def bench_result(bench: Testbench, out_dir: str | Path | None = None,
                  plots: bool = True) -> RunResult:
     """What ``bench`` recorded, as a :class:`RunResult` (summary with the scenario's
-    criteria); with ``out_dir``: summary.json, run.mcap, bus.log on CAN, figures."""
+    criteria); with ``out_dir``: summary.json, run.mcap, bus.log on CAN, figures, the
+    folder marked in progress until all are written (:func:`~hil_tests.runlog.begin_output`)."""
     scenario = bench.scenario
     if scenario is None:
         raise ParameterError("this bench was built from a BenchSpec, not a scenario: build it "
@@ -154,7 +155,7 @@ def bench_result(bench: Testbench, out_dir: str | Path | None = None,
     trace = bench.medium.trace
     if out_dir is not None:
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        begin_output(out, f"lucy-hil run {scenario.name} (seed {scenario.seed})")
         log_path = out / "run.mcap"
         sha = write_run_log(log_path, arrays, scenario.joint_names, events=events,
                             metadata={"scenario": scenario.name, "seed": str(scenario.seed)},
@@ -184,4 +185,5 @@ def bench_result(bench: Testbench, out_dir: str | Path | None = None,
                            if e.kind == FAULT_EVENT], scenario.criteria)
             files += plot_run(arrays, scenario.configuration, out, title=scenario.name,
                               marks=marks, pm_pa=scenario.pm_pa, pm_auto=scenario.pm_auto)
+        end_output(out, files)
     return RunResult(summary, arrays, bench, recorder, files)
