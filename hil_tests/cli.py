@@ -431,10 +431,12 @@ def _serve(args: argparse.Namespace) -> int:
     print(f"lucy-hil serve: {scenario.name} robot on {port.description}", flush=True)
     for note in robot.report.notes:
         print(f"lucy-hil serve: note: {note}", flush=True)
-    print(f"lucy-hil serve: host URL: {port.host_url}", flush=True)
-    print("lucy-hil serve: serving " + (f"for {args.duration:g} s" if args.duration
-                                       else "until Ctrl-C"), flush=True)
     stop = threading.Event()
+
+    def ready() -> None:  # the log's writer is up: a host may come at once
+        print(f"lucy-hil serve: host URL: {port.host_url}", flush=True)
+        print("lucy-hil serve: serving " + (f"for {args.duration:g} s" if args.duration
+                                           else "until Ctrl-C"), flush=True)
 
     def on_signal(signum: int, frame: object) -> None:
         if stop.is_set():
@@ -445,7 +447,7 @@ def _serve(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         report = robot.serve(args.duration, stop, out, cpu=args.cpu,
-                             rt_priority=args.rt_priority)
+                             rt_priority=args.rt_priority, on_ready=ready)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)

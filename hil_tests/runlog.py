@@ -193,7 +193,10 @@ def _read_mark(folder: Path) -> tuple[dict[str, Any], int]:
 def begin_output(path: str | Path, what: str, option: str = "--out") -> list[str]:
     """Check ``path`` (:func:`check_output_dir`), remove the ``.part`` files of writers
     that are gone, and mark the folder as written by this process (``what`` runs);
-    the notes to tell the user. Again from the same process: only the clean-up."""
+    the notes to tell the user. Again from the same process: only the clean-up. The
+    folders it creates are named in the mark (:func:`abandon_output` removes them
+    again when nothing was written)."""
+    created = [str(d) for d in [Path(path), *Path(path).parents] if not d.exists()]
     p = check_output_dir(path, option)
     notes: list[str] = []
     marker = p / IN_PROGRESS_NAME
@@ -213,6 +216,7 @@ def begin_output(path: str | Path, what: str, option: str = "--out") -> list[str
             f.write(json.dumps({"pid": os.getpid(), "process_start": _process_start(os.getpid()),
                                 "what": what,
                                 "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                "created": created,
                                 "note": "a lucy-hil run is writing this folder, or died "
                                         "doing so: the other files here are not (all) "
                                         "its own"}, indent=1).encode())
@@ -235,8 +239,9 @@ def _remove_stale_parts(folder: Path) -> int:
 
 def abandon_output(path: str | Path) -> None:
     """A run that began ``path`` stopped on an error: its mark goes if it is this
-    process's and nothing was written beside it since (the folder is as it was);
-    otherwise it stays and says the run did not finish."""
+    process's and nothing was written beside it since, with the folders the run
+    created (the place is as it was); otherwise it stays and says the run did not
+    finish."""
     marker = Path(path) / IN_PROGRESS_NAME
     try:
         mark = json.loads(marker.read_text())
@@ -247,6 +252,11 @@ def abandon_output(path: str | Path) -> None:
         return
     if mark.get("pid") == os.getpid() and not touched:
         marker.unlink(missing_ok=True)
+        for folder in mark.get("created", []):  # deepest first: the run made them
+            try:
+                Path(folder).rmdir()
+            except OSError:  # not empty (someone else's), or gone
+                break
 
 
 def end_output(path: str | Path, files: Iterable[str | Path]) -> None:

@@ -509,12 +509,16 @@ class ServedRobot(RobotFaultTarget):
     def serve(self, duration_s: float | None = None, stop: threading.Event | None = None,
               out_dir: str | Path | None = None,
               clock_ns: Callable[[], int] = time.monotonic_ns, *, cpu: int | None = None,
-              rt_priority: int | None = None) -> ServeReport:
+              rt_priority: int | None = None,
+              on_ready: Callable[[], None] | None = None) -> ServeReport:
         """Serve until ``stop`` is set, ``duration_s`` of wall time passed, or Ctrl-C;
         then close the port, finish the logs and return the report.
 
         ``cpu``, ``rt_priority``: pin the loop and run it SCHED_FIFO, when permitted
         (:func:`host_pc.realtime.apply_realtime`; what was applied is in the notes).
+        ``on_ready`` is called when the robot is about to answer (the log's writer
+        started, the real-time settings applied): ``lucy-hil serve`` prints the host
+        URL there, so a host that connects at once is served at once.
         """
         check_duration(duration_s)
         end_ns = None if duration_s is None else int(duration_s * 1e9)
@@ -547,6 +551,8 @@ class ServedRobot(RobotFaultTarget):
         setup, restore_setup = apply_realtime(cpu, rt_priority)
         report.notes.append(f"affinity: {setup.affinity}; scheduler: {setup.scheduler}; "
                             f"{setup.timer_slack}")
+        if on_ready is not None:
+            on_ready()
         t0 = clock_ns()
         try:
             self._loop(t0, end_ns, stop, clock_ns)

@@ -345,6 +345,33 @@ def code_version() -> str:
     return f"{__version__}+{h.hexdigest()[:12]}"
 
 
+def controller_source(name: str | None) -> str | None:
+    """sha256 of the file a scenario's ``[host] controller`` names when it lies outside
+    :data:`CODE_PACKAGES` (a user's own controller, ``path/to/file.py:factory`` or a
+    module of the user's: editing it reruns the cases; the modules it imports in turn
+    are not followed); None for the project's own and for a name that does not load
+    (the scenario's check says so)."""
+    if not name:
+        return None
+    module = name.partition(":")[0]
+    if module.endswith(".py") or "/" in module:
+        path = Path(module)
+    else:
+        if module.split(".")[0] in CODE_PACKAGES:
+            return None  # in code_version()
+        try:
+            spec = importlib.util.find_spec(module)
+        except (ImportError, ValueError):
+            return None
+        if spec is None or spec.origin is None or not spec.has_location:
+            return None
+        path = Path(spec.origin)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
 # --- the plan -------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class CaseTask:
@@ -490,9 +517,13 @@ def plan_sweep(scenario_path: str | Path, vary: Sequence[str] = (), *,
             label = ", ".join(f"{k}={toml_text(x)}" for k, x in values.items())
             problems.setdefault(str(exc), []).append(f"case {case_id} ({label})")
             continue
+        host = data.get("host")
+        controller = controller_source(host.get("controller") if isinstance(host, dict)
+                                       else None)
         digest = hashlib.sha256(canonical_json({
             "scenario": data, "duration_s": duration_s, "link": link,
-            "outputs": {"plots": plots, "logs": logs}, "code": version}).encode()).hexdigest()
+            "outputs": {"plots": plots, "logs": logs}, "code": version,
+            **({"controller_source": controller} if controller else {})}).encode()).hexdigest()
         task = CaseTask(case_id, digest, data, source, duration_s, link, plots, logs)
         cases.append(Case(i, values, int(case_seed_v), task))
     if problems:

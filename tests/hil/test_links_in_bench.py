@@ -38,7 +38,8 @@ DBC = Path(__file__).parents[2] / "bus" / "lucy.dbc"
 #: CAN FD at 1/10 Mbit/s: 2 kHz loads it to ~95 % (accepted, with a BusLoadWarning);
 #: 5 Mbit/s would be refused (~157 %).
 CAN_URL = "can://virtual/{}?fd=1&data_bitrate=10000000"
-#: 6 Mbaud (the default): 70 % of the line at 2 kHz; 4.2 Mbaud is the least that fits.
+#: 6 Mbaud (the default): 70 % of the line at 2 kHz; 4.28 Mbaud is the least that fits
+#: (protocol 2.0's telemetry, with the sensor unit's feet forces).
 SERIAL_URL = "serial://pty"
 #: Tolerances against the emu:// run. The links differ only in when the gateway touches
 #: the DPRAMs inside a period: the FX2's 8051 checks the OUT frame for 66 us first, the CAN
@@ -236,7 +237,7 @@ def test_corrupted_serial_frames_are_caught() -> None:
     ("can://socketcan/vcan0?fd=1&data_bitrate=10000000", "virtual interface"),
     ("can://virtual/x?fd=1&rate_hz=1000", "must carry 2000 Hz, not rate_hz=1000"),
     ("can://virtual/x?fd=1", "refused"),  # 5 Mbit/s data phase: 157 %
-    ("serial://pty?baud=115200", "needs 4200000 baud"),
+    ("serial://pty?baud=115200", "needs 4280000 baud"),
 ])
 @pytest.mark.usefixtures("quiet_load_warnings")
 def test_links_the_bench_cannot_run_are_refused_clearly(url: str, message: str) -> None:

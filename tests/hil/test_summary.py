@@ -30,6 +30,7 @@ from hil_tests.summary import (
     summary_json,
     write_summary,
 )
+from host_pc.walking_control import WalkStats
 from lucy_hil.errors import ParameterError
 from tests.hil.test_recorder import PERIOD_NS, synthetic_recorder
 
@@ -281,7 +282,9 @@ def test_criteria_by_key_path_with_globs() -> None:
 @pytest.mark.parametrize("path", shipped_scenarios(), ids=lambda p: p.stem)
 def test_shipped_criteria_name_values_a_summary_has(path: Path) -> None:
     scenario = load_scenario(path)
-    s = summary(info=scenario)  # a Scenario is a ScenarioInfo
+    # the host's own figures: a walk's controller reports its touch-downs (host_pc)
+    host = WalkStats().figures() if scenario.configuration == "ground" else None
+    s = summary(info=scenario, host_stats=host)  # a Scenario is a ScenarioInfo
     for verdict in s["criteria"]:
         assert verdict.get("reason") != "no such value in the summary", verdict
     assert {v["name"] for v in s["criteria"]} == {c.name for c in scenario.criteria}

@@ -15,6 +15,7 @@ from hil_tests.scenario import SCENARIO_DIR, read_scenario_file
 from hil_tests.sweep import (
     ENGINES,
     case_seed,
+    controller_source,
     get_key,
     parse_key,
     parse_value,
@@ -132,6 +133,23 @@ def test_the_case_hash_covers_content_overrides_and_outputs() -> None:
         not in h
     assert plan_sweep(PAPER, ["model_errors.mass=0.0,0.1"], plots=True).cases[0].task.hash \
         not in h
+
+
+def test_the_case_hash_covers_a_users_own_controller_file(tmp_path: Path) -> None:
+    """Editing one's own controller (outside the project's packages) reruns the cases;
+    the project's own controllers are in the code version already."""
+    example = Path(__file__).parents[2] / "hil_tests" / "examples" / "pd_controller.py"
+    ctrl = tmp_path / "my_ctrl.py"
+    ctrl.write_text(example.read_text())
+    scenario = tmp_path / "mine.toml"
+    scenario.write_text(PAPER.read_text() + f'\n[host]\ncontroller = "{ctrl}:make"\n')
+    before = [c.task.hash for c in plan_sweep(scenario, ["model_errors.mass=0.0,0.1"]).cases]
+    assert [c.task.hash for c in plan_sweep(scenario, ["model_errors.mass=0.0,0.1"]).cases] \
+        == before
+    ctrl.write_text(ctrl.read_text() + "\n# tuned\n")
+    after = [c.task.hash for c in plan_sweep(scenario, ["model_errors.mass=0.0,0.1"]).cases]
+    assert not set(after) & set(before)
+    assert controller_source("hil_tests.examples.pd_controller:make") is None
 
 
 def test_every_case_is_validated_before_any_runs() -> None:
