@@ -1,21 +1,32 @@
 """Benchmark: the real-time factor of the full emulated stack, and where the time goes.
 
 Runs the paper's single-support scenario (host, FX2 framing with CRC, parallel
-bus, six joint units and the sensor unit, the plant) on the virtual clock,
-twice: once plain (the real-time factor), once under cProfile for the
-breakdown by component (cumulative time of each component's entry point; the
-profiler slows everything, so read the shares, not the absolute figures).
+bus, six joint units and the sensor unit, the plant) on the virtual clock:
 
-    .venv/bin/python bench/bench_closed_loop.py [--scenario FILE]
+* ``--repeat`` plain runs: the real-time factor (simulated s / wall s), range
+  and median;
+* one **instrumented** run for the breakdown: each component's entry points
+  are wrapped by a timer (``time.perf_counter``; no profiler), each counting
+  its *own* time (a nested entry point's time goes to the nested component),
+  reported as wall ms per simulated second. The timers' own cost is measured
+  (an empty timed call) and reported on its own line, so the components and
+  the rest add up to the instrumented run's wall time.
 
-Last line: ``closed-loop real-time factor: X``.
+    .venv/bin/python bench/bench_closed_loop.py [--scenario FILE] [--repeat N]
+
+Last line: ``closed-loop real-time factor: X`` (the median of the plain runs,
+simulated s after the release per wall s). The line before gives the same on
+the process's CPU time, which a shared machine's other load disturbs less.
 """
 
 from __future__ import annotations
 
 import argparse
-import cProfile
-import pstats
+import statistics
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
 
 from hil_tests.testbench import BenchSpec, Testbench
 
@@ -30,55 +41,163 @@ def build(scenario: str | None) -> Testbench:
     return Testbench(spec_from_scenario(sc), scenario=sc)
 
 
-#: (label, module file suffix, function name) of the entry points the breakdown reports.
-COMPONENTS = (
-    ("plant: RK4, valves (LucyPlant.advance_to)", "plant/plant.py", "advance_to"),
-    ("plant sensor values (ground force, ZMP)", "plant/plant.py", "sensor_values"),
-    ("joint-unit ISRs (6 units)", "firmware_py/joint_unit.py", "isr"),
-    ("sensor-unit ISR", "firmware_py/sensor_unit.py", "isr"),
-    ("FX2 microframes, gateway, parallel bus", "bus/fx2.py", "microframe"),
-    ("host cycle: computed torque, delta-p", "host_pc/cycle.py", "step"),
-    ("walking host: roles, touch-down, eq. 3, delta-p", "host_pc/walking_control.py", "control"),
-    ("walking plant: sensor pins, feet forces", "plant/walking.py", "sensor_pins"),
-    ("walking plant: the feet's forces", "plant/walking.py", "foot_forces"),
-    ("host link send: framing, CRC", "bus/link.py", "send"),
-    ("host link receive: CRC, decode", "bus/link.py", "recv_latest"),
-)
+HOST = "host: controller (observer, eq. 3, delta-p)"
+LINK = "link framing: host end + FX2 USB/8051 (CRC)"
+GATEWAY = "gateway + parallel bus word cycles (DPRAM)"
+UNITS = "joint-unit ISRs (6 units)"
+SENSOR = "sensor-unit ISR"
+PLANT = "plant: RK4, valve delay line (advance_to)"
+PINS = "plant pins, valve commands, sensor values"
+RECORD = "recording (signals, rows)"
+#: The breakdown's order.
+ORDER = (HOST, LINK, GATEWAY, UNITS, SENSOR, PLANT, PINS, RECORD)
+
+
+def _entry_points() -> list[tuple[Any, str, str]]:
+    """``(class, method, component)`` of every entry point the breakdown times
+    (those a class does not have are skipped: another plant, host or link)."""
+    from bus import fx2, gateway, link
+    from firmware_py import joint_unit, sensor_unit
+    from hil_tests import recording
+    from host_pc import cycle, walking_control
+    from plant import plant, walking
+
+    out: list[tuple[Any, str, str]] = []
+    for cls in (cycle.HostController, walking_control.WalkingController):
+        out += [(cls, "step_image", HOST), (cls, "step", HOST), (cls, "pending_config", HOST)]
+    out += [(link.Link, m, LINK) for m in ("send", "send_image", "recv_latest",
+                                            "recv_latest_image", "recv")]
+    out += [(fx2.Fx2Gateway, "microframe", LINK), (fx2.Fx2Gateway, "_process", LINK),
+            (gateway.RobotGateway, "poll", LINK),
+            (gateway.GatewayCore, "handle", GATEWAY),
+            (joint_unit.JointUnit, "isr", UNITS), (sensor_unit.SensorUnit, "isr", SENSOR)]
+    for cls in (plant.LucyPlant, walking.WalkingPlant):
+        out += [(cls, "advance_to", PLANT)]
+        out += [(cls, m, PINS) for m in ("joint_pins", "sensor_pins", "command_valves",
+                                         "foot_forces", "sensor_values")]
+        out += [(cls, "signals", RECORD)]
+    out += [(recording.RunRecording, "row", RECORD), (recording.HostSignals, "__call__", RECORD),
+            (recording.UnitSignals, "__call__", RECORD)]
+    return out
+
+
+class Meter:
+    """Own (exclusive) wall time and calls per component."""
+
+    def __init__(self) -> None:
+        self.own: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+        self._stack: list[float] = [0.0]  # per open timed call: its children's time
+
+    def wrap(self, label: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        clock = time.perf_counter
+        stack = self._stack
+        own = self.own
+        calls = self.calls
+        own.setdefault(label, 0.0)
+        calls.setdefault(label, 0)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            stack.append(0.0)
+            t0 = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dt = clock() - t0
+                children = stack.pop()
+                own[label] += dt - children
+                stack[-1] += dt
+                calls[label] += 1
+
+        return timed
+
+
+@contextmanager
+def instrumented(meter: Meter) -> Iterator[None]:
+    """Every entry point of :func:`_entry_points` timed by ``meter`` (the classes
+    patched for the duration; benches built inside bind the timed methods)."""
+    saved: list[tuple[Any, str, Any]] = []
+    for cls, name, label in _entry_points():
+        fn = cls.__dict__.get(name)
+        if fn is None:
+            continue
+        saved.append((cls, name, fn))
+        setattr(cls, name, meter.wrap(label, fn))
+    try:
+        yield
+    finally:
+        for cls, name, fn in saved:
+            setattr(cls, name, fn)
+
+
+def timer_cost_s(n: int = 200_000) -> float:
+    """Wall time one timed call adds (a timed empty function against a plain one), s."""
+    meter = Meter()
+
+    def empty() -> None:
+        return None
+
+    timed = meter.wrap("x", empty)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        empty()
+    plain = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(n):
+        timed()
+    return max(0.0, (time.perf_counter() - t0 - plain) / n)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default=None, help="scenario TOML (default: paper §5)")
+    parser.add_argument("--repeat", type=int, default=3, help="plain runs (default 3)")
     args = parser.parse_args()
 
-    tb = build(args.scenario)
-    tb.run()
+    build(args.scenario).run()  # warm-up: compiled kernels loaded, caches filled
+    factors, cpu_factors = [], []
+    for _ in range(max(1, args.repeat)):
+        tb = build(args.scenario)
+        c0 = time.process_time()
+        tb.run()
+        cpu = time.process_time() - c0
+        factors.append(tb.duration_ns * 1e-9 / tb.wall_s)
+        cpu_factors.append(tb.duration_ns * 1e-9 / cpu)
     sim_s = tb.duration_ns * 1e-9
-    rtf = sim_s / tb.wall_s
+    events = tb.sched.events_run
 
-    tb = build(args.scenario)
-    profile = cProfile.Profile()
-    profile.enable()
-    tb.run()
-    profile.disable()
+    meter = Meter()
+    with instrumented(meter):
+        tb = build(args.scenario)
+        tb.run()
     wall = tb.wall_s
-    stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
+    overhead = sum(meter.calls.values()) * timer_cost_s()
     name = tb.scenario.name if tb.scenario is not None else "paper single support"
-    print(f"{name}: {sim_s:.3f} s simulated, {tb.sched.events_run} events; "
-          f"breakdown from a profiled run ({wall:.2f} s wall with the profiler)")
-    print(f"{'component':48s} {'share':>6s}  wall per simulated s")
+    print(f"{name}: {sim_s:.3f} s simulated, {events} scheduler events "
+          f"({events / sim_s:.0f} per simulated s)")
+    print(f"breakdown from an instrumented run ({wall:.2f} s wall, real-time factor "
+          f"{sim_s / wall:.2f} with the timers), own time of each component:")
+    print(f"{'component':46s} {'share':>6s} {'ms per sim s':>12s} {'calls per sim s':>16s}")
     accounted = 0.0
-    for label, path, func in COMPONENTS:
-        cum = sum(v[3] for (file, _line, name), v in stats.items()
-                  if file.endswith(path) and name == func)
-        accounted += cum
-        if cum == 0.0:
+    for label in ORDER:
+        own = meter.own.get(label, 0.0)
+        calls = meter.calls.get(label, 0)
+        if calls == 0:
             continue  # not this run's (the paper's host or plant, or the walking ones)
-        print(f"{label:48s} {cum / wall:6.1%}  {cum / sim_s * 1e3:7.1f} ms")
-    rest = wall - accounted
-    print(f"{'scheduler, wiring, probes, recording':48s} {rest / wall:6.1%}  "
-          f"{rest / sim_s * 1e3:7.1f} ms")
-    print(f"closed-loop real-time factor: {rtf:.2f}")
+        accounted += own
+        print(f"{label:46s} {own / wall:6.1%} {own / sim_s * 1e3:12.1f} {calls / sim_s:16.0f}")
+    print(f"{'timers (measured cost of a timed call)':46s} {overhead / wall:6.1%} "
+          f"{overhead / sim_s * 1e3:12.1f}")
+    rest = wall - accounted - overhead
+    print(f"{'scheduler, wiring, probes (the rest)':46s} {rest / wall:6.1%} "
+          f"{rest / sim_s * 1e3:12.1f}")
+    lo, hi = min(factors), max(factors)
+    print(f"plain runs: {len(factors)}, real-time factor {lo:.2f}..{hi:.2f} "
+          f"(each {', '.join(f'{f:.2f}' for f in factors)})")
+    print(f"on CPU time (this process's, the machine's other load left out): "
+          f"{min(cpu_factors):.2f}..{max(cpu_factors):.2f}, median "
+          f"{statistics.median(cpu_factors):.2f}")
+    print(f"closed-loop real-time factor: {statistics.median(factors):.2f}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,138 @@
+"""Benchmark: the robot side alone (what ``lucy-hil serve`` computes), driven by
+recorded host frames.
+
+1. One in-process paper run (:class:`hil_tests.testbench.Testbench` on
+   ``emu://``) records every unit the host's link end writes (the FX2 OUT
+   transfers, framed with their CRC) with its virtual time, and the plant's
+   final state.
+2. The robot side is rebuilt without a host: an
+   :class:`hil_tests.robot.EmulatedRobot` (plant, six joint units, the sensor
+   unit, the parallel bus) behind the ``emu://`` pair's FX2 gateway, on its own
+   scheduler; the recorded transfers are submitted to the USB channel at their
+   times, the replies taken and dropped each host period, and the plant brought
+   to each host period's instant as the bench's recording does (the same RK4
+   steps). Only this replay is timed.
+
+The replay must reproduce the in-process run's robot: the plant's state and
+every unit's state at the end are compared bit for bit (printed; a mismatch
+is an error, exit status 1).
+
+    .venv/bin/python bench/bench_robot_side.py [--repeat N]
+
+Last line: ``robot-side real-time factor: X`` (simulated s, start-up
+included, per wall s; the median of the replays); the line before gives the
+same on the process's CPU time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from bus.scheme import pair_link
+from hil_tests.robot import EmulatedRobot
+from hil_tests.scheduler import PRIO_HOST, Scheduler
+from hil_tests.spec import PERIOD_NS, PREROLL_NS, BenchSpec, plan_trajectory
+from hil_tests.testbench import Testbench
+
+#: ``(t_ns, transfer)`` of every unit the host wrote, in order.
+HostFrames = list[tuple[int, bytes]]
+
+
+def record_host_frames(spec: BenchSpec) -> tuple[HostFrames, Testbench]:
+    """Run ``spec`` in process; every unit the host's link end wrote, and the bench."""
+    tb = Testbench(spec, record=False)
+    frames: HostFrames = []
+    write = tb.link._write_unit
+    sched = tb.sched
+
+    def recorded(unit: bytes) -> None:
+        frames.append((sched.now_ns, bytes(unit)))
+        write(unit)
+
+    tb.link._write_unit = recorded
+    tb.run()
+    return frames, tb
+
+
+class Replay:
+    """The robot side of ``spec`` behind the ``emu://`` FX2 gateway, fed ``frames``."""
+
+    def __init__(self, spec: BenchSpec, frames: HostFrames, t_end_ns: int) -> None:
+        self.sched = sched = Scheduler()
+        self.t_end_ns = t_end_ns
+        self.pair = pair_link("emu://", lambda: sched.now_ns)
+        channel = self.pair.link.channel
+        self.robot = EmulatedRobot(spec, sched, plan_trajectory(spec).sample(0),
+                                   self.pair.poll, t_release_ns=PREROLL_NS)
+        self.replies = 0
+        for t, unit in frames:
+            sched.at(t, lambda _t, u=unit: channel.host_submit(u), PRIO_HOST)
+        plant = self.robot.plant
+        host_in = channel.host_in
+
+        def period(t: int) -> None:  # the host's turn: its replies taken, the plant probed
+            self.replies += len(host_in)
+            host_in.clear()
+            plant.advance_to(t)
+
+        sched.every(PREROLL_NS, PERIOD_NS, period, PRIO_HOST)
+
+    def run(self) -> tuple[float, float]:
+        """Run to the end; the wall and CPU time it took, s."""
+        t0, c0 = time.perf_counter(), time.process_time()
+        self.sched.run_until(self.t_end_ns)
+        self.robot.plant.advance_to(self.t_end_ns)
+        return time.perf_counter() - t0, time.process_time() - c0
+
+
+def same_robot(a: EmulatedRobot, b: EmulatedRobot) -> list[str]:
+    """What differs between two robots' states (empty: bit-identical)."""
+    out = []
+    if not np.array_equal(a.plant.x, b.plant.x):  # type: ignore[attr-defined]
+        out.append("plant state")
+    for k, (ua, ub) in enumerate(zip(a.all_units, b.all_units, strict=True)):
+        if not np.array_equal(ua._s, ub._s) or not np.array_equal(ua.dpram.mem, ub.dpram.mem):
+            out.append(f"unit {k}")
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeat", type=int, default=3, help="timed replays (default 3)")
+    args = parser.parse_args()
+
+    spec = BenchSpec()
+    frames, tb = record_host_frames(spec)
+    t_end = tb.sched.now_ns
+    sim_s = t_end * 1e-9
+    print(f"recorded {len(frames)} host transfers over {sim_s:.3f} s simulated "
+          f"(in-process run: {tb.wall_s:.2f} s wall, real-time factor "
+          f"{tb.duration_ns * 1e-9 / tb.wall_s:.2f})")
+    Replay(spec, frames, t_end).run()  # warm-up
+    factors, cpu_factors = [], []
+    for _ in range(max(1, args.repeat)):
+        replay = Replay(spec, frames, t_end)
+        wall, cpu = replay.run()
+        factors.append(sim_s / wall)
+        cpu_factors.append(sim_s / cpu)
+        differs = same_robot(tb.robot, replay.robot)
+        if differs:
+            print(f"replay differs from the in-process run: {', '.join(differs)}")
+            sys.exit(1)
+    print(f"replay: {replay.sched.events_run} scheduler events, {replay.replies} replies; "
+          f"plant and every unit bit-identical to the in-process run")
+    print(f"replays: {len(factors)}, real-time factor {min(factors):.2f}..{max(factors):.2f} "
+          f"(each {', '.join(f'{f:.2f}' for f in factors)})")
+    print(f"on CPU time (this process's, the machine's other load left out): "
+          f"{min(cpu_factors):.2f}..{max(cpu_factors):.2f}, median "
+          f"{statistics.median(cpu_factors):.2f}")
+    print(f"robot-side real-time factor: {statistics.median(factors):.2f}")
+
+
+if __name__ == "__main__":
+    main()
