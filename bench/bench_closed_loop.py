@@ -82,15 +82,16 @@ def _entry_points() -> list[tuple[Any, str, str]]:
 
 
 class Meter:
-    """Own (exclusive) wall time and calls per component."""
+    """Own (exclusive) wall time and calls per component, on ``clock`` (s)."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], float] = time.perf_counter) -> None:
+        self.clock = clock
         self.own: dict[str, float] = {}
         self.calls: dict[str, int] = {}
         self._stack: list[float] = [0.0]  # per open timed call: its children's time
 
     def wrap(self, label: str, fn: Callable[..., Any]) -> Callable[..., Any]:
-        clock = time.perf_counter
+        clock = self.clock
         stack = self._stack
         own = self.own
         calls = self.calls
@@ -148,6 +149,27 @@ def timer_cost_s(n: int = 200_000) -> float:
     return max(0.0, (time.perf_counter() - t0 - plain) / n)
 
 
+def print_breakdown(meter: Meter, wall: float, sim_s: float, title: str) -> None:
+    """Each component's own time (share of ``wall``, ms per simulated s, calls per
+    simulated s), the timers' cost and the rest."""
+    overhead = sum(meter.calls.values()) * timer_cost_s()
+    print(f"{title}, own time of each component:")
+    print(f"{'component':46s} {'share':>6s} {'ms per sim s':>12s} {'calls per sim s':>16s}")
+    accounted = 0.0
+    for label in ORDER:
+        own = meter.own.get(label, 0.0)
+        calls = meter.calls.get(label, 0)
+        if calls == 0:
+            continue  # not this run's (the paper's host or plant, or the walking ones)
+        accounted += own
+        print(f"{label:46s} {own / wall:6.1%} {own / sim_s * 1e3:12.1f} {calls / sim_s:16.0f}")
+    print(f"{'timers (measured cost of a timed call)':46s} {overhead / wall:6.1%} "
+          f"{overhead / sim_s * 1e3:12.1f}")
+    rest = wall - accounted - overhead
+    print(f"{'scheduler, wiring, probes (the rest)':46s} {rest / wall:6.1%} "
+          f"{rest / sim_s * 1e3:12.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default=None, help="scenario TOML (default: paper §5)")
@@ -170,27 +192,12 @@ def main() -> None:
     with instrumented(meter):
         tb = build(args.scenario)
         tb.run()
-    wall = tb.wall_s
-    overhead = sum(meter.calls.values()) * timer_cost_s()
     name = tb.scenario.name if tb.scenario is not None else "paper single support"
     print(f"{name}: {sim_s:.3f} s simulated, {events} scheduler events "
           f"({events / sim_s:.0f} per simulated s)")
-    print(f"breakdown from an instrumented run ({wall:.2f} s wall, real-time factor "
-          f"{sim_s / wall:.2f} with the timers), own time of each component:")
-    print(f"{'component':46s} {'share':>6s} {'ms per sim s':>12s} {'calls per sim s':>16s}")
-    accounted = 0.0
-    for label in ORDER:
-        own = meter.own.get(label, 0.0)
-        calls = meter.calls.get(label, 0)
-        if calls == 0:
-            continue  # not this run's (the paper's host or plant, or the walking ones)
-        accounted += own
-        print(f"{label:46s} {own / wall:6.1%} {own / sim_s * 1e3:12.1f} {calls / sim_s:16.0f}")
-    print(f"{'timers (measured cost of a timed call)':46s} {overhead / wall:6.1%} "
-          f"{overhead / sim_s * 1e3:12.1f}")
-    rest = wall - accounted - overhead
-    print(f"{'scheduler, wiring, probes (the rest)':46s} {rest / wall:6.1%} "
-          f"{rest / sim_s * 1e3:12.1f}")
+    print_breakdown(meter, tb.wall_s, sim_s, f"breakdown from an instrumented run "
+                    f"({tb.wall_s:.2f} s wall, real-time factor {sim_s / tb.wall_s:.2f} with "
+                    f"the timers)")
     lo, hi = min(factors), max(factors)
     print(f"plain runs: {len(factors)}, real-time factor {lo:.2f}..{hi:.2f} "
           f"(each {', '.join(f'{f:.2f}' for f in factors)})")

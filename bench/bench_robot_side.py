@@ -30,6 +30,7 @@ import argparse
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -38,6 +39,9 @@ from hil_tests.robot import EmulatedRobot
 from hil_tests.scheduler import PRIO_HOST, Scheduler
 from hil_tests.spec import PERIOD_NS, PREROLL_NS, BenchSpec, plan_trajectory
 from hil_tests.testbench import Testbench
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_closed_loop import Meter, instrumented, print_breakdown  # noqa: E402
 
 #: ``(t_ns, transfer)`` of every unit the host wrote, in order.
 HostFrames = list[tuple[int, bytes]]
@@ -124,8 +128,15 @@ def main() -> None:
         if differs:
             print(f"replay differs from the in-process run: {', '.join(differs)}")
             sys.exit(1)
-    print(f"replay: {replay.sched.events_run} scheduler events, {replay.replies} replies; "
+    print(f"replay: {replay.sched.events_run} scheduler events, {replay.replies} replies, "
+          f"{replay.robot.plant.steps / sim_s:.0f} RK4 steps per simulated s; "  # type: ignore[attr-defined]
           f"plant and every unit bit-identical to the in-process run")
+    meter = Meter()
+    with instrumented(meter):
+        replay = Replay(spec, frames, t_end)
+        wall, _cpu = replay.run()
+    print_breakdown(meter, wall, sim_s, f"breakdown from an instrumented replay ({wall:.2f} s "
+                    f"wall, real-time factor {sim_s / wall:.2f} with the timers)")
     print(f"replays: {len(factors)}, real-time factor {min(factors):.2f}..{max(factors):.2f} "
           f"(each {', '.join(f'{f:.2f}' for f in factors)})")
     print(f"on CPU time (this process's, the machine's other load left out): "

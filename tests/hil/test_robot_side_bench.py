@@ -1,0 +1,71 @@
+"""The benches' machinery: the robot side replayed from recorded host frames is the
+in-process robot bit for bit (bench/bench_robot_side.py), and the breakdown's timers
+count each component's own time (bench/bench_closed_loop.py)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+from hil_tests.spec import BenchSpec
+
+BENCH = Path(__file__).resolve().parents[2] / "bench"
+
+
+def _load(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_replayed_host_frames_reproduce_the_robot() -> None:
+    rs = _load("bench_robot_side")
+    spec = BenchSpec(duration_s=0.03)
+    frames, tb = rs.record_host_frames(spec)
+    assert len(frames) > 60  # CONFIG, the hold, one SETPOINTS per period
+    t_end = tb.sched.now_ns
+    replay = rs.Replay(spec, frames, t_end)
+    replay.run()
+    assert rs.same_robot(tb.robot, replay.robot) == []
+    assert replay.replies > 50
+    # the replay depends on the frames: one SETPOINTS lost and the robot differs
+    cut = rs.Replay(spec, frames[:40] + frames[41:], t_end)
+    cut.run()
+    assert rs.same_robot(tb.robot, cut.robot) != []
+
+
+def test_breakdown_counts_own_time() -> None:
+    cl = _load("bench_closed_loop")
+    now = [0.0]
+    meter = cl.Meter(clock=lambda: now[0])
+
+    def inner() -> None:
+        now[0] += 2.0
+
+    timed_inner = meter.wrap("inner", inner)
+
+    def outer() -> None:
+        now[0] += 1.0
+        timed_inner()
+        now[0] += 0.5
+
+    meter.wrap("outer", outer)()
+    timed_inner()
+    assert meter.calls == {"inner": 2, "outer": 1}
+    assert meter.own == {"inner": 4.0, "outer": 1.5}  # the nested call's time is not outer's
+
+
+def test_instrumented_restores_the_classes() -> None:
+    cl = _load("bench_closed_loop")
+    from firmware_py.joint_unit import JointUnit
+
+    isr = JointUnit.__dict__["isr"]
+    meter = cl.Meter()
+    with cl.instrumented(meter):
+        assert JointUnit.__dict__["isr"] is not isr
+    assert JointUnit.__dict__["isr"] is isr
