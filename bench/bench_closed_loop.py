@@ -31,14 +31,14 @@ from typing import Any
 from hil_tests.testbench import BenchSpec, Testbench
 
 
-def build(scenario: str | None) -> Testbench:
+def build(scenario: str | None, record: bool = True) -> Testbench:
     if scenario is None:
-        return Testbench(BenchSpec())
+        return Testbench(BenchSpec(), record=record)
     from hil_tests.scenario import load_scenario
     from hil_tests.spec import spec_from_scenario
 
     sc = load_scenario(scenario)
-    return Testbench(spec_from_scenario(sc), scenario=sc)
+    return Testbench(spec_from_scenario(sc), scenario=sc, record=record)
 
 
 HOST = "host: controller (observer, eq. 3, delta-p)"
@@ -187,6 +187,13 @@ def main() -> None:
         cpu_factors.append(tb.duration_ns * 1e-9 / cpu)
     sim_s = tb.duration_ns * 1e-9
     events = tb.sched.events_run
+    steps = getattr(tb.plant, "steps", 0)
+    bare = []
+    for _ in range(max(1, args.repeat)):
+        tb = build(args.scenario, record=False)
+        c0 = time.process_time()
+        tb.run()
+        bare.append(sim_s / (time.process_time() - c0))
 
     meter = Meter()
     with instrumented(meter):
@@ -194,7 +201,8 @@ def main() -> None:
         tb.run()
     name = tb.scenario.name if tb.scenario is not None else "paper single support"
     print(f"{name}: {sim_s:.3f} s simulated, {events} scheduler events "
-          f"({events / sim_s:.0f} per simulated s)")
+          f"({events / sim_s:.0f} per simulated s), {steps / sim_s:.0f} RK4 steps per "
+          f"simulated s")
     print_breakdown(meter, tb.wall_s, sim_s, f"breakdown from an instrumented run "
                     f"({tb.wall_s:.2f} s wall, real-time factor {sim_s / tb.wall_s:.2f} with "
                     f"the timers)")
@@ -204,6 +212,8 @@ def main() -> None:
     print(f"on CPU time (this process's, the machine's other load left out): "
           f"{min(cpu_factors):.2f}..{max(cpu_factors):.2f}, median "
           f"{statistics.median(cpu_factors):.2f}")
+    print(f"without the recording (record=False), on CPU time: {min(bare):.2f}..{max(bare):.2f}"
+          f", median {statistics.median(bare):.2f}")
     print(f"closed-loop real-time factor: {statistics.median(factors):.2f}")
 
 

@@ -491,6 +491,34 @@ class HostGroup:
         ``u`` and ``runs[u]`` the runs of one read pass of unit ``u`` (either may
         be empty): ``(passes, counters)``, ``passes[u]`` the words of unit ``u``'s
         last pass as a list (None when it is absent)."""
+        plan, counters = self._exchange(blocks, seq, seq_begin, data, seq_end, runs, retries,
+                                        t_ns, cycle_ns, error_ns)
+        passes: list[list[int] | None] = list(plan.out.tolist())
+        for u, size in plan.short:
+            passes[u] = passes[u][:size]  # type: ignore[index]
+        for u in self._absent:
+            if u < len(passes):
+                passes[u] = None
+        return passes, counters
+
+    def exchange_seqlocked_array(self, blocks: Sequence[Sequence[int]], seq: int,
+                                 seq_begin: int, data: int, seq_end: int,
+                                 runs: Sequence[Sequence[tuple[int, int]]], retries: int,
+                                 t_ns: int, cycle_ns: int, error_ns: int,
+                                 ) -> tuple[np.ndarray, np.ndarray,
+                                            tuple[int, int, int, int, int, int]]:
+        """:meth:`exchange_seqlocked` with the passes left in one int64 array (no
+        lists): ``(passes, present, counters)``, row ``u`` of ``passes`` unit ``u``'s
+        last pass from column 0 (the group's buffer: read it before the next call),
+        ``present[u]`` whether window ``u`` is populated (else its row is not read)."""
+        plan, counters = self._exchange(blocks, seq, seq_begin, data, seq_end, runs, retries,
+                                        t_ns, cycle_ns, error_ns)
+        return plan.out, self._present, counters
+
+    def _exchange(self, blocks: Sequence[Sequence[int]], seq: int, seq_begin: int,
+                  data: int, seq_end: int, runs: Sequence[Sequence[tuple[int, int]]],
+                  retries: int, t_ns: int, cycle_ns: int, error_ns: int,
+                  ) -> tuple[_ReadPlan, tuple[int, int, int, int, int, int]]:
         lens = tuple(map(len, blocks))
         shape = self._shapes.get(lens)
         if shape is None:
@@ -502,14 +530,7 @@ class HostGroup:
             if len(self._plans) >= 16:  # plans made afresh per call: keep the cache small
                 self._plans.clear()
             plan = self._plans[id(runs)] = _ReadPlan(runs, len(self._mems), self._n_words)
-        out = plan.out
         counters = host_exchange_seqlocked(
             self._mems, self._present, seq, values, widths, seq_begin, data, seq_end,
-            plan.rows, plan.n_runs, retries, t_ns, cycle_ns, error_ns, self._n_words, out)
-        passes: list[list[int] | None] = list(out.tolist())
-        for u, size in plan.short:
-            passes[u] = passes[u][:size]  # type: ignore[index]
-        for u in self._absent:
-            if u < len(passes):
-                passes[u] = None
-        return passes, counters
+            plan.rows, plan.n_runs, retries, t_ns, cycle_ns, error_ns, self._n_words, plan.out)
+        return plan, counters

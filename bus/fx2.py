@@ -256,7 +256,7 @@ class Fx2Gateway:
         st.transfers_to_fx2 += 1
         t = t_ns + tm.frame_cost_ns(len(transfer))
         for frame in self.endpoint.feed(transfer, t):
-            rtype, image, t = self.core.handle(frame, bus, t, self.endpoint)
+            rtype, image, t = self.core.serve(frame, bus, t, self.endpoint)
             _seq, units = self.endpoint.encode_image(rtype, image)
             reply = units[0]
             t += tm.frame_cost_ns(len(reply))

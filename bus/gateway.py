@@ -21,6 +21,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
+
 from bus import params, regmap
 from bus.endpoint import Endpoint, Framing
 from bus.messages import (
@@ -37,6 +41,7 @@ from bus.messages import (
     JOINT_TM_REGS,
     SENSOR_TM_REGS,
     SP_REGS,
+    SPECS,
     Config,
     Frame,
     MsgType,
@@ -72,8 +77,57 @@ _SP_DATA = _SP_RUN[0][0]
 _SP_END = regmap.SP_SEQ
 _CFG_DATA = _CFG_RUN[0][0]
 assert regmap.SENSOR_UNIT_INDEX == regmap.N_JOINT_UNITS  # the sensor's block comes last
-#: A unit's telemetry words after a bus error.
-_TM_ZEROS = tuple((0,) * n for n in _TM_LEN)
+#: The words of a TELEMETRY reply's image (ack, flags, per unit its head and words).
+_TM_IMAGE_LEN = SPECS[MsgType.TELEMETRY].image_len
+assert _TM_IMAGE_LEN == 2 + sum(1 + n for n in _TM_LEN)
+# telemetry_reply's inputs (arrays: a compiled kernel's cache does not see module constants)
+_TM_LEN_ARRAY = np.array(_TM_LEN, np.int64)
+_BS = np.array([BS_WRITTEN, BS_BUS_ERROR, BS_PRESENT, BS_FRESH, BS_TORN], np.int64)
+
+
+@nb.njit(cache=True)
+def telemetry_reply(passes: np.ndarray, answered: np.ndarray, oks: np.ndarray,
+                    tm_len: np.ndarray, bs: np.ndarray, tm_seq: np.ndarray,
+                    tm_last: np.ndarray, image: np.ndarray) -> int:
+    """The unit blocks of a TELEMETRY reply into ``image[2:]`` from one seqlocked read
+    of every unit (module doc): per unit ``u`` (``tm_len[u]`` telemetry words), its
+    block head ``u | status << 8`` and its words.
+
+    ``passes[u]``: the last pass (``TM_SEQ``, the words, ``TM_SEQ_BEGIN``), valid
+    where ``answered[u]``; ``oks[u]``: whether this request's block reached window
+    ``u`` (units past ``len(oks)`` were not written). ``bs``: the bits WRITTEN,
+    BUS_ERROR, PRESENT, FRESH, TORN. State, updated: ``tm_seq[u]`` the ``TM_SEQ`` of
+    the newest good read (-1: none yet), ``tm_last[u]`` its words (sent again when
+    the seqlock never held). Returns the number of torn reads."""
+    written, bus_error, present, fresh, torn_bit = bs[0], bs[1], bs[2], bs[3], bs[4]
+    n_oks = oks.shape[0]
+    torn = 0
+    pos = 2
+    for u in range(tm_len.shape[0]):
+        n = tm_len[u]
+        st = 0
+        if u < n_oks:
+            st = written if oks[u] else bus_error
+        if not answered[u]:
+            image[pos] = u | (st | bus_error) << 8
+            for i in range(n):
+                image[pos + 1 + i] = 0
+        elif passes[u, 0] == passes[u, n + 1]:
+            seq = passes[u, 0]
+            st |= present | fresh if seq != tm_seq[u] else present
+            tm_seq[u] = seq
+            image[pos] = u | st << 8
+            for i in range(n):
+                w = passes[u, 1 + i]
+                image[pos + 1 + i] = w
+                tm_last[u, i] = w
+        else:  # the seqlock never held: the last good copy
+            torn += 1
+            image[pos] = u | (st | present | torn_bit) << 8
+            for i in range(n):
+                image[pos + 1 + i] = tm_last[u, i]
+        pos += 1 + n
+    return torn
 
 
 class GatewayCore:
@@ -81,9 +135,9 @@ class GatewayCore:
 
     def __init__(self, seqlock_retries: int = params.SEQLOCK_RETRIES) -> None:
         self.seqlock_retries = seqlock_retries
-        self._tm_seq: list[int | None] = [None] * regmap.N_UNITS
-        # last good telemetry per unit, as [block head, words...]
-        self._tm_last: list[list[int]] = [[0] * (1 + n) for n in _TM_LEN]
+        # per unit: TM_SEQ of the newest good telemetry read (-1: none yet), its words
+        self._tm_seq = np.full(regmap.N_UNITS, -1, np.int64)
+        self._tm_last = np.zeros((regmap.N_UNITS, max(_TM_LEN)), np.int64)
         self._seen_errors = 0
         self._seen_gaps = 0
         #: Duration of the newest transaction on the bus, ns.
@@ -92,57 +146,53 @@ class GatewayCore:
 
     def handle(self, frame: Frame, bus: ParallelBus, t_ns: int,
                endpoint: Endpoint) -> tuple[MsgType, list[int], int]:
-        """Carry out one request at ``t_ns``: ``(reply type, reply image, t_end_ns)``.
+        """Carry out one request at ``t_ns``: ``(reply type, reply image, t_end_ns)``
+        (:meth:`serve` with the image as a list)."""
+        rtype, image, t = self.serve(frame, bus, t_ns, endpoint)
+        return rtype, image if isinstance(image, list) else image.tolist(), t
+
+    def serve(self, frame: Frame, bus: ParallelBus, t_ns: int, endpoint: Endpoint,
+              ) -> tuple[MsgType, list[int] | NDArray[np.uint16], int]:
+        """:meth:`handle` as the gateways call it: a TELEMETRY reply's image is a new
+        uint16 array (what the framings encode without a Python int per word).
 
         Written for speed: it runs every period of the closed loop. A SETPOINTS
-        or CONFIG request is one :meth:`ParallelBus.exchange_seqlocked` (all the
-        seqlocked writes, then every unit's telemetry; one compiled call when
-        the ports are the firmware's DPRAMs)."""
+        or CONFIG request is one :meth:`ParallelBus.exchange_seqlocked_array` (all
+        the seqlocked writes, then every unit's telemetry; one compiled call when
+        the ports are the firmware's DPRAMs) and one compiled call building the
+        reply's blocks (:func:`telemetry_reply`)."""
         msg = frame.msg
         seq = frame.seq & 0xFFFF
         errors0 = bus.stats.bus_errors
         bus.begin(t_ns)
         t = t_ns
-        image: list[int] = [seq, 0]
+        image: list[int] | NDArray[np.uint16]
         if type(msg) is Setpoints:
             units = msg.units
             if len(units) != regmap.N_JOINT_UNITS:
                 raise ValueError(f"SETPOINTS carries {regmap.N_JOINT_UNITS} joint units, "
                                  f"got {len(units)}")
             # the sensor unit (the last window) takes its flags only
-            oks, passes, t = bus.exchange_seqlocked(
-                (*units, msg.sensor), seq, _SP_BEGIN, _SP_DATA, _SP_END, _TM_READ_RUNS,
-                self.seqlock_retries, t)
+            blocks: Sequence[Sequence[int]] | None = (*units, msg.sensor)
+            seq_begin, data, seq_end = _SP_BEGIN, _SP_DATA, _SP_END
         elif type(msg) is Config:
-            oks, passes, t = bus.exchange_seqlocked(
-                msg.units, seq, regmap.CFG_SEQ_BEGIN, _CFG_DATA, regmap.CFG_SEQ, _TM_READ_RUNS,
-                self.seqlock_retries, t)
+            blocks = msg.units
+            seq_begin, data, seq_end = regmap.CFG_SEQ_BEGIN, _CFG_DATA, regmap.CFG_SEQ
         else:
-            oks, passes = [], None
-        if passes is not None:
+            blocks = None
+        if blocks is not None:
+            oks, passes, answered, t = bus.exchange_seqlocked_array(
+                blocks, seq, seq_begin, data, seq_end, _TM_READ_RUNS, self.seqlock_retries, t)
             rtype = MsgType.TELEMETRY
-            tm_seq = self._tm_seq
-            tm_last = self._tm_last
-            for u, values in enumerate(passes):
-                st = (BS_WRITTEN if oks[u] else BS_BUS_ERROR) if u < len(oks) else 0
-                if values is None:
-                    image.append(u | (st | BS_BUS_ERROR) << 8)
-                    image += _TM_ZEROS[u]
-                elif values[0] == values[-1]:
-                    st |= BS_PRESENT | BS_FRESH if values[0] != tm_seq[u] else BS_PRESENT
-                    tm_seq[u] = values[0]
-                    del values[-1]
-                    values[0] = u | st << 8  # the list is ours: its seq slot takes the head
-                    tm_last[u] = values
-                    image += values
-                else:  # the seqlock never held: the last good copy
-                    self.torn_reads += 1
-                    image.append(u | (st | BS_PRESENT | BS_TORN) << 8)
-                    image += tm_last[u][1:]
+            image = np.empty(_TM_IMAGE_LEN, np.uint16)
+            image[0] = seq
+            self.torn_reads += telemetry_reply(passes, answered, oks, _TM_LEN_ARRAY, _BS,
+                                               self._tm_seq, self._tm_last, image)
         else:
             rtype = MsgType.IDENTITY
             off, n = _ID_RUN[0]
             status = [0] * regmap.N_UNITS
+            image = [seq, 0]
             for u in range(regmap.N_UNITS):
                 ident, t = bus.read_words(u, off, n, t)
                 if ident is None:
@@ -207,7 +257,7 @@ class RobotGateway:
         """Feed one received unit; return the units of the replies, in order."""
         out: list[Any] = []
         for frame in self.endpoint.feed(unit, t_ns):
-            rtype, image, _t_end = self.core.handle(frame, bus, t_ns, self.endpoint)
+            rtype, image, _t_end = self.core.serve(frame, bus, t_ns, self.endpoint)
             _, units = self.endpoint.encode_image(rtype, image)
             out += units
             self.requests_served += 1

@@ -31,6 +31,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Protocol, runtime_checkable
 
+import numpy as np
+
 from bus import params, regmap
 from bus.params import BusTiming
 from lucy_hil.errors import ParameterError
@@ -145,6 +147,7 @@ class ParallelBus:
         self.stats = BusStats()
         self._t_begin: int | None = None
         self._present = [p is not None for p in self._ports]
+        self._present_array = np.array(self._present, np.bool_)
         #: The whole-request fast path, when the ports offer one.
         self.group: SeqlockGroup | None = None
         first = next((p for p in self._ports if p is not None), None)
@@ -311,16 +314,51 @@ class ParallelBus:
             return oks, passes, t
         _check_windows(len(blocks), len(runs))
         timing = self.timing
-        passes, (t, written, read, errors, waited, busy_ns) = group.exchange_seqlocked(
+        passes, counters = group.exchange_seqlocked(
             blocks, seq, seq_begin, data, seq_end, runs, retries, t_ns, timing.cycle_ns,
             timing.error_ns)
+        return self._present[:len(blocks)], passes, self._count(counters)
+
+    def exchange_seqlocked_array(self, blocks: Sequence[Sequence[int]], seq: int,
+                                 seq_begin: int, data: int, seq_end: int,
+                                 runs: Sequence[Sequence[tuple[int, int]]], retries: int,
+                                 t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """:meth:`exchange_seqlocked` with its results as arrays: ``(ok per written
+        window, passes, answered, t_end_ns)``, row ``u`` of the int64 ``passes`` the
+        last pass of window ``u`` from column 0 (valid until the next call), and
+        ``answered[u]`` whether window ``u`` answered (else its row means nothing).
+        The same cycles, times and counters; with a group that offers it
+        (:class:`bus.dpram.HostGroup`) no list is built."""
+        group = self.group
+        array_exchange = getattr(group, "exchange_seqlocked_array", None)
+        if array_exchange is None:
+            oks, passes, t = self.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end,
+                                                     runs, retries, t_ns)
+            width = max((len(p) for p in passes if p is not None), default=0)
+            out = np.zeros((len(passes), max(width, 1)), np.int64)
+            answered = np.zeros(len(passes), np.bool_)
+            for u, p in enumerate(passes):
+                if p is not None:
+                    out[u, :len(p)] = p
+                    answered[u] = True
+            return np.array(oks, np.bool_), out, answered, t
+        _check_windows(len(blocks), len(runs))
+        timing = self.timing
+        out, answered, counters = array_exchange(
+            blocks, seq, seq_begin, data, seq_end, runs, retries, t_ns, timing.cycle_ns,
+            timing.error_ns)
+        return self._present_array[:len(blocks)], out, answered, self._count(counters)
+
+    def _count(self, counters: tuple[int, int, int, int, int, int]) -> int:
+        """Add a group call's counters to :attr:`stats`; its end time."""
+        t, written, read, errors, waited, busy_ns = counters
         st = self.stats
         st.word_writes += written
         st.word_reads += read
         st.bus_errors += errors
         st.busy_waits += waited
         st.busy_wait_ns += busy_ns
-        return self._present[:len(blocks)], passes, t
+        return t
 
     def write_seqlocked(self, blocks: Sequence[Sequence[int]], seq: int, seq_begin: int,
                         data: int, seq_end: int, t_ns: int) -> tuple[list[bool], int]:
