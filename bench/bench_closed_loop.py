@@ -63,15 +63,16 @@ def _entry_points() -> list[tuple[Any, str, str]]:
     from plant import plant, walking
 
     out: list[tuple[Any, str, str]] = []
-    for cls in (cycle.HostController, walking_control.WalkingController):
-        out += [(cls, "step_image", HOST), (cls, "step", HOST), (cls, "pending_config", HOST)]
+    for host_cls in (cycle.HostController, walking_control.WalkingController):
+        out += [(host_cls, m, HOST) for m in ("step_image", "step", "pending_config")]
     out += [(link.Link, m, LINK) for m in ("send", "send_image", "recv_latest",
                                             "recv_latest_image", "recv")]
     out += [(fx2.Fx2Gateway, "microframe", LINK), (fx2.Fx2Gateway, "_process", LINK),
             (gateway.RobotGateway, "poll", LINK),
-            (gateway.GatewayCore, "handle", GATEWAY),
+            (gateway.GatewayCore, "handle", GATEWAY), (gateway.GatewayCore, "serve", GATEWAY),
             (joint_unit.JointUnit, "isr", UNITS), (sensor_unit.SensorUnit, "isr", SENSOR)]
-    for cls in (plant.LucyPlant, walking.WalkingPlant):
+    for plant_cls in (plant.LucyPlant, walking.WalkingPlant):
+        cls: Any = plant_cls
         out += [(cls, "advance_to", PLANT)]
         out += [(cls, m, PINS) for m in ("joint_pins", "sensor_pins", "command_valves",
                                          "foot_forces", "sensor_values")]

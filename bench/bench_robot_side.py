@@ -30,7 +30,9 @@ import argparse
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -70,12 +72,15 @@ class Replay:
         self.sched = sched = Scheduler()
         self.t_end_ns = t_end_ns
         self.pair = pair_link("emu://", lambda: sched.now_ns)
-        channel = self.pair.link.channel
+        channel: Any = self.pair.link.channel  # type: ignore[attr-defined]
         self.robot = EmulatedRobot(spec, sched, plan_trajectory(spec).sample(0),
                                    self.pair.poll, t_release_ns=PREROLL_NS)
         self.replies = 0
+        def submit(unit: bytes) -> Callable[[int], None]:
+            return lambda _t: channel.host_submit(unit)
+
         for t, unit in frames:
-            sched.at(t, lambda _t, u=unit: channel.host_submit(u), PRIO_HOST)
+            sched.at(t, submit(unit), PRIO_HOST)
         plant = self.robot.plant
         host_in = channel.host_in
 

@@ -188,12 +188,14 @@ class Fx2Gateway:
         st = ch.stats
         ch.now_ns = t_ns
         st.microframes += 1
-        if not (ch.ep_in or ch.host_out or ch.ep_out):
-            return  # an idle microframe (three in four at 2 kHz)
+        ep_in = ch.ep_in
+        if not ch.host_out and not ch.ep_out and (not ep_in or ep_in[0][1] > t_ns):
+            # nothing due: no OUT packet to move or take, no IN packet ready yet (two
+            # microframes in four at 2 kHz: those while a reply waits for the 8051)
+            return
         tm = ch.timing
         fault = ch.fault
         budget = tm.packets_per_microframe
-        ep_in = ch.ep_in
         while ep_in and budget and ep_in[0][1] <= t_ns:
             pkt, _ready, t_req = ep_in.popleft()
             budget -= 1

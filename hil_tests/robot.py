@@ -114,8 +114,13 @@ class EmulatedRobot:
         for unit, pins in zip(self.units, self._pins, strict=True):
             s.at(unit.next_isr_ns(), self._make_isr(unit, pins), PRIO_UNIT_ISR)
         s.at(self.sensor.next_isr_ns(), self._make_sensor_isr(), PRIO_UNIT_ISR)
-        bus, poll = self.bus, self.poll
-        s.every(0, MICROFRAME_NS, lambda t: poll(t, bus), PRIO_BUS)
+        bus, poll, push = self.bus, self.poll, s.push
+
+        def turn(t: int) -> None:  # the gateway's turn, re-armed every microframe
+            poll(t, bus)
+            push(t + MICROFRAME_NS, turn, PRIO_BUS)
+
+        s.at(0, turn, PRIO_BUS)
 
     def _make_isr(self, unit: JointUnit, pins: JointPins) -> Callable[[int], None]:
         """Joint unit ``unit``'s ISR event: bring the plant to ``t``, set the pins

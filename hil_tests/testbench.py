@@ -117,17 +117,18 @@ class Testbench(RobotFaultTarget):
         self.trajectory = self.context.trajectory
         self.estimated = self.context.estimated
         self.duration_ns = duration_ns_of(spec, self.trajectory)
-        # --- the robot: plant on its stand, units, bus; the link's turn every 125 us ---
-        self.robot = EmulatedRobot(spec, self.sched, self.trajectory.sample(0),
-                                   lambda t, bus: self.pair.poll(t, bus))
-        self.plant = self.robot.plant
-        self.units = self.robot.units
-        self.sensor = self.robot.sensor
-        self.bus = self.robot.bus
         sched = weakref.ref(self.sched)  # the finalizer below must not keep the bench alive
         #: The in-process link: host end, robot end, the medium between.
         self.pair: LinkPair = pair_link(spec.link_url, lambda: sched().now_ns)  # type: ignore[union-attr]
         self._finalizer = weakref.finalize(self, self.pair.close)
+        # --- the robot: plant on its stand, units, bus; the link's turn every 125 us
+        # (the gateway's poll, bound: LinkPair.poll is RobotEnd.poll is the gateway's) ---
+        self.robot = EmulatedRobot(spec, self.sched, self.trajectory.sample(0),
+                                   self.pair.gateway.poll)
+        self.plant = self.robot.plant
+        self.units = self.robot.units
+        self.sensor = self.robot.sensor
+        self.bus = self.robot.bus
         self.link: Any = self.pair.link
         self.gateway: Any = self.pair.gateway
         self._cycle = LinkCycle(self.host, self.link)

@@ -209,15 +209,32 @@ def test_write_and_read_seqlocked_fast_path_equals_run_by_run(seed: int) -> None
             t = wrote[1]
             got: object = bus_fast.read_seqlocked(runs, 1, t)
             want: object = bus_slow.read_seqlocked(runs, 1, t)
-        else:
+        elif rng.random() < 0.5:
             retries = rng.randrange(3)
             got = bus_fast.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end, runs,
                                               retries, t0)
             want = bus_slow.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end, runs,
                                                retries, t0)
+        else:  # the array form (the gateway's) on both paths, as lists
+            retries = rng.randrange(3)
+            got = _as_lists(bus_fast.exchange_seqlocked_array(
+                blocks, seq, seq_begin, data, seq_end, runs, retries, t0), runs)
+            want = _as_lists(bus_slow.exchange_seqlocked_array(
+                blocks, seq, seq_begin, data, seq_end, runs, retries, t0), runs)
+            if n % 7 == 0:  # and the same as the list form would have said
+                assert got[1] == [None if k not in populated else got[1][k]
+                                  for k in range(len(runs))]
         assert got == want
         assert bus_fast.stats == bus_slow.stats
         _assert_same_state(fast, slow)
+
+
+def _as_lists(result: tuple, runs: tuple) -> tuple:
+    """``exchange_seqlocked_array``'s result in ``exchange_seqlocked``'s form."""
+    oks, out, answered, t = result
+    passes = [out[u, :sum(c for _, c in r)].tolist() if answered[u] else None
+              for u, r in enumerate(runs)]
+    return [bool(v) for v in oks], passes, t
 
 
 def test_the_group_is_offered_only_over_plain_dprams() -> None:
