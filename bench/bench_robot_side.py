@@ -110,6 +110,20 @@ def same_robot(a: EmulatedRobot, b: EmulatedRobot) -> list[str]:
     return out
 
 
+def rk4_floor_s(plant: Any, steps: int) -> float:
+    """CPU time ``steps`` of the plant's compiled RK4 take on their own, from its
+    state now, in one call on its 50 us grid (no Python, no splits), s: the floor
+    the plant's arithmetic sets (the LucyPlant's internals; None for another)."""
+    x = plant.x.copy()
+    t = plant.t_ns - plant.t_ns % plant._step_ns
+    args = (plant._step_ns, plant._packed, plant._packed_c, plant._valves,
+            plant._supply_abs_pa)
+    plant._rk4(x.copy(), t, t + plant._step_ns, *args)  # compiled and loaded
+    c0 = time.process_time()
+    done = plant._rk4(x, t, t + steps * plant._step_ns, *args)
+    return (time.process_time() - c0) * steps / done
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=3, help="timed replays (default 3)")
@@ -133,9 +147,16 @@ def main() -> None:
         if differs:
             print(f"replay differs from the in-process run: {', '.join(differs)}")
             sys.exit(1)
-    print(f"replay: {replay.sched.events_run} scheduler events, {replay.replies} replies, "
-          f"{replay.robot.plant.steps / sim_s:.0f} RK4 steps per simulated s; "  # type: ignore[attr-defined]
+    print(f"replay: {replay.sched.events_run} scheduler events, {replay.replies} replies; "
           f"plant and every unit bit-identical to the in-process run")
+    steps = replay.robot.plant.steps  # type: ignore[attr-defined]
+    floor = rk4_floor_s(replay.robot.plant, steps)
+    grid = t_end // replay.robot.plant._step_ns  # type: ignore[attr-defined]
+    print(f"the plant's RK4 alone, on CPU time: {floor / sim_s * 1e3:.0f} ms per simulated s "
+          f"for this run's {steps / sim_s:.0f} steps per s (at most {sim_s / floor:.1f}x real "
+          f"time); on the 50 us grid alone ({grid / sim_s:.0f} steps per s, no step split "
+          f"at an ISR's instant): {floor * grid / steps / sim_s * 1e3:.0f} ms (at most "
+          f"{sim_s * steps / (floor * grid):.1f}x)")
     meter = Meter()
     with instrumented(meter):
         replay = Replay(spec, frames, t_end)
