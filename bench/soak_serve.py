@@ -364,13 +364,23 @@ def child(kind: str, seconds: float, out: Path, seed: int) -> int:
     thread.join(300)
     d = report.as_dict()
     hosts = orch.hosts
-    # the first safe-state entry of each joint unit after each host death or link loss
+    # the first safe-state entry of each joint unit after each host death or link loss,
+    # before the robot is put back on its stand (a restand power-cycles the units, which
+    # then time out 10 ms later waiting for a host: that entry is the restand's, not the
+    # death's); a host killed in its start-up, before it released the robot, finds the
+    # units safe already (they timed out after the restand) and is not counted
     latencies: list[float] = []
     missing = 0
+    restands = sorted(report.restands_ns)
     for t_kill in orch.kills_ns:
+        t_next = next((t for t in restands if t >= t_kill), None)
+        t_prev = max((t for t in restands if t < t_kill), default=-1)
+        if not any(t_prev < t <= t_kill for t in report.releases_ns):
+            continue  # died before the release: nothing was running
         for unit in robot.robot.plant.joint_names:
             entry = next((e for e in report.safe_entries
-                          if e.unit == unit and e.t_ns >= t_kill), None)
+                          if e.unit == unit and e.t_ns >= t_kill
+                          and (t_next is None or e.t_ns < t_next)), None)
             if entry is None or entry.since_last_request_ns is None:
                 missing += 1
             else:

@@ -15,7 +15,8 @@ MCAP log and the candump trace as they come.
 What an interruption leaves: the files are :class:`hil_tests.runlog.AtomicFile`
 ones, renamed into place when complete. :meth:`LogStream.close` (serve stopped
 by Ctrl-C, SIGTERM, ``--duration``) sends what is left and a close record and
-waits for the helper to finish them. If the serving process dies (SIGKILL), the
+waits for the helper to finish them (at normal priority from then on). If the serving
+process dies (SIGKILL), the
 helper reads end-of-file and completes the files with everything it received:
 a complete, readable log up to the moment serve died. If both die, the
 previous complete files stay and the half-written ``.<name>.<pid>.part`` is
@@ -202,6 +203,7 @@ class LogStream:
         :class:`ParameterError` saying why when it failed."""
         if self.failure is None:
             self._queue(_CLOSE, b"")
+            self._hurry()
             os.set_blocking(self._fd, True)
             try:
                 while self._out:
@@ -227,6 +229,16 @@ class LogStream:
                                  + (tail[-1] if tail else f"exit status {self.proc.returncode}"))
         result: dict[str, Any] = json.loads(out.decode().strip().splitlines()[-1])
         return result
+
+    def _hurry(self) -> None:
+        """Serving has stopped: the helper need not stand aside any more. On a machine
+        with no idle time (SCHED_IDLE gets none) it would otherwise take as long as the
+        other jobs let it to finish what is queued, and Ctrl-C would seem to hang."""
+        try:
+            os.sched_setscheduler(self.proc.pid, os.SCHED_OTHER, os.sched_param(0))
+            os.setpriority(os.PRIO_PROCESS, self.proc.pid, 0)
+        except (AttributeError, OSError):  # not permitted, or gone: it finishes anyway
+            pass
 
     def abort(self) -> None:
         """Stop the helper without completing the files (nothing replaces the old ones)."""

@@ -33,7 +33,7 @@ def test_shipped_scenarios_are_found_by_name(elsewhere: Path) -> None:
     own.write_text("")
     assert find_scenario("paper_single_support.toml") == Path("paper_single_support.toml")
     with pytest.raises(ScenarioError, match=r"no shipped scenario of that name \(shipped: "
-                                            r"air_walk, .*paper_single_support\)"):
+                                            r"air_walk, .*paper_single_support.*\)"):
         find_scenario("paper_single")
     assert find_scenario("sub/paper_single_support") == Path("sub/paper_single_support")
     with pytest.raises(ScenarioError, match="no such scenario file"):

@@ -114,7 +114,9 @@ def test_replies_a_host_does_not_read_are_dropped_whole_and_counted(tmp_path: Pa
         dec = CobsDecoder(REPLY_TYPES)
         got = errors = 0
         idle_since = time.monotonic()
-        while time.monotonic() - idle_since < 0.5:  # now read it all (serve flushes its rest)
+        # now read it all (serve flushes its rest; 2 s of quiet: a busy machine's serve
+        # thread may wait that long for its turn)
+        while time.monotonic() - idle_since < 2.0:
             try:
                 data = os.read(fd, 65536)
             except BlockingIOError:
@@ -141,7 +143,7 @@ def test_a_second_tcp_host_is_refused_in_one_line_while_the_first_runs() -> None
             first.identify(0.5)
             with open_link(url) as second:
                 with pytest.raises(LinkError, match="one host at a time"):
-                    second.identify(0.5)
+                    second.identify(2.0)  # refused at once; the time is for a busy machine
             reply = first.exchange(golden.SETPOINTS, 0.5).msg  # the first is still served
             assert isinstance(reply, Telemetry)
     finally:
