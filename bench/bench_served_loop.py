@@ -8,14 +8,20 @@ host loop's deadline misses, wake-up latency and compute time (p50/p99/max,
 like cyclictest), and how far the served robot fell behind the wall clock.
 
     .venv/bin/python bench/bench_served_loop.py [--duration 10] [--scenario air_walk]
-    .venv/bin/python bench/bench_served_loop.py --repeat 10 --scenario paper_single_support
+    .venv/bin/python bench/bench_served_loop.py --repeat 20 [--load]
 
-``--repeat N`` runs the scenario's own duration N times against one serve (the robot
-back on its stand in between) and prints, per run, whether its criteria passed, the
-ZMP range, the worst tracking error, the deadline misses, and the pass rate.
+``--repeat N`` runs a scenario (the paper's single support unless ``--scenario``) for
+its own duration N times against one serve (the robot back on its stand in between)
+and prints, per run, whether its criteria passed, the ZMP range, the worst tracking
+error, the deadline misses and the share of periods whose telemetry did not answer
+the period's own request (*stale*: an older reply or none); then the stale share over
+all runs and, as the last line, ``served paper runs passed: K of N``. ``--load`` starts
+one extra busy process (a Python loop spinning, stopped by its PID at the end) for the
+whole benchmark.
 
-Both processes share this machine's two cores; the figures say what this
-machine keeps, not what the protocol could.
+Neither process is pinned nor SCHED_FIFO unless ``--cpu-pair S,H`` says so. Both
+share this machine's cores (with ``--load``, the busy process too); the figures say
+what this machine keeps, not what the protocol could.
 """
 
 from __future__ import annotations
@@ -38,6 +44,15 @@ from hil_tests.host_run import run_host_over_link  # noqa: E402
 from hil_tests.pytest_plugin import scenario_path  # noqa: E402
 from hil_tests.scenario import load_scenario  # noqa: E402
 
+#: The scenario ``--repeat`` runs unless told otherwise.
+PAPER = "paper_single_support"
+
+
+def _uptime() -> str:
+    """The load averages (1, 5, 15 min) and the CPU count, as uptime(1) shows them."""
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.2f}, {five:.2f}, {fifteen:.2f} on {os.cpu_count()} CPUs"
+
 
 def _wait_for_line(proc: subprocess.Popen[bytes], marker: str, timeout_s: float) -> str:
     assert proc.stdout is not None
@@ -56,14 +71,23 @@ def _wait_for_line(proc: subprocess.Popen[bytes], marker: str, timeout_s: float)
     raise SystemExit(f"serve did not print {marker!r}: {seen.decode(errors='replace')}")
 
 
-def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) -> int:
+#: The busy process of ``--load``: one core's worth of pure-Python spinning.
+BUSY_LOOP = "while True:\n    pass\n"
+
+
+def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) -> str:
+    """Run ``path`` ``n`` times over ``url``, print each run's figures; the verdict line."""
     passed = 0
     stale: list[float] = []
+    stale_periods = judged_periods = 0
     for i in range(n):
         time.sleep(0.5)  # the units' safe timeout and serve's restand (200 ms)
         s = run_host_over_link(load_scenario(path, link=url), out / f"host{i}", **rt_host).summary
         passed += bool(s["passed"])
-        stale.append(s["realtime"]["replies"]["stale_share"])
+        replies = s["realtime"]["replies"]
+        stale.append(replies["stale_share"])
+        stale_periods += replies["older"] + replies["none"]
+        judged_periods += replies["older"] + replies["none"] + replies["previous_request"]
         worst = max(j["max_abs_tracking_error_deg"] for j in s["joints"].values())
         rt = s["realtime"]
         print(f"run {i + 1}: {'PASS' if s['passed'] else 'FAIL'}  ZMP "
@@ -72,10 +96,12 @@ def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) ->
               f"({rt['periods_skipped']} periods skipped) of {rt['periods_run']}  periods "
               f"without telemetry {s['link']['periods_without_telemetry']}  stale fraction "
               f"{rt['replies']['stale_share']:.4f}", flush=True)
-    print(f"stale fraction per run: {min(stale):.4f}..{max(stale):.4f} "
-          f"(mean {sum(stale) / n:.4f})")
-    print(f"passed {passed} of {n} runs ({passed / n:.0%})")
-    return 0
+    share = stale_periods / max(judged_periods, 1)
+    print(f"stale fraction per run: {min(stale):.4f}..{max(stale):.4f}; over all runs "
+          f"{stale_periods} of {judged_periods} periods = {share:.4f} "
+          f"({1 - share:.2%} fresh)")
+    name = "paper" if path.stem == PAPER else path.stem
+    return f"served {name} runs passed: {passed} of {n}"
 
 
 def _round_trips(url: str, n: int, rt_host: dict[str, Any]) -> int:
@@ -110,9 +136,13 @@ def _round_trips(url: str, n: int, rt_host: dict[str, Any]) -> int:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=10.0, help="host loop, seconds")
-    ap.add_argument("--scenario", default="air_walk", help="shipped scenario or TOML path")
+    ap.add_argument("--scenario", default=None,
+                    help="shipped scenario or TOML path (default: air_walk; with --repeat "
+                    f"{PAPER})")
     ap.add_argument("--repeat", type=int, default=0, metavar="N",
                     help="run the scenario (its own duration) N times; print the pass rate")
+    ap.add_argument("--load", action="store_true",
+                    help="start one extra busy process (a spinning Python loop) meanwhile")
     ap.add_argument("--link", default="serial://pty", metavar="URL",
                     help="where serve answers (serial://pty, tcp://:0)")
     ap.add_argument("--rtt", type=int, default=0, metavar="N",
@@ -120,10 +150,12 @@ def main() -> int:
                     "0.5..1 ms at a random phase) instead of running a host")
     ap.add_argument("--no-serve-log", action="store_true",
                     help="serve without --out (no run log written while serving)")
-    ap.add_argument("--cpu-pair", default="0,1", metavar="S,H",
-                    help="CPUs for serve and the host (SCHED_FIFO 20 each); 'none' to leave "
-                    "affinity and scheduling alone")
+    ap.add_argument("--cpu-pair", default="none", metavar="S,H",
+                    help="CPUs for serve and the host (SCHED_FIFO 20 each); default 'none': "
+                    "affinity and scheduling left alone")
     args = ap.parse_args()
+    if args.scenario is None:
+        args.scenario = PAPER if args.repeat else "air_walk"
     rt_serve: list[str] = []
     rt_host: dict[str, Any] = {}
     if args.cpu_pair != "none":
@@ -132,6 +164,11 @@ def main() -> int:
         rt_host = {"cpu": ch, "rt_priority": 20}
     path = scenario_path(args.scenario)
     out = Path(tempfile.mkdtemp(prefix="lucy-served-"))
+    busy = None
+    if args.load:
+        busy = subprocess.Popen([sys.executable, "-c", BUSY_LOOP])
+        print(f"load: one busy process (pid {busy.pid})")
+    print(f"uptime before: {_uptime()}", flush=True)
     serve = subprocess.Popen(
         [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", args.link,
          "--duration", str(max(args.duration, 2.0 * max(args.repeat, 1)) + 30),
@@ -143,13 +180,23 @@ def main() -> int:
         if args.rtt:
             return _round_trips(url, args.rtt, rt_host)
         if args.repeat:
-            return _repeat(path, url, args.repeat, out, rt_host)
-        scenario = load_scenario(path, duration_s=args.duration, link=url)
-        result = run_host_over_link(scenario, out / "host", **rt_host)
+            verdict = _repeat(path, url, args.repeat, out, rt_host)
+        else:
+            scenario = load_scenario(path, duration_s=args.duration, link=url)
+            result = run_host_over_link(scenario, out / "host", **rt_host)
     finally:
         if serve.poll() is None:
             os.kill(serve.pid, signal.SIGINT)
         tail = (serve.communicate(timeout=60)[0] or b"").decode(errors="replace")
+        if busy is not None:
+            os.kill(busy.pid, signal.SIGKILL)
+            busy.wait()
+        print(f"uptime after: {_uptime()}", flush=True)
+    if args.repeat:
+        print(_served_robot(out, tail))
+        print(f"figures and logs in {out}")
+        print(verdict)  # the last line
+        return 0
     rt = result.summary.get("realtime", {})
     link = result.summary["link"]
     print(f"host loop: {result.loop.periods_run} periods, deadline misses "
@@ -161,22 +208,26 @@ def main() -> int:
     print(f"host telemetry answering the previous request: {rep.get('previous_request')}, "
           f"an older one: {rep.get('older')}, none new: {rep.get('none')}; "
           f"stale fraction {rep.get('stale_share', float('nan')):.4f}")
-    serve_json = out / "serve" / "serve.json"
-    if serve_json.exists():
-        s = json.loads(serve_json.read_text())
-        lag = dict(s["lag_us"])
-        hist = {int(k): v for k, v in lag.pop("histogram").items()}
-        total = max(sum(hist.values()), 1)
-        lag["share_up_to_100us"] = round(sum(v for k, v in hist.items() if k <= 100) / total, 4)
-        lag["share_from_1ms"] = round(hist.get(1000, 0) / total, 5)
-        print("served robot: " + json.dumps({"real_time_factor": s["real_time_factor"],
-                                             "lag_us": lag,
-                                             "requests_served": s.get("requests_served"),
-                                             "on_arrival": s.get("requests_on_arrival")}))
-    else:
-        print("served robot (its output):\n" + tail[-2000:])
+    print(_served_robot(out, tail))
     print(f"figures and logs in {out}")
     return 0
+
+
+def _served_robot(out: Path, tail: str) -> str:
+    """serve's figures (serve.json, written when it stopped), or its output's end."""
+    serve_json = out / "serve" / "serve.json"
+    if not serve_json.exists():
+        return "served robot (its output):\n" + tail[-2000:]
+    s = json.loads(serve_json.read_text())
+    lag = dict(s["lag_us"])
+    hist = {int(k): v for k, v in lag.pop("histogram").items()}
+    total = max(sum(hist.values()), 1)
+    lag["share_up_to_100us"] = round(sum(v for k, v in hist.items() if k <= 100) / total, 4)
+    lag["share_from_1ms"] = round(hist.get(1000, 0) / total, 5)
+    return "served robot: " + json.dumps({"real_time_factor": s["real_time_factor"],
+                                          "lag_us": lag,
+                                          "requests_served": s.get("requests_served"),
+                                          "on_arrival": s.get("requests_on_arrival")})
 
 
 if __name__ == "__main__":

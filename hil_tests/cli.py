@@ -26,6 +26,9 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+#: What a progress line says while numba compiles (hil_tests.warm.CompileWatch).
+COMPILING_NOTE = "compiling kernels… (first run after an install or an edit; `lucy-hil warm` " \
+    "does it ahead)"
 
 
 Runner = Callable[[argparse.Namespace], int]
@@ -242,16 +245,27 @@ def _run_in_folder(scenario: Scenario, out: str, args: argparse.Namespace,
     from hil_tests.runner import run_scenario
     from hil_tests.summary import format_summary
     from hil_tests.testbench import Testbench
+    from hil_tests.warm import CompileWatch
 
     if over_link:
         return _run_over_link(scenario, out, args)
     listeners = _can_outputs(args, scenario.link)
-    bar = tqdm(total=None, unit="ms", desc=f"{scenario.name} (virtual time)", delay=2.0,
+    desc = f"{scenario.name} (virtual time)"
+    bar = tqdm(total=None, unit="ms", desc=desc, delay=2.0,
                leave=False, file=sys.stderr, mininterval=0.5)
 
     def progress(t_ns: int, end_ns: int) -> None:
         bar.total = end_ns // 1_000_000
         bar.update(t_ns // 1_000_000 - bar.n)
+
+    def compiling() -> None:
+        bar.set_description_str(f"{scenario.name}: {COMPILING_NOTE}")
+
+    def compiled(seconds: float) -> None:
+        # the compile time is no virtual-time rate: the timer restarts after it (no ETA
+        # from it), and the line shows the run's progress again
+        bar.unpause()
+        bar.set_description_str(desc)
 
     live: list[Any] = []
 
@@ -276,8 +290,9 @@ def _run_in_folder(scenario: Scenario, out: str, args: argparse.Namespace,
 
     start = time.perf_counter()
     try:
-        result = run_scenario(scenario, out, progress, plots=not args.no_plots,
-                              controller=args.controller, setup=setup)
+        with CompileWatch(compiling, compiled):
+            result = run_scenario(scenario, out, progress, plots=not args.no_plots,
+                                  controller=args.controller, setup=setup)
     finally:
         bar.close()
         for view in live:
@@ -341,11 +356,12 @@ def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
     assert isinstance(scenario, Scenario)
     print(f"lucy-hil run: host in real time over {scenario.link}; identifying the robot...",
           flush=True)
-    result = run_host_over_link(
-        scenario, out, cpu=args.cpu, rt_priority=args.rt_priority,
-        controller=args.controller,
-        on_start=lambda: print("lucy-hil run: robot identified, configured; real-time loop "
-                               "started", flush=True))
+    with _compile_notice("run"):
+        result = run_host_over_link(
+            scenario, out, cpu=args.cpu, rt_priority=args.rt_priority,
+            controller=args.controller,
+            on_start=lambda: print("lucy-hil run: robot identified, configured; real-time "
+                                   "loop started", flush=True))
     print(format_summary(result.summary))
     rt = result.summary["realtime"]
     lat = rt["latency_us"]
@@ -358,6 +374,32 @@ def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
     print(f"wrote {', '.join(str(f) for f in result.files)}")
     _write_run_junit(args, result.summary)
     return EXIT_OK if result.passed else EXIT_FAILED
+
+
+def _compile_notice(who: str) -> Any:
+    """A :class:`~hil_tests.warm.CompileWatch` printing one line when numba starts
+    compiling and one when it is done (the outermost compilation only)."""
+    from hil_tests.warm import CompileWatch
+
+    return CompileWatch(
+        lambda: print(f"lucy-hil {who}: {COMPILING_NOTE}", flush=True),
+        lambda seconds: print(f"lucy-hil {who}: compiled in {seconds:.1f} s", flush=True))
+
+
+@command("warm", "compile and cache every numba kernel a run uses (./dev's install step "
+         "runs it), so the first run is as fast as the next")
+def _warm(args: argparse.Namespace) -> int:
+    import time
+
+    from hil_tests.warm import warm_kernels
+
+    start = time.perf_counter()
+    print("lucy-hil warm: compiling the kernels a run uses (cached kernels load in "
+          "seconds)...", flush=True)
+    seconds = warm_kernels(lambda line: print(f"lucy-hil warm: {line}", flush=True))
+    print(f"lucy-hil warm: done in {time.perf_counter() - start:.1f} s ({seconds:.1f} s "
+          "compiling)", flush=True)
+    return EXIT_OK
 
 
 def _shipped(name: str) -> object:
@@ -406,7 +448,8 @@ def _serve(args: argparse.Namespace) -> int:
     out = f"out/serve-{scenario.name}" if args.out is None else args.out
     check_output_dir(out)  # before the warm-up; marked in progress when serving starts
     listeners = _can_outputs(args, args.link)
-    robot = ServedRobot(scenario, args.link, bind=args.bind)
+    with _compile_notice("serve"):  # the warm-up calls every kernel once
+        robot = ServedRobot(scenario, args.link, bind=args.bind)
     port = robot.port
     if listeners:
         from hil_tests.listeners import attach_listener

@@ -2,7 +2,8 @@
 
 :func:`build_summary` turns the recorder's arrays (:mod:`hil_tests.recorder`)
 and the statistics the wiring hands in (link, units, host, wall time, the
-log's sha256) into one JSON-ready dict; :func:`evaluate_criteria` checks a
+log's sha256) into one JSON-ready dict, with the recorded numbers' own digest and
+the environment they depend on (:mod:`hil_tests.digest`); :func:`evaluate_criteria` checks a
 scenario's criteria against it by key path; :func:`format_summary` is the
 plain-text table the terminal shows; :func:`write_summary` writes the file
 atomically.
@@ -29,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus import regmap
+from hil_tests.digest import data_sha256, environment_fingerprint
 from hil_tests.recorder import (
     FAULT_EVENT,
     MUSCLE_FRONT_REAR,
@@ -150,6 +152,8 @@ SUMMARY_SCHEMA: dict[str, Any] = {
     "extra": {ANY: ANY},
     "faults": "array",
     "log_sha256": "string",
+    "data_sha256": "string",
+    "environment": {ANY: "string"},
     "criteria": "array",
 }
 _GLOB_CHARS = frozenset("*?[")
@@ -555,7 +559,8 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
     ``host_stats`` (numbers) goes to ``host``, ``extra`` (any JSON) to
     ``extra``. ``realtime``: the wall-clock loop's figures of a real-time run
     (empty in virtual time). ``body`` gives the foot length for ``single_support_time_s``.
-    Non-finite numbers become null.
+    Non-finite numbers become null. ``data_sha256`` is :func:`~hil_tests.digest.data_sha256`
+    of ``arrays``, ``environment`` :func:`~hil_tests.digest.environment_fingerprint`.
     """
     check_arrays(arrays)
     joints = tuple(scenario.joint_names)
@@ -622,6 +627,9 @@ def build_summary(arrays: Mapping[str, NDArray[Any]], scenario: ScenarioInfo, *,
         "extra": dict(extra or {}),
         "faults": [e.as_dict() for e in events if e.kind == FAULT_EVENT],
         "log_sha256": log_sha256,
+        # the numbers' digest (no file format in it) and what the numbers depend on
+        "data_sha256": data_sha256(arrays),
+        "environment": environment_fingerprint(),
     }
     summary = _json_safe(summary)
     verdicts = evaluate_criteria(summary, scenario.criteria)

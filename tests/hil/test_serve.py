@@ -67,14 +67,14 @@ SERVE_REALTIME = (("--cpu", str(_CPUS[0]), "--rt-priority", str(RT_PRIORITY))
 HOST_REALTIME: dict[str, Any] = ({"cpu": _CPUS[1], "rt_priority": RT_PRIORITY}
                                  if len(_CPUS) >= 2 and RT_PRIORITY else {})
 #: The real-time run is not deterministic: which ISR slot a setpoint lands in, the
-#: periods a VM stall takes from either process, vary from run to run. Measured here
-#: (bench/bench_served_loop.py --repeat), a single run passes the paper's criteria in
-#: about 5 of 6 tries; a stall of a few ms at the wrong moment pushes the ZMP past
-#: 3 cm. The host therefore runs up to MAX_ATTEMPTS times against the same serve
-#: (the robot back on its stand in between): the first run that passes is compared
-#: with the in-process run. If none passes the test fails, unless no attempt kept
-#: real time (kept_real_time): then it is skipped with every attempt's figures.
+#: periods a VM stall takes from either process, vary from run to run. The paper
+#: scenario over the pty (pty_session) runs once, no retry: it must pass the paper's
+#: criteria, within the tolerances above of the in-process run; only a run that did
+#: not keep real time (kept_real_time: the machine stalled a process for STALL_MS or
+#: more) is skipped, with its figures. Sessions of other tests (TCP, an own
+#: controller) still take up to MAX_ATTEMPTS runs.
 MAX_ATTEMPTS = 3
+PAPER_ATTEMPTS = 1
 #: A run kept real time when at most this share of its periods were skipped and no
 #: overrun, wake-up or robot lag reached STALL_MS.
 MAX_SKIPPED_SHARE = 0.05
@@ -148,11 +148,12 @@ def _cli(*args: str) -> subprocess.Popen[bytes]:
                             cwd=Path(__file__).parents[2])
 
 
-def two_process_session(out: Path, link: str, *, faults: bool = True) -> dict[str, Any]:
+def two_process_session(out: Path, link: str, *, faults: bool = True,
+                        attempts_max: int = MAX_ATTEMPTS) -> dict[str, Any]:
     """``lucy-hil serve --link LINK`` in a subprocess and the host in this process: the
-    paper scenario up to MAX_ATTEMPTS times, then (``faults``) the host-miss scenario
-    and a second host killed mid-run; serve is stopped with SIGINT. Returns what the
-    tests look at."""
+    paper scenario up to ``attempts_max`` times (until one passes), then (``faults``) the
+    host-miss scenario and a second host killed mid-run; serve is stopped with SIGINT.
+    Returns what the tests look at."""
     serve = _cli("serve", str(PAPER), "--link", link, "--duration", "120",
                  "--out", str(out / "serve"), *SERVE_REALTIME)
     missed = None
@@ -162,7 +163,7 @@ def two_process_session(out: Path, link: str, *, faults: bool = True) -> dict[st
         attempts: list[HostRunResult] = []
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", BusLoadWarning)  # CAN FD at 10 Mbit/s: > 70 %
-            while len(attempts) < MAX_ATTEMPTS:
+            while len(attempts) < attempts_max:
                 if attempts:
                     time.sleep(RESTAND_WAIT_S)  # the robot goes back on its stand
                 attempts.append(run_host_over_link(load_scenario(PAPER),
@@ -198,12 +199,14 @@ def two_process_session(out: Path, link: str, *, faults: bool = True) -> dict[st
 
 @pytest.fixture(scope="module")
 def pty_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return two_process_session(tmp_path_factory.mktemp("serve_pty"), "serial://pty")
+    return two_process_session(tmp_path_factory.mktemp("serve_pty"), "serial://pty",
+                               attempts_max=PAPER_ATTEMPTS)
 
 
 def assert_paper_passes_like_in_process(session: dict[str, Any]) -> None:
-    """The paper scenario passed in one of the attempts, with figures within the stated
-    tolerance of the in-process run (MAX_ATTEMPTS, TRACKING_TOL_DEG, ZMP_TOL_M)."""
+    """The paper scenario passed (in its one run, or in one of the session's attempts),
+    with figures within the stated tolerance of the in-process run (TRACKING_TOL_DEG,
+    ZMP_TOL_M); skipped only when no run kept real time."""
     attempts = [a.summary for a in session["attempts"]]
     sessions = session["serve"]["sessions"]
     assert len(sessions) >= len(attempts)
