@@ -43,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from hil_tests.host_run import run_host_over_link  # noqa: E402
 from hil_tests.pytest_plugin import scenario_path  # noqa: E402
 from hil_tests.scenario import load_scenario  # noqa: E402
+from lucy_hil.errors import LucyHilError  # noqa: E402
 
 #: The scenario ``--repeat`` runs unless told otherwise.
 PAPER = "paper_single_support"
@@ -82,7 +83,12 @@ def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) ->
     stale_periods = judged_periods = 0
     for i in range(n):
         time.sleep(0.5)  # the units' safe timeout and serve's restand (200 ms)
-        s = run_host_over_link(load_scenario(path, link=url), out / f"host{i}", **rt_host).summary
+        try:
+            s = run_host_over_link(load_scenario(path, link=url), out / f"host{i}",
+                                   **rt_host).summary
+        except LucyHilError as exc:  # e.g. serve too far behind to answer the identify
+            print(f"run {i + 1}: FAIL  {exc}", flush=True)
+            continue
         passed += bool(s["passed"])
         replies = s["realtime"]["replies"]
         stale.append(replies["stale_share"])
@@ -97,9 +103,12 @@ def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) ->
               f"without telemetry {s['link']['periods_without_telemetry']}  stale fraction "
               f"{rt['replies']['stale_share']:.4f}", flush=True)
     share = stale_periods / max(judged_periods, 1)
-    print(f"stale fraction per run: {min(stale):.4f}..{max(stale):.4f}; over all runs "
-          f"{stale_periods} of {judged_periods} periods = {share:.4f} "
-          f"({1 - share:.2%} fresh)")
+    if stale:
+        print(f"stale fraction per run: {min(stale):.4f}..{max(stale):.4f}; over the "
+              f"{len(stale)} runs that ran: {stale_periods} of {judged_periods} periods = "
+              f"{share:.4f} ({1 - share:.2%} fresh)")
+    else:
+        print("stale fraction: no run got past the identify")
     name = "paper" if path.stem == PAPER else path.stem
     return f"served {name} runs passed: {passed} of {n}"
 
@@ -171,7 +180,7 @@ def main() -> int:
     print(f"uptime before: {_uptime()}", flush=True)
     serve = subprocess.Popen(
         [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", args.link,
-         "--duration", str(max(args.duration, 2.0 * max(args.repeat, 1)) + 30),
+         "--duration", str(max(args.duration, 6.0 * max(args.repeat, 1)) + 30),
          *(() if args.no_serve_log else ("--out", str(out / "serve"))), *rt_serve],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
