@@ -23,6 +23,7 @@ the bits in our measurements).
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import importlib
 import json
@@ -163,6 +164,13 @@ NUMERIC_ENV = ("NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_FASTMATH", "NUMBA_
 
 
 def environment_fingerprint() -> dict[str, str]:
+    """What a run's numbers (and its log's bytes) depend on: :func:`_fingerprint`,
+    measured once per process (a copy each call)."""
+    return dict(_fingerprint())
+
+
+@functools.cache
+def _fingerprint() -> dict[str, str]:
     """What a run's numbers (and its log's bytes) depend on, as strings (module docstring).
 
     Keys: ``python``, one per :data:`FINGERPRINT_PACKAGES`, ``cpu_model``
