@@ -27,8 +27,7 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 #: What a progress line says while numba compiles (hil_tests.warm.CompileWatch).
-COMPILING_NOTE = "compiling kernels… (first run after an install or an edit; `lucy-hil warm` " \
-    "does it ahead)"
+COMPILING_NOTE = "compiling kernels… (once; `lucy-hil warm` does it ahead)"
 
 
 Runner = Callable[[argparse.Namespace], int]
@@ -258,14 +257,19 @@ def _run_in_folder(scenario: Scenario, out: str, args: argparse.Namespace,
         bar.total = end_ns // 1_000_000
         bar.update(t_ns // 1_000_000 - bar.n)
 
+    compile_s = [0.0]
+
     def compiling() -> None:
-        bar.set_description_str(f"{scenario.name}: {COMPILING_NOTE}")
+        bar.set_description_str(f"{scenario.name}: {COMPILING_NOTE}, {compile_s[0]:.0f} s so "
+                                "far")
 
     def compiled(seconds: float) -> None:
         # the compile time is no virtual-time rate: the timer restarts after it (no ETA
-        # from it), and the line shows the run's progress again
+        # from it); the line shows the run's progress again at its next update (the next
+        # kernel to compile, usually right after, keeps the line saying so)
+        compile_s[0] += seconds
         bar.unpause()
-        bar.set_description_str(desc)
+        bar.set_description_str(desc, refresh=False)
 
     live: list[Any] = []
 

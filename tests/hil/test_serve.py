@@ -70,9 +70,10 @@ HOST_REALTIME: dict[str, Any] = ({"cpu": _CPUS[1], "rt_priority": RT_PRIORITY}
 #: periods a VM stall takes from either process, vary from run to run. The paper
 #: scenario over the pty (pty_session) runs once, no retry: it must pass the paper's
 #: criteria, within the tolerances above of the in-process run; only a run that did
-#: not keep real time (kept_real_time: the machine stalled a process for STALL_MS or
-#: more) is skipped, with its figures. Sessions of other tests (TCP, an own
-#: controller) still take up to MAX_ATTEMPTS runs.
+#: not keep real time (kept_real_time: a process stalled for STALL_MS or more) on a
+#: busy machine (1-min load average at least the CPU count) is skipped, with its
+#: figures; on a machine that is not busy, not keeping real time fails. Sessions of
+#: other tests (TCP, an own controller) still take up to MAX_ATTEMPTS runs.
 MAX_ATTEMPTS = 3
 PAPER_ATTEMPTS = 1
 #: A run kept real time when at most this share of its periods were skipped and no
@@ -171,6 +172,7 @@ def two_process_session(out: Path, link: str, *, faults: bool = True,
                                                    **HOST_REALTIME))
                 if attempts[-1].passed:
                     break
+            load = os.getloadavg()[0]  # how busy the machine was over the paper runs
             time.sleep(RESTAND_WAIT_S)
             if faults:
                 # the host stops for 50 ms mid-run (the scenario's host_miss fault)
@@ -192,6 +194,7 @@ def two_process_session(out: Path, link: str, *, faults: bool = True,
         if serve.poll() is None:
             _stop(serve, signal.SIGKILL)
     return {"url": url, "host": attempts[-1], "attempts": attempts, "missed": missed,
+            "load_avg": load,
             "serve_out": head + tail, "serve_rc": serve.returncode,
             "serve": json.loads((out / "serve" / "serve.json").read_text()),
             "mcap": out / "serve" / "run.mcap", "out": out}
@@ -206,17 +209,20 @@ def pty_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 def assert_paper_passes_like_in_process(session: dict[str, Any]) -> None:
     """The paper scenario passed (in its one run, or in one of the session's attempts),
     with figures within the stated tolerance of the in-process run (TRACKING_TOL_DEG,
-    ZMP_TOL_M); skipped only when no run kept real time."""
+    ZMP_TOL_M); skipped only when no run kept real time on a busy machine."""
     attempts = [a.summary for a in session["attempts"]]
     sessions = session["serve"]["sessions"]
     assert len(sessions) >= len(attempts)
     report = "; ".join(f"attempt {i + 1}: {_figures(a)}; serve lag {ses['lag_us']}"
                        for i, (a, ses) in enumerate(zip(attempts, sessions, strict=False)))
     passing = [a for a in attempts if a["passed"]]
+    busy = session["load_avg"] >= len(_CPUS)
     if not passing:
-        if not any(kept_real_time(a, ses) for a, ses in zip(attempts, sessions, strict=False)):
+        if busy and not any(kept_real_time(a, ses)
+                            for a, ses in zip(attempts, sessions, strict=False)):
             pytest.skip(f"no host run kept real time in {len(attempts)} attempts on this "
-                        f"machine: {report}")
+                        f"busy machine (1-min load average {session['load_avg']:.1f} on "
+                        f"{len(_CPUS)} CPUs): {report}")
         failed = [v for v in attempts[-1]["criteria"] if v["passed"] is False]
         raise AssertionError(f"the paper scenario failed over {session['url']} in "
                              f"{len(attempts)} attempts (last: {failed}): {report}")

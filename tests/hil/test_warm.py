@@ -1,0 +1,41 @@
+"""Compiling ahead (``lucy-hil warm``) and noticing compilation (hil_tests.warm)."""
+
+from __future__ import annotations
+
+import numba as nb
+import pytest
+
+from hil_tests.cli import COMPILING_NOTE, main
+from hil_tests.warm import WARM_SCENARIOS, CompileWatch
+
+
+def test_compile_watch_sees_a_compilation_once_and_not_a_compiled_call() -> None:
+    @nb.njit(cache=False)
+    def inner(x: float) -> float:
+        return x * 2.0
+
+    @nb.njit(cache=False)
+    def outer(x: float) -> float:
+        return inner(x) + 1.0
+
+    seen: list[str] = []
+    with CompileWatch(lambda: seen.append("start"),
+                      lambda s: seen.append(f"end {s >= 0}")) as watch:
+        assert outer(1.0) == 3.0  # outer compiles, inner inside it: one notice
+        assert outer(2.0) == 5.0  # compiled: none
+    assert seen == ["start", "end True"] and watch.seconds > 0
+    with CompileWatch(lambda: seen.append("again")):
+        outer(3.0)
+        outer(4)  # an int: a new signature, compiled
+    assert seen[2:] == ["again"]
+    outer(5.0j)  # after the watch: not seen (its listener is gone)
+    assert seen[2:] == ["again"]
+
+
+def test_warm_runs_every_configuration(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["warm"]) == 0
+    out = capsys.readouterr().out
+    for name in WARM_SCENARIOS:
+        assert f"lucy-hil warm: {name}: " in out
+    assert "lucy-hil warm: done in" in out
+    assert "compiling kernels" in COMPILING_NOTE
