@@ -7,7 +7,8 @@ it (about 30 s on the 2-core development machine, docs/testbench.md). Two
 helpers:
 
 - :func:`warm_kernels` runs every shipped configuration for a few periods, in
-  virtual time, writing nothing: every kernel a run calls is compiled and cached.
+  virtual time, writing nothing: the kernels a run calls are compiled and cached
+  (one only a fault or a later phase calls would still compile when first called).
   ``lucy-hil warm`` (and ``./dev``'s install step) call it, so the first
   ``lucy-hil run`` is as fast as the second.
 - :class:`CompileWatch` calls back when numba starts and ends compiling
@@ -83,8 +84,8 @@ class CompileWatch:
 
 def warm_kernels(report: Callable[[str], None] = lambda line: None) -> float:
     """Run each of :data:`WARM_SCENARIOS` for :data:`WARM_DURATION_S` of virtual time
-    (nothing written) so that every kernel is compiled and cached; ``report`` gets one
-    line per scenario. Returns the seconds spent compiling (0 when all were cached)."""
+    (nothing written) so that the kernels a run calls are compiled and cached;
+    ``report`` gets one line per scenario. Returns the seconds spent compiling (0 when all were cached)."""
     from hil_tests.runner import run_scenario
     from hil_tests.scenario import load_scenario
 
