@@ -95,8 +95,8 @@ def compare_runs(a: Output, b: Output) -> tuple[list[str], bool]:
             for k in HEADLINE]
     lines += _table(["figure", "A", "B", "B - A"], rows)
     others = [k for k in dict.fromkeys([*fa, *fb])
-              if k not in HEADLINE and not k.startswith(WALL_CLOCK) and k != "log_sha256"
-              and fa.get(k) != fb.get(k)]
+              if k not in HEADLINE and not k.startswith(WALL_CLOCK)
+              and k not in ("log_sha256", "data_sha256") and fa.get(k) != fb.get(k)]
     if others:
         lines += ["", f"{len(others)} other figures differ"
                   + (f" (first {OTHERS_SHOWN})" if len(others) > OTHERS_SHOWN else "") + ":"]
@@ -118,6 +118,10 @@ def compare_runs(a: Output, b: Output) -> tuple[list[str], bool]:
     lines += ["", f"run log sha256: A {la or '-'}", f"                B {lb or '-'}",
               "  " + ("identical: bit-identical runs" if la and la == lb else
                       "different" if la and lb else "not both written")]
+    da, db = sa.get("data_sha256") or "", sb.get("data_sha256") or ""
+    if da or db:  # the numbers' own digest (hil_tests.digest), file format aside
+        lines += [f"data sha256:    A {da or '-'}", f"                B {db or '-'}",
+                  "  " + ("identical numbers" if da == db else "different numbers")]
     lines.append(f"verdicts: {len(rows)} criteria, {len(differ)} differ"
                  + (f" ({', '.join(differ)})" if differ else ""))
     return lines, bool(differ)

@@ -121,3 +121,16 @@ def test_paper_scenario_gives_the_documented_data_digest() -> None:
         "same environment, other numbers: the code changed what the paper scenario "
         "computes; quote the new digest in docs/results.md (python -m hil_tests.digest "
         "paper_single_support ...) and say which figures moved")
+
+
+def test_compare_shows_the_data_digests_apart_from_the_figures() -> None:
+    from hil_tests.compare import Output, compare_runs
+
+    base = {"scenario": "s", "seed": 1, "criteria": [], "log_sha256": "a" * 64,
+            "data_sha256": "d" * 64, "zmp_x_m": {"min": -0.01, "max": 0.01}}
+    same, _ = compare_runs(Output(Path("a"), "run", base), Output(Path("b"), "run", dict(base)))
+    assert "  identical numbers" in same and "other figures differ" not in "\n".join(same)
+    other = dict(base, data_sha256="e" * 64, log_sha256="b" * 64)
+    lines, _ = compare_runs(Output(Path("a"), "run", base), Output(Path("b"), "run", other))
+    assert "  different numbers" in lines and f"                B {'e' * 64}" in lines
+    assert not any(line.startswith("data_sha256") for line in lines)  # not a "figure"
