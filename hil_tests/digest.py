@@ -53,10 +53,12 @@ FINGERPRINT_PACKAGES = ("numpy", "numba", "llvmlite", "scipy", "mcap", "zstandar
 #: (vector width, fused multiply-add) or the libm / OpenBLAS / numpy variant chosen.
 CPU_FEATURES = ("sse4.2", "avx", "avx2", "fma", "fma4", "avx512f", "avx512dq", "avx512vl",
                 "avx512bw", "avx10.1")
-#: Fingerprint fields the numbers do not depend on (the log digest's encoders, and the
-#: CPU's marketing name, the LLVM CPU name and features standing for it): two
-#: fingerprints that differ only here give the same ``data_sha256``.
-NOT_NUMERIC_FIELDS = ("mcap", "zstandard", "cpu_model")
+#: Fingerprint fields the numbers do not depend on: the log digest's encoders, the
+#: CPU's marketing name, and the CPU name numba compiles for (measured: the same bits
+#: for generic, haswell, x86-64 and znver5, docs/testbench.md "Digests"; the features
+#: stay in, as they also stand for what libm and OpenBLAS pick). Two fingerprints
+#: that differ only here are expected to give the same ``data_sha256``.
+NOT_NUMERIC_FIELDS = ("mcap", "zstandard", "cpu_model", "llvm_cpu")
 
 
 def _canonical(name: str, column: NDArray[Any]) -> NDArray[Any]:

@@ -85,7 +85,8 @@ class CompileWatch:
 def warm_kernels(report: Callable[[str], None] = lambda line: None) -> float:
     """Run each of :data:`WARM_SCENARIOS` for :data:`WARM_DURATION_S` of virtual time
     (nothing written) so that the kernels a run calls are compiled and cached;
-    ``report`` gets one line per scenario. Returns the seconds spent compiling (0 when all were cached)."""
+    ``report`` gets one line per scenario. Returns the seconds spent compiling (0 when
+    all were cached)."""
     from hil_tests.runner import run_scenario
     from hil_tests.scenario import load_scenario
 
