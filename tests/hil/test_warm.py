@@ -11,11 +11,11 @@ from hil_tests.warm import WARM_SCENARIOS, CompileWatch
 
 def test_compile_watch_sees_a_compilation_once_and_not_a_compiled_call() -> None:
     @nb.njit(cache=False)
-    def inner(x: float) -> float:
+    def inner(x: complex) -> complex:
         return x * 2.0
 
     @nb.njit(cache=False)
-    def outer(x: float) -> float:
+    def outer(x: complex) -> complex:
         return inner(x) + 1.0
 
     seen: list[str] = []
