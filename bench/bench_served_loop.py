@@ -72,6 +72,8 @@ def _wait_for_line(proc: subprocess.Popen[bytes], marker: str, timeout_s: float)
     raise SystemExit(f"serve did not print {marker!r}: {seen.decode(errors='replace')}")
 
 
+#: serve's ``--duration`` with ``--repeat``: longer than any benchmark; stopped at the end.
+SERVE_UNTIL_STOPPED_S = 86_400.0
 #: The busy process of ``--load``: one core's worth of pure-Python spinning.
 BUSY_LOOP = "while True:\n    pass\n"
 
@@ -180,7 +182,8 @@ def main() -> int:
     print(f"uptime before: {_uptime()}", flush=True)
     serve = subprocess.Popen(
         [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", args.link,
-         "--duration", str(max(args.duration, 6.0 * max(args.repeat, 1)) + 30),
+         # --repeat: until this script stops it (SIGINT), however long the runs take
+         "--duration", str(SERVE_UNTIL_STOPPED_S if args.repeat else args.duration + 30),
          *(() if args.no_serve_log else ("--out", str(out / "serve"))), *rt_serve],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
