@@ -406,6 +406,32 @@ def _warm(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _digest_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenarios", metavar="SCENARIO", nargs="*",
+                        help="scenario files or shipped names to run (their seed); none: "
+                        "only the fingerprint")
+
+
+@command("digest", "print this machine's environment fingerprint (what a run's numbers "
+         "depend on) and, for each scenario named, a docs/results.md row of its "
+         "data_sha256 and log_sha256", _digest_arguments)
+def _digest(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from hil_tests.digest import fingerprint_json
+    from hil_tests.runner import run_scenario
+    from hil_tests.scenario import load_scenario
+
+    scenarios = [load_scenario(name) for name in args.scenarios]  # bad names: one line
+    print(fingerprint_json())
+    for scenario in scenarios:
+        with tempfile.TemporaryDirectory(prefix="lucy-digest-") as tmp:
+            s = run_scenario(scenario, tmp, plots=False).summary
+        print(f"| `{scenario.name}` | `{s['data_sha256']}` | `{s['log_sha256'][:16]}…` |",
+              flush=True)
+    return EXIT_OK
+
+
 def _shipped(name: str) -> object:
     from hil_tests.scenario import SCENARIO_DIR
 

@@ -218,31 +218,19 @@ def fingerprint_differences(a: Mapping[str, str], b: Mapping[str, str],
 __all__ = ["CPU_FEATURES", "DATA_DIGEST_VERSION", "FINGERPRINT_PACKAGES", "NOT_NUMERIC_FIELDS",
            "NUMERIC_ENV",
            "data_sha256", "environment_fingerprint", "fingerprint_differences",
-           "fingerprint_id", "scenario_digests"]
+           "fingerprint_id", "fingerprint_json"]
 
 
-def scenario_digests(name: str) -> tuple[str, str]:
-    """``(data_sha256, log_sha256)`` of a shipped scenario's run (its seed; the log
-    written to a temporary folder and removed)."""
-    import tempfile
-
-    from hil_tests.runner import run_scenario
-    from hil_tests.scenario import load_scenario
-
-    with tempfile.TemporaryDirectory(prefix="lucy-digest-") as tmp:
-        s = run_scenario(load_scenario(name), tmp, plots=False).summary
-    return s["data_sha256"], s["log_sha256"]
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m hil_tests.digest [SCENARIO ...]``: this machine's fingerprint (JSON,
-    with its id), then per scenario named a docs table row ``| name | data | log |``."""
-    names = sys.argv[1:] if argv is None else argv
+def fingerprint_json() -> str:
+    """This process's fingerprint with its ``id``, as docs/results.md quotes it."""
     fp = environment_fingerprint()
-    print(json.dumps({**fp, "id": fingerprint_id(fp)}, indent=2))
-    for name in names:
-        data, log = scenario_digests(name)
-        print(f"| `{name}` | `{data}` | `{log[:16]}…` |", flush=True)
+    return json.dumps({**fp, "id": fingerprint_id(fp)}, indent=2)
+
+
+def main() -> int:
+    """``python -m hil_tests.digest``: this machine's fingerprint (JSON, with its id);
+    ``lucy-hil digest SCENARIO...`` adds the scenarios' digests."""
+    print(fingerprint_json())
     return 0
 
 

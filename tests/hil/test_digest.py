@@ -119,7 +119,7 @@ def test_paper_scenario_gives_the_documented_data_digest() -> None:
     assert summary["environment"] == here
     assert summary["data_sha256"] == rows["paper_single_support"], (
         "same environment, other numbers: the code changed what the paper scenario "
-        "computes; quote the new digest in docs/results.md (python -m hil_tests.digest "
+        "computes; quote the new digest in docs/results.md (lucy-hil digest "
         "paper_single_support ...) and say which figures moved")
 
 
@@ -134,3 +134,14 @@ def test_compare_shows_the_data_digests_apart_from_the_figures() -> None:
     lines, _ = compare_runs(Output(Path("a"), "run", base), Output(Path("b"), "run", other))
     assert "  different numbers" in lines and f"                B {'e' * 64}" in lines
     assert not any(line.startswith("data_sha256") for line in lines)  # not a "figure"
+
+
+def test_cli_digest_prints_the_fingerprint_and_refuses_a_bad_name(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from hil_tests.cli import main
+
+    assert main(["digest"]) == 0
+    fp = json.loads(capsys.readouterr().out)
+    assert fp["id"] == fingerprint_id({k: v for k, v in fp.items() if k != "id"})
+    assert main(["digest", "no_such_scenario"]) == 2
+    assert "no shipped scenario of that name" in capsys.readouterr().err
