@@ -15,9 +15,10 @@ The numbers depend on the floating-point code that computes them:
 :func:`environment_fingerprint` records what that code is (numpy, numba,
 llvmlite, scipy versions, the CPU model and the features LLVM compiles the
 numba kernels for, numpy's SIMD dispatch, the OpenBLAS kernel, glibc's libm).
-Two machines with the same fingerprint give the same ``data_sha256``; with
-different ones they may or may not (docs/testbench.md says which fields moved
-the bits in our measurements).
+Two machines with the same fingerprint (:func:`fingerprint_id`) are expected to
+give the same ``data_sha256``; with different ones they may or may not
+(docs/testbench.md, "Digests", says which fields moved the bits when measured).
+``lucy-hil digest [SCENARIO...]`` prints the fingerprint and the scenarios' digests.
 """
 
 from __future__ import annotations
