@@ -15,7 +15,8 @@ bus, six joint units and the sensor unit, the plant) on the virtual clock:
     .venv/bin/python bench/bench_closed_loop.py [--scenario FILE] [--repeat N]
 
 Last line: ``closed-loop real-time factor: X`` (the median of the plain runs,
-simulated s after the release per wall s). The line before gives the same on
+simulated s after the release per wall s; a run's wall time includes computing
+its recording's deferred signals, :func:`run`). The line before gives the same on
 the process's CPU time, which a shared machine's other load disturbs less.
 """
 
@@ -58,7 +59,7 @@ def _entry_points() -> list[tuple[Any, str, str]]:
     (those a class does not have are skipped: another plant, host or link)."""
     from bus import fx2, gateway, link
     from firmware_py import joint_unit, sensor_unit
-    from hil_tests import recording
+    from hil_tests import recorder, recording
     from host_pc import cycle, walking_control
     from plant import plant, walking
 
@@ -78,8 +79,20 @@ def _entry_points() -> list[tuple[Any, str, str]]:
                                          "foot_forces", "sensor_values")]
         out += [(cls, "signals", RECORD)]
     out += [(recording.RunRecording, "row", RECORD), (recording.HostSignals, "__call__", RECORD),
-            (recording.UnitSignals, "__call__", RECORD)]
+            (recording.HostSignals, "measured", RECORD),
+            (recording.UnitSignals, "__call__", RECORD), (recorder.Recorder, "flush", RECORD)]
     return out
+
+
+def run(tb: Testbench) -> float:
+    """Run the bench and compute its recording's deferred signals (what reading the
+    rows does, :meth:`hil_tests.recorder.Recorder.flush`); that wall time added to
+    ``tb.wall_s``, the total returned, s."""
+    tb.run()
+    t0 = time.perf_counter()
+    if tb.recording is not None:
+        tb.recording.recorder.flush()
+    return tb.wall_s + time.perf_counter() - t0
 
 
 class Meter:
@@ -177,14 +190,14 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3, help="plain runs (default 3)")
     args = parser.parse_args()
 
-    build(args.scenario).run()  # warm-up: compiled kernels loaded, caches filled
+    run(build(args.scenario))  # warm-up: compiled kernels loaded, caches filled
     factors, cpu_factors = [], []
     for _ in range(max(1, args.repeat)):
         tb = build(args.scenario)
         c0 = time.process_time()
-        tb.run()
+        wall = run(tb)
         cpu = time.process_time() - c0
-        factors.append(tb.duration_ns * 1e-9 / tb.wall_s)
+        factors.append(tb.duration_ns * 1e-9 / wall)
         cpu_factors.append(tb.duration_ns * 1e-9 / cpu)
     sim_s = tb.duration_ns * 1e-9
     events = tb.sched.events_run
@@ -199,13 +212,13 @@ def main() -> None:
     meter = Meter()
     with instrumented(meter):
         tb = build(args.scenario)
-        tb.run()
+        wall = run(tb)
     name = tb.scenario.name if tb.scenario is not None else "paper single support"
     print(f"{name}: {sim_s:.3f} s simulated, {events} scheduler events "
           f"({events / sim_s:.0f} per simulated s), {steps / sim_s:.0f} RK4 steps per "
           f"simulated s")
-    print_breakdown(meter, tb.wall_s, sim_s, f"breakdown from an instrumented run "
-                    f"({tb.wall_s:.2f} s wall, real-time factor {sim_s / tb.wall_s:.2f} with "
+    print_breakdown(meter, wall, sim_s, f"breakdown from an instrumented run "
+                    f"({wall:.2f} s wall, real-time factor {sim_s / wall:.2f} with "
                     f"the timers)")
     lo, hi = min(factors), max(factors)
     print(f"plain runs: {len(factors)}, real-time factor {lo:.2f}..{hi:.2f} "

@@ -10,6 +10,13 @@ out to a log written as the run goes, :meth:`Recorder.take_full`), so a call
 costs a few microseconds and the recorder never holds references to the
 caller's arrays.
 
+Signals derived from others (the host's perfect-tracking references, the units'
+pressures in Pa) may be **deferred** (:meth:`Recorder.defer`): a row then holds
+only what a ``capture`` wrote into their columns (or NaN), and a ``fill``
+computes their values for a block of rows at once, vectorized, when the rows are
+read (:meth:`Recorder.as_arrays`, :meth:`Recorder.take_full`, :meth:`Recorder.last_row`)
+or their buffer is full: a reader mid-run sees every signal, as if computed per row.
+
 Array layouts (SI units; the unit is in each signal's name):
 
 * ``joint`` signals: 6 values in unit order (:data:`plant.mechanics.JOINT_NAMES`);
@@ -28,7 +35,7 @@ Array layouts (SI units; the unit is in each signal's name):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -187,6 +194,14 @@ def _check_detail(detail: Mapping[str, object]) -> dict[str, Detail]:
     return out
 
 
+#: ``fill(rows, t_ns)``: write the deferred signals' columns of ``rows`` (an ``(n,
+#: ROW_WIDTH)`` view of the row buffer, in place) from what the rows hold and their times.
+Fill = Callable[[NDArray[np.float64], NDArray[np.int64]], None]
+#: ``capture(row)``: write what a fill needs into its signals' columns of the row being
+#: recorded (a ``(ROW_WIDTH,)`` view), at :meth:`Recorder.record`.
+Capture = Callable[[NDArray[np.float64]], None]
+
+
 class Recorder:
     """Columnar in-memory record of a run, one row per host period.
 
@@ -204,7 +219,8 @@ new one of the same size started, so recording never copies what it holds
     """
 
     __slots__ = ("joint_names", "unit_names", "events", "_buf", "_t", "_n", "_i", "_cap",
-                 "_full", "_last_t", "_slots", "_n_all", "_required")
+                 "_full", "_last_t", "_slots", "_n_all", "_required", "_fills", "_captures",
+                 "_deferred", "_filled")
 
     def __init__(self, joint_names: Sequence[str], capacity: int = 4096) -> None:
         if len(joint_names) != N_JOINT_UNITS or len(set(joint_names)) != N_JOINT_UNITS:
@@ -225,6 +241,36 @@ new one of the same size started, so recording never copies what it holds
         self._slots = _SLOTS
         self._n_all = len(SIGNALS)
         self._required = frozenset(s.name for s in SIGNALS if s.required)
+        self._fills: list[Fill] = []
+        self._captures: tuple[Capture, ...] = ()
+        self._deferred: frozenset[str] = frozenset()
+        self._filled = 0  # rows of the current buffer whose deferred signals are filled
+
+    def defer(self, names: Sequence[str], fill: Fill, capture: Capture | None = None) -> None:
+        """Compute the signals ``names`` later, a block of rows at a time (module
+        docstring): :meth:`record` no longer takes them (their columns hold what
+        ``capture``, called at each :meth:`record` after the given signals are stored,
+        writes there, else NaN) and ``fill(rows, t_ns)`` writes their values in place
+        before any row is read or handed out. Only before the first row."""
+        unknown = [n for n in names if n not in SIGNAL_BY_NAME]
+        if unknown:
+            raise ParameterError(
+                f"unknown signal {unknown[0]!r}; valid: {', '.join(SIGNAL_BY_NAME)}")
+        if self._n:
+            raise ParameterError("signals can only be deferred before the first row")
+        if self._deferred & set(names):
+            raise ParameterError(f"{sorted(self._deferred & set(names))} are deferred already")
+        self._deferred |= frozenset(names)
+        self._required -= self._deferred
+        self._n_all = len(SIGNALS) - len(self._deferred)
+        self._fills.append(fill)
+        if capture is not None:
+            self._captures = (*self._captures, capture)
+
+    @property
+    def deferred(self) -> frozenset[str]:
+        """The signals computed later (:meth:`defer`)."""
+        return self._deferred
 
     def __len__(self) -> int:
         return self._n
@@ -257,6 +303,13 @@ new one of the same size started, so recording never copies what it holds
             row[:] = np.nan
             missing = sorted(self._required - signals.keys())
             raise ParameterError(f"record at {t_ns} ns is missing {', '.join(missing)}")
+        if self._captures:
+            try:
+                for capture in self._captures:
+                    capture(row)
+            except BaseException:
+                row[:] = np.nan
+                raise
         self._t[i] = t_ns
         self._last_t = t_ns
         self._i = i + 1
@@ -275,6 +328,7 @@ new one of the same size started, so recording never copies what it holds
         """Copies of the recorded columns held (every row not handed out by
         :meth:`take_full`): :data:`TIME_COLUMN` and every signal, each in its
         declared dtype ((n,) for scalars, (n, width) otherwise)."""
+        self.flush()
         i = self._i
         bufs = [b for b, _ in self._full] + [self._buf[:i]]
         buf = np.concatenate(bufs) if len(bufs) > 1 else bufs[0]
@@ -289,20 +343,48 @@ new one of the same size started, so recording never copies what it holds
         the whole run. ``partial``: the rows of the block being filled too (it
         starts again). :func:`block_arrays` turns a block into columns."""
         if partial and self._i:
+            self.flush()
             self._full.append((self._buf[:self._i], self._t[:self._i]))
             self._buf = np.full((self._cap, _ROW_WIDTH), np.nan)
             self._t = np.zeros(self._cap, np.int64)
             self._i = 0
+            self._filled = 0
         if not self._full:
             return ()
         full, self._full = self._full, []
         return full
 
+    def last_row(self, names: Sequence[str]) -> dict[str, Any]:
+        """The newest row's values of ``names`` (deferred ones filled), each as
+        :meth:`as_arrays` gives a row of it (declared dtype; a scalar signal as a numpy
+        scalar). A ParameterError before the first row."""
+        if not self._i:
+            raise ParameterError("no row recorded in the current block")
+        self.flush()
+        row = self._buf[self._i - 1]
+        out: dict[str, Any] = {}
+        for name in names:
+            value = row[self._slots[name]]
+            out[name] = value.astype(SIGNAL_BY_NAME[name].dtype)
+        return out
+
+    def flush(self) -> None:
+        """Compute the deferred signals (:meth:`defer`) of every row recorded so far
+        (the reads do it themselves; a benchmark calls it to count the cost)."""
+        lo, hi = self._filled, self._i
+        if hi > lo and self._fills:
+            rows, t = self._buf[lo:hi], self._t[lo:hi]
+            for fill in self._fills:
+                fill(rows, t)
+        self._filled = hi
+
     def _next_buffer(self) -> None:
+        self.flush()
         self._full.append((self._buf, self._t))
         self._buf = np.full((self._cap, _ROW_WIDTH), np.nan)
         self._t = np.zeros(self._cap, np.int64)
         self._i = 0
+        self._filled = 0
 
 
 def block_arrays(buf: NDArray[np.float64], t: NDArray[np.int64]) -> dict[str, NDArray[Any]]:
@@ -338,6 +420,8 @@ def _row_layout() -> tuple[dict[str, slice | int], int]:
 _SLOTS, _ROW_WIDTH = _row_layout()
 #: Columns of the recorder's float64 row buffer (every signal's values side by side).
 ROW_WIDTH = _ROW_WIDTH
+#: Each signal's place in a row of the buffer: its column (a scalar) or columns (a slice).
+ROW_SLOTS: Mapping[str, slice | int] = _SLOTS
 
 
 def _bad_value(signals: Mapping[str, ArrayLike]) -> ParameterError:

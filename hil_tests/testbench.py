@@ -148,9 +148,11 @@ class Testbench(RobotFaultTarget):
         self.recording: RunRecording | None = None
         if record:
             n = self.duration_ns // PERIOD_NS + 1
-            self.recording = RunRecording(self.plant.joint_names, capacity=max(1, n))
+            # the references and the units' pressures are computed when the rows are read
             self._host_signals = HostSignals(self.trajectory, spec.plant, spec.configuration)
-            self._unit_signals = UnitSignals(self.units, self.sensor)
+            self.recording = RunRecording(self.plant.joint_names, capacity=max(1, n),
+                                          host=self._host_signals,
+                                          units=UnitSignals(self.units, self.sensor))
         self._schedule(self.robot.angles0)
 
     def close(self) -> None:
@@ -211,10 +213,9 @@ class Testbench(RobotFaultTarget):
         # from the recorded ``safe`` column (hil_tests.runlog), once
         rec = self.recording
         assert rec is not None
-        units = self._unit_signals()
-        host = self._host_signals(t_rel // PERIOD_NS, self.host.measured_angles_rad(),
-                                  self.last_cycle_stats)
-        rec.row(t_rel, host, units, self.plant.signals())
+        host = self._host_signals.measured(self.host.measured_angles_rad(),
+                                           self.last_cycle_stats)
+        rec.row(t_rel, host, {}, self.plant.signals())
 
     # --- running -------------------------------------------------------------------------------
     @property
