@@ -248,10 +248,12 @@ new one of the same size started, so recording never copies what it holds
 
     def defer(self, names: Sequence[str], fill: Fill, capture: Capture | None = None) -> None:
         """Compute the signals ``names`` later, a block of rows at a time (module
-        docstring): :meth:`record` no longer takes them (their columns hold what
-        ``capture``, called at each :meth:`record` after the given signals are stored,
-        writes there, else NaN) and ``fill(rows, t_ns)`` writes their values in place
-        before any row is read or handed out. Only before the first row."""
+        docstring): :meth:`record` no longer requires them (values given for them are
+        overwritten): their columns hold what ``capture``, called at each :meth:`record`
+        after the given signals are stored, writes there (else NaN), until
+        ``fill(rows, t_ns)`` writes their values in place, before any row is read or
+        handed out. The fill must treat each row on its own (a block's rows give the
+        values they would give one by one). Only before the first row."""
         unknown = [n for n in names if n not in SIGNAL_BY_NAME]
         if unknown:
             raise ParameterError(
