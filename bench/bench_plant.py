@@ -45,7 +45,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from host_pc.delta_p import DeltaPUnit
-from plant.integrator import IX_P, STATE_SIZE, WORK_SIZE, _rhs_into
+from plant.integrator import IX_P, STATE_SIZE, evaluate_into
 from plant.params import PA_PER_BAR
 from plant.plant import LucyPlant
 from plant.walking import STANDING_POSE_DEG, WalkingPlant
@@ -110,8 +110,7 @@ def run_scipy(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
     """
     ref = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
     x = ref.x.copy()
-    kernel = _rhs_into
-    work = np.empty(WORK_SIZE)
+    kernel = evaluate_into  # the plant's own right-hand side
     atol = np.concatenate([np.full(6, 1e-9), np.full(6, 1e-7), np.full(12, 1e-2),
                            np.full(12, 1e-12), np.full(STATE_SIZE - 36, 1e-12)])
     assert atol.size == STATE_SIZE
@@ -119,12 +118,11 @@ def run_scipy(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
     n = int(round(duration_s * 1e9 / PERIOD_NS))
     start = time.perf_counter()
     for k in range(n):
-        n_in, n_out = schedule[k]
+        valves = np.array(schedule[k], dtype=np.int64)  # [n_in, n_out] in force
 
-        def f(_t: float, y: np.ndarray, n_in: np.ndarray = n_in,
-              n_out: np.ndarray = n_out) -> np.ndarray:
-            out, tau = np.zeros(STATE_SIZE), np.zeros(6)
-            kernel(y, *ref._mech_args, n_in, n_out, p_supply_abs, ref._flags, out, tau, work)
+        def f(_t: float, y: np.ndarray, valves: np.ndarray = valves) -> np.ndarray:
+            out = np.zeros(STATE_SIZE)
+            kernel(y, ref._packed, ref._packed_c, valves, p_supply_abs, out)
             return out
 
         sol = solve_ivp(f, (0.0, PERIOD_NS * 1e-9), x, method="RK45", rtol=1e-6, atol=atol)

@@ -17,7 +17,29 @@ are properties of the flows, not of a separate book-keeping. (Backflow, a
 chamber above the supply or below the atmosphere, counts negative.)
 
 Everything here is numba-compiled: the RK4 loop between two events runs in
-one call (see :func:`rk4_advance`).
+one call (:func:`rk4_advance_packed`). The equations have one source each:
+the muscles and chambers :func:`muscles_into` (eqs. 1, 4, 12-16; the walking
+plant's too), the mechanics :mod:`plant.mechanics`' kernels (eqs. 10-11);
+:func:`rk4_advance` and :func:`evaluate_into` (the outputs, tests and the
+benchmark's scipy reference) run the same inlined right-hand side.
+
+Cheaper right-hand sides (same equations, rounding-level differences)
+--------------------------------------------------------------------
+* Trigonometry: cos q and sin q come from libm once per RK4 step. A stage's
+  angle is q + d with d = c h k_q (|d| ~ 1e-4 rad): its cosine and sine follow
+  from the angle-addition formulas with cos d, sin d from their Taylor series
+  (:func:`sincos_small`, exact to rounding for |d| <= 0.1 rad, libm beyond). A
+  joint angle +/-q_a (+/- q_b) (+ offset) gets its cosine and sine from products
+  of these (the offset folded into the lever geometry), the mass matrix its
+  cos(q_j - q_k) likewise: no other trig call.
+* Logarithms: the muscle volume (W of :mod:`plant.muscle`) needs ln eps; it comes
+  from libm at a step's first stage and from ln eps0 + log1p(eps/eps0 - 1) by its
+  series at the other three (:func:`log_near`).
+* The muscle and pneumatic constants derived once (:func:`plant.muscle.muscle_vector`,
+  :func:`plant.pneumatics.pneumatic_vector`), read as tuples (registers).
+* eq. 11 by an L D L^T factorisation (no square roots).
+* ``error_model="numpy"``: a division by zero gives inf/nan instead of raising,
+  so the compiled code needs no check per division.
 """
 
 from __future__ import annotations
@@ -27,6 +49,7 @@ import math
 import numba as nb
 import numpy as np
 
+from lucy_hil.errors import ParameterError
 from plant.joints import (
     G_COS1,
     G_COS2,
@@ -38,33 +61,30 @@ from plant.joints import (
     GEOMETRY_WIDTH,
     contractions,
 )
-from plant.mechanics import bias_gravity_into, mass_matrix_into
+from plant.mechanics import bias_gravity_flat, mass_matrix_flat
 from plant.muscle import (
     M_A,
     M_B,
     M_C,
     M_ELIN,
-    M_EREF,
     M_EZERO,
     M_HYST_HALF,
     M_HYST_RATE,
     M_L,
     M_V5,
+    MUSCLE_WIDTH,
     f_scalar,
     hysteresis_scalar,
-    w_scalar,
+    muscle_constants,
+    w_of_log,
 )
 from plant.pneumatics import (
     P_ATM,
-    P_B,
-    P_C,
     P_N,
     P_R,
-    P_RHO0,
-    P_TREF,
-    P_TSUP,
-    P_XLAM,
+    PNEUMATIC_WIDTH,
     chamber_flows,
+    pneumatic_constants,
 )
 
 N_Q = 6
@@ -78,245 +98,243 @@ IX_EXHAUST = 37
 IX_DRAWN = slice(38, 50)
 IX_EXHAUSTED = slice(50, 62)
 STATE_SIZE = 62
-
-WORK_SIZE = 66
+#: The entries the right-hand side reads (q through its cos/sin, w, p, m).
+N_DYN = 36
 
 #: flags vector: [muscles attached (1/0), mechanism frozen (1/0)]
 F_ATTACHED, F_FROZEN = 0, 1
 
+#: A joint row (:func:`joint_rows`): first coordinate, its sign, second coordinate (-1:
+#: none), its sign, then the lever geometry (plant.joints) with the angle offset folded in.
+J_Q1, J_B1, J_Q2, J_B2 = range(4)
+J_GEOM = 4
+JOINT_WIDTH = J_GEOM + GEOMETRY_WIDTH
+#: Per muscle, at a step's first stage: eps0, 1 / eps0, ln eps0 (:func:`log_near`).
+LN_CACHE_SIZE = 3 * N_MUSCLES
 
-@nb.njit(cache=True, inline="always")
-def muscles_into(x: np.ndarray, zr: np.ndarray, zi: np.ndarray, rates: np.ndarray,
-                 B: np.ndarray, rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray,
-                 pv: np.ndarray, n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float,
-                 flags: np.ndarray, out: np.ndarray, tau: np.ndarray) -> None:
-    """The joints' muscles and chambers (eqs. 1, 4, 12, 15, 16): the pressure and
-    air-mass derivatives into ``out`` (and the supply / exhaust integrals, added to
-    ``out[IX_SUPPLY]``, ``out[IX_EXHAUST]``); joint torques (N m) into ``tau``.
+#: |d| up to which :func:`sincos_small` uses its series (truncation < 1e-19 relative).
+SMALL_ANGLE_RAD = 0.1
+#: |x/x0 - 1| up to which :func:`log_near` uses the log1p series to the 7th power
+#: (truncation (1/256)^8 / 8 < 1e-20).
+LOG_SERIES_MAX = 1.0 / 256.0
 
-    Joint angle k is ``sum_j B_kj q_j + rel_off_k`` over the mechanism's coordinates
-    q (``zr``, ``zi`` = cos q, sin q; ``rates`` = dq/dt); each row of B has one or two
-    entries +/-1, so its cosine and sine come from products of e^{i q}, not new trig
-    calls. ``x`` holds the pressures and air masses at their places.
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def sincos_small(d: float) -> tuple[float, float]:
+    """(cos d, sin d): Taylor series to d^10 / d^9 for |d| <= SMALL_ANGLE_RAD, libm beyond."""
+    if abs(d) > SMALL_ANGLE_RAD:
+        return math.cos(d), math.sin(d)
+    d2 = d * d
+    cd = 1.0 - d2 * (1.0 / 2.0 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0 - d2 * (
+        1.0 / 40320.0 - d2 * (1.0 / 3628800.0)))))
+    sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0 - d2 * (
+        1.0 / 362880.0)))))
+    return cd, sd
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def log_near(x: float, x0: float, inv_x0: float, ln_x0: float) -> float:
+    """ln x from ln x0 (and 1/x0) of a nearby x0 > 0: ln x0 + log1p(x/x0 - 1) by its series
+    to the 7th power when |x/x0 - 1| <= LOG_SERIES_MAX, libm otherwise."""
+    d = (x - x0) * inv_x0
+    if not (x0 > 0.0 and abs(d) <= LOG_SERIES_MAX):
+        return math.log(x)
+    return ln_x0 + d * (1.0 - d * (1.0 / 2.0 - d * (1.0 / 3.0 - d * (1.0 / 4.0 - d * (
+        1.0 / 5.0 - d * (1.0 / 6.0 - d * (1.0 / 7.0)))))))
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def chamber(eps: float, ln_eps: float, deps: float, rate: float, p: float, m: float,
+            n_in: int, n_out: int, p_supply_abs: float, mv: tuple[float, ...],
+            pv: tuple[float, ...]) -> tuple[float, float, float, float, float]:
+    """One muscle (eqs. 1, 4, 12-16): (dp/dt, dm/dt, m_dot in, m_dot out, its torque term
+    p dV/dtheta (with hysteresis)) at contraction ``eps`` (ln eps given), d(eps)/d(theta)
+    ``deps``, joint rate ``rate`` (rad/s), gauge pressure ``p`` (Pa), air mass ``m`` (kg)
+    and valve counts; ``mv``, ``pv``: :func:`plant.muscle.muscle_constants`,
+    :func:`plant.pneumatics.pneumatic_constants`.
+
+    V = V5 + l^3 W(eps), dV/dtheta = l^3 f(eps) d(eps)/d(theta) (eq. 1 and plant.muscle).
     """
     lm = mv[M_L]
     l3 = lm * lm * lm
-    fa, fb, fc, v5 = mv[M_A], mv[M_B], mv[M_C], mv[M_V5]
-    eref, elin, ezero = mv[M_EREF], mv[M_ELIN], mv[M_EZERO]
-    h_half, h_rate = mv[M_HYST_HALF], mv[M_HYST_RATE]
-    r_gas = pv[P_R]
-    n_poly = pv[P_N]
-    p_atm = pv[P_ATM]
-    t_sup = pv[P_TSUP]
-    cond, rho0, crit, x_lam, t_ref = pv[P_C], pv[P_RHO0], pv[P_B], pv[P_XLAM], pv[P_TREF]
-    attached = flags[F_ATTACHED]
-    frozen = flags[F_FROZEN] != 0.0
-    for k in range(N_Q):
-        # e^{i theta_k} = e^{i off_k} * prod_j (e^{i q_j})^{B_kj}, B_kj in {-1, 0, 1}
-        off = rel_off[k]
-        if off == 0.0:
-            ct = 1.0
-            st = 0.0
-        else:
-            ct = math.cos(off)
-            st = math.sin(off)
-        rate = 0.0
-        for j in range(B.shape[1]):
-            b = B[k, j]
-            if b != 0.0:
-                sj = zi[j] if b > 0.0 else -zi[j]
-                ct, st = ct * zr[j] - st * sj, st * zr[j] + ct * sj
-                rate += b * rates[j]
-        if frozen:
+    volume = mv[M_V5] + l3 * w_of_log(eps, ln_eps, mv)
+    f = f_scalar(eps, mv[M_A], mv[M_B], mv[M_C], mv[M_ELIN], mv[M_EZERO])
+    dv_dtheta = l3 * f * deps
+    vdot = dv_dtheta * rate
+    p_abs = pv[P_ATM] + p
+    if n_in == 0 and n_out == 0:  # closed muscle: the common case
+        dp = -pv[P_N] * p_abs * vdot / volume
+        dm = 0.0
+        m_in = 0.0
+        m_ex = 0.0
+    else:
+        t_k = p_abs * volume / (m * pv[P_R])  # eq. 15
+        m_in, m_ex, energy = chamber_flows(p_abs, t_k, n_in, n_out, p_supply_abs, pv)
+        dp = pv[P_N] / volume * (energy - p_abs * vdot)  # eq. 12
+        dm = m_in - m_ex  # eq. 16
+    h_half = mv[M_HYST_HALF]
+    if h_half == 0.0:
+        torque = p * dv_dtheta
+    else:
+        torque = p * dv_dtheta * hysteresis_scalar(deps * rate, h_half, mv[M_HYST_RATE])
+    return dp, dm, m_in, m_ex, torque
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def muscles_into(first: bool, c: np.ndarray, s: np.ndarray, rates: np.ndarray, moving: bool,
+                 joints: np.ndarray, mv: tuple[float, ...], pv: tuple[float, ...],
+                 n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float, attached: float,
+                 x: np.ndarray, out: np.ndarray, tau: np.ndarray, ln_cache: np.ndarray) -> None:
+    """The six joints' muscles and chambers (eqs. 1, 4, 12-16): pressure and air-mass
+    derivatives, the per-muscle and total supply / exhaust flows into ``out`` (at their
+    state indices), joint torques (N m) into ``tau``.
+
+    ``c``, ``s``, ``rates``: cos, sin and rates of the coordinates the joint rows
+    (:func:`joint_rows`, flat in ``joints``) refer to; ``moving`` False holds the
+    joints still (their rates count as 0). ``x`` holds the pressures and air masses at
+    their state indices. ``first``: ln eps from libm, kept in ``ln_cache``
+    (:data:`LN_CACHE_SIZE`) for the later stages of the step, which find it from there
+    (:func:`log_near`).
+    """
+    lm = mv[M_L]
+    supply = 0.0
+    exhaust = 0.0
+    for kj in range(N_Q):
+        row = JOINT_WIDTH * kj
+        # e^{i theta} = e^{i b1 q_j1} (e^{i b2 q_j2}); the offset is in the geometry
+        j1 = int(joints[row + J_Q1])
+        b1 = joints[row + J_B1]
+        ct = c[j1]
+        st = b1 * s[j1]
+        rate = b1 * rates[j1]
+        j2 = int(joints[row + J_Q2])
+        if j2 >= 0:
+            b2 = joints[row + J_B2]
+            s2 = b2 * s[j2]
+            ct, st = ct * c[j2] - st * s2, st * c[j2] + ct * s2
+            rate += b2 * rates[j2]
+        if not moving:
             rate = 0.0
-        e1, de1, e2, de2 = contractions(ct, st, geom[k, G_COS1], geom[k, G_SIN1],
-                                        geom[k, G_COS2], geom[k, G_SIN2], geom[k, G_D],
-                                        geom[k, G_R], geom[k, G_ROD], lm)
+        gi = row + J_GEOM
+        e1, de1, e2, de2 = contractions(ct, st, joints[gi + G_COS1], joints[gi + G_SIN1],
+                                        joints[gi + G_COS2], joints[gi + G_SIN2],
+                                        joints[gi + G_D], joints[gi + G_R], joints[gi + G_ROD],
+                                        lm)
         torque = 0.0
         for i in range(2):
-            mi = 2 * k + i
+            mi = 2 * kj + i
             eps = e1 if i == 0 else e2
             deps = de1 if i == 0 else de2
-            volume = v5 + l3 * w_scalar(eps, fa, fb, fc, eref, elin, ezero)
-            f = f_scalar(eps, fa, fb, fc, elin, ezero)
-            dv_dtheta = l3 * f * deps
-            vdot = dv_dtheta * rate
-            p = x[12 + mi]
-            p_abs = p_atm + p
-            if n_in[mi] == 0 and n_out[mi] == 0:  # closed muscle: the common case
-                out[12 + mi] = -n_poly * p_abs * vdot / volume
-                out[24 + mi] = 0.0
-                out[38 + mi] = 0.0
-                out[50 + mi] = 0.0
+            if first:
+                ln_eps = math.log(eps)
+                ln_cache[mi] = eps
+                ln_cache[N_MUSCLES + mi] = 1.0 / eps
+                ln_cache[2 * N_MUSCLES + mi] = ln_eps
             else:
-                t_k = p_abs * volume / (x[24 + mi] * r_gas)
-                m_in, m_ex, energy = chamber_flows(p_abs, t_k, n_in[mi], n_out[mi],
-                                                   p_supply_abs, r_gas, t_sup, p_atm, cond,
-                                                   rho0, crit, x_lam, t_ref)
-                out[12 + mi] = n_poly / volume * (energy - p_abs * vdot)
-                out[24 + mi] = m_in - m_ex
-                out[38 + mi] = m_in
-                out[50 + mi] = m_ex
-                out[IX_SUPPLY] += m_in
-                out[IX_EXHAUST] += m_ex
-            if h_half == 0.0:
-                torque += p * dv_dtheta
-            else:
-                torque += p * dv_dtheta * hysteresis_scalar(deps * rate, h_half, h_rate)
-        tau[k] = attached * torque
+                ln_eps = log_near(eps, ln_cache[mi], ln_cache[N_MUSCLES + mi],
+                                  ln_cache[2 * N_MUSCLES + mi])
+            dp, dm, m_in, m_ex, t_i = chamber(eps, ln_eps, deps, rate, x[12 + mi], x[24 + mi],
+                                              n_in[mi], n_out[mi], p_supply_abs, mv, pv)
+            out[12 + mi] = dp
+            out[24 + mi] = dm
+            out[38 + mi] = m_in
+            out[50 + mi] = m_ex
+            supply += m_in
+            exhaust += m_ex
+            torque += t_i
+        tau[kj] = attached * torque
+    out[IX_SUPPLY] = supply
+    out[IX_EXHAUST] = exhaust
 
 
-@nb.njit(cache=True, inline="always")
-def rhs(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float,
-        B: np.ndarray, rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray, pv: np.ndarray,
-        n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float, flags: np.ndarray,
-        out: np.ndarray, tau: np.ndarray, work: np.ndarray) -> None:
-    """dx/dt of the whole hybrid model into ``out``; joint torques (N m) into ``tau``.
-
-    ``work`` is scratch space of :data:`WORK_SIZE` floats. The joints' muscles and
-    chambers are :func:`muscles_into` (with the joint angles B q + offset), then the
-    mechanics of eq. 11.
-    """
-    zr = work[0:6]
-    zi = work[6:12]
-    rhs_w = work[12:18]
-    bias = work[18:24]
-    grav = work[24:30]
-    D = work[30:66].reshape((N_Q, N_Q))
-    for j in range(N_Q):
-        zr[j] = math.cos(x[j])
-        zi[j] = math.sin(x[j])
-    muscles_into(x, zr, zi, x[6:12], B, rel_off, geom, mv, pv, n_in, n_out, p_supply_abs,
-                 flags, out, tau)
-    frozen = flags[F_FROZEN] != 0.0
-    # --- mechanics: D w_dot = B^T tau - C(q,w) w - G(q) (eqs. 10-11) ---------------
-    if frozen:
-        for j in range(N_Q):
-            out[j] = 0.0
-            out[6 + j] = 0.0
-        return
-    mass_matrix_into(M, inertia, zr, zi, D)
-    bias_gravity_into(M, Kg, g, zr, zi, x[6:12], bias, grav)
-    for j in range(N_Q):
-        s = -bias[j] - grav[j]
-        for k in range(N_Q):
-            s += B[k, j] * tau[k]
-        rhs_w[j] = s
-    # Cholesky solve (D symmetric positive definite)
-    for j in range(N_Q):
-        s = D[j, j]
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def ldl_solve(n: int, D: np.ndarray, b: np.ndarray) -> None:
+    """``b`` := D^-1 b for a symmetric positive definite n x n ``D`` (flat, row-major;
+    eq. 11), by D = L diag(d) L^T in place: no square roots, one division per column.
+    ``D`` is overwritten (below the diagonal L, on it 1/d, above it L d)."""
+    for j in range(n):
+        d = D[(n + 1) * j]
         for k in range(j):
-            s -= D[j, k] * D[j, k]
-        djj = math.sqrt(s)
-        D[j, j] = djj
-        for i in range(j + 1, N_Q):
-            s = D[i, j]
+            d -= D[n * j + k] * D[n * k + j]  # L_jk (L_jk d_k)
+        inv = 1.0 / d
+        D[(n + 1) * j] = inv
+        for i in range(j + 1, n):
+            u = D[n * i + j]
             for k in range(j):
-                s -= D[i, k] * D[j, k]
-            D[i, j] = s / djj
-    for i in range(N_Q):
-        s = rhs_w[i]
+                u -= D[n * i + k] * D[n * k + j]
+            D[n * j + i] = u  # L_ij d_j
+            D[n * i + j] = u * inv  # L_ij
+    for i in range(n):
+        t = b[i]
         for k in range(i):
-            s -= D[i, k] * rhs_w[k]
-        rhs_w[i] = s / D[i, i]
-    for i in range(N_Q - 1, -1, -1):
-        s = rhs_w[i]
-        for k in range(i + 1, N_Q):
-            s -= D[k, i] * rhs_w[k]
-        rhs_w[i] = s / D[i, i]
-    for j in range(N_Q):
-        out[j] = x[6 + j]
-        out[6 + j] = rhs_w[j]
+            t -= D[n * i + k] * b[k]
+        b[i] = t
+    for i in range(n):
+        b[i] *= D[(n + 1) * i]
+    for ii in range(n):
+        i = n - 1 - ii
+        t = b[i]
+        for k in range(i + 1, n):
+            t -= D[n * k + i] * b[k]
+        b[i] = t
 
 
-@nb.njit(cache=True)
-def _rhs_into(x: np.ndarray, M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float,
-              B: np.ndarray, rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray,
-              pv: np.ndarray, n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float,
-              flags: np.ndarray, out: np.ndarray, tau: np.ndarray, work: np.ndarray) -> None:
-    out[IX_SUPPLY] = 0.0
-    out[IX_EXHAUST] = 0.0
-    rhs(x, M, inertia, Kg, g, B, rel_off, geom, mv, pv, n_in, n_out, p_supply_abs, flags,
-        out, tau, work)
-
-
-#: RK4 stage weights: x_stage = x + _STAGE_H[s] * h * k[s - 1]; x += h * sum(_W[s] k[s]).
-_STAGE_H = (0.0, 0.5, 0.5, 1.0)
-_WEIGHT = (1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0)
-
-
-@nb.njit(cache=True)
-def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int, M: np.ndarray,
-                inertia: np.ndarray, Kg: np.ndarray, g: float, B: np.ndarray,
-                rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray, pv: np.ndarray,
-                n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float,
-                flags: np.ndarray) -> int:
-    """Integrate ``x`` in place from ``t_ns`` to ``t_end_ns`` with classic RK4.
-
-    Steps end on the absolute grid of ``step_ns`` (50 us) and at ``t_end_ns``,
-    so an off-grid start or end gives one shorter step. Inputs (valve counts,
-    supply pressure) are constant over the call. Returns the number of steps.
-    The right-hand side is inlined once (one call site for the four stages).
-    """
-    n = x.shape[0]
-    k = np.empty(n)
-    acc = np.empty(n)
-    xt = np.empty(n)
-    tau = np.empty(N_Q)
-    work = np.empty(WORK_SIZE)
-    steps = 0
-    t = t_ns
-    while t < t_end_ns:
-        t_next = (t // step_ns + 1) * step_ns
-        if t_next > t_end_ns:
-            t_next = t_end_ns
-        h = (t_next - t) * 1e-9
-        for i in range(n):
-            xt[i] = x[i]
-            acc[i] = 0.0
-        for stage in range(4):
-            if stage > 0:
-                c = _STAGE_H[stage] * h
-                for i in range(n):
-                    xt[i] = x[i] + c * k[i]
-            k[IX_SUPPLY] = 0.0
-            k[IX_EXHAUST] = 0.0
-            rhs(xt, M, inertia, Kg, g, B, rel_off, geom, mv, pv, n_in, n_out, p_supply_abs,
-                flags, k, tau, work)
-            wgt = _WEIGHT[stage]
-            for i in range(n):
-                acc[i] += wgt * k[i]
-        for i in range(n):
-            x[i] += h * acc[i]
-        t = t_next
-        steps += 1
-    return steps
-
-
-# --- the packed entry: few arguments, cheap to call ------------------------------------------
-# Calling a compiled function costs about 55 ns per array argument; LucyPlant calls
-# the RK4 ~20 000 times per simulated second, mostly for one step or less. So the
-# plant keeps its constant inputs in two packed vectors (and its valve counts in
-# one 2 x 12 array) and calls :func:`rk4_advance_packed`, which takes views of them
-# and runs :func:`rk4_advance` (the same compiled code, the same arithmetic).
+# --- the packed model ----------------------------------------------------------------------
+# Calling a compiled function costs about 55 ns per array argument, and the plant calls the
+# RK4 ~20 000 times per simulated second, mostly for one step or less: so the constant
+# inputs and the scratch space live in one float vector and one complex vector
+# (:func:`pack_model`), the valve counts in one 2 x 12 array.
 #
-# Float vector: inertias (6), g, B = rel_matrix (6 x 6), rel_offset (6), geometry
-# rows (6 x GEOMETRY_WIDTH), muscle vector, pneumatic vector, flags (2).
-# Complex vector: M (6 x 6), Kg (6).
-MUSCLE_WIDTH = M_HYST_RATE + 1  # plant.muscle.muscle_vector
-PNEUMATIC_WIDTH = P_TREF + 1  # plant.pneumatics.pneumatic_vector
+# Float vector: inertias (6), g, joint rows (6 x JOINT_WIDTH), muscle vector, pneumatic
+# vector, flags (2); then scratch (written before it is read in every call). Complex: M
+# (6 x 6), Kg (6).
 PK_INERTIA = 0
 PK_G = PK_INERTIA + N_Q
-PK_B = PK_G + 1
-PK_REL_OFF = PK_B + N_Q * N_Q
-PK_GEOM = PK_REL_OFF + N_Q
-PK_MV = PK_GEOM + N_Q * GEOMETRY_WIDTH
+PK_JOINTS = PK_G + 1
+PK_MV = PK_JOINTS + N_Q * JOINT_WIDTH
 PK_PV = PK_MV + MUSCLE_WIDTH
 PK_FLAGS = PK_PV + PNEUMATIC_WIDTH
-PACKED_SIZE = PK_FLAGS + 2
+PK_K = PK_FLAGS + 2  # a stage's dx/dt
+PK_ACC = PK_K + STATE_SIZE  # the stages' weighted sum
+PK_XT = PK_ACC + STATE_SIZE  # a stage's state (its first N_DYN entries)
+PK_C0 = PK_XT + N_DYN  # cos q at the step's start
+PK_S0 = PK_C0 + N_Q
+PK_C = PK_S0 + N_Q  # cos q at a stage
+PK_S = PK_C + N_Q
+PK_TAU = PK_S + N_Q  # joint torques, N m
+PK_D = PK_TAU + N_Q  # D(q), then its factors
+PK_RW = PK_D + N_Q * N_Q  # B^T tau - C w - G, then w_dot
+PK_BIAS = PK_RW + N_Q
+PK_GRAV = PK_BIAS + N_Q
+PK_LN = PK_GRAV + N_Q
+PACKED_SIZE = PK_LN + LN_CACHE_SIZE
 PKC_M = 0
 PKC_KG = N_Q * N_Q
 PACKED_COMPLEX_SIZE = PKC_KG + N_Q
+
+
+def joint_rows(B: np.ndarray, offset: np.ndarray, geom: np.ndarray) -> np.ndarray:
+    """Per joint k (rows of B: theta_k = sum_j B_kj q_j + offset_k) the row of
+    :func:`muscles_into`: [j1, b1, j2, b2, geometry row with the offset folded in]
+    (6 x JOINT_WIDTH). A joint angle must be +/-q_a or +/-q_a +/- q_b."""
+    rows = np.zeros((N_Q, JOINT_WIDTH))
+    for k in range(N_Q):
+        (cols,) = np.nonzero(B[k])
+        if not 1 <= cols.size <= 2 or np.any(np.abs(B[k, cols]) != 1.0):
+            raise ParameterError(f"joint {k}: a joint angle must be +/-q_a or +/-q_a +/- q_b, "
+                                 f"got the row {B[k].tolist()}")
+        rows[k, J_Q1], rows[k, J_B1] = cols[0], B[k, cols[0]]
+        rows[k, J_Q2], rows[k, J_B2] = (cols[1], B[k, cols[1]]) if cols.size == 2 else (-1, 0.0)
+        # theta = off + theta': phi_1 = a1 - theta and phi_2 = a2 + theta (plant.joints) are
+        # (a1 - off) - theta' and (a2 + off) + theta'.
+        row = np.array(geom[k], dtype=float)
+        if offset[k] != 0.0:
+            co, so = math.cos(offset[k]), math.sin(offset[k])
+            c1, s1, c2, s2 = row[G_COS1], row[G_SIN1], row[G_COS2], row[G_SIN2]
+            row[G_COS1], row[G_SIN1] = c1 * co + s1 * so, s1 * co - c1 * so
+            row[G_COS2], row[G_SIN2] = c2 * co - s2 * so, s2 * co + c2 * so
+        rows[k, J_GEOM:] = row
+    return rows
 
 
 def pack_model(M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float, B: np.ndarray,
@@ -329,39 +347,153 @@ def pack_model(M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float, B: 
     for a, shape in shapes:
         if np.shape(a) != shape:
             raise ValueError(f"packed model: expected shape {shape}, got {np.shape(a)}")
-    packed = np.concatenate([np.asarray(inertia, np.float64), [float(g)],
-                             np.asarray(B, np.float64).ravel(), np.asarray(rel_off, np.float64),
-                             np.asarray(geom, np.float64).ravel(), np.asarray(mv, np.float64),
-                             np.asarray(pv, np.float64), np.asarray(flags, np.float64)])
+    packed = np.zeros(PACKED_SIZE)
+    packed[PK_INERTIA:PK_G] = inertia
+    packed[PK_G] = float(g)
+    packed[PK_JOINTS:PK_MV] = joint_rows(np.asarray(B, float), np.asarray(rel_off, float),
+                                         np.asarray(geom, float)).ravel()
+    packed[PK_MV:PK_PV] = mv
+    packed[PK_PV:PK_FLAGS] = pv
+    packed[PK_FLAGS:PK_K] = flags
     packed_c = np.concatenate([np.asarray(M, np.complex128).ravel(),
                                np.asarray(Kg, np.complex128)])
-    assert packed.shape == (PACKED_SIZE,) and packed_c.shape == (PACKED_COMPLEX_SIZE,)
+    assert packed_c.shape == (PACKED_COMPLEX_SIZE,)
     return packed, packed_c
 
 
-@nb.njit(cache=True)
+#: RK4 stage weights: x_stage = x + _STAGE_H[s] * h * k[s - 1]; x += h * sum(_W[s] k[s]).
+_STAGE_H = (0.0, 0.5, 0.5, 1.0)
+_WEIGHT = (1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int, packed: np.ndarray,
+                packed_c: np.ndarray, n_in: np.ndarray, n_out: np.ndarray,
+                p_supply_abs: float, out: np.ndarray) -> int:
+    """Integrate ``x`` in place from ``t_ns`` to ``t_end_ns`` with classic RK4; returns
+    the number of steps.
+
+    Steps end on the absolute grid of ``step_ns`` (50 us) and at ``t_end_ns``, so an
+    off-grid start or end gives one shorter step. Inputs (valve counts, supply pressure,
+    the flags in ``packed``) are constant over the call. With ``t_end_ns == t_ns`` it
+    integrates nothing and evaluates the right-hand side at ``x`` instead: dx/dt into
+    ``out``, the joint torques (N m) into packed[PK_TAU:] (:func:`evaluate_into`). This
+    one body is the right-hand side (eqs. 1, 4, 9-16) for both.
+    """
+    mv = muscle_constants(packed[PK_MV:PK_PV])
+    pv = pneumatic_constants(packed[PK_PV:PK_FLAGS])
+    joints = packed[PK_JOINTS:PK_MV]
+    inertia = packed[PK_INERTIA:PK_G]
+    g = packed[PK_G]
+    attached = packed[PK_FLAGS + F_ATTACHED]
+    frozen = packed[PK_FLAGS + F_FROZEN] != 0.0
+    m_flat = packed_c[PKC_M:PKC_KG]
+    m_re = m_flat.real
+    m_im = m_flat.imag
+    kg = packed_c[PKC_KG:PACKED_COMPLEX_SIZE]
+    kg_re = kg.real
+    kg_im = kg.imag
+    evaluate = t_end_ns == t_ns
+    k = out if evaluate else packed[PK_K:PK_K + STATE_SIZE]
+    acc = packed[PK_ACC:PK_ACC + STATE_SIZE]
+    xt = packed[PK_XT:PK_XT + N_DYN]
+    wt = xt[6:12]
+    c0 = packed[PK_C0:PK_S0]
+    s0 = packed[PK_S0:PK_C]
+    c = packed[PK_C:PK_S]
+    s = packed[PK_S:PK_TAU]
+    tau = packed[PK_TAU:PK_D]
+    D = packed[PK_D:PK_RW]
+    rw = packed[PK_RW:PK_BIAS]
+    bias = packed[PK_BIAS:PK_GRAV]
+    grav = packed[PK_GRAV:PK_LN]
+    ln_cache = packed[PK_LN:PACKED_SIZE]
+    steps = 0
+    t = t_ns
+    while evaluate or t < t_end_ns:
+        t_next = (t // step_ns + 1) * step_ns
+        if t_next > t_end_ns:
+            t_next = t_end_ns
+        h = (t_next - t) * 1e-9
+        for j in range(N_Q):
+            c0[j] = math.cos(x[j])
+            s0[j] = math.sin(x[j])
+            c[j] = c0[j]
+            s[j] = s0[j]
+        for i in range(N_DYN):
+            xt[i] = x[i]
+        for stage in range(4):
+            if stage > 0:
+                ch = _STAGE_H[stage] * h
+                for j in range(N_Q):  # cos, sin of q + ch k_q by angle addition
+                    cd, sd = sincos_small(ch * k[j])
+                    c[j] = c0[j] * cd - s0[j] * sd
+                    s[j] = s0[j] * cd + c0[j] * sd
+                for i in range(N_Q, N_DYN):
+                    xt[i] = x[i] + ch * k[i]
+            # ===== the right-hand side at (xt; c, s = cos q, sin q) into k ==============
+            muscles_into(stage == 0, c, s, wt, not frozen, joints, mv, pv, n_in, n_out,
+                         p_supply_abs, attached, xt, k, tau, ln_cache)
+            if frozen:
+                for j in range(N_Q):
+                    k[j] = 0.0
+                    k[6 + j] = 0.0
+            else:
+                # D w_dot = B^T tau - C(q,w) w - G(q) (eqs. 10-11)
+                mass_matrix_flat(N_Q, m_re, m_im, inertia, c, s, D)
+                bias_gravity_flat(N_Q, m_re, m_im, kg_re, kg_im, g, c, s, wt, bias, grav)
+                for j in range(N_Q):
+                    rw[j] = -bias[j] - grav[j]
+                for kj in range(N_Q):  # B^T tau, row by row of B
+                    row = PK_JOINTS + JOINT_WIDTH * kj
+                    tq = tau[kj]
+                    rw[int(packed[row + J_Q1])] += packed[row + J_B1] * tq
+                    j2 = int(packed[row + J_Q2])
+                    if j2 >= 0:
+                        rw[j2] += packed[row + J_B2] * tq
+                ldl_solve(N_Q, D, rw)
+                for j in range(N_Q):
+                    k[j] = wt[j]
+                    k[6 + j] = rw[j]
+            # ===== end of the right-hand side =========================================
+            if evaluate:
+                return 0
+            wgt = _WEIGHT[stage]
+            if stage == 0:
+                for i in range(STATE_SIZE):
+                    acc[i] = wgt * k[i]
+            else:
+                for i in range(STATE_SIZE):
+                    acc[i] += wgt * k[i]
+        for i in range(STATE_SIZE):
+            x[i] += h * acc[i]
+        t = t_next
+        steps += 1
+    return steps
+
+
+@nb.njit(cache=True, error_model="numpy")
 def rk4_advance_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
                        packed: np.ndarray, packed_c: np.ndarray, valves: np.ndarray,
                        p_supply_abs: float) -> int:
-    """:func:`rk4_advance` with the constant inputs packed (:func:`pack_model`) and
-    ``valves`` = [n_in, n_out] (2 x 12): same steps, same arithmetic."""
-    M = packed_c[PKC_M:PKC_KG].reshape((N_Q, N_Q))
-    Kg = packed_c[PKC_KG:PACKED_COMPLEX_SIZE]
-    inertia = packed[PK_INERTIA:PK_G]
-    g = packed[PK_G]
-    B = packed[PK_B:PK_REL_OFF].reshape((N_Q, N_Q))
-    rel_off = packed[PK_REL_OFF:PK_GEOM]
-    geom = packed[PK_GEOM:PK_MV].reshape((N_Q, GEOMETRY_WIDTH))
-    mv = packed[PK_MV:PK_PV]
-    pv = packed[PK_PV:PK_FLAGS]
-    flags = packed[PK_FLAGS:PACKED_SIZE]
-    return rk4_advance(x, t_ns, t_end_ns, step_ns, M, inertia, Kg, g, B, rel_off, geom, mv, pv,
-                       valves[0], valves[1], p_supply_abs, flags)
+    """:func:`rk4_advance` for the packed model (:func:`pack_model`), ``valves`` = [n_in,
+    n_out] (2 x 12), ``t_end_ns > t_ns``."""
+    return rk4_advance(x, t_ns, t_end_ns, step_ns, packed, packed_c, valves[0], valves[1],
+                       p_supply_abs, x)
 
 
-def evaluate(x: np.ndarray, *args: object) -> tuple[np.ndarray, np.ndarray]:
-    """dx/dt and joint torques at state ``x`` (Python entry, for outputs and tests)."""
+@nb.njit(cache=True, error_model="numpy")
+def evaluate_into(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray, valves: np.ndarray,
+                  p_supply_abs: float, out: np.ndarray) -> None:
+    """dx/dt at state ``x`` into ``out`` (:data:`STATE_SIZE`), joint torques (N m) into
+    packed[PK_TAU:PK_TAU + 6]: :func:`rk4_advance`'s right-hand side."""
+    rk4_advance(x, 0, 0, 1, packed, packed_c, valves[0], valves[1], p_supply_abs, out)
+
+
+def evaluate(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray, valves: np.ndarray,
+             p_supply_abs: float) -> tuple[np.ndarray, np.ndarray]:
+    """(dx/dt, joint torques N m) at state ``x`` (the Python entry: outputs and tests)."""
     out = np.zeros(STATE_SIZE)
-    tau = np.zeros(N_Q)
-    _rhs_into(x, *args, out, tau, np.empty(WORK_SIZE))  # type: ignore[call-arg, arg-type]
-    return out, tau
+    evaluate_into(np.ascontiguousarray(x, dtype=np.float64), packed, packed_c, valves,
+                  p_supply_abs, out)
+    return out, packed[PK_TAU:PK_TAU + N_Q].copy()

@@ -41,7 +41,7 @@ def geometry_row(g: JointGeometry, muscle: MuscleParams) -> np.ndarray:
                      g.anchor_m, g.lever_m, g.rod_m(muscle.length_m)])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def contractions(cos_t: float, sin_t: float, c1: float, s1: float, c2: float, s2: float,
                  d: float, r: float, rod: float, length_m: float,
                  ) -> tuple[float, float, float, float]:

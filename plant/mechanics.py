@@ -267,39 +267,63 @@ class Mechanics:
         return self.ground_reaction(q, w, wdot)[2]
 
 
-# --- kernels shared with the integrator (numba) ----------------------------------------------
-# One implementation of D, C w and G serves both this class and the RK4 kernel of
-# plant.integrator (where they are inlined). z = e^{i q} is given as (zr, zi) = (cos q, sin q).
-@nb.njit(cache=True, inline="always")
-def mass_matrix_into(M: np.ndarray, inertia: np.ndarray, zr: np.ndarray, zi: np.ndarray,
-                     D: np.ndarray) -> None:
-    """D_jk = Re(M_jk e^{i(q_j - q_k)}) + I_j delta_jk."""
-    n = zr.shape[0]
+# --- kernels shared with the integrators and the host (numba) --------------------------------
+# One implementation of D, C w and G (eq. 10) serves this class, the RK4 kernels of
+# plant.integrator and plant.walking_integrator (where they are inlined) and the host's
+# computed torque. z = e^{i q} is given as (c, s) = (cos q, sin q). The flat forms take M
+# and Kg as real and imaginary parts, row-major and flat (m_re[n j + k] = Re M_jk), D flat
+# too, and the size n: with n a constant at an inlined call site LLVM unrolls the loops and
+# keeps the values in registers. The 2-D complex forms (mass_matrix_into,
+# bias_gravity_into) are views onto the flat ones.
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def mass_matrix_flat(n: int, m_re: np.ndarray, m_im: np.ndarray, inertia: np.ndarray,
+                     c: np.ndarray, s: np.ndarray, D: np.ndarray) -> None:
+    """D_jk = Re(M_jk e^{i(q_j - q_k)}) + I_j delta_jk (eq. 10), row-major into ``D``;
+    e^{i(q_j - q_k)} = (c_j c_k + s_j s_k) + i (s_j c_k - c_j s_k): no trig here."""
     for j in range(n):
         for k in range(j, n):
-            cr = zr[j] * zr[k] + zi[j] * zi[k]
-            ci = zi[j] * zr[k] - zr[j] * zi[k]
-            v = M[j, k].real * cr - M[j, k].imag * ci
-            D[j, k] = v
-            D[k, j] = v
-        D[j, j] += inertia[j]
+            cr = c[j] * c[k] + s[j] * s[k]
+            ci = s[j] * c[k] - c[j] * s[k]
+            v = m_re[n * j + k] * cr - m_im[n * j + k] * ci
+            D[n * j + k] = v
+            D[n * k + j] = v
+        D[(n + 1) * j] += inertia[j]
 
 
-@nb.njit(cache=True, inline="always")
-def bias_gravity_into(M: np.ndarray, Kg: np.ndarray, g: float, zr: np.ndarray, zi: np.ndarray,
-                      w: np.ndarray, bias: np.ndarray, grav: np.ndarray) -> None:
-    """(C(q,w) w)_j = sum_k Im(M_jk e^{i(q_j - q_k)}) w_k^2 and G_j = -g Re(Kg_j e^{-i q_j})."""
-    n = zr.shape[0]
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def bias_gravity_flat(n: int, m_re: np.ndarray, m_im: np.ndarray, kg_re: np.ndarray,
+                      kg_im: np.ndarray, g: float, c: np.ndarray, s: np.ndarray, w: np.ndarray,
+                      bias: np.ndarray, grav: np.ndarray) -> None:
+    """(C(q,w) w)_j = sum_k Im(M_jk e^{i(q_j - q_k)}) w_k^2 and G_j = -g Re(Kg_j e^{-i q_j})
+    (eq. 10) into ``bias`` and ``grav``."""
     for j in range(n):
         bias[j] = 0.0
-        grav[j] = -g * (Kg[j].real * zr[j] + Kg[j].imag * zi[j])
+        grav[j] = -g * (kg_re[j] * c[j] + kg_im[j] * s[j])
     for j in range(n):
         for k in range(j + 1, n):
-            cr = zr[j] * zr[k] + zi[j] * zi[k]
-            ci = zi[j] * zr[k] - zr[j] * zi[k]
-            im_jk = M[j, k].real * ci + M[j, k].imag * cr  # Im(M_jk e^{i(qj-qk)})
+            cr = c[j] * c[k] + s[j] * s[k]
+            ci = s[j] * c[k] - c[j] * s[k]
+            im_jk = m_re[n * j + k] * ci + m_im[n * j + k] * cr  # Im(M_jk e^{i(qj-qk)})
             bias[j] += im_jk * w[k] * w[k]
             bias[k] -= im_jk * w[j] * w[j]  # Im(M_kj e^{i(qk-qj)}) = -im_jk
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def mass_matrix_into(M: np.ndarray, inertia: np.ndarray, zr: np.ndarray, zi: np.ndarray,
+                     D: np.ndarray) -> None:
+    """:func:`mass_matrix_flat` for a complex n x n ``M`` into an n x n ``D`` (C order)."""
+    n = zr.shape[0]
+    mf = M.reshape(n * n)
+    mass_matrix_flat(n, mf.real, mf.imag, inertia, zr, zi, D.reshape(n * n))
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def bias_gravity_into(M: np.ndarray, Kg: np.ndarray, g: float, zr: np.ndarray, zi: np.ndarray,
+                      w: np.ndarray, bias: np.ndarray, grav: np.ndarray) -> None:
+    """:func:`bias_gravity_flat` for a complex n x n ``M`` and complex ``Kg``."""
+    n = zr.shape[0]
+    mf = M.reshape(n * n)
+    bias_gravity_flat(n, mf.real, mf.imag, Kg.real, Kg.imag, g, zr, zi, w, bias, grav)
 
 
 @nb.njit(cache=True)

@@ -278,8 +278,7 @@ class LucyPlant:
     # --- outputs ----------------------------------------------------------------------------
     def derivatives(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(dx/dt, joint torques in N m) at the current state and inputs."""
-        return evaluate(self.x, *self._mech_args, self._n_in, self._n_out,
-                        self._supply_abs_pa, self._flags)
+        return evaluate(self.x, self._packed, self._packed_c, self._valves, self._supply_abs_pa)
 
     @property
     def supply_gauge_pa(self) -> float:

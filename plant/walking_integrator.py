@@ -60,16 +60,18 @@ from plant.ground import contact_force
 from plant.integrator import (
     _STAGE_H,
     _WEIGHT,
-    IX_EXHAUST,
-    IX_SUPPLY,
+    JOINT_WIDTH,
+    LN_CACHE_SIZE,
     MUSCLE_WIDTH,
     PNEUMATIC_WIDTH,
     STATE_SIZE,
+    joint_rows,
     muscles_into,
 )
-from plant.joints import GEOMETRY_WIDTH
 from plant.mechanics import bias_gravity_into, mass_matrix_into
+from plant.muscle import muscle_constants
 from plant.params import PlantParams
+from plant.pneumatics import pneumatic_constants
 
 N_LEG = 6
 N_CONTACTS = 4
@@ -94,9 +96,8 @@ FALL_WHAT: dict[int, str] = {FALL_LEFT_KNEE: "the left knee touched the floor",
 
 # --- the packed model (float vector; the complex one holds M, Kg and the contact rows) -----
 WP_B7 = 0
-WP_REL_OFF = WP_B7 + N_LEG * N_ANGLES  # zeros: the joint angles are B7 th exactly
-WP_GEOM = WP_REL_OFF + N_LEG
-WP_MV = WP_GEOM + N_LEG * GEOMETRY_WIDTH
+WP_JOINTS = WP_B7 + N_LEG * N_ANGLES  # plant.integrator.joint_rows of B7 (no offsets)
+WP_MV = WP_JOINTS + N_LEG * JOINT_WIDTH
 WP_PV = WP_MV + MUSCLE_WIDTH
 WP_FLAGS = WP_PV + PNEUMATIC_WIDTH  # plant.integrator's flags: muscles attached, frozen
 WP_INERTIA = WP_FLAGS + 2
@@ -108,7 +109,8 @@ WP_FALL_ANGLE = WP_FALL_LEN + 3
 WP_HOLD = WP_FALL_ANGLE + 1
 WP_FORCE = WP_HOLD + 1  # f_x N, f_y N, height above the hip along the upper body m
 WP_FALL = WP_FORCE + 3  # written by the kernel: code, t_ns
-WALKING_PACKED_SIZE = WP_FALL + 2
+WP_LN = WP_FALL + 2  # scratch: plant.integrator.muscles_into's ln eps cache
+WALKING_PACKED_SIZE = WP_LN + LN_CACHE_SIZE
 WPC_M = 0
 WPC_KG = WPC_M + N_ANGLES * N_ANGLES
 WPC_KC = WPC_KG + N_ANGLES
@@ -127,7 +129,7 @@ def pack_walking_model(mech: FloatingMechanics, params: PlantParams, geom: np.nd
                        ) -> tuple[np.ndarray, np.ndarray]:
     """The (float, complex) packed vectors of :func:`walking_rk4_packed` (free, no force)."""
     gr = params.ground
-    parts = ((B7, N_LEG * N_ANGLES), (np.zeros(N_LEG), N_LEG), (geom, N_LEG * GEOMETRY_WIDTH),
+    parts = ((B7, N_LEG * N_ANGLES), (joint_rows(B7, np.zeros(N_LEG), geom), N_LEG * JOINT_WIDTH),
              (mv, MUSCLE_WIDTH), (pv, PNEUMATIC_WIDTH))
     for a, size in parts:
         if np.size(a) != size:
@@ -139,25 +141,25 @@ def pack_walking_model(mech: FloatingMechanics, params: PlantParams, geom: np.nd
         [gr.stiffness_n_per_m, gr.dissipation_s_per_m, gr.friction_coefficient,
          gr.tangential_stiffness_n_per_m, gr.tangential_damping_n_s_per_m],
         mech.fall_lengths_m, [gr.fall_body_angle_rad], [float(HOLD_FREE)], [0.0, 0.0, 0.0],
-        [float(FALL_NONE), 0.0]])
+        [float(FALL_NONE), 0.0], np.zeros(LN_CACHE_SIZE)])
     packed_c = np.concatenate([mech.M.ravel(), mech.Kg, mech.K_contact.ravel()])
     assert packed.shape == (WALKING_PACKED_SIZE,)
     assert packed_c.shape == (WALKING_PACKED_COMPLEX_SIZE,)
     return packed, packed_c
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def unpack(packed: np.ndarray, packed_c: np.ndarray) -> tuple:  # type: ignore[type-arg]
     """Views of the packed model in :func:`walking_rhs`'s argument order (B ... ground)."""
-    return (packed[WP_B7:WP_REL_OFF].reshape((N_LEG, N_ANGLES)), packed[WP_REL_OFF:WP_GEOM],
-            packed[WP_GEOM:WP_MV].reshape((N_LEG, GEOMETRY_WIDTH)), packed[WP_MV:WP_PV],
-            packed[WP_PV:WP_FLAGS], packed[WP_FLAGS:WP_INERTIA],
+    return (packed[WP_B7:WP_JOINTS].reshape((N_LEG, N_ANGLES)), packed[WP_JOINTS:WP_MV],
+            muscle_constants(packed[WP_MV:WP_PV]), pneumatic_constants(packed[WP_PV:WP_FLAGS]),
+            packed[WP_FLAGS:WP_INERTIA],
             packed_c[WPC_M:WPC_KG].reshape((N_ANGLES, N_ANGLES)), packed_c[WPC_KG:WPC_KC],
             packed_c[WPC_KC:WALKING_PACKED_COMPLEX_SIZE].reshape((N_CONTACTS, N_ANGLES)),
             packed[WP_INERTIA:WP_MASS], packed[WP_GROUND:WP_GROUND + N_GROUND])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def work_views(wk: np.ndarray) -> tuple:  # type: ignore[type-arg]
     """The scratch arrays in ``wk`` (:data:`WALKING_WORK_SIZE`): zr, zi, w, bias, grav, cx,
     cy, jx, jy, px, py (7 each), f, a (9 each)."""
@@ -169,7 +171,7 @@ def work_views(wk: np.ndarray) -> tuple:  # type: ignore[type-arg]
             wk[_WK_PY:_WK_PY + N_ANGLES], wk[_WK_F:_WK_F + N_DOF], wk[_WK_A:_WK_A + N_DOF])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def angles_into(x: np.ndarray, hold: float, zr: np.ndarray, zi: np.ndarray,
                 w: np.ndarray) -> None:
     """cos, sin and rates of the seven absolute angles (upper body first) at state ``x``.
@@ -188,7 +190,7 @@ def angles_into(x: np.ndarray, hold: float, zr: np.ndarray, zi: np.ndarray,
         w[1 + j] = w_b if hold != HOLD_FREE else x[6 + j] + w_b
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def contacts_into(x: np.ndarray, Kc: np.ndarray, ground: np.ndarray, moving: bool,
                   zr: np.ndarray, zi: np.ndarray, w: np.ndarray, jx: np.ndarray,
                   jy: np.ndarray, f: np.ndarray, contacts: np.ndarray,
@@ -243,27 +245,27 @@ def contacts_into(x: np.ndarray, Kc: np.ndarray, ground: np.ndarray, moving: boo
     return dissipated
 
 
-@nb.njit(cache=True, inline="always")
-def walking_rhs(x: np.ndarray, packed: np.ndarray, B: np.ndarray, rel_off: np.ndarray,
-                geom: np.ndarray, mv: np.ndarray, pv: np.ndarray, flags: np.ndarray,
-                M: np.ndarray, Kg: np.ndarray, Kc: np.ndarray, inertia: np.ndarray,
-                ground: np.ndarray, n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float,
-                out: np.ndarray, tau: np.ndarray, wk: np.ndarray, D: np.ndarray,
-                contacts: np.ndarray) -> None:
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def walking_rhs(first: bool, x: np.ndarray, packed: np.ndarray, B: np.ndarray,
+                joints: np.ndarray, mv: tuple[float, ...], pv: tuple[float, ...],
+                flags: np.ndarray, M: np.ndarray, Kg: np.ndarray, Kc: np.ndarray,
+                inertia: np.ndarray, ground: np.ndarray, n_in: np.ndarray, n_out: np.ndarray,
+                p_supply_abs: float, out: np.ndarray, tau: np.ndarray, wk: np.ndarray,
+                D: np.ndarray, contacts: np.ndarray) -> None:
     """dx/dt of the walking plant into ``out``; joint torques into ``tau`` (N m, unit
     order); each contact point's (F_x N, F_y N, x m, y m) into ``contacts`` (4 x 4).
 
     The arrays B ... ground are views of the packed model (:func:`unpack`); ``wk``
-    (:data:`WALKING_WORK_SIZE`) and ``D`` (7 x 7) are scratch space.
+    (:data:`WALKING_WORK_SIZE`) and ``D`` (7 x 7) are scratch space; ``first``: the
+    first stage of an RK4 step (or a lone evaluation; see
+    :func:`plant.integrator.muscles_into`).
     """
     hold = packed[WP_HOLD]
     zr, zi, w, bias, grav, cx, cy, jx, jy, px, py, f, a = work_views(wk)
     angles_into(x, hold, zr, zi, w)
     # --- muscles and chambers (plant.integrator.muscles_into, LucyPlant's) -------------------
-    out[IX_SUPPLY] = 0.0
-    out[IX_EXHAUST] = 0.0
-    muscles_into(x, zr, zi, w, B, rel_off, geom, mv, pv, n_in, n_out, p_supply_abs, flags,
-                 out, tau)
+    muscles_into(first, zr, zi, w, flags[1] == 0.0, joints, mv, pv, n_in, n_out, p_supply_abs,
+                 flags[0], x, out, tau, packed[WP_LN:WALKING_PACKED_SIZE])
     shear_rate = out[WX_SHEAR:WX_SHEAR + N_CONTACTS]
     out[WX_EXTERNAL] = 0.0
     if hold == HOLD_PINNED:  # nothing moves
@@ -326,7 +328,7 @@ def walking_rhs(x: np.ndarray, packed: np.ndarray, B: np.ndarray, rel_off: np.nd
     out[WX_BASE_RATE + 2] = a[2]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def fall_check(x: np.ndarray, packed: np.ndarray) -> int:
     """The fall code of state ``x`` (:data:`FALL_WHAT`), FALL_NONE when standing."""
     th_b = x[WX_BASE + 2]
@@ -344,7 +346,7 @@ def fall_check(x: np.ndarray, packed: np.ndarray) -> int:
     return FALL_NONE
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
                        packed: np.ndarray, packed_c: np.ndarray, valves: np.ndarray,
                        p_supply_abs: float) -> int:
@@ -360,7 +362,7 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
     wk = np.empty(WALKING_WORK_SIZE)
     D = np.empty((N_ANGLES, N_ANGLES))
     contacts = np.empty((N_CONTACTS, 4))
-    B, rel_off, geom, mv, pv, flags, M, Kg, Kc, inertia, ground = unpack(packed, packed_c)
+    B, joints, mv, pv, flags, M, Kg, Kc, inertia, ground = unpack(packed, packed_c)
     n_in = valves[0]
     n_out = valves[1]
     steps = 0
@@ -378,8 +380,8 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
                 c = _STAGE_H[stage] * h
                 for i in range(n):
                     xt[i] = x[i] + c * k[i]
-            walking_rhs(xt, packed, B, rel_off, geom, mv, pv, flags, M, Kg, Kc, inertia, ground,
-                        n_in, n_out, p_supply_abs, k, tau, wk, D, contacts)
+            walking_rhs(stage == 0, xt, packed, B, joints, mv, pv, flags, M, Kg, Kc, inertia,
+                        ground, n_in, n_out, p_supply_abs, k, tau, wk, D, contacts)
             wgt = _WEIGHT[stage]
             for i in range(n):
                 acc[i] += wgt * k[i]
@@ -395,18 +397,18 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
     return steps
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def walking_evaluate_into(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
                           valves: np.ndarray, p_supply_abs: float, out: np.ndarray,
                           tau: np.ndarray, contacts: np.ndarray) -> None:
     """dx/dt, joint torques and contact forces at state ``x`` (the Python entry)."""
-    B, rel_off, geom, mv, pv, flags, M, Kg, Kc, inertia, ground = unpack(packed, packed_c)
-    walking_rhs(x, packed, B, rel_off, geom, mv, pv, flags, M, Kg, Kc, inertia, ground,
+    B, joints, mv, pv, flags, M, Kg, Kc, inertia, ground = unpack(packed, packed_c)
+    walking_rhs(True, x, packed, B, joints, mv, pv, flags, M, Kg, Kc, inertia, ground,
                 valves[0], valves[1], p_supply_abs, out, tau, np.empty(WALKING_WORK_SIZE),
                 np.empty((N_ANGLES, N_ANGLES)), contacts)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def contact_state_into(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
                        contacts: np.ndarray) -> tuple[float, float, float]:
     """Each point's (F_x, F_y, x, y) into ``contacts`` (4 x 4, N and m, world frame) and
