@@ -114,15 +114,14 @@ def run_scipy(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
     atol = np.concatenate([np.full(6, 1e-9), np.full(6, 1e-7), np.full(12, 1e-2),
                            np.full(12, 1e-12), np.full(STATE_SIZE - 36, 1e-12)])
     assert atol.size == STATE_SIZE
-    p_supply_abs = ref.supply_gauge_pa + ref.params.pneumatics.atmosphere_pa
     n = int(round(duration_s * 1e9 / PERIOD_NS))
     start = time.perf_counter()
     for k in range(n):
-        valves = np.array(schedule[k], dtype=np.int64)  # [n_in, n_out] in force
+        ref._n_in[:], ref._n_out[:] = schedule[k]  # the valve counts in force
 
-        def f(_t: float, y: np.ndarray, valves: np.ndarray = valves) -> np.ndarray:
+        def f(_t: float, y: np.ndarray) -> np.ndarray:
             out = np.zeros(STATE_SIZE)
-            kernel(y, ref._packed, ref._packed_c, valves, p_supply_abs, out)
+            kernel(y, ref._packed, ref._packed_c, out)
             return out
 
         sol = solve_ivp(f, (0.0, PERIOD_NS * 1e-9), x, method="RK45", rtol=1e-6, atol=atol)

@@ -112,19 +112,29 @@ JOINT_WIDTH = J_GEOM + GEOMETRY_WIDTH
 #: Per muscle, at a step's first stage: eps0, 1 / eps0, ln eps0 (:func:`log_near`).
 LN_CACHE_SIZE = 3 * N_MUSCLES
 
-#: |d| up to which :func:`sincos_small` uses its series (truncation < 1e-19 relative).
+#: |d| up to which :func:`sincos_small` uses its series to d^10 / d^9 (truncation
+#: < 1e-19 relative), and up to which the short series to d^4 / d^5 (truncation
+#: d^6 / 720 < 1e-21).
 SMALL_ANGLE_RAD = 0.1
+TINY_ANGLE_RAD = 2.0 ** -10
 #: |x/x0 - 1| up to which :func:`log_near` uses the log1p series to the 7th power
-#: (truncation (1/256)^8 / 8 < 1e-20).
+#: (truncation (1/256)^8 / 8 < 1e-20), and up to which the one to the 4th power
+#: (truncation 2^-60 / 5 < 2e-19).
 LOG_SERIES_MAX = 1.0 / 256.0
+LOG_SHORT_MAX = 2.0 ** -12
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def sincos_small(d: float) -> tuple[float, float]:
-    """(cos d, sin d): Taylor series to d^10 / d^9 for |d| <= SMALL_ANGLE_RAD, libm beyond."""
-    if abs(d) > SMALL_ANGLE_RAD:
-        return math.cos(d), math.sin(d)
+    """(cos d, sin d): Taylor series for |d| <= SMALL_ANGLE_RAD (shorter ones up to
+    TINY_ANGLE_RAD: the RK4 stages' typical ~1e-4 rad), libm beyond."""
+    ad = abs(d)
     d2 = d * d
+    if ad <= TINY_ANGLE_RAD:
+        return (1.0 - d2 * (1.0 / 2.0 - d2 * (1.0 / 24.0)),
+                d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0))))
+    if ad > SMALL_ANGLE_RAD:
+        return math.cos(d), math.sin(d)
     cd = 1.0 - d2 * (1.0 / 2.0 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0 - d2 * (
         1.0 / 40320.0 - d2 * (1.0 / 3628800.0)))))
     sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0 - d2 * (
@@ -135,9 +145,13 @@ def sincos_small(d: float) -> tuple[float, float]:
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def log_near(x: float, x0: float, inv_x0: float, ln_x0: float) -> float:
     """ln x from ln x0 (and 1/x0) of a nearby x0 > 0: ln x0 + log1p(x/x0 - 1) by its series
-    to the 7th power when |x/x0 - 1| <= LOG_SERIES_MAX, libm otherwise."""
+    to the 4th power when |x/x0 - 1| <= LOG_SHORT_MAX (an RK4 step's typical change), to
+    the 7th when <= LOG_SERIES_MAX, libm otherwise."""
     d = (x - x0) * inv_x0
-    if not (x0 > 0.0 and abs(d) <= LOG_SERIES_MAX):
+    ad = abs(d)
+    if x0 > 0.0 and ad <= LOG_SHORT_MAX:
+        return ln_x0 + d * (1.0 - d * (1.0 / 2.0 - d * (1.0 / 3.0 - d * (1.0 / 4.0))))
+    if not (x0 > 0.0 and ad <= LOG_SERIES_MAX):
         return math.log(x)
     return ln_x0 + d * (1.0 - d * (1.0 / 2.0 - d * (1.0 / 3.0 - d * (1.0 / 4.0 - d * (
         1.0 / 5.0 - d * (1.0 / 6.0 - d * (1.0 / 7.0)))))))
@@ -145,7 +159,7 @@ def log_near(x: float, x0: float, inv_x0: float, ln_x0: float) -> float:
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def chamber(eps: float, ln_eps: float, deps: float, rate: float, p: float, m: float,
-            n_in: int, n_out: int, p_supply_abs: float, mv: tuple[float, ...],
+            n_in: float, n_out: float, p_supply_abs: float, mv: tuple[float, ...],
             pv: tuple[float, ...]) -> tuple[float, float, float, float, float]:
     """One muscle (eqs. 1, 4, 12-16): (dp/dt, dm/dt, m_dot in, m_dot out, its torque term
     p dV/dtheta (with hysteresis)) at contraction ``eps`` (ln eps given), d(eps)/d(theta)
@@ -162,7 +176,7 @@ def chamber(eps: float, ln_eps: float, deps: float, rate: float, p: float, m: fl
     dv_dtheta = l3 * f * deps
     vdot = dv_dtheta * rate
     p_abs = pv[P_ATM] + p
-    if n_in == 0 and n_out == 0:  # closed muscle: the common case
+    if n_in == 0.0 and n_out == 0.0:  # closed muscle: the common case
         dp = -pv[P_N] * p_abs * vdot / volume
         dm = 0.0
         m_in = 0.0
@@ -248,10 +262,10 @@ def muscles_into(first: bool, c: np.ndarray, s: np.ndarray, rates: np.ndarray, m
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def ldl_solve(n: int, D: np.ndarray, b: np.ndarray) -> None:
-    """``b`` := D^-1 b for a symmetric positive definite n x n ``D`` (flat, row-major;
-    eq. 11), by D = L diag(d) L^T in place: no square roots, one division per column.
-    ``D`` is overwritten (below the diagonal L, on it 1/d, above it L d)."""
+def ldl_factor(n: int, D: np.ndarray) -> None:
+    """Factor a symmetric positive definite n x n ``D`` (flat, row-major) as L diag(d) L^T
+    in place, for :func:`ldl_solve` (eq. 11): below the diagonal L, on it 1/d, above it
+    L d. No square roots, one division per column."""
     for j in range(n):
         d = D[(n + 1) * j]
         for k in range(j):
@@ -264,6 +278,11 @@ def ldl_solve(n: int, D: np.ndarray, b: np.ndarray) -> None:
                 u -= D[n * i + k] * D[n * k + j]
             D[n * j + i] = u  # L_ij d_j
             D[n * i + j] = u * inv  # L_ij
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def ldl_solve(n: int, D: np.ndarray, b: np.ndarray) -> None:
+    """``b`` := D^-1 b for ``D`` factored by :func:`ldl_factor`."""
     for i in range(n):
         t = b[i]
         for k in range(i):
@@ -280,15 +299,22 @@ def ldl_solve(n: int, D: np.ndarray, b: np.ndarray) -> None:
 
 
 # --- the packed model ----------------------------------------------------------------------
-# Calling a compiled function costs about 55 ns per array argument, and the plant calls the
-# RK4 ~20 000 times per simulated second, mostly for one step or less: so the constant
-# inputs and the scratch space live in one float vector and one complex vector
-# (:func:`pack_model`), the valve counts in one 2 x 12 array.
+# A compiled call costs some 100 ns per argument (more per array), and the plant calls the
+# RK4 ~20 000 times per simulated second, mostly for one step or less: so the inputs, the
+# constants and the scratch space live in one float vector and one complex vector
+# (:func:`pack_model`), and the RK4 takes five arguments (x, t, t_end and the two).
 #
-# Float vector: inertias (6), g, joint rows (6 x JOINT_WIDTH), muscle vector, pneumatic
-# vector, flags (2); then scratch (written before it is read in every call). Complex: M
-# (6 x 6), Kg (6).
-PK_INERTIA = 0
+# Float vector: the inputs (written by the plant between calls; the same block leads the
+# walking plant's vector): RK4 grid step ns, absolute supply pressure Pa, inlets open and
+# outlets open per muscle (12 + 12); then inertias (6), g, joint rows (6 x JOINT_WIDTH),
+# muscle vector, pneumatic vector, flags (2); then scratch (written before it is read in
+# every call). Complex: M (6 x 6), Kg (6).
+IN_STEP = 0
+IN_SUPPLY = 1
+IN_N_IN = 2
+IN_N_OUT = IN_N_IN + N_MUSCLES
+INPUTS_SIZE = IN_N_OUT + N_MUSCLES
+PK_INERTIA = INPUTS_SIZE
 PK_G = PK_INERTIA + N_Q
 PK_JOINTS = PK_G + 1
 PK_MV = PK_JOINTS + N_Q * JOINT_WIDTH
@@ -339,8 +365,9 @@ def joint_rows(B: np.ndarray, offset: np.ndarray, geom: np.ndarray) -> np.ndarra
 
 def pack_model(M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float, B: np.ndarray,
                rel_off: np.ndarray, geom: np.ndarray, mv: np.ndarray, pv: np.ndarray,
-               flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The (float, complex) packed vectors of :func:`rk4_advance_packed` (copies)."""
+               flags: np.ndarray, step_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (float, complex) packed vectors of :func:`rk4_advance_packed` (copies); the
+    inputs start as: valves closed, supply 0 Pa absolute."""
     shapes = ((M, (N_Q, N_Q)), (inertia, (N_Q,)), (Kg, (N_Q,)), (B, (N_Q, N_Q)),
               (rel_off, (N_Q,)), (geom, (N_Q, GEOMETRY_WIDTH)), (mv, (MUSCLE_WIDTH,)),
               (pv, (PNEUMATIC_WIDTH,)), (flags, (2,)))
@@ -348,6 +375,7 @@ def pack_model(M: np.ndarray, inertia: np.ndarray, Kg: np.ndarray, g: float, B: 
         if np.shape(a) != shape:
             raise ValueError(f"packed model: expected shape {shape}, got {np.shape(a)}")
     packed = np.zeros(PACKED_SIZE)
+    packed[IN_STEP] = float(step_ns)
     packed[PK_INERTIA:PK_G] = inertia
     packed[PK_G] = float(g)
     packed[PK_JOINTS:PK_MV] = joint_rows(np.asarray(B, float), np.asarray(rel_off, float),
@@ -367,19 +395,22 @@ _WEIGHT = (1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0)
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int, packed: np.ndarray,
-                packed_c: np.ndarray, n_in: np.ndarray, n_out: np.ndarray,
-                p_supply_abs: float, out: np.ndarray) -> int:
+def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
+                packed_c: np.ndarray, out: np.ndarray) -> int:
     """Integrate ``x`` in place from ``t_ns`` to ``t_end_ns`` with classic RK4; returns
     the number of steps.
 
-    Steps end on the absolute grid of ``step_ns`` (50 us) and at ``t_end_ns``, so an
-    off-grid start or end gives one shorter step. Inputs (valve counts, supply pressure,
-    the flags in ``packed``) are constant over the call. With ``t_end_ns == t_ns`` it
+    Steps end on the absolute grid of packed[IN_STEP] (50 us) and at ``t_end_ns``, so an
+    off-grid start or end gives one shorter step. The inputs (valve counts, supply
+    pressure, the flags: all in ``packed``) are constant over the call. With ``t_end_ns == t_ns`` it
     integrates nothing and evaluates the right-hand side at ``x`` instead: dx/dt into
     ``out``, the joint torques (N m) into packed[PK_TAU:] (:func:`evaluate_into`). This
     one body is the right-hand side (eqs. 1, 4, 9-16) for both.
     """
+    step_ns = int(packed[IN_STEP])
+    p_supply_abs = packed[IN_SUPPLY]
+    n_in = packed[IN_N_IN:IN_N_OUT]
+    n_out = packed[IN_N_OUT:INPUTS_SIZE]
     mv = muscle_constants(packed[PK_MV:PK_PV])
     pv = pneumatic_constants(packed[PK_PV:PK_FLAGS])
     joints = packed[PK_JOINTS:PK_MV]
@@ -432,6 +463,12 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int, packed: n
                 for i in range(N_Q, N_DYN):
                     xt[i] = x[i] + ch * k[i]
             # ===== the right-hand side at (xt; c, s = cos q, sin q) into k ==============
+            # D(q) factored, C(q,w) w and G(q) first (eq. 10): none of it waits for the
+            # muscles, so the factorisation's divisions overlap with them
+            if not frozen:
+                mass_matrix_flat(N_Q, m_re, m_im, inertia, c, s, D)
+                ldl_factor(N_Q, D)
+                bias_gravity_flat(N_Q, m_re, m_im, kg_re, kg_im, g, c, s, wt, bias, grav)
             muscles_into(stage == 0, c, s, wt, not frozen, joints, mv, pv, n_in, n_out,
                          p_supply_abs, attached, xt, k, tau, ln_cache)
             if frozen:
@@ -439,9 +476,7 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int, packed: n
                     k[j] = 0.0
                     k[6 + j] = 0.0
             else:
-                # D w_dot = B^T tau - C(q,w) w - G(q) (eqs. 10-11)
-                mass_matrix_flat(N_Q, m_re, m_im, inertia, c, s, D)
-                bias_gravity_flat(N_Q, m_re, m_im, kg_re, kg_im, g, c, s, wt, bias, grav)
+                # D w_dot = B^T tau - C(q,w) w - G(q) (eq. 11)
                 for j in range(N_Q):
                     rw[j] = -bias[j] - grav[j]
                 for kj in range(N_Q):  # B^T tau, row by row of B
@@ -473,27 +508,26 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int, packed: n
 
 
 @nb.njit(cache=True, error_model="numpy")
-def rk4_advance_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
-                       packed: np.ndarray, packed_c: np.ndarray, valves: np.ndarray,
-                       p_supply_abs: float) -> int:
-    """:func:`rk4_advance` for the packed model (:func:`pack_model`), ``valves`` = [n_in,
-    n_out] (2 x 12), ``t_end_ns > t_ns``."""
-    return rk4_advance(x, t_ns, t_end_ns, step_ns, packed, packed_c, valves[0], valves[1],
-                       p_supply_abs, x)
+def rk4_advance_packed(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
+                       packed_c: np.ndarray) -> int:
+    """:func:`rk4_advance` for the packed model (:func:`pack_model`); nothing happens
+    unless ``t_end_ns > t_ns``."""
+    if t_end_ns <= t_ns:
+        return 0
+    return rk4_advance(x, t_ns, t_end_ns, packed, packed_c, x)
 
 
 @nb.njit(cache=True, error_model="numpy")
-def evaluate_into(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray, valves: np.ndarray,
-                  p_supply_abs: float, out: np.ndarray) -> None:
+def evaluate_into(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
+                  out: np.ndarray) -> None:
     """dx/dt at state ``x`` into ``out`` (:data:`STATE_SIZE`), joint torques (N m) into
     packed[PK_TAU:PK_TAU + 6]: :func:`rk4_advance`'s right-hand side."""
-    rk4_advance(x, 0, 0, 1, packed, packed_c, valves[0], valves[1], p_supply_abs, out)
+    rk4_advance(x, 0, 0, packed, packed_c, out)
 
 
-def evaluate(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray, valves: np.ndarray,
-             p_supply_abs: float) -> tuple[np.ndarray, np.ndarray]:
+def evaluate(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
+             ) -> tuple[np.ndarray, np.ndarray]:
     """(dx/dt, joint torques N m) at state ``x`` (the Python entry: outputs and tests)."""
     out = np.zeros(STATE_SIZE)
-    evaluate_into(np.ascontiguousarray(x, dtype=np.float64), packed, packed_c, valves,
-                  p_supply_abs, out)
+    evaluate_into(np.ascontiguousarray(x, dtype=np.float64), packed, packed_c, out)
     return out, packed[PK_TAU:PK_TAU + N_Q].copy()

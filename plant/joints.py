@@ -51,12 +51,16 @@ def contractions(cos_t: float, sin_t: float, c1: float, s1: float, c2: float, s2
     sp1 = s1 * cos_t - c1 * sin_t
     cp2 = c2 * cos_t - s2 * sin_t
     sp2 = s2 * cos_t + c2 * sin_t
+    dr = d * r
     dd = d * d + r * r
-    span1 = math.sqrt(dd - 2.0 * d * r * cp1)
-    span2 = math.sqrt(dd - 2.0 * d * r * cp2)
-    eps1 = 1.0 - (span1 - rod) / length_m
-    eps2 = 1.0 - (span2 - rod) / length_m
-    return eps1, d * r * sp1 / (span1 * length_m), eps2, -d * r * sp2 / (span2 * length_m)
+    span1 = math.sqrt(dd - 2.0 * dr * cp1)
+    span2 = math.sqrt(dd - 2.0 * dr * cp2)
+    inv_l = 1.0 / length_m
+    eps1 = 1.0 - (span1 - rod) * inv_l
+    eps2 = 1.0 - (span2 - rod) * inv_l
+    # d r sin(phi_i) / (s_i l), with 1/s_1 = s_2 / (s_1 s_2): one division for both
+    arm = dr * inv_l / (span1 * span2)
+    return eps1, arm * span2 * sp1, eps2, -arm * span1 * sp2
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,11 @@ from plant.integrator import (
     IX_Q,
     IX_SUPPLY,
     IX_W,
+    IN_N_IN,
+    IN_N_OUT,
+    IN_STEP,
+    IN_SUPPLY,
+    INPUTS_SIZE,
     N_MUSCLES,
     PK_FLAGS,
     STATE_SIZE,
@@ -105,7 +110,8 @@ class LucyPlant:
                            m.rel_offset, self._geom, self._mv, self._pv)
         # The same inputs packed for the RK4 (plant.integrator.rk4_advance_packed); the
         # flags [muscles attached, mechanism frozen] live in the packed vector.
-        self._packed, self._packed_c = pack_model(*self._mech_args, flags)
+        self._packed, self._packed_c = pack_model(*self._mech_args, flags,
+                                                  int(p.integrator.step_ns))
         self._flags = self._packed[PK_FLAGS:PK_FLAGS + 2]
         self._rel_rows = [tuple((j, float(b)) for j, b in enumerate(row) if b != 0.0)
                           for row in m.rel_matrix]
@@ -123,9 +129,13 @@ class LucyPlant:
         if self._step_ns <= 0 or self._delay_ns < 0:
             raise ParameterError("integrator step must be > 0 ns and valve delay >= 0 ns")
         self.t_ns = 0
-        self._valves = np.zeros((2, N_MUSCLES), dtype=np.int64)  # [n_in, n_out] per muscle
-        self._n_in = self._valves[0]  # inlets open per muscle (a view)
-        self._n_out = self._valves[1]  # outlets open per muscle (a view)
+        # The RK4's inputs lead its packed vector (plant.integrator.IN_*): the grid step,
+        # the absolute supply pressure, the inlets and outlets open per muscle (views).
+        self._packed[IN_STEP] = float(self._step_ns)
+        self._n_in = self._packed[IN_N_IN:IN_N_OUT]
+        self._n_out = self._packed[IN_N_OUT:INPUTS_SIZE]
+        self._n_in[:] = 0.0
+        self._n_out[:] = 0.0
         self._commanded = [0] * 6  # last commanded port per joint (before delay)
         self._ports = [0] * 6  # port in effect per joint (after delay)
         self._effective = [0] * 6  # after delay and faults
@@ -135,8 +145,7 @@ class LucyPlant:
         self._seq = 0
         self._supply_gauge_pa = float(p.pneumatics.supply_gauge_pa)
         self._atm_pa = float(p.pneumatics.atmosphere_pa)
-        #: Absolute supply pressure in force (the RK4 input), kept with _supply_gauge_pa.
-        self._supply_abs_pa = self._supply_gauge_pa + self._atm_pa
+        self._packed[IN_SUPPLY] = self._supply_gauge_pa + self._atm_pa  # the RK4's input
         self._supply_events: list[tuple[int, int, float]] = []
         self.steps = 0
         self.valve_switches = np.zeros(6, dtype=np.int64)  # individual valve toggles per joint
@@ -233,7 +242,7 @@ class LucyPlant:
 
     def valve_counts_open(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """(inlets open, outlets open) per muscle now, after delay and faults."""
-        return self._n_in.copy(), self._n_out.copy()
+        return self._n_in.astype(np.int64), self._n_out.astype(np.int64)
 
     # --- time -------------------------------------------------------------------------------
     def advance_to(self, t_end_ns: int) -> None:
@@ -246,8 +255,7 @@ class LucyPlant:
                 and (not supply or supply[0][0] > t_end_ns)):
             # The common case (every unit ISR): no input changes up to t_end_ns
             # (none is due now either, since t_ns < t_end_ns): one RK4 call.
-            self.steps += self._rk4(self.x, t_ns, t_end_ns, self._step_ns, self._packed,
-                                    self._packed_c, self._valves, self._supply_abs_pa)
+            self.steps += self._rk4(self.x, t_ns, t_end_ns, self._packed, self._packed_c)
             self.t_ns = t_end_ns
             return
         if t_end_ns < t_ns:
@@ -260,8 +268,7 @@ class LucyPlant:
             if supply and supply[0][0] < t_next:
                 t_next = supply[0][0]
             if t_next > self.t_ns:
-                self.steps += self._rk4(self.x, self.t_ns, t_next, self._step_ns, self._packed,
-                                        self._packed_c, self._valves, self._supply_abs_pa)
+                self.steps += self._rk4(self.x, self.t_ns, t_next, self._packed, self._packed_c)
                 self.t_ns = t_next
             if t_next >= t_end_ns:
                 self._apply_due()
@@ -273,12 +280,12 @@ class LucyPlant:
             self._apply_port(joint, port)
         while self._supply_events and self._supply_events[0][0] <= self.t_ns:
             self._supply_gauge_pa = heapq.heappop(self._supply_events)[2]
-            self._supply_abs_pa = self._supply_gauge_pa + self._atm_pa
+            self._packed[IN_SUPPLY] = self._supply_gauge_pa + self._atm_pa
 
     # --- outputs ----------------------------------------------------------------------------
     def derivatives(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(dx/dt, joint torques in N m) at the current state and inputs."""
-        return evaluate(self.x, self._packed, self._packed_c, self._valves, self._supply_abs_pa)
+        return evaluate(self.x, self._packed, self._packed_c)
 
     @property
     def supply_gauge_pa(self) -> float:
@@ -416,7 +423,7 @@ class LucyPlant:
         else:
             zmp = float("nan")
         return {"q_rad": mech.rel_matrix @ q + mech.rel_offset, "qd_rad_s": mech.rel_matrix @ w,
-                "tau_nm": tau, "p_pa": self.x[IX_P].copy(), "valves": self._n_in - self._n_out,
+                "tau_nm": tau, "p_pa": self.x[IX_P].copy(), "valves": (self._n_in - self._n_out).astype(np.int64),
                 "zmp_x_m": zmp, "body_angle_rad": self.sensor_body_angle(),
                 "air_drawn_kg": self.air_drawn_kg, "air_drawn_joint_kg": self.air_drawn_joints_kg()}
 

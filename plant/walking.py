@@ -303,8 +303,8 @@ class WalkingPlant(LucyPlant):
         """(dx/dt, joint torques in N m) at the current state and inputs."""
         out = np.zeros(WALKING_STATE_SIZE)
         tau = np.zeros(6)
-        walking_evaluate_into(self.x, self._packed, self._packed_c, self._valves,
-                              self._supply_abs_pa, out, tau, np.zeros((N_CONTACTS, 4)))
+        walking_evaluate_into(self.x, self._packed, self._packed_c, out, tau,
+                              np.zeros((N_CONTACTS, 4)))
         return out, tau
 
     @property
@@ -378,7 +378,7 @@ class WalkingPlant(LucyPlant):
         f = self._contacts  # sensor_pins evaluated the contacts now
         x = self.x
         return {"q_rad": mech.joint_angles(x[0:6]), "qd_rad_s": mech.joint_rates(x[6:12]),
-                "tau_nm": tau, "p_pa": x[IX_P].copy(), "valves": self._n_in - self._n_out,
+                "tau_nm": tau, "p_pa": x[IX_P].copy(), "valves": (self._n_in - self._n_out).astype(np.int64),
                 "zmp_x_m": cop, "body_angle_rad": body, "air_drawn_kg": self.air_drawn_kg,
                 "air_drawn_joint_kg": self.air_drawn_joints_kg(),
                 "hip_x_m": float(x[WX_BASE]), "hip_y_m": float(x[WX_BASE + 1]),

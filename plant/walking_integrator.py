@@ -22,11 +22,16 @@ then the walking plant's own (offsets ``WX_*``):
 
 One source per equation: the muscles and chambers are
 :func:`plant.integrator.muscles_into` (eqs. 1, 4, 12-16; LucyPlant's own),
-given the seven absolute angles' cosines, sines and rates and the joint
-matrix :data:`plant.floating.B7`; the mass matrix, bias and gravity blocks are
+given the leg angles' cosines, sines and rates and the joint matrix
+:data:`plant.floating.B_PHI`; the mass matrix, bias and gravity blocks are
 :mod:`plant.mechanics`' kernels (eqs. 10-11), assembled and solved for the
 floating base by :mod:`plant.floating`; the floor's forces are
 :func:`plant.ground.contact_force`.
+
+Trigonometry as in :mod:`plant.integrator`: cos and sin of th_b and of the six
+phi from libm once per RK4 step, at the other stages by angle addition with a
+small increment (:func:`plant.integrator.sincos_small`); the absolute angles
+th_j = phi_j + th_b likewise (:func:`angles_into`).
 
 Holds (``WP_HOLD``): 0 free; 1 *braced* - the joints locked at their angles (the
 muscles see no motion), the robot a rigid body free on the floor; 2 *pinned* -
@@ -47,6 +52,7 @@ import numpy as np
 
 from plant.floating import (
     B7,
+    B_PHI,
     CONTACT_LEG,
     N_ANGLES,
     N_DOF,
@@ -60,6 +66,11 @@ from plant.ground import contact_force
 from plant.integrator import (
     _STAGE_H,
     _WEIGHT,
+    IN_N_IN,
+    IN_N_OUT,
+    IN_STEP,
+    IN_SUPPLY,
+    INPUTS_SIZE,
     JOINT_WIDTH,
     LN_CACHE_SIZE,
     MUSCLE_WIDTH,
@@ -67,6 +78,7 @@ from plant.integrator import (
     STATE_SIZE,
     joint_rows,
     muscles_into,
+    sincos_small,
 )
 from plant.mechanics import bias_gravity_into, mass_matrix_into
 from plant.muscle import muscle_constants
@@ -95,8 +107,9 @@ FALL_WHAT: dict[int, str] = {FALL_LEFT_KNEE: "the left knee touched the floor",
                              FALL_BODY_ANGLE: "the upper body tilted past the limit"}
 
 # --- the packed model (float vector; the complex one holds M, Kg and the contact rows) -----
-WP_B7 = 0
-WP_JOINTS = WP_B7 + N_LEG * N_ANGLES  # plant.integrator.joint_rows of B7 (no offsets)
+# The RK4's inputs lead the vector as LucyPlant's (plant.integrator.IN_*).
+WP_B7 = INPUTS_SIZE
+WP_JOINTS = WP_B7 + N_LEG * N_ANGLES  # plant.integrator.joint_rows of B_PHI (no offsets)
 WP_MV = WP_JOINTS + N_LEG * JOINT_WIDTH
 WP_PV = WP_MV + MUSCLE_WIDTH
 WP_FLAGS = WP_PV + PNEUMATIC_WIDTH  # plant.integrator's flags: muscles attached, frozen
@@ -116,10 +129,11 @@ WPC_KG = WPC_M + N_ANGLES * N_ANGLES
 WPC_KC = WPC_KG + N_ANGLES
 WALKING_PACKED_COMPLEX_SIZE = WPC_KC + N_CONTACTS * N_ANGLES
 
-#: Walking work space: zr, zi, w, bias, grav, cx, cy, jx, jy, px, py (7 each), f, a (9 each).
-_WK_ZR, _WK_ZI, _WK_W, _WK_BIAS, _WK_GRAV, _WK_CX, _WK_CY, _WK_JX, _WK_JY, _WK_PX, _WK_PY = (
-    N_ANGLES * i for i in range(11))
-_WK_F = 11 * N_ANGLES
+#: Walking work space: zr, zi, w, bias, grav, cx, cy, jx, jy, px, py, then cos and sin of
+#: [th_b, phi] at a stage and at the step's start (7 each), f, a (9 each).
+(_WK_ZR, _WK_ZI, _WK_W, _WK_BIAS, _WK_GRAV, _WK_CX, _WK_CY, _WK_JX, _WK_JY, _WK_PX, _WK_PY,
+ _WK_C, _WK_S, _WK_C0, _WK_S0) = (N_ANGLES * i for i in range(15))
+_WK_F = 15 * N_ANGLES
 _WK_A = _WK_F + N_DOF
 WALKING_WORK_SIZE = _WK_A + N_DOF
 
@@ -127,15 +141,19 @@ WALKING_WORK_SIZE = _WK_A + N_DOF
 def pack_walking_model(mech: FloatingMechanics, params: PlantParams, geom: np.ndarray,
                        mv: np.ndarray, pv: np.ndarray, muscles_attached: bool,
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """The (float, complex) packed vectors of :func:`walking_rk4_packed` (free, no force)."""
+    """The (float, complex) packed vectors of :func:`walking_rk4_packed` (free, no force;
+    the inputs: valves closed, supply 0 Pa absolute)."""
     gr = params.ground
-    parts = ((B7, N_LEG * N_ANGLES), (joint_rows(B7, np.zeros(N_LEG), geom), N_LEG * JOINT_WIDTH),
+    parts = ((B7, N_LEG * N_ANGLES),
+             (joint_rows(B_PHI, np.zeros(N_LEG), geom), N_LEG * JOINT_WIDTH),
              (mv, MUSCLE_WIDTH), (pv, PNEUMATIC_WIDTH))
     for a, size in parts:
         if np.size(a) != size:
             raise ValueError(f"walking model: expected {size} values, got {np.size(a)}")
+    inputs = np.zeros(INPUTS_SIZE)
+    inputs[IN_STEP] = float(params.integrator.step_ns)
     packed = np.concatenate([
-        *(np.asarray(a, np.float64).ravel() for a, _ in parts),
+        inputs, *(np.asarray(a, np.float64).ravel() for a, _ in parts),
         [1.0 if muscles_attached else 0.0, 0.0], mech.inertias_kgm2,
         [mech.total_mass_kg, mech.gravity_mps2],
         [gr.stiffness_n_per_m, gr.dissipation_s_per_m, gr.friction_coefficient,
@@ -162,31 +180,45 @@ def unpack(packed: np.ndarray, packed_c: np.ndarray) -> tuple:  # type: ignore[t
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def work_views(wk: np.ndarray) -> tuple:  # type: ignore[type-arg]
     """The scratch arrays in ``wk`` (:data:`WALKING_WORK_SIZE`): zr, zi, w, bias, grav, cx,
-    cy, jx, jy, px, py (7 each), f, a (9 each)."""
+    cy, jx, jy, px, py, c, s (7 each), f, a (9 each)."""
     return (wk[_WK_ZR:_WK_ZR + N_ANGLES], wk[_WK_ZI:_WK_ZI + N_ANGLES],
             wk[_WK_W:_WK_W + N_ANGLES], wk[_WK_BIAS:_WK_BIAS + N_ANGLES],
             wk[_WK_GRAV:_WK_GRAV + N_ANGLES], wk[_WK_CX:_WK_CX + N_ANGLES],
             wk[_WK_CY:_WK_CY + N_ANGLES], wk[_WK_JX:_WK_JX + N_ANGLES],
             wk[_WK_JY:_WK_JY + N_ANGLES], wk[_WK_PX:_WK_PX + N_ANGLES],
-            wk[_WK_PY:_WK_PY + N_ANGLES], wk[_WK_F:_WK_F + N_DOF], wk[_WK_A:_WK_A + N_DOF])
+            wk[_WK_PY:_WK_PY + N_ANGLES], wk[_WK_C:_WK_C + N_ANGLES],
+            wk[_WK_S:_WK_S + N_ANGLES], wk[_WK_F:_WK_F + N_DOF], wk[_WK_A:_WK_A + N_DOF])
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def angles_into(x: np.ndarray, hold: float, zr: np.ndarray, zi: np.ndarray,
-                w: np.ndarray) -> None:
-    """cos, sin and rates of the seven absolute angles (upper body first) at state ``x``.
+def own_angles_into(x: np.ndarray, c: np.ndarray, s: np.ndarray) -> None:
+    """cos and sin of the state's own angles [th_b, phi (6)] at state ``x`` (libm)."""
+    th_b = x[WX_BASE + 2]
+    c[0] = math.cos(th_b)
+    s[0] = math.sin(th_b)
+    for j in range(N_LEG):
+        c[1 + j] = math.cos(x[j])
+        s[1 + j] = math.sin(x[j])
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def angles_into(x: np.ndarray, hold: float, c: np.ndarray, s: np.ndarray, zr: np.ndarray,
+                zi: np.ndarray, w: np.ndarray) -> None:
+    """cos, sin and rates of the seven absolute angles (upper body first) at state ``x``,
+    from the cosines and sines ``c``, ``s`` of [th_b, phi] (:func:`own_angles_into`):
+    th_j = phi_j + th_b by angle addition.
 
     Braced: every angle turns with the upper body; pinned: nothing turns.
     """
-    th_b = x[WX_BASE + 2]
     w_b = 0.0 if hold == HOLD_PINNED else x[WX_BASE_RATE + 2]
-    zr[0] = math.cos(th_b)
-    zi[0] = math.sin(th_b)
+    cb = c[0]
+    sb = s[0]
+    zr[0] = cb
+    zi[0] = sb
     w[0] = w_b
     for j in range(N_LEG):
-        th = x[j] + th_b
-        zr[1 + j] = math.cos(th)
-        zi[1 + j] = math.sin(th)
+        zr[1 + j] = c[1 + j] * cb - s[1 + j] * sb
+        zi[1 + j] = s[1 + j] * cb + c[1 + j] * sb
         w[1 + j] = w_b if hold != HOLD_FREE else x[6 + j] + w_b
 
 
@@ -256,16 +288,19 @@ def walking_rhs(first: bool, x: np.ndarray, packed: np.ndarray, B: np.ndarray,
     order); each contact point's (F_x N, F_y N, x m, y m) into ``contacts`` (4 x 4).
 
     The arrays B ... ground are views of the packed model (:func:`unpack`); ``wk``
-    (:data:`WALKING_WORK_SIZE`) and ``D`` (7 x 7) are scratch space; ``first``: the
-    first stage of an RK4 step (or a lone evaluation; see
-    :func:`plant.integrator.muscles_into`).
+    (:data:`WALKING_WORK_SIZE`) and ``D`` (7 x 7) are scratch space, but for the cosines
+    and sines of [th_b, phi] at ``x`` it holds (its ``c``, ``s``; :func:`own_angles_into`
+    or by angle addition within an RK4 step); ``first``: the first stage of an RK4 step
+    (or a lone evaluation; see :func:`plant.integrator.muscles_into`).
     """
     hold = packed[WP_HOLD]
-    zr, zi, w, bias, grav, cx, cy, jx, jy, px, py, f, a = work_views(wk)
-    angles_into(x, hold, zr, zi, w)
-    # --- muscles and chambers (plant.integrator.muscles_into, LucyPlant's) -------------------
-    muscles_into(first, zr, zi, w, flags[1] == 0.0, joints, mv, pv, n_in, n_out, p_supply_abs,
-                 flags[0], x, out, tau, packed[WP_LN:WALKING_PACKED_SIZE])
+    zr, zi, w, bias, grav, cx, cy, jx, jy, px, py, c, s, f, a = work_views(wk)
+    angles_into(x, hold, c, s, zr, zi, w)
+    # --- muscles and chambers (plant.integrator.muscles_into, LucyPlant's): the joint
+    # angles are B_PHI phi, still unless the robot is free (braced: locked)
+    muscles_into(first, c[1:], s[1:], x[6:12], flags[1] == 0.0 and hold == HOLD_FREE, joints,
+                 mv, pv, n_in, n_out, p_supply_abs, flags[0], x, out, tau,
+                 packed[WP_LN:WALKING_PACKED_SIZE])
     shear_rate = out[WX_SHEAR:WX_SHEAR + N_CONTACTS]
     out[WX_EXTERNAL] = 0.0
     if hold == HOLD_PINNED:  # nothing moves
@@ -347,13 +382,14 @@ def fall_check(x: np.ndarray, packed: np.ndarray) -> int:
 
 
 @nb.njit(cache=True, error_model="numpy")
-def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
-                       packed: np.ndarray, packed_c: np.ndarray, valves: np.ndarray,
-                       p_supply_abs: float) -> int:
+def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
+                       packed_c: np.ndarray) -> int:
     """Integrate ``x`` in place from ``t_ns`` to ``t_end_ns`` with classic RK4 on the
-    absolute grid of ``step_ns`` (as :func:`plant.integrator.rk4_advance`: an off-grid
-    start or end gives one shorter step); the fall check after every step. Same
+    absolute grid of packed[IN_STEP] (as :func:`plant.integrator.rk4_advance`: an
+    off-grid start or end gives one shorter step); the fall check after every step. Same
     arguments as :func:`plant.integrator.rk4_advance_packed`. Returns the steps."""
+    step_ns = int(packed[IN_STEP])
+    p_supply_abs = packed[IN_SUPPLY]
     n = x.shape[0]
     k = np.empty(n)
     acc = np.empty(n)
@@ -363,8 +399,12 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
     D = np.empty((N_ANGLES, N_ANGLES))
     contacts = np.empty((N_CONTACTS, 4))
     B, joints, mv, pv, flags, M, Kg, Kc, inertia, ground = unpack(packed, packed_c)
-    n_in = valves[0]
-    n_out = valves[1]
+    c = wk[_WK_C:_WK_C + N_ANGLES]
+    s = wk[_WK_S:_WK_S + N_ANGLES]
+    c0 = wk[_WK_C0:_WK_C0 + N_ANGLES]
+    s0 = wk[_WK_S0:_WK_S0 + N_ANGLES]
+    n_in = packed[IN_N_IN:IN_N_OUT]
+    n_out = packed[IN_N_OUT:INPUTS_SIZE]
     steps = 0
     t = t_ns
     while t < t_end_ns:
@@ -372,14 +412,22 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
         if t_next > t_end_ns:
             t_next = t_end_ns
         h = (t_next - t) * 1e-9
+        own_angles_into(x, c0, s0)  # libm once per step, angle addition at the stages
+        for j in range(N_ANGLES):
+            c[j] = c0[j]
+            s[j] = s0[j]
         for i in range(n):
             xt[i] = x[i]
             acc[i] = 0.0
         for stage in range(4):
             if stage > 0:
-                c = _STAGE_H[stage] * h
+                ch = _STAGE_H[stage] * h
                 for i in range(n):
-                    xt[i] = x[i] + c * k[i]
+                    xt[i] = x[i] + ch * k[i]
+                for j in range(N_ANGLES):  # [th_b, phi] + ch k by angle addition
+                    cd, sd = sincos_small(ch * (k[WX_BASE + 2] if j == 0 else k[j - 1]))
+                    c[j] = c0[j] * cd - s0[j] * sd
+                    s[j] = s0[j] * cd + c0[j] * sd
             walking_rhs(stage == 0, xt, packed, B, joints, mv, pv, flags, M, Kg, Kc, inertia,
                         ground, n_in, n_out, p_supply_abs, k, tau, wk, D, contacts)
             wgt = _WEIGHT[stage]
@@ -399,12 +447,14 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, step_ns: int,
 
 @nb.njit(cache=True, error_model="numpy")
 def walking_evaluate_into(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
-                          valves: np.ndarray, p_supply_abs: float, out: np.ndarray,
-                          tau: np.ndarray, contacts: np.ndarray) -> None:
+                          out: np.ndarray, tau: np.ndarray, contacts: np.ndarray) -> None:
     """dx/dt, joint torques and contact forces at state ``x`` (the Python entry)."""
     B, joints, mv, pv, flags, M, Kg, Kc, inertia, ground = unpack(packed, packed_c)
+    wk = np.empty(WALKING_WORK_SIZE)
+    own_angles_into(x, wk[_WK_C:_WK_C + N_ANGLES], wk[_WK_S:_WK_S + N_ANGLES])
     walking_rhs(True, x, packed, B, joints, mv, pv, flags, M, Kg, Kc, inertia, ground,
-                valves[0], valves[1], p_supply_abs, out, tau, np.empty(WALKING_WORK_SIZE),
+                packed[IN_N_IN:IN_N_OUT], packed[IN_N_OUT:INPUTS_SIZE], packed[IN_SUPPLY], out,
+                tau, wk,
                 np.empty((N_ANGLES, N_ANGLES)), contacts)
 
 
@@ -419,9 +469,10 @@ def contact_state_into(x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
     the muscles. The centre of pressure is where the moment of the contact
     forces about the floor line vanishes: x_cop = sum(x_i F_yi - y_i F_xi) / sum(F_yi).
     """
-    zr, zi, w, _, _, _, _, jx, jy, _, _, f, _ = work_views(np.empty(WALKING_WORK_SIZE))
+    zr, zi, w, _, _, _, _, jx, jy, _, _, c, s, f, _ = work_views(np.empty(WALKING_WORK_SIZE))
     hold = packed[WP_HOLD]
-    angles_into(x, hold, zr, zi, w)
+    own_angles_into(x, c, s)
+    angles_into(x, hold, c, s, zr, zi, w)
     contacts_into(x, packed_c[WPC_KC:WALKING_PACKED_COMPLEX_SIZE].reshape((N_CONTACTS, N_ANGLES)),
                   packed[WP_GROUND:WP_GROUND + N_GROUND], hold != HOLD_PINNED, zr, zi, w, jx, jy,
                   f, contacts, np.empty(N_CONTACTS))
