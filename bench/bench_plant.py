@@ -82,31 +82,36 @@ def targets(t_s: float) -> np.ndarray:
     return (2.0 + 0.6 * np.sin(2 * np.pi * 3.0 * t_s + phase)) * PA_PER_BAR
 
 
-def run_plant(duration_s: float) -> tuple[LucyPlant, float, list[tuple[np.ndarray, np.ndarray]]]:
+def run_plant(duration_s: float,
+              ) -> tuple[LucyPlant, float, float, list[tuple[np.ndarray, np.ndarray]]]:
+    """The timed run: (plant at the end, wall s and CPU s of its calls, the valve counts
+    in force during each period)."""
     plant = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
     plant.advance_to(PERIOD_NS)  # compile outside the timed loop
     plant = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
     schedule = []
     n = int(round(duration_s * 1e9 / PERIOD_NS))
-    wall = 0.0  # only the plant's own calls are timed, not the bench's valve law
+    wall = cpu = 0.0  # only the plant's own calls are timed, not the bench's valve law
     for k in range(n):
         t = k * PERIOD_NS
         ports = valve_port(plant.x[IX_P], targets(t * 1e-9))
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         for joint, port in enumerate(ports):
             plant.command_valves(t, joint, port)
         plant.advance_to(t + PERIOD_NS)
         wall += time.perf_counter() - start
+        cpu += time.process_time() - start_cpu
         schedule.append(plant.valve_counts_open())
-    return plant, wall, schedule
+    return plant, wall, cpu, schedule
 
 
 def run_scipy(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
-              ) -> tuple[np.ndarray, float]:
+              ) -> tuple[np.ndarray, float, float]:
     """The same model with solve_ivp; valve counts per 500 us segment from ``schedule``.
 
     The delayed commands take effect on period boundaries here (they are issued
     on them), so replaying the counts in force at each segment start is exact.
+    Returns the end state, wall s and CPU s.
     """
     ref = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
     x = ref.x.copy()
@@ -115,7 +120,8 @@ def run_scipy(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
                            np.full(12, 1e-12), np.full(STATE_SIZE - 36, 1e-12)])
     assert atol.size == STATE_SIZE
     n = int(round(duration_s * 1e9 / PERIOD_NS))
-    start = time.perf_counter()
+    kernel(x, ref._packed, ref._packed_c, np.zeros(STATE_SIZE))  # compile outside the timing
+    start, start_cpu = time.perf_counter(), time.process_time()
     for k in range(n):
         ref._n_in[:], ref._n_out[:] = schedule[k]  # the valve counts in force
 
@@ -126,11 +132,11 @@ def run_scipy(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
 
         sol = solve_ivp(f, (0.0, PERIOD_NS * 1e-9), x, method="RK45", rtol=1e-6, atol=atol)
         x = sol.y[:, -1]
-    return x, time.perf_counter() - start
+    return x, time.perf_counter() - start, time.process_time() - start_cpu
 
 
 def _plain_reference(duration_s: float, schedule: list[tuple[np.ndarray, np.ndarray]],
-                     ) -> tuple[np.ndarray, float]:
+                     ) -> tuple[np.ndarray, float, float]:
     """Run :func:`run_scipy` in a child process with numba disabled (plain Python)."""
     payload = json.dumps({"duration": duration_s,
                           "schedule": [[a.tolist(), b.tolist()] for a, b in schedule]})
@@ -138,15 +144,15 @@ def _plain_reference(duration_s: float, schedule: list[tuple[np.ndarray, np.ndar
     res = subprocess.run([sys.executable, __file__, "--reference-child"], input=payload,
                          capture_output=True, text=True, env=env, check=True)
     out = json.loads(res.stdout)
-    return np.array(out["x"]), float(out["wall"])
+    return np.array(out["x"]), float(out["wall"]), float(out["cpu"])
 
 
 def _reference_child() -> None:
     data = json.loads(sys.stdin.read())
     schedule = [(np.array(a, dtype=np.int64), np.array(b, dtype=np.int64))
                 for a, b in data["schedule"]]
-    x, wall = run_scipy(data["duration"], schedule)
-    print(json.dumps({"x": x.tolist(), "wall": wall}))
+    x, wall, cpu = run_scipy(data["duration"], schedule)
+    print(json.dumps({"x": x.tolist(), "wall": wall, "cpu": cpu}))
 
 
 #: Walking workload: squat amplitudes (deg, unit order), frequency, PD gains, pm.
@@ -205,7 +211,7 @@ def main_walking(duration_s: float) -> None:
           f"air drawn {plant.air_drawn_kg * 1e3:.2f} g); squat tracked within "
           f"{worst_deg:.1f} deg; end: heel/toe forces {np.round(forces).tolist()} N, "
           f"fallen: {plant.fallen or 'no'}")
-    lucy, lucy_wall, _ = run_plant(duration_s)
+    lucy, lucy_wall, _, _ = run_plant(duration_s)
     print(f"walking plant real-time factor: {rtf:.1f} ({duration_s / cpu:.1f} on CPU time; "
           f"LucyPlant in the same run: {duration_s / lucy_wall:.1f})")
 
@@ -225,9 +231,9 @@ def main() -> None:
         main_walking(args.duration)
         return
 
-    plant, wall, schedule = run_plant(args.duration)
+    plant, wall, cpu, schedule = run_plant(args.duration)
     rtf = args.duration / wall
-    print(f"plant: {args.duration:.3f} s simulated in {wall:.3f} s wall "
+    print(f"plant: {args.duration:.3f} s simulated in {wall:.3f} s wall, {cpu:.3f} s CPU "
           f"({plant.steps} RK4 steps, {int(plant.valve_switches.sum())} valve switches, "
           f"air drawn {plant.air_drawn_kg * 1e3:.2f} g)")
 
@@ -238,11 +244,13 @@ def main() -> None:
         replay._n_in[:], replay._n_out[:] = schedule[k]
         replay.advance_to((k + 1) * PERIOD_NS)
     ratios = {}
+    cpu_ratio = 0.0
     for compiled in (True, False):
         if compiled:
-            x_ref, wall_ref = run_scipy(args.scipy_duration, schedule)
+            x_ref, wall_ref, cpu_ref = run_scipy(args.scipy_duration, schedule)
         else:
-            x_ref, wall_ref = _plain_reference(args.scipy_duration, schedule[:n_ref])
+            x_ref, wall_ref, cpu_ref = _plain_reference(args.scipy_duration, schedule[:n_ref])
+            cpu_ratio = (args.duration / cpu) / (args.scipy_duration / cpu_ref)
         rtf_ref = args.scipy_duration / wall_ref
         ratios[compiled] = rtf / rtf_ref
         diff_deg = np.degrees(np.abs(replay.x[:6] - x_ref[:6]).max())
@@ -253,6 +261,9 @@ def main() -> None:
               f"in {wall_ref:.3f} s wall (real-time factor {rtf_ref:.3g}, plant is "
               f"{ratios[compiled]:.1f}x faster); solutions differ by {diff_deg:.1e} deg, "
               f"{diff_bar:.1e} bar")
+    # On a shared machine the CPU time each process got is what a free core would give.
+    print(f"on CPU time: plant real-time factor {args.duration / cpu:.1f}; vs scipy reference "
+          f"{cpu_ratio:.0f}")
     print(f"plant real-time factor: {rtf:.1f}; vs scipy reference: {ratios[False]:.0f}")
 
 

@@ -81,7 +81,6 @@ from plant.muscle import (
 from plant.pneumatics import (
     P_ATM,
     P_N,
-    P_R,
     PNEUMATIC_WIDTH,
     chamber_flows,
     pneumatic_constants,
@@ -182,8 +181,7 @@ def chamber(eps: float, ln_eps: float, deps: float, rate: float, p: float, m: fl
         m_in = 0.0
         m_ex = 0.0
     else:
-        t_k = p_abs * volume / (m * pv[P_R])  # eq. 15
-        m_in, m_ex, energy = chamber_flows(p_abs, t_k, n_in, n_out, p_supply_abs, pv)
+        m_in, m_ex, energy = chamber_flows(p_abs, volume, m, n_in, n_out, p_supply_abs, pv)
         dp = pv[P_N] / volume * (energy - p_abs * vdot)  # eq. 12
         dm = m_in - m_ex  # eq. 16
     h_half = mv[M_HYST_HALF]

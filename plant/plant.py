@@ -251,12 +251,15 @@ class LucyPlant:
         t_ns = self.t_ns
         pending = self._pending
         supply = self._supply_events
-        if (t_end_ns > t_ns and (not pending or pending[0][0] > t_end_ns)
-                and (not supply or supply[0][0] > t_end_ns)):
-            # The common case (every unit ISR): no input changes up to t_end_ns
-            # (none is due now either, since t_ns < t_end_ns): one RK4 call.
+        if (t_end_ns > t_ns and (not pending or pending[0][0] >= t_end_ns)
+                and (not supply or supply[0][0] >= t_end_ns)):
+            # The common case (every unit ISR): no input changes before t_end_ns (none
+            # is due now either, since t_ns < t_end_ns): one RK4 call, then what is due
+            # at t_end_ns.
             self.steps += self._rk4(self.x, t_ns, t_end_ns, self._packed, self._packed_c)
             self.t_ns = t_end_ns
+            if (pending and pending[0][0] == t_end_ns) or (supply and supply[0][0] == t_end_ns):
+                self._apply_due()
             return
         if t_end_ns < t_ns:
             raise ParameterError(f"cannot go back in time: {t_end_ns} < {t_ns} ns")

@@ -23,12 +23,12 @@ ONE_OUTLET_M1 = 0b000100
 
 def test_flow_is_continuous_at_the_choke_ratio_and_the_laminar_end() -> None:
     for x0 in (B, X_LAM):
-        lo, hi = flow_shape(x0 - 1e-12, B, X_LAM), flow_shape(x0 + 1e-12, B, X_LAM)
+        lo, hi = flow_shape(x0 - 1e-12, PV), flow_shape(x0 + 1e-12, PV)
         assert abs(lo - hi) < 1e-6
-    assert flow_shape(1.0, B, X_LAM) == 0.0
-    assert flow_shape(0.0, B, X_LAM) == 1.0
+    assert flow_shape(1.0, PV) == 0.0
+    assert flow_shape(0.0, PV) == 1.0
     xs = np.linspace(0.0, 1.0, 20001)
-    phi = np.array([flow_shape(x, B, X_LAM) for x in xs])
+    phi = np.array([flow_shape(x, PV) for x in xs])
     assert np.all(np.diff(phi) <= 1e-15)  # monotone: more back-pressure, less flow
 
 

@@ -11,7 +11,7 @@ from lucy_hil.errors import ParameterError
 from plant.floating import CONTACT_POINTS
 from plant.params import PlantParams
 from plant.port import PLANT_SIGNALS, PlantPort, make_plant
-from plant.walking import STANDING_POSE_DEG, WalkingPlant
+from plant.walking import STANDING_POSE_DEG, WALKING_SIGNALS, WalkingPlant
 
 POSE = np.radians(STANDING_POSE_DEG)
 WEIGHT_N = WalkingPlant().mechanics.total_mass_kg * 9.81
@@ -126,7 +126,7 @@ def test_signals_are_the_recorders() -> None:
     plant = WalkingPlant()
     plant.advance_to(1_000_000)
     signals = plant.signals()
-    assert tuple(signals) == PLANT_SIGNALS
+    assert tuple(signals) == PLANT_SIGNALS + WALKING_SIGNALS  # the plant port's, then its own
     assert np.allclose(signals["q_rad"], plant.joint_angles_rad())
     assert signals["zmp_x_m"] == plant.sensor_pins()[2]
     assert signals["body_angle_rad"] == plant.base_pose()[2]
