@@ -68,8 +68,8 @@ def w_of_log(eps: float, ln_eps: float, mv: np.ndarray | tuple[float, ...]) -> f
     (packed vector ``mv`` or :func:`muscle_constants`; the integrator finds ln eps
     incrementally within an RK4 step).
 
-    :func:`w_fit` on the fit's range, continued with the linear f below eps_linear_below and constant beyond eps_zero_force
-    (where ``ln_eps`` is not used).
+    :func:`w_fit` on the fit's range, continued with the linear f below eps_linear_below
+    and constant beyond eps_zero_force (where ``ln_eps`` is not used).
     """
     if eps >= mv[M_EZERO]:
         return mv[M_W_ZERO]

@@ -23,6 +23,11 @@ from numpy.typing import NDArray
 
 from lucy_hil.errors import ParameterError
 from plant.integrator import (
+    IN_N_IN,
+    IN_N_OUT,
+    IN_STEP,
+    IN_SUPPLY,
+    INPUTS_SIZE,
     IX_DRAWN,
     IX_EXHAUST,
     IX_EXHAUSTED,
@@ -31,11 +36,6 @@ from plant.integrator import (
     IX_Q,
     IX_SUPPLY,
     IX_W,
-    IN_N_IN,
-    IN_N_OUT,
-    IN_STEP,
-    IN_SUPPLY,
-    INPUTS_SIZE,
     N_MUSCLES,
     PK_FLAGS,
     STATE_SIZE,
@@ -426,7 +426,8 @@ class LucyPlant:
         else:
             zmp = float("nan")
         return {"q_rad": mech.rel_matrix @ q + mech.rel_offset, "qd_rad_s": mech.rel_matrix @ w,
-                "tau_nm": tau, "p_pa": self.x[IX_P].copy(), "valves": (self._n_in - self._n_out).astype(np.int64),
+                "tau_nm": tau, "p_pa": self.x[IX_P].copy(),
+                "valves": (self._n_in - self._n_out).astype(np.int64),
                 "zmp_x_m": zmp, "body_angle_rad": self.sensor_body_angle(),
                 "air_drawn_kg": self.air_drawn_kg, "air_drawn_joint_kg": self.air_drawn_joints_kg()}
 

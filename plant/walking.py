@@ -378,7 +378,8 @@ class WalkingPlant(LucyPlant):
         f = self._contacts  # sensor_pins evaluated the contacts now
         x = self.x
         return {"q_rad": mech.joint_angles(x[0:6]), "qd_rad_s": mech.joint_rates(x[6:12]),
-                "tau_nm": tau, "p_pa": x[IX_P].copy(), "valves": (self._n_in - self._n_out).astype(np.int64),
+                "tau_nm": tau, "p_pa": x[IX_P].copy(),
+                "valves": (self._n_in - self._n_out).astype(np.int64),
                 "zmp_x_m": cop, "body_angle_rad": body, "air_drawn_kg": self.air_drawn_kg,
                 "air_drawn_joint_kg": self.air_drawn_joints_kg(),
                 "hip_x_m": float(x[WX_BASE]), "hip_y_m": float(x[WX_BASE + 1]),
