@@ -8,7 +8,9 @@ ground"). Per 500 us period:
    through the alpha-beta observer (:mod:`host_pc.state`, predicting with the
    acceleration asked for last period); the units stay physical, only the
    model's roles move.
-2. **Roles.** The stance (root) foot is the one that last touched down. The
+2. **Roles.** The model's stance (root) foot is the trailing foot of a double
+   support until the landed foot carries more than half the weight, then the
+   landed one (the closing step's never does: its share ends at one half). The
    single-support model of :mod:`plant.mechanics` (stance ankle .. swing
    ankle) is the unit order when the left foot stands and the unit order
    reversed when the right one does (:data:`host_pc.walking.REVERSED`); the
@@ -16,10 +18,15 @@ ground"). Per 500 us period:
 3. **Touch-down** from the sensor unit's ground force on each foot (SN_FY_LEFT,
    SN_FY_RIGHT, docs/protocol.md): once the swing is in its last
    :data:`TOUCHDOWN_WINDOW` and the swing foot carries more than
-   :data:`TOUCHDOWN_FORCE_N` for two periods in a row, the roles swap and the
-   weight transfer starts; without that force the stance foot keeps the weight
-   and the swap waits for it up to :data:`TOUCHDOWN_LATE_S` past the planned
-   instant, then follows the clock (counted in :attr:`WalkingController.walk`).
+   :data:`TOUCHDOWN_FORCE_N` for two periods in a row, the touch-down is
+   detected, and the weight transfer starts at the planned touch-down (or at
+   the detection if that is later): the foot meets the floor tangentially and
+   hovers on it for tens of milliseconds, so the detection's instant is decided
+   by round-off and must not time the transfer (docs/control.md, "Touch-down
+   from the sensor unit"). Without that force the stance foot keeps the weight
+   and the transfer waits for it up to :data:`TOUCHDOWN_LATE_S` past the
+   planned instant, then follows the clock (counted in
+   :attr:`WalkingController.walk`).
 4. **Computed torque** (eq. 3) on the model rooted on the stance foot. In
    single support it is the paper's. In double support the chain is closed
    (six actuators, three degrees of freedom: hip x, y and the upper body):
@@ -162,8 +169,9 @@ class WalkingController(Controller):
         self._period = -1
         self.root = LEFT
         self._next = 0  # the step whose touch-down is awaited
-        self._t_touch: float | None = None  # when the awaited... the last touch-down
+        self._t_touch: float | None = None  # when the last weight transfer started (plan s)
         self._touch_run = 0
+        self._detected_s: float | None = None  # the awaited touch-down's detection (plan time)
         self._last_sensor_tick: int | None = None
         self.walk = WalkStats(planned_touchdown_s=[s.t_touch_s for s in self.plan.steps])
         self.last: CycleStats | None = None
@@ -236,16 +244,29 @@ class WalkingController(Controller):
             self._last_sensor_tick = telemetry.sensor.tick
         if t >= window_start and force is not None and fresh:
             self._touch_run = self._touch_run + 1 if force > TOUCHDOWN_FORCE_N else 0
-        detected = self._touch_run >= TOUCHDOWN_SAMPLES
+        if self._detected_s is None and self._touch_run >= TOUCHDOWN_SAMPLES:
+            self._detected_s = t
+        detected = self._detected_s is not None
         late = t >= st.t_touch_s + TOUCHDOWN_LATE_S
-        if detected or late:
-            self.root = st.swing
+        if (detected and t >= st.t_touch_s) or late:
             self._t_touch = t
             self._next += 1
             self._touch_run = 0
-            self.walk.touchdown_s.append(t if detected else None)
+            self.walk.touchdown_s.append(self._detected_s)
+            self._detected_s = None
             if not detected:
                 self.walk.by_clock += 1
+
+    def _roles(self, telemetry: Telemetry | None, t: float) -> tuple[float, float]:
+        """Touch-down, then the (left, right) load shares at plan time ``t``; the model's
+        root moves to the landed foot once it carries more than half (module doc)."""
+        self._touchdown(telemetry, t)
+        shares = self._shares(t)
+        if self._next > 0:
+            landed = self.plan.steps[self._next - 1].swing
+            if shares[landed] > 0.5:
+                self.root = landed
+        return shares
 
     def _torques(self, row: int, root: int, q_des: FloatArray, w_des: FloatArray,
                  wdot_des: FloatArray, q: FloatArray | None = None,
@@ -298,9 +319,8 @@ class WalkingController(Controller):
                 obs.update(measured, fresh, self._accel)
         elif obs.initialised:
             obs.update(obs.angle, fresh, self._accel)
-        self._touchdown(telemetry, t)
+        shares = self._roles(telemetry, t)
         root = self.root
-        shares = self._shares(t)
         other_share = shares[1 - root]
         q_des, w_des, wdot_des = plan.root_states(row, root)
         if obs.initialised:

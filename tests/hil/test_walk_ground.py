@@ -80,6 +80,42 @@ def test_same_walk_and_seed_give_the_same_bytes(tmp_path: Path) -> None:
     assert c != a
 
 
+#: Round-off-sized kicks of the hip's forward speed (m/s) at 1.2 s (the first step's swing).
+KICKS_M_PER_S = (1e-12, -1e-12)
+#: How far a kicked walk's per-step figures may stray from the unkicked one's: measured
+#: at most 0.013 m (ZMP margin, any step) and 0.007 s (the full steps' double support)
+#: over kicks of +-1e-12, 3e-12 and +-1e-9 m/s (0.005 m and 0.003 s for these two).
+MARGIN_SPREAD_M, DOUBLE_SUPPORT_SPREAD_S = 0.02, 0.02
+
+
+@pytest.mark.slow
+def test_the_walk_is_robust_to_round_off(walk: RunResult, tmp_path: Path) -> None:
+    """A kick of 1e-12 m/s to the hip's speed (the size of the plant's round-off) must not
+    decide the walk: the touch-down detection's instant is itself sensitive (the foot meets
+    the floor tangentially), so neither the weight transfer's timing nor the model's root
+    may follow it (docs/control.md, "Touch-down from the sensor unit"). Every kicked walk
+    passes its criteria, its closing step included, with every step's ZMP margin and double
+    support near the unkicked walk's."""
+    from plant.walking_integrator import WX_BASE_RATE
+
+    base = walk.summary["walk"]["per_step"]
+    for i, kick in enumerate(KICKS_M_PER_S):
+        def setup(bench: object, kick: float = kick) -> None:
+            def act(_t: int) -> None:
+                bench.plant.x[WX_BASE_RATE] += kick  # type: ignore[attr-defined]
+            bench.sched.at(bench.t_release_ns + 1_200_000_000, act)  # type: ignore[attr-defined]
+
+        run = run_scenario(load_scenario(WALK), tmp_path / str(i), plots=False, setup=setup)
+        assert run.passed, [v for v in run.summary["criteria"] if not v["passed"]]
+        steps = run.summary["walk"]["per_step"]
+        assert len(steps) == len(base) == 12
+        for a, b in zip(steps, base, strict=True):
+            assert abs(a["zmp_margin_m"] - b["zmp_margin_m"]) < MARGIN_SPREAD_M, (kick, a, b)
+        for a, b in zip(steps[:-1], base[:-1], strict=True):  # the closing one: to the end
+            assert abs(a["double_support_time_s"] - b["double_support_time_s"]) \
+                < DOUBLE_SUPPORT_SPREAD_S, (kick, a, b)
+
+
 # --- over a pty against lucy-hil serve (tests/hil/test_serve.py's machinery) -----------------
 #: Attempts of the real-time walk (test_serve.py runs the paper's 0.58 s up to 3 times;
 #: a walk is 10.6 s and serve's log of it takes tens of seconds to write).

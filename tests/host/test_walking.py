@@ -146,3 +146,60 @@ def test_auto_pm_holds_every_phase() -> None:
     for p, lo, hi in zip(walk.pm.pm_pa, walk.pm.low_pa, walk.pm.high_pa, strict=True):
         assert lo - 1e-6 <= p <= hi + 1e-6
     assert math.isfinite(sum(walk.pm.pm_pa))
+
+
+# --- the controller's touch-down and roles (host_pc.walking_control) ------------------------
+def _walking_controller() -> object:
+    from hil_tests.pytest_plugin import SCENARIOS
+    from hil_tests.scenario import load_scenario
+    from hil_tests.spec import build_host, spec_from_scenario
+    return build_host(spec_from_scenario(load_scenario(SCENARIOS / "walk_ground.toml")))[1]
+
+
+def _sensor(tick: int, left_n: float, right_n: float) -> object:
+    from types import SimpleNamespace
+
+    from bus import regmap
+
+    def word(force_n: float) -> int:
+        return int(round(force_n / regmap.N_PER_FORCE_LSB)) & 0xFFFF
+
+    return SimpleNamespace(sensor=SimpleNamespace(tick=tick, fy_left=word(left_n),
+                                                  fy_right=word(right_n)))
+
+
+def test_an_early_touch_down_waits_for_the_plan_and_the_root_for_half_the_weight() -> None:
+    """The right foot's force 50 ms before its planned touch-down: detected then (the
+    statistic), but the weight transfer starts at the planned instant, on the plan's
+    share, and the model's root moves to the right foot only once it carries more than
+    half; a step without force follows the clock 20 ms late."""
+    from host_pc.walking_control import TOUCHDOWN_LATE_S
+    c = _walking_controller()
+    plan = c.plan  # type: ignore[attr-defined]
+    st = plan.steps[0]
+    dt = plan.period_s
+    k0 = int(round((st.t_touch_s - 0.05) / dt))
+    k_mid = int(round((st.t_touch_s + st.t_end_s) / 2 / dt))
+    seen = []
+    for k in range(k0 - 10, k_mid + 20):
+        t = k * dt
+        shares = c._roles(_sensor(k, 300.0, 50.0 if k >= k0 else 0.0), t)  # type: ignore[attr-defined]
+        seen.append((t, c._next, c.root, shares[RIGHT]))  # type: ignore[attr-defined]
+    assert c.walk.touchdown_s[0] == pytest.approx((k0 + 1) * dt)  # type: ignore[attr-defined]
+    for t, nxt, root, right in seen:
+        if t < st.t_touch_s:
+            assert nxt == 0 and root == LEFT and right == 0.0
+        else:
+            assert nxt == 1
+            row = int(round(t / dt))
+            assert right == pytest.approx(1.0 - plan.other_share[row], abs=0.01)
+            assert root == (RIGHT if right > 0.5 else LEFT), (t, right)
+    assert seen[-1][2] == RIGHT
+    # the next step's foot never touches: the clock, TOUCHDOWN_LATE_S after its plan
+    nxt = plan.steps[1]
+    k = k_mid + 20
+    while c._next == 1:  # type: ignore[attr-defined]
+        c._roles(_sensor(k, 0.0, 300.0), k * dt)  # type: ignore[attr-defined]
+        k += 1
+    assert (k - 1) * dt == pytest.approx(nxt.t_touch_s + TOUCHDOWN_LATE_S, abs=dt)
+    assert c.walk.by_clock == 1 and c.walk.touchdown_s[1] is None  # type: ignore[attr-defined]
