@@ -116,8 +116,7 @@ def rk4_floor_s(plant: Any, steps: int) -> float:
     the plant's arithmetic sets (the LucyPlant's internals; None for another)."""
     x = plant.x.copy()
     t = plant.t_ns - plant.t_ns % plant._step_ns
-    args = (plant._step_ns, plant._packed, plant._packed_c, plant._valves,
-            plant._supply_abs_pa)
+    args = (plant._packed.copy(), plant._packed_c)  # the step, supply and valves inside
     plant._rk4(x.copy(), t, t + plant._step_ns, *args)  # compiled and loaded
     c0 = time.process_time()
     done = plant._rk4(x, t, t + steps * plant._step_ns, *args)
