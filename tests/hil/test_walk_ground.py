@@ -146,10 +146,9 @@ def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path,
     import signal
     import time
 
-    from hil_tests.host_run import HostRunResult, run_host_over_link
+    from hil_tests.host_run import HostRunResult
     from tests.hil import test_serve
     from tests.hil.test_serve import (
-        HOST_REALTIME,
         RESTAND_WAIT_S,
         SERVE_REALTIME,
         START_TIMEOUT_S,
@@ -157,6 +156,7 @@ def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path,
         _figures,
         _read_until,
         _stop,
+        host_attempts,
         kept_real_time,
     )
     # serve writes its log of every session when it stops: ten seconds a session here
@@ -167,14 +167,7 @@ def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path,
     try:
         _head, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
         url = line.split("host URL:")[1].strip()
-        while len(attempts) < WALK_ATTEMPTS:
-            if attempts:
-                time.sleep(RESTAND_WAIT_S)  # the robot goes back on its stand
-            attempts.append(run_host_over_link(load_scenario(WALK),
-                                               tmp_path / f"host{len(attempts)}", url=url,
-                                               **HOST_REALTIME))
-            if attempts[-1].passed:
-                break
+        attempts = host_attempts(url, WALK, tmp_path, WALK_ATTEMPTS)
         time.sleep(RESTAND_WAIT_S)
         _stop(serve, signal.SIGINT)
     finally:
