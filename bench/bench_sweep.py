@@ -2,8 +2,8 @@
 
     ./dev python bench/bench_sweep.py [--workers K] [--repeat R] [--cases N] [--no-dask]
 
-Each repetition runs the same N-case sweep (the paper scenario, host model's mass
-and inertia errors in a Latin hypercube of +-15 %) into fresh folders on 1 local
+Each repetition runs the same N-case sweep (the paper scenario with pm "auto",
+host model's mass and inertia errors in a Latin hypercube of +-15 %) into fresh folders on 1 local
 worker and on K, timed from the call to the last results file (worker start-up,
 results.csv and the report included) and, apart, the cases alone (pool start-up
 and the cases), and checks that both give byte-identical results.csv. Then, unless
@@ -38,7 +38,9 @@ PAYLOAD_BYTES = 20_000  #: about one summary.json
 
 
 def _plan(n: int) -> SweepPlan:
-    return plan_sweep(SCENARIO_DIR / "paper_single_support.toml",
+    # pm "auto": at the paper's 2 bar the planner refuses the cases whose model asks
+    # the stance knee for more than its band gives (docs/sweeps.md, the worked study)
+    return plan_sweep(SCENARIO_DIR / "paper_auto_pm.toml",
                       ["model_errors.mass=-0.15:0.15", "model_errors.inertia=-0.15:0.15"],
                       samples=n, seed=2005)
 
