@@ -66,6 +66,7 @@ import numpy as np
 
 from hil_tests.scenario import Scenario, parse_scenario, read_scenario_file
 from hil_tests.verdicts import criterion_results, exact_text
+from host_pc.port import factory_file
 from lucy_hil import __version__
 from lucy_hil.errors import LucyHilError, ParameterError, ScenarioError
 
@@ -353,21 +354,12 @@ def controller_source(name: str | None) -> str | None:
     (the scenario's check says so)."""
     if not name:
         return None
-    module = name.partition(":")[0]
-    if module.endswith(".py") or "/" in module:
-        path = Path(module)
-    else:
-        if module.split(".")[0] in CODE_PACKAGES:
-            return None  # in code_version()
-        try:
-            spec = importlib.util.find_spec(module)
-        except (ImportError, ValueError):
-            return None
-        if spec is None or spec.origin is None or not spec.has_location:
-            return None
-        path = Path(spec.origin)
+    module = name.rpartition(":")[0]
+    if module.split(".")[0] in CODE_PACKAGES:
+        return None  # in code_version()
+    path = factory_file(name)
     try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
+        return None if path is None else hashlib.sha256(path.read_bytes()).hexdigest()
     except OSError:
         return None
 

@@ -94,6 +94,27 @@ def load_controller(name: str) -> ControllerFactory:
     return load_factory(name)  # type: ignore[return-value]
 
 
+def _names_a_file(module_name: str) -> bool:
+    """``path/to/file.py`` rather than ``package.module`` (:func:`load_factory`'s rule)."""
+    return module_name.endswith(".py") or "/" in module_name
+
+
+def factory_file(name: str) -> Path | None:
+    """The source file the factory ``name`` (:func:`load_factory`'s forms) comes from,
+    found without importing anything; None when it cannot be found (load_factory then
+    says why)."""
+    module_name = name.rpartition(":")[0]
+    if _names_a_file(module_name):
+        return Path(module_name)
+    try:
+        spec = importlib.util.find_spec(module_name)
+    except (ImportError, ValueError):
+        return None
+    if spec is None or spec.origin is None or not spec.has_location:
+        return None
+    return Path(spec.origin)
+
+
 def load_factory(name: str, what: str = "controller",
                  takes: str = "a factory taking a host_pc.port.HostContext") -> Callable[..., Any]:
     """A callable named ``"package.module:attribute"`` or ``"path/to/file.py:attribute"``
@@ -103,7 +124,7 @@ def load_factory(name: str, what: str = "controller",
     if not sep or not module_name or not attr:
         raise ParameterError(f"{what} {name!r}: give it as package.module:factory or "
                              f"path/to/file.py:factory")
-    if module_name.endswith(".py") or "/" in module_name:
+    if _names_a_file(module_name):
         path = Path(module_name)
         if not path.is_file():
             raise ParameterError(f"{what} {name!r}: no such file {path}")
