@@ -38,8 +38,8 @@ DBC = Path(__file__).parents[2] / "bus" / "lucy.dbc"
 #: CAN FD at 1/10 Mbit/s: 2 kHz loads it to ~95 % (accepted, with a BusLoadWarning);
 #: 5 Mbit/s would be refused (~157 %).
 CAN_URL = "can://virtual/{}?fd=1&data_bitrate=10000000"
-#: 6 Mbaud (the default): 70 % of the line at 2 kHz; 4.28 Mbaud is the least that fits
-#: (protocol 2.0's telemetry, with the sensor unit's feet forces).
+#: 8 Mbaud (the default, bus.params.SERIAL_DEFAULT_BAUD): 2 kHz loads it to 53.5 %;
+#: 4.28 Mbaud is the least that fits (protocol 2.0's telemetry, with the feet's forces).
 SERIAL_URL = "serial://pty"
 #: Tolerances against the emu:// run. The links differ only in when the gateway touches
 #: the DPRAMs inside a period: the FX2's 8051 checks the OUT frame for 66 us first, the CAN
