@@ -191,7 +191,7 @@ def run_walking(duration_s: float) -> tuple[WalkingPlant, float, float, float]:
         theta, rate = plant.joint_angles_rad(), plant.joint_rates_rad_s()
         worst_deg = max(worst_deg, float(np.degrees(np.abs(ref - theta)).max()))
         out = delta_p.compute(theta, tau0 + KP_NM_PER_RAD * (ref - theta) - KD_NM_S_PER_RAD * rate)
-        ports = valve_port(plant.x[12:24], _interleave(out.p1_des_pa, out.p2_des_pa))
+        ports = valve_port(plant.x[IX_P], _interleave(out.p1_des_pa, out.p2_des_pa))
         start_s, start_cpu_s = time.perf_counter(), time.process_time()
         for joint, port in enumerate(ports):
             plant.command_valves(t, joint, port)
