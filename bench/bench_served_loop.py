@@ -160,7 +160,7 @@ def main() -> int:
                     help="measure N request -> reply round trips (IDENT_REQUEST, one every "
                     "0.5..1 ms at a random phase) instead of running a host")
     ap.add_argument("--no-serve-log", action="store_true",
-                    help="serve without --out (no run log written while serving)")
+                    help="serve with --no-log (no run log written while serving)")
     ap.add_argument("--cpu-pair", default="none", metavar="S,H",
                     help="CPUs for serve and the host (SCHED_FIFO 20 each); default 'none': "
                     "affinity and scheduling left alone")
@@ -184,7 +184,8 @@ def main() -> int:
         [sys.executable, "-m", "hil_tests.cli", "serve", str(path), "--link", args.link,
          # --repeat: until this script stops it (SIGINT), however long the runs take
          "--duration", str(SERVE_UNTIL_STOPPED_S if args.repeat else args.duration + 30),
-         *(() if args.no_serve_log else ("--out", str(out / "serve"))), *rt_serve],
+         *(("--no-log",) if args.no_serve_log else ("--out", str(out / "serve"))),
+         *rt_serve],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         url = _wait_for_line(serve, "host URL:", 60).split("host URL:")[1].strip()

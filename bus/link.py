@@ -311,24 +311,27 @@ class Link(ABC):
         frames = self.recv_all()
         return frames[-1] if frames else None
 
-    def recv_latest_image(self) -> ImageFrame | None:
-        """:meth:`recv_latest` as a word image: the newest reply already received
-        (older ones are discarded, every one counted and checked as by :meth:`recv`),
-        its words in a uint16 array and no message objects built."""
+    def recv_all_images(self) -> list[ImageFrame]:
+        """:meth:`recv_all` as word images: every reply already received, without
+        waiting (each counted and checked as by :meth:`recv`), its words in a uint16
+        array and no message objects built."""
         self._check_open()
-        newest: ImageFrame | None = None
-        if self._ready:  # decoded by an earlier recv() and not taken
-            frame = self._ready[-1]
-            self._ready.clear()
+        out: list[ImageFrame] = []
+        for frame in self._ready:  # decoded by an earlier recv() and not taken
             spec = spec_of(frame.msg)
-            newest = ImageFrame(frame.seq, int(spec.mtype),
-                                np.array(spec.image(frame.msg), np.uint16), frame.t_ns)
+            out.append(ImageFrame(frame.seq, int(spec.mtype),
+                                  np.array(spec.image(frame.msg), np.uint16), frame.t_ns))
+        self._ready.clear()
         feed = self.endpoint.feed_images
         while (unit := self._read_unit(0)) is not None:
-            frames = feed(unit, self._unit_t_ns())
-            if frames:
-                newest = frames[-1]
-        return newest
+            out += feed(unit, self._unit_t_ns())
+        return out
+
+    def recv_latest_image(self) -> ImageFrame | None:
+        """:meth:`recv_latest` as a word image: the newest reply already received
+        (older ones are discarded; :meth:`recv_all_images`)."""
+        frames = self.recv_all_images()
+        return frames[-1] if frames else None
 
     def exchange(self, msg: Message, timeout_s: float = 0.05) -> Frame:
         """Send ``msg`` and return the reply that answers it; older replies are

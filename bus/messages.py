@@ -34,6 +34,9 @@ from enum import IntEnum
 from functools import cached_property
 from typing import Any, NamedTuple
 
+import numpy as np
+from numpy.typing import NDArray
+
 from bus import regmap
 from bus.errors import UnitError
 
@@ -297,6 +300,23 @@ class MessageSpec:
         sl = self.image_slices
         return self._builder(image[0], image[1], tuple(image[s] >> 8 for s, _, _ in sl),
                              [image[a:b] for _, a, b in sl])
+
+    @cached_property
+    def _signed_words(self) -> NDArray[np.bool_]:
+        """Per image word: whether it holds a signed register (ack, flags and block heads
+        do not)."""
+        mask = np.zeros(self.image_len, np.bool_)
+        for (_, a, b), signed in zip(self.image_slices, self.signed, strict=True):
+            mask[a:b] = signed
+        return mask
+
+    def message_of_words(self, words: NDArray[np.uint16]) -> Message:
+        """The message of a received word image (:class:`ImageFrame`'s uint16 words,
+        signed registers in two's complement): :meth:`build_image` of its typed values."""
+        typed = np.asarray(words, np.uint16).astype(np.int64)
+        mask = self._signed_words
+        typed[mask] = np.asarray(words, np.uint16)[mask].view(np.int16)
+        return self.build_image(typed.tolist())
 
     def image(self, msg: Any) -> tuple[int, ...]:
         """The uint16 word image of ``msg`` (a message of this type)."""

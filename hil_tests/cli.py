@@ -456,6 +456,9 @@ def _serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="log folder: run.mcap, serve.json, bus.log for CAN "
                         "(default: out/serve-<scenario name>)")
+    parser.add_argument("--no-log", action="store_true",
+                        help="write no log folder (no run.mcap, no serve.json): serve's "
+                        "figures are printed at the end only")
     _can_arguments(parser)
     _live_argument(parser, "paced by the wall clock (the loop only queues the rows)")
     _realtime_arguments(parser, "the serving loop")
@@ -471,12 +474,17 @@ def _serve(args: argparse.Namespace) -> int:
     from hil_tests.runlog import check_output_dir
     from hil_tests.scenario import load_scenario
     from hil_tests.serve import ServedRobot, check_duration
+    from lucy_hil.errors import ParameterError
 
     _check_realtime(args)
     check_duration(args.duration, "--duration")
     scenario = load_scenario(args.scenario, seed=args.seed)
-    out = f"out/serve-{scenario.name}" if args.out is None else args.out
-    check_output_dir(out)  # before the warm-up; marked in progress when serving starts
+    if args.no_log and args.out is not None:
+        raise ParameterError("--no-log and --out exclude each other")
+    out = None if args.no_log else (f"out/serve-{scenario.name}" if args.out is None
+                                    else args.out)
+    if out is not None:
+        check_output_dir(out)  # before the warm-up; marked in progress when serving starts
     listeners = _can_outputs(args, args.link)
     with _compile_notice("serve"):  # the warm-up calls every kernel once
         robot = ServedRobot(scenario, args.link, bind=args.bind)
@@ -533,7 +541,8 @@ def _serve(args: argparse.Namespace) -> int:
     if trace_tap is not None:
         report.files.append(trace_tap.path)
     print(report.format(), flush=True)
-    print(f"lucy-hil serve: wrote {', '.join(str(f) for f in report.files)}", flush=True)
+    if report.files:
+        print(f"lucy-hil serve: wrote {', '.join(str(f) for f in report.files)}", flush=True)
     return EXIT_OK
 
 

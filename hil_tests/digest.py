@@ -3,10 +3,10 @@
 Two digests describe a run:
 
 - ``log_sha256``: the sha256 of ``run.mcap``'s bytes. Besides the recorded
-  numbers it depends on the MCAP writer (``mcap``), the zstd compressor
-  (``zstandard`` and the libzstd it bundles: a new release may pick other
-  matches, other bytes, the same data) and the lucy-hil version (the MCAP
-  header's library field).
+  numbers it depends on the MCAP writer and its zstd compressor (``foxglove-sdk``:
+  a new release may pick other matches, other bytes, the same data; its version
+  is the MCAP header's library field), the JSON encoder (``orjson``) and the
+  lucy-hil version (the metadata record).
 - ``data_sha256`` (:func:`data_sha256`): a sha256 over the recorded signal
   arrays themselves, in a canonical order and dtype, so it depends on the
   numbers only, not on how a library happens to encode them.
@@ -49,7 +49,7 @@ _CANONICAL_NAN = np.float64(np.nan)
 
 #: Distributions whose versions the fingerprint records: the numerical stack and
 #: (for ``log_sha256`` only) the log's encoders.
-FINGERPRINT_PACKAGES = ("numpy", "numba", "llvmlite", "scipy", "mcap", "zstandard")
+FINGERPRINT_PACKAGES = ("numpy", "numba", "llvmlite", "scipy", "foxglove-sdk", "orjson")
 #: CPU features that change the machine code LLVM may emit for the numba kernels
 #: (vector width, fused multiply-add) or the libm / OpenBLAS / numpy variant chosen.
 CPU_FEATURES = ("sse4.2", "avx", "avx2", "fma", "fma4", "avx512f", "avx512dq", "avx512vl",
@@ -59,7 +59,7 @@ CPU_FEATURES = ("sse4.2", "avx", "avx2", "fma", "fma4", "avx512f", "avx512dq", "
 #: for generic, haswell, x86-64 and znver5, docs/testbench.md "Digests"; the features
 #: stay in, as they also stand for what libm and OpenBLAS pick). Two fingerprints
 #: that differ only here are expected to give the same ``data_sha256``.
-NOT_NUMERIC_FIELDS = ("mcap", "zstandard", "cpu_model", "llvm_cpu")
+NOT_NUMERIC_FIELDS = ("foxglove-sdk", "orjson", "cpu_model", "llvm_cpu")
 
 
 def _canonical(name: str, column: NDArray[Any]) -> NDArray[Any]:

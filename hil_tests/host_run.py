@@ -36,7 +36,7 @@ wake-up latency (p50/p99/max, histogram) and compute time.
 from __future__ import annotations
 
 import gc
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +45,7 @@ import numpy as np
 
 from bus import messages, regmap
 from bus.link import Link, open_link, parse_url
+from bus.messages import Frame, ImageFrame
 from firmware_py.params import AdcParams
 from hil_tests.recorder import FAULT_EVENT, Recorder
 from hil_tests.recording import HostSignals, RunRecording, TelemetrySignals
@@ -107,6 +108,13 @@ class HostRunResult:
 class _TapLink:
     """The link as :class:`LinkCycle` sees it; keeps the newest frame it read.
 
+    Both of :class:`LinkCycle`'s paths: word images (``recv_latest_image`` /
+    ``send_image``, the shipped controller: no message objects in the loop) and
+    messages (``recv_latest`` / ``send``, a controller without ``step_image``).
+    :attr:`last` is the newest :class:`~bus.messages.ImageFrame` or
+    :class:`~bus.messages.Frame`; :func:`telemetry_message` makes a message of either
+    after the loop.
+
     ``first``: the start-up's last reply, handed out at period 0 when nothing newer
     arrived (the observer starts from it rather than from the plan).
     """
@@ -128,12 +136,13 @@ class _TapLink:
     def stats(self) -> Any:
         return self.link.stats
 
-    def recv_latest(self) -> Any:
-        frames = self.link.recv_all()
-        for f in frames:  # period 0's reply may come with a newer one: note its sample
-            if (self.first_seq is not None and isinstance(f.msg, messages.Telemetry)
-                    and f.msg.ack == self.first_seq):
-                self._stand_tick = f.msg.sensor.tick
+    def _took(self, frames: Sequence[Any]) -> Any:
+        """Note period 0's reply among ``frames`` (it may come with a newer one: its
+        sensor sample marks replies measured on the stand); the newest is :attr:`last`."""
+        for f in frames:
+            ack, tick = _ack_tick(f)
+            if self.first_seq is not None and ack == self.first_seq:
+                self._stand_tick = tick
         self.last = frames[-1] if frames else None
         if self._first is not None:
             if self.last is None:
@@ -141,12 +150,29 @@ class _TapLink:
             self._first = None
         return self.last
 
-    def send(self, msg: Any) -> int:
-        seq = self.link.send(msg)
+    def recv_latest(self) -> Any:
+        return self._took(self.link.recv_all())
+
+    def recv_latest_image(self) -> Any:
+        last = self._took(self.link.recv_all_images())
+        if isinstance(last, Frame):  # the start-up's reply, handed out at period 0
+            spec = messages.spec_of(last.msg)
+            last = ImageFrame(last.seq, int(spec.mtype),
+                              np.array(spec.image(last.msg), np.uint16), last.t_ns)
+            self.last = last
+        return last
+
+    def _sent(self, seq: int) -> int:
         if self.first_seq is None:
             self.first_seq = seq
         self.last_seq = seq
         return seq
+
+    def send(self, msg: Any) -> int:
+        return self._sent(self.link.send(msg))
+
+    def send_image(self, mtype: messages.MsgType, image: Any) -> int:
+        return self._sent(self.link.send_image(mtype, image))
 
     def classify(self, previous_seq: int | None) -> None:
         """Count what this period's telemetry answered (:attr:`replies`);
@@ -157,21 +183,49 @@ class _TapLink:
             return
         if frame is None:
             self.replies["none"] += 1
-        elif getattr(frame.msg, "ack", None) == previous_seq:
+        elif _ack_tick(frame)[0] == previous_seq:
             self.replies["previous_request"] += 1
         else:
             self.replies["older"] += 1
 
-    def on_stand(self, msg: Any) -> bool:
+    def on_stand(self, frame: Any) -> bool:
         """Whether a reply was measured while the stand held the robot: it answers a
         request from before period 1 (``serve`` lets go when period 0's setpoints
         arrive, after their reply's telemetry was read), or it carries the same sensor
         sample as period 0's reply (a lagging robot served later requests at the same
         instant, before any sensor interrupt)."""
-        if self.first_seq is None or not isinstance(msg, messages.Telemetry):
+        ack, tick = _ack_tick(frame)
+        if self.first_seq is None or ack is None:
             return True
-        d = (msg.ack - self.first_seq) % (1 << 16)
-        return d == 0 or d >= 1 << 15 or msg.sensor.tick == self._stand_tick
+        d = (ack - self.first_seq) % (1 << 16)
+        return d == 0 or d >= 1 << 15 or tick == self._stand_tick
+
+
+_TELEMETRY_SPEC = messages.SPECS[messages.MsgType.TELEMETRY]
+#: Image index of the sensor unit's TM_TICK in a TELEMETRY reply.
+_SENSOR_TICK_WORD = (_TELEMETRY_SPEC.image_slices[-1][1]
+                     + _TELEMETRY_SPEC.names[-1].index("TM_TICK"))
+
+
+def _ack_tick(frame: Any) -> tuple[int | None, int | None]:
+    """(ack, the sensor unit's tick) of a TELEMETRY reply, a :class:`Frame` or an
+    :class:`ImageFrame`; (None, None) for anything else."""
+    if isinstance(frame, ImageFrame):
+        if frame.mtype != messages.MsgType.TELEMETRY:
+            return None, None
+        return int(frame.image[0]), int(frame.image[_SENSOR_TICK_WORD])
+    msg = getattr(frame, "msg", None)
+    if not isinstance(msg, messages.Telemetry):
+        return None, None
+    return msg.ack, msg.sensor.tick
+
+
+def telemetry_message(frame: Any) -> Any:
+    """The message of a frame :class:`_TapLink` kept (of an image: made from its words);
+    None for none."""
+    if isinstance(frame, ImageFrame):
+        return messages.SPECS[messages.MsgType(frame.mtype)].message_of_words(frame.image)
+    return None if frame is None else frame.msg
 
 
 def identify(link: Link, timeout_s: float = IDENTIFY_TIMEOUT_S) -> messages.Identity:
@@ -300,14 +354,15 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
             previous = tap.last_seq
             stats = cycle(k)  # re-homing configuration included
             tap.classify(previous)
-            msg = tap.last.msg if tap.last is not None else None
-            rows.append((k, msg, stats.tau_nm if stats is not None else None, observed(),
-                         tap.on_stand(msg)))
+            frame = tap.last  # its message is made after the loop
+            rows.append((k, frame, stats.tau_nm if stats is not None else None, observed(),
+                         tap.on_stand(frame)))
 
         loop = RealTimeLoop(PERIOD_NS, cpu=cpu, rt_priority=rt_priority, pause_gc=False)
         if on_start is not None:
             on_start()
         report = loop.run(work, duration_ns)
+        rows[:] = [(k, telemetry_message(f), tau, a, st) for k, f, tau, a, st in rows]
         return ident, report, link.stats, {"replies": dict(tap.replies),
                                            "identify_attempts": link.identify_attempts}
 

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from hil_tests.recorder import SIGNALS, TIME_COLUMN, RunEvent
-from hil_tests.runlog import RunLog
+from hil_tests.runlog import FoxgloveSink, RunLog
 from hil_tests.scene import RobotScene
 from lucy_hil.errors import ParameterError
 from plant.params import BodyParams
@@ -69,25 +69,6 @@ def _foxglove() -> Any:
     except ImportError as exc:  # pragma: no cover - a runtime dependency
         raise ParameterError(f"--live needs the foxglove-sdk package: {exc}") from None
     return foxglove
-
-
-class _FoxgloveSink:
-    """foxglove-sdk channels as a :class:`hil_tests.runlog.LogSink`."""
-
-    def __init__(self, foxglove: Any, context: Any) -> None:
-        self.foxglove = foxglove
-        self.context = context
-        self.channels: list[Any] = []
-
-    def channel(self, topic: str, schema_name: str, schema: bytes) -> int:
-        fg = self.foxglove
-        self.channels.append(fg.Channel(
-            topic, schema=fg.Schema(name=schema_name, encoding="jsonschema", data=schema),
-            message_encoding="json", context=self.context))
-        return len(self.channels) - 1
-
-    def message(self, channel_id: int, t_ns: int, data: bytes, sequence: int) -> None:
-        self.channels[channel_id].log(data, log_time=t_ns)
 
 
 class LiveView:
@@ -118,7 +99,7 @@ class LiveView:
                                           capabilities=[Capability.Time])
         except Exception as exc:  # the port is taken, ...
             raise ParameterError(f"--live: cannot serve on {HOST}:{port}: {exc}") from None
-        self._sink = _FoxgloveSink(fg, self.context)
+        self._sink = FoxgloveSink(self.context)
         self.log = RunLog(self._sink, joint_names, groups=groups,
                           scene=RobotScene(body, configuration))
         self._events = events or (lambda: ())

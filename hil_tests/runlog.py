@@ -21,14 +21,18 @@ series topics        periodic statistics a caller hands in (:meth:`RunLog.write_
 Per-joint values are objects keyed by joint name, per-muscle values objects
 ``{"<joint>": {"front": .., "rear": ..}}`` (so a Foxglove plot path reads
 ``/plant.p_pa.stance_knee.front``); NaN is written as null. One metadata
-record ``lucy_hil.run`` names the scenario, seed and joints.
+record ``lucy_hil.run`` names lucy-hil's version, the scenario, seed and joints.
 
 The same channels stream live to Foxglove (:mod:`hil_tests.live`): a
 :class:`RunLog` writes to a :class:`LogSink`, an MCAP file or a WebSocket server.
 
-Determinism: nothing from the wall clock or the host enters the file (the
-MCAP library field is ``lucy-hil <version>``), so identical inputs give
-identical bytes. Files are written under a temporary name and renamed when
+Writing: foxglove-sdk's MCAP writer (Rust; zstd chunks compressed in the
+writing thread) and orjson for the messages: about 2.5x faster than the
+plain-Python ``mcap`` writer with ``json`` (``lucy-hil serve``'s log helper runs
+all along). Determinism: nothing from the wall clock or the host enters the
+file (the MCAP library field names foxglove-sdk's version, the metadata record
+lucy-hil's), so identical inputs give identical bytes with the same
+foxglove-sdk and orjson versions (the summary's ``environment``). Files are written under a temporary name and renamed when
 complete (:class:`AtomicFile`): an interrupted run leaves no truncated log.
 
 Output folders (:func:`begin_output`, :func:`end_output`): a run first checks
@@ -55,8 +59,10 @@ from types import TracebackType
 from typing import IO, Any, Protocol, Self
 
 import can
+import foxglove
 import numpy as np
-from mcap.writer import CompressionType, Writer
+import orjson
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from numpy.typing import NDArray
 
 from hil_tests.recorder import (
@@ -79,6 +85,14 @@ NS_PER_S = 1_000_000_000
 #: Schema name prefix of our channels.
 SCHEMA_PREFIX = "lucy_hil."
 _JSON_SEPARATORS = (",", ":")
+#: Messages are encoded by orjson (compact; NaN and inf as null; numpy scalars and arrays
+#: as numbers and lists).
+_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+#: The MCAP writer's options (foxglove-sdk's Rust writer): zstd chunks compressed in the
+#: writing thread (no worker threads: the same bytes every time, and nothing competes
+#: with a real-time loop), no profile.
+MCAP_OPTIONS = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_threads=0,
+                                profile="")
 
 
 # --- atomic files ----------------------------------------------------------------------------
@@ -379,20 +393,14 @@ _WARNING_KINDS = frozenset({FAULT_EVENT, "safe_state_entry"})
 
 
 def _py_columns(arrays: Mapping[str, NDArray[Any]], start: int, stop: int) -> dict[str, list[Any]]:
-    """Rows ``start:stop`` of each signal as Python lists, NaN and inf as None."""
+    """Rows ``start:stop`` of each signal as Python lists."""
     cols: dict[str, list[Any]] = {}
     for s in SIGNALS:
         a = arrays.get(s.name)
         if a is None:  # an optional signal not recorded
             width = (s.width,) if s.width else ()
             a = np.full((len(arrays[TIME_COLUMN]), *width), np.nan)
-        a = a[start:stop]
-        if a.dtype.kind == "f" and not np.isfinite(a).all():
-            obj = a.astype(object)
-            obj[~np.isfinite(a)] = None
-            cols[s.name] = obj.tolist()
-        else:
-            cols[s.name] = a.tolist()
+        cols[s.name] = a[start:stop].tolist()  # NaN and inf: orjson writes null
     return cols
 
 
@@ -430,27 +438,28 @@ class LogSink(Protocol):
     def channel(self, topic: str, schema_name: str, schema: bytes) -> int:
         """Declare a topic with its JSON schema; its channel id."""
 
-    def message(self, channel_id: int, t_ns: int, data: bytes, sequence: int) -> None:
+    def message(self, channel_id: int, t_ns: int, data: bytes) -> None:
         """One JSON message on a declared channel at ``t_ns``."""
 
 
-class _McapSink:
-    """An MCAP writer as a :class:`LogSink` (each schema stored once)."""
+class FoxgloveSink:
+    """foxglove-sdk channels of one :class:`foxglove.Context` as a :class:`LogSink`: the
+    context's sinks (an MCAP writer, a WebSocket server) get every message. Sequence
+    numbers are foxglove's own (per channel, from 1)."""
 
-    def __init__(self, writer: Writer) -> None:
-        self.writer = writer
-        self._schemas: dict[str, int] = {}
+    def __init__(self, context: Any) -> None:
+        self.context = context
+        self.channels: list[Any] = []
 
     def channel(self, topic: str, schema_name: str, schema: bytes) -> int:
-        if schema_name not in self._schemas:
-            self._schemas[schema_name] = self.writer.register_schema(
-                name=schema_name, encoding="jsonschema", data=schema)
-        return self.writer.register_channel(topic=topic, message_encoding="json",
-                                            schema_id=self._schemas[schema_name])
+        self.channels.append(foxglove.Channel(
+            topic, schema=foxglove.Schema(name=schema_name, encoding="jsonschema",
+                                          data=schema),
+            message_encoding="json", context=self.context))
+        return len(self.channels) - 1
 
-    def message(self, channel_id: int, t_ns: int, data: bytes, sequence: int) -> None:
-        self.writer.add_message(channel_id=channel_id, log_time=t_ns, data=data,
-                                publish_time=t_ns, sequence=sequence)
+    def message(self, channel_id: int, t_ns: int, data: bytes) -> None:
+        self.channels[channel_id].log(data, log_time=t_ns)
 
 
 class RunLog:
@@ -497,7 +506,6 @@ class RunLog:
                           self._register(SCENE_TOPIC, SCENE_SCHEMA_NAME, SCENE_UPDATE_SCHEMA))
         self._series: dict[str, int] = {}
         self._series_topics = tuple(series_topics)
-        self._sequence: dict[int, int] = {}
         self._prev_safe: list[bool] | None = None
 
     def _register(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
@@ -507,10 +515,7 @@ class RunLog:
     def _add(self, channel_id: int, t_ns: int, payload: Mapping[str, Any]) -> None:
         if t_ns < 0:
             raise ParameterError(f"log time must be >= 0 ns, got {t_ns}")
-        seq = self._sequence.get(channel_id, 0)
-        self._sequence[channel_id] = seq + 1
-        data = json.dumps(payload, separators=_JSON_SEPARATORS, allow_nan=False).encode()
-        self._sink.message(channel_id, t_ns, data, seq)
+        self._sink.message(channel_id, t_ns, orjson.dumps(payload, option=_ORJSON_OPTIONS))
 
     def write_event(self, event: RunEvent) -> None:
         """One event on /events and /log."""
@@ -604,13 +609,14 @@ class RunLogWriter(RunLog, _AtomicWriter):
                  scene: RobotScene | None = None) -> None:
         self._file = AtomicFile(path)
         try:
-            self._writer = Writer(self._file.file, compression=CompressionType.ZSTD)
-            self._writer.start(profile="", library=f"lucy-hil {__version__}")
-            RunLog.__init__(self, _McapSink(self._writer), joint_names,
+            context = foxglove.Context()  # this file's channels only
+            self._writer = foxglove.open_mcap(self._file.file, context=context,
+                                              writer_options=MCAP_OPTIONS)
+            self._writer.write_metadata(SCHEMA_PREFIX + "run", {
+                "lucy_hil_version": __version__,
+                **{str(k): str(v) for k, v in (metadata or {}).items()}})
+            RunLog.__init__(self, FoxgloveSink(context), joint_names,
                             series_topics=series_topics, groups=groups, scene=scene)
-            if metadata:
-                self._writer.add_metadata(SCHEMA_PREFIX + "run",
-                                          {str(k): str(v) for k, v in metadata.items()})
         except BaseException:
             self._file.abort()
             raise
@@ -622,7 +628,7 @@ class RunLogWriter(RunLog, _AtomicWriter):
             raise ParameterError("run log already closed")
         self._closed = True
         try:
-            self._writer.finish()
+            self._writer.close()
         except BaseException:
             self._file.abort()
             raise

@@ -116,7 +116,7 @@ class RobotScene:
         L = body.links
         self.z0 = body.ankle_height_m + (0.0 if self.single
                                          else L[0].length_m + L[1].length_m)
-        self._prev: tuple[int, NDArray[np.float64]] | None = None
+        self._prev: tuple[int, NDArray[np.float64]] | None = None  # (t_ns, joint rates)
 
     def due(self, t_ns: int) -> bool:
         """Whether a row at ``t_ns`` gets a scene."""
@@ -220,12 +220,12 @@ class RobotScene:
         lateral = LEG_GAP_M / 2
         if math.isfinite(zmp_x_m):
             out["spheres"] = [self._sphere((zmp_x_m, lateral, 0.0), 0.04, _ZMP)]
-        w = np.linalg.solve(self.mechanics.rel_matrix, np.asarray(qd_joint, float))
-        prev, self._prev = self._prev, (t_ns, w)
+        w = self._absolute_rates(qd_joint)
+        prev, self._prev = self._prev, (t_ns, qd_joint)
         if not (math.isfinite(zmp_x_m) and np.isfinite(w).all()):
             return out
-        wdot = np.zeros(6) if prev is None or prev[0] >= t_ns else (w - prev[1]) / (
-            (t_ns - prev[0]) * 1e-9)
+        wdot = np.zeros(6) if prev is None or prev[0] >= t_ns else (
+            w - self._absolute_rates(prev[1])) / ((t_ns - prev[0]) * 1e-9)
         fx, fy, _ = self.mechanics.ground_reaction(q, w, wdot)
         force = math.hypot(fx, fy)
         if force > 0.0:
@@ -239,8 +239,11 @@ class RobotScene:
     def note_row(self, t_ns: int, qd_joint: NDArray[np.float64]) -> None:
         """Remember a row without a scene (its rates are the next scene's reference)."""
         if self.single:
-            w = np.linalg.solve(self.mechanics.rel_matrix, np.asarray(qd_joint, float))
-            self._prev = (t_ns, w)
+            self._prev = (t_ns, qd_joint)  # solved (eq. 9) only if the next row has a scene
+
+    def _absolute_rates(self, qd_joint: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Absolute link rates from joint rates (eq. 9)."""
+        return np.linalg.solve(self.mechanics.rel_matrix, np.asarray(qd_joint, float))
 
     def rows(self, t: Sequence[int], cols: Mapping[str, NDArray[Any]]) -> list[
             tuple[int, int, dict[str, Any]]]:

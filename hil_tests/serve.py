@@ -47,7 +47,11 @@ the robot is run up to that instant and the gateway takes it there; the
 end of a reply the kernel took in part goes out when the port is writable. A
 batch of events covers at most one period of virtual time, so the lag is
 sampled at least once a period even while the loop catches up after a stall;
-the lag is kept as a histogram (bounded memory over hours).
+the lag is kept as a histogram (bounded memory over hours). While the loop is
+more than a period behind (catching up after a stall), the 125 us poll serves
+what arrived at its virtual instants: the requests the host sent during the
+stall reach the units as the loop runs through it, rather than all at once at
+its end, after their 10 ms timeout.
 
 Logs (``out_dir``): ``run.mcap`` with the units' and the plant's signals (no
 ``/host`` channel) stamped in virtual ns since serve started; ``bus.log`` (candump) for
@@ -122,6 +126,12 @@ RECORDER_BLOCK_ROWS = 500
 #: The longest stretch of virtual time one batch of events covers: the loop reads the
 #: clock (and samples the lag) at least this often, even while it catches up.
 MAX_BATCH_NS = PERIOD_NS
+#: Further behind the wall clock than this, the loop is catching up after a stall (the
+#: VM or the machine held it): the gateway's 125 us poll serves the requests that
+#: arrived meanwhile at its virtual instants, as the loop runs through them, instead of
+#: all of them once it has caught up - which, after a stall of 10 ms, would be after
+#: the units had timed out (safe state) although the host never stopped sending.
+CATCH_UP_LAG_NS = PERIOD_NS
 
 
 def serve_schemes() -> str:
@@ -426,11 +436,14 @@ class ServedRobot(RobotFaultTarget):
     # --- events on the robot's clock -------------------------------------------------------
     #: The loop waits on the port's descriptor and serves a request when it arrives; the
     #: 125 us poll then stands aside (it would serve a request the loop has not caught up
-    #: with, at a virtual instant before it arrived).
+    #: with, at a virtual instant before it arrived) - except while the loop catches up
+    #: after a stall (:data:`CATCH_UP_LAG_NS`, module docstring "Waiting").
     _on_arrival = False
+    #: Whether the loop is more than :data:`CATCH_UP_LAG_NS` behind the wall clock.
+    _behind = False
 
     def _grid_poll(self, t: int, bus: ParallelBus) -> None:
-        if not self._on_arrival:
+        if not self._on_arrival or self._behind:
             self._poll(t, bus)
 
     def _poll(self, t: int, bus: ParallelBus) -> int:
@@ -573,7 +586,6 @@ class ServedRobot(RobotFaultTarget):
               clock_ns: Callable[[], int]) -> None:
         """Run the robot on the wall clock (module docstring, "Waiting")."""
         sched = self.sched
-        report = self.report
         bus = self.robot.bus
         gateway = self.port.gateway
         port: Any = getattr(gateway, "port", None) or getattr(gateway, "can_bus", None)
@@ -585,11 +597,9 @@ class ServedRobot(RobotFaultTarget):
                     now = end_ns
                 nxt = sched.next_event_ns()
                 if nxt is not None and nxt <= now:
-                    lag = now - nxt
-                    report.lag.add(lag)
-                    self._lag_now.add(lag)
-                    sched.run_until(min(now, nxt + MAX_BATCH_NS))
+                    self._batch(now, nxt)
                     continue
+                self._behind = False
                 if end_ns is not None and now >= end_ns:
                     break
                 if nxt is None:
@@ -611,6 +621,16 @@ class ServedRobot(RobotFaultTarget):
         finally:
             self._on_arrival = False
 
+    def _batch(self, now: int, nxt: int) -> None:
+        """Run the events due from ``nxt`` on, at most one period of them, the wall clock
+        at ``now``; the lag sampled. More than :data:`CATCH_UP_LAG_NS` behind, the
+        gateway's 125 us poll serves what arrived meanwhile."""
+        lag = now - nxt
+        self.report.lag.add(lag)
+        self._lag_now.add(lag)
+        self._behind = lag > CATCH_UP_LAG_NS
+        self.sched.run_until(min(now, nxt + MAX_BATCH_NS))
+
     def _serve_arrival(self, now: int, end_ns: int | None, bus: ParallelBus) -> None:
         """Bytes arrived at wall time ``now``: run the robot up to that instant (the
         events due first), then let the gateway serve them there."""
@@ -621,10 +641,8 @@ class ServedRobot(RobotFaultTarget):
             nxt = sched.next_event_ns()
             if nxt is None or nxt > now:
                 break
-            lag = now - nxt
-            self.report.lag.add(lag)
-            self._lag_now.add(lag)
-            sched.run_until(min(now, nxt + MAX_BATCH_NS))
+            self._batch(now, nxt)
+        self._behind = False
         if now > sched.now_ns:
             sched.run_until(now)
         self.report.requests_on_arrival += self._poll(sched.now_ns, bus)

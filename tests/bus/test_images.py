@@ -169,6 +169,54 @@ def test_recv_latest_image_is_recv_latest_as_an_image(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", sorted(FRAMINGS))
+def test_recv_all_images_is_recv_all_as_images(name: str) -> None:
+    """Every reply, in order, with the same words, sequence numbers, times and counters
+    as recv_all's messages (a reply already decoded by recv() included)."""
+    units = _stream(FRAMINGS[name](), random.Random(9), 300)
+    a, b = QueueLink(FRAMINGS[name]()), QueueLink(FRAMINGS[name]())
+    rng = random.Random(2)
+    i = taken = 0
+    while i < len(units):
+        take = rng.randrange(0, 12)
+        a.inbox.extend(units[i:i + take])
+        b.inbox.extend(units[i:i + take])
+        i += take
+        if rng.random() < 0.2:
+            f, g = a.recv(), b.recv()
+            if f is not None and g is not None:
+                a._ready.appendleft(f)
+                b._ready.appendleft(g)
+        frames, images = a.recv_all(), b.recv_all_images()
+        assert [(f.seq, int(spec_of(f.msg).mtype), f.t_ns) for f in frames] == [
+            (g.seq, g.mtype, g.t_ns) for g in images]
+        for f, g in zip(frames, images, strict=True):
+            assert np.array_equal(g.image, _image(f.msg))
+        taken += len(frames)
+    assert taken > 50 and a.stats.as_dict() == b.stats.as_dict()
+    a.close()
+    b.close()
+
+
+@pytest.mark.parametrize("name", sorted(golden.MESSAGES))
+def test_message_of_words_inverts_the_image(name: str) -> None:
+    """A received word image (signed registers in two's complement) made a message again:
+    the message it came from; and random words (negative registers among them) survive
+    image -> message -> image."""
+    msg, _ = golden.MESSAGES[name]
+    spec = spec_of(msg)
+    assert spec.message_of_words(_image(msg)) == msg
+    rng = np.random.default_rng(5)  # random words: image -> message -> image is exact
+    for _ in range(50):
+        words = rng.integers(0, 1 << 16, spec.image_len, dtype=np.uint64).astype(np.uint16)
+        words[0], words[1] = (words[0], words[1]) if spec.reply else (0, 0)
+        for s_, _a, _b in spec.image_slices:  # block heads name their unit
+            unit = spec.units[[sl[0] for sl in spec.image_slices].index(s_)]
+            words[s_] = unit | (int(words[s_]) & (0xFF00 if spec.reply else 0))
+        again = spec.message_of_words(words)
+        assert np.array_equal(_image(again), words)
+
+
+@pytest.mark.parametrize("name", sorted(FRAMINGS))
 def test_send_image_sends_what_send_does(name: str) -> None:
     a, b = QueueLink(FRAMINGS[name]()), QueueLink(FRAMINGS[name]())
     for msg in (golden.SETPOINTS, golden.CONFIG, golden.IDENT_REQUEST, golden.SETPOINTS):

@@ -80,9 +80,9 @@ def test_fingerprint_names_what_the_numbers_depend_on() -> None:
     assert "+" in fp["llvm_features"] or "-avx" in fp["llvm_features"]
     assert fingerprint_id(fp) == fingerprint_id(dict(fp))
     # the log's encoders and the CPU's marketing name do not enter the id
-    assert fingerprint_id({**fp, "zstandard": "0"}) == fingerprint_id(fp)
+    assert fingerprint_id({**fp, "foxglove-sdk": "0"}) == fingerprint_id(fp)
     assert fingerprint_id({**fp, "numba": "0"}) != fingerprint_id(fp)
-    assert fingerprint_differences(fp, {**fp, "numpy": "1.0", "mcap": "0"}) == [
+    assert fingerprint_differences(fp, {**fp, "numpy": "1.0", "orjson": "0"}) == [
         f"numpy: {fp['numpy']} != 1.0"]
     assert set(NOT_NUMERIC_FIELDS) <= set(fp)
 

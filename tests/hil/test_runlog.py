@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
 from pathlib import Path
 from typing import Any
@@ -110,9 +111,12 @@ def test_nan_is_null_and_schemas_are_json_schema(tmp_path: Path) -> None:
             assert body["type"] == "object" and "properties" in body
         for channel in summary.channels.values():
             assert channel.message_encoding == "json"
-        assert reader.get_header().library == f"lucy-hil {__version__}"
+        # written by foxglove-sdk's MCAP writer; the metadata names lucy-hil's version
+        fg = importlib.metadata.version("foxglove-sdk")
+        assert reader.get_header().library.startswith(f"foxglove-sdk-python/{fg} ")
         (meta,) = list(reader.iter_metadata())
-        assert meta.name == "lucy_hil.run" and meta.metadata == META
+        assert meta.name == "lucy_hil.run"
+        assert meta.metadata == {"lucy_hil_version": __version__, **META}
         plant = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/plant"])]
     assert all(p["zmp_x_m"] is None for p in plant)  # suspended: no ZMP, NaN -> null
 

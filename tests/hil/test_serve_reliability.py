@@ -22,6 +22,7 @@ from bus import golden
 from bus.cobs_framing import CobsDecoder, CobsFraming
 from bus.link import open_link
 from bus.messages import REPLY_TYPES, IdentRequest, Telemetry
+from hil_tests.host_run import run_host_over_link
 from hil_tests.pytest_plugin import SCENARIOS
 from hil_tests.recorder import ROW_WIDTH
 from hil_tests.runlog import IN_PROGRESS_NAME, MANIFEST_NAME
@@ -249,3 +250,59 @@ def test_the_streamed_log_is_the_log_written_at_once(tmp_path: Path) -> None:
     got = stream.close()
     assert got["rows"] == len(t_all)
     assert got["log_sha256"] == want == sha256_file(tmp_path / "streamed.mcap")
+
+
+# --- a stall of serve does not look like a dead host to the units --------------------------
+#: The stall serve is made to take (SIGSTOP .. SIGCONT, as a VM or a busy machine holds a
+#: process): three times the units' 10 ms safe timeout.
+STALL_S = 0.030
+#: How long the host runs, s; the stall comes STALL_AT_S into its loop.
+HOST_S = 0.4
+STALL_AT_S = 0.15
+#: Runs until one has no unit in its safe state. Without the catch-up poll every run
+#: has them (measured: all six units, 6 and 12 entries in 2 of 2 runs); with it, 7 of
+#: 8 runs on the 2-core VM had none (the eighth: a 10 ms gap in what the host sent
+#: while serve caught up; a real-time run in a VM is not deterministic).
+STALL_ATTEMPTS = 3
+
+
+def _stalled_run(out: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Serve in its own process, stopped for STALL_S while the host runs the paper
+    scenario HOST_S long; (host summary, serve.json)."""
+    serve = _cli("serve", str(PAPER), "--link", "serial://pty", "--duration", "60",
+                 "--out", str(out / "serve"))
+    try:
+        _, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
+        url = line.split("host URL:")[1].strip()
+
+        def stall() -> None:
+            os.kill(serve.pid, signal.SIGSTOP)
+            time.sleep(STALL_S)
+            os.kill(serve.pid, signal.SIGCONT)
+
+        timer = threading.Timer(STALL_AT_S, stall)
+        host = run_host_over_link(load_scenario(PAPER, duration_s=HOST_S), None, url=url,
+                                  on_start=timer.start)
+        timer.join()
+    finally:
+        _stop(serve)
+    return host.summary, json.loads((out / "serve" / "serve.json").read_text())
+
+
+def test_requests_sent_during_a_stall_of_serve_reach_the_units_as_it_catches_up(
+        tmp_path: Path) -> None:
+    """Serve (its own process) is stopped for 30 ms while the host goes on sending:
+    catching up, serve serves those requests at the 125 us poll's instants as it runs
+    through the stall, so no unit times out (before, it served them only once caught
+    up: every unit had been 30 ms without a setpoint and entered its safe state)."""
+    seen = []
+    for k in range(STALL_ATTEMPTS):
+        host, report = _stalled_run(tmp_path / f"run{k}")
+        assert report["lag_us"]["max"] >= 0.8 * STALL_S * 1e6  # the stall happened
+        (session,) = report["sessions"]
+        seen.append([(round(e["t_s"] - session["release_s"], 4), e["unit"])
+                     for e in report["safe_state_entries"] if e["t_s"] >= session["release_s"]])
+        if host["safe_state_entries"] == 0:  # what the host saw of the units all along
+            return
+    raise AssertionError(f"units went safe in each of {STALL_ATTEMPTS} runs (s after the "
+                         f"release, unit): {seen}")
