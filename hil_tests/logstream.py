@@ -2,9 +2,10 @@
 ``lucy-hil serve`` sessions of hours.
 
 Encoding the MCAP log (:class:`hil_tests.runlog.RunLogWriter`: JSON per message,
-zstd chunks) costs about 200 us per recorded row on the development machine:
-done in the serving loop, 2000 rows a second would take 40 % of its time, and a
-thread would take it from the loop through the interpreter lock. So the serving
+zstd chunks) costs about 100 us per recorded row on the development machine
+(foxglove-sdk's writer, orjson): done in the serving loop, 2000 rows a second
+would take 20 % of its time, and a thread would take it from the loop through
+the interpreter lock. So the serving
 process only copies each full block of the recorder (:meth:`Recorder.take_full`,
 500 rows, 0.25 s) and the events and CAN frames of that time into a pipe, without
 ever blocking (:meth:`LogStream.pump`, once per period, writes what the pipe

@@ -260,9 +260,10 @@ STALL_S = 0.030
 HOST_S = 0.4
 STALL_AT_S = 0.15
 #: Runs until one has no unit in its safe state. Without the catch-up poll every run
-#: has them (measured: all six units, 6 and 12 entries in 2 of 2 runs); with it, 7 of
-#: 8 runs on the 2-core VM had none (the eighth: a 10 ms gap in what the host sent
-#: while serve caught up; a real-time run in a VM is not deterministic).
+#: has them (measured: all six units, 6 and 12 entries in 2 of 2 runs); with it, 10 of
+#: 14 runs on the 2-core VM had none (the others: a 10 ms gap in what the host itself
+#: sent while serve caught up, or another stall at the host's start-up; a real-time
+#: run in a VM is not deterministic).
 STALL_ATTEMPTS = 3
 
 
