@@ -240,7 +240,8 @@ def _served_robot(out: Path, tail: str) -> str:
     return "served robot: " + json.dumps({"real_time_factor": s["real_time_factor"],
                                           "lag_us": lag,
                                           "requests_served": s.get("requests_served"),
-                                          "on_arrival": s.get("requests_on_arrival")})
+                                          "on_arrival": s.get("requests_on_arrival"),
+                                          "caught_up": s.get("requests_caught_up")})
 
 
 if __name__ == "__main__":

@@ -390,7 +390,8 @@ def child(kind: str, seconds: float, out: Path, seed: int) -> int:
     fig = {
         "link": kind, "minutes": report.wall_ns / 60e9, "periods": d["periods"],
         "requests_served": d["requests_served"],
-        "requests_on_arrival": d["requests_on_arrival"], "frames": d["frames"],
+        "requests_on_arrival": d["requests_on_arrival"],
+        "requests_caught_up": d["requests_caught_up"], "frames": d["frames"],
         "log_rows_dropped": d["log_rows_dropped"],
         "lag_us": {k: d["lag_us"][k] for k in ("p50", "p99", "max", "batches")},
         "sessions": len(d["sessions"]), "sessions_without_lag_sample": len(empty),
@@ -449,7 +450,8 @@ def parent(args: argparse.Namespace) -> int:
         lag = f["lag_us"]
         r = f["rss_mb"]
         print(f"[{f['link']}] {f['minutes']:.1f} min, {f['periods']} periods, requests "
-              f"{f['requests_served']} ({f['requests_on_arrival']} on arrival); frames "
+              f"{f['requests_served']} ({f['requests_on_arrival']} on arrival, "
+              f"{f['requests_caught_up']} catching up); frames "
               f"{json.dumps(f['frames'])}; log rows dropped {f['log_rows_dropped']}")
         print(f"[{f['link']}] lag p50 {lag['p50']} us, p99 {lag['p99']} us, max {lag['max']} us"
               f" over {lag['batches']} batches; {f['sessions']} host sessions, "

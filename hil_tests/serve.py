@@ -265,6 +265,9 @@ class ServeReport:
     #: Requests served the moment they arrived (the loop woke on the port's descriptor);
     #: the rest by the 125 us poll (a port without a descriptor: CAN).
     requests_on_arrival: int = 0
+    #: Requests a port with a descriptor had waiting while the loop was more than
+    #: :data:`CATCH_UP_LAG_NS` behind: the 125 us poll served them as the loop caught up.
+    requests_caught_up: int = 0
     frames_received: int = 0
     frames_sent: int = 0
     #: Units (a reply on serial/TCP, a frame on CAN) the port dropped: the host did not
@@ -323,6 +326,7 @@ class ServeReport:
             "lag_us": {**self.lag.as_dict(), "histogram": self.lag.histogram_us()},
             "requests_served": self.requests_served,
             "requests_on_arrival": self.requests_on_arrival,
+            "requests_caught_up": self.requests_caught_up,
             "frames": {"received": self.frames_received, "sent": self.frames_sent,
                        "dropped": self.frames_dropped,
                        "crc_errors": self.crc_errors, "decode_errors": self.decode_errors,
@@ -349,7 +353,7 @@ class ServeReport:
             f"{_us(lag['max'])}; {lag['batches_later_than_period']} of {self.batches} "
             f"batches more than one period late",
             f"requests served {self.requests_served} ({self.requests_on_arrival} on "
-            f"arrival); frames received {self.frames_received}, "
+            f"arrival, {self.requests_caught_up} catching up); frames received {self.frames_received}, "
             f"sent {self.frames_sent}, dropped (host not reading) {self.frames_dropped}; CRC "
             f"errors {self.crc_errors}, decode errors {self.decode_errors}, sequence gaps "
             f"{self.sequence_gaps}, late {self.late_frames}, lost to a fault {self.lost_units}"
@@ -443,8 +447,10 @@ class ServedRobot(RobotFaultTarget):
     _behind = False
 
     def _grid_poll(self, t: int, bus: ParallelBus) -> None:
-        if not self._on_arrival or self._behind:
+        if not self._on_arrival:
             self._poll(t, bus)
+        elif self._behind:
+            self.report.requests_caught_up += self._poll(t, bus)
 
     def _poll(self, t: int, bus: ParallelBus) -> int:
         """The gateway's turn at ``t``: serve what arrived; how many requests."""

@@ -1,10 +1,10 @@
 """The data digest (hil_tests.digest): what it hashes, and the documented digests.
 
 docs/results.md ("Digests of these runs") quotes each shipped scenario's
-``data_sha256`` and the environment fingerprint it was measured under; the paper
-scenario is run again here and its digest compared with the quoted one when this
-machine's fingerprint matches the documented one (skipped, naming the fields that
-differ, when it does not).
+``data_sha256`` and the environment fingerprint it was measured under, one table per
+development machine; the paper scenario is run again here and its digest compared
+with the table whose fingerprint is this machine's (skipped, naming the fields that
+differ, when none is).
 """
 
 from __future__ import annotations
@@ -87,34 +87,45 @@ def test_fingerprint_names_what_the_numbers_depend_on() -> None:
     assert set(NOT_NUMERIC_FIELDS) <= set(fp)
 
 
-def documented_digests(text: str) -> tuple[dict[str, str], dict[str, str]]:
-    """The data digests (scenario -> data_sha256) and the fingerprint docs/results.md
-    quotes in its digest section."""
+def documented_digests(text: str) -> list[tuple[dict[str, str], dict[str, str]]]:
+    """Each table of docs/results.md's digest section: its data digests (scenario ->
+    data_sha256) and the fingerprint that follows it."""
     if SECTION not in text:
         raise AssertionError(f"docs/results.md has no {SECTION!r} section")
     section = text.split(SECTION, 1)[1].split("\n## ", 1)[0]
-    rows = dict(re.findall(r"^\| `(\w+)` \| `([0-9a-f]{64})` \|", section, re.M))
-    block = re.search(r"```json\n(.*?)\n```", section, re.S)
-    assert rows and block, "the digest section lacks its table or its fingerprint block"
-    return rows, json.loads(block.group(1))
+    tables = []
+    for part in section.split("\n### ")[1:]:
+        rows = dict(re.findall(r"^\| `(\w+)` \| `([0-9a-f]{64})` \|", part, re.M))
+        block = re.search(r"```json\n(.*?)\n```", part, re.S)
+        assert rows and block, f"digest table {part.splitlines()[0]!r} lacks its rows or " \
+                               "its fingerprint block"
+        tables.append((rows, json.loads(block.group(1))))
+    assert tables, "the digest section has no table"
+    return tables
 
 
 def test_docs_quote_every_shipped_scenario_with_a_fingerprint() -> None:
-    rows, fp = documented_digests(RESULTS_MD.read_text())
-    assert {"paper_single_support", "paper_auto_pm", "air_walk", "air_walk_auto_pm",
-            "walk_ground"} <= set(rows)
-    assert fp["id"] == fingerprint_id({k: v for k, v in fp.items() if k != "id"})
+    tables = documented_digests(RESULTS_MD.read_text())
+    for rows, fp in tables:
+        assert {"paper_single_support", "paper_auto_pm", "air_walk", "air_walk_auto_pm",
+                "walk_ground"} <= set(rows)
+        assert fp["id"] == fingerprint_id({k: v for k, v in fp.items() if k != "id"})
+    assert len({fp["id"] for _, fp in tables}) == len(tables)  # one table per environment
 
 
 @pytest.mark.slow
 def test_paper_scenario_gives_the_documented_data_digest() -> None:
-    rows, documented = documented_digests(RESULTS_MD.read_text())
     here = environment_fingerprint()
-    differ = fingerprint_differences({k: v for k, v in documented.items() if k != "id"}, here)
-    if differ:
-        pytest.skip("this machine's environment is not the one docs/results.md's digests "
+    differ = {}
+    for rows, documented in documented_digests(RESULTS_MD.read_text()):
+        d = fingerprint_differences({k: v for k, v in documented.items() if k != "id"}, here)
+        if not d:
+            break
+        differ[documented["id"]] = d
+    else:
+        pytest.skip("this machine's environment is none of those docs/results.md's digests "
                     "were measured under, so the numbers may differ in their last bits: "
-                    + "; ".join(differ))
+                    + " / ".join(f"{k}: " + "; ".join(d) for k, d in differ.items()))
     summary = run_scenario(load_scenario("paper_single_support"), None, plots=False).summary
     assert summary["environment"] == here
     assert summary["data_sha256"] == rows["paper_single_support"], (

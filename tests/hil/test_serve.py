@@ -275,8 +275,10 @@ def test_serve_reports_its_statistics(pty_session: dict[str, Any]) -> None:
     assert st["lag_us"]["max"] >= st["lag_us"]["p99"] >= st["lag_us"]["p50"] >= 0
     # the lag's histogram (1 us bins, like the host's latency) covers every batch
     assert sum(st["lag_us"]["histogram"].values()) == st["lag_us"]["batches"] > 0
-    # every request was served the moment it arrived (the loop waits on the pty)
-    assert st["requests_on_arrival"] == st["requests_served"]
+    # every request was served the moment it arrived (the loop waits on the pty) or, while
+    # the loop was more than a period behind the wall clock, as it caught up
+    assert st["requests_on_arrival"] + st["requests_caught_up"] == st["requests_served"]
+    assert st["requests_on_arrival"] > st["requests_caught_up"]
     assert all(ses["lag_us"]["batches"] > 0 for ses in st["sessions"])  # never a silent 0
     assert st["release_s"] is not None
     assert "lag behind real time" in pty_session["serve_out"]

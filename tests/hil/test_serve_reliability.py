@@ -212,7 +212,9 @@ def test_paper_scenario_passes_over_tcp_like_the_in_process_run(
     assert st["frames"]["crc_errors"] == 0
     # at most the reply to each host's last request, sent after it hung up
     assert st["frames"]["dropped"] <= len(tcp_session["attempts"])
-    assert st["requests_on_arrival"] == st["requests_served"] > 0  # woken by the socket
+    # woken by the socket (or, more than a period behind, served as the loop caught up)
+    assert st["requests_on_arrival"] + st["requests_caught_up"] == st["requests_served"] > 0
+    assert st["requests_on_arrival"] > st["requests_caught_up"]
     assert_paper_passes_like_in_process(tcp_session)
 
 
