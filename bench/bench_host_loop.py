@@ -17,7 +17,7 @@ serve``); ``bench/bench_served_loop.py`` starts one and runs the full host
 start-up and loop against it.
 
 Usage: ``.venv/bin/python bench/bench_host_loop.py [--duration 10] [--cpu N]
-[--priority 80] [--spin-us 200] [--link URL] [--json PATH]``
+[--priority 80] [--spin-us 60] [--link URL] [--json PATH]``
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from host_pc.cycle import HostConfig, HostController, JointSetpoint, JointTelemetry, Telemetry
 from host_pc.gait import PM_SUSPENDED_PA, SUSPENDED_GAIT
-from host_pc.realtime import RealTimeLoop
+from host_pc.realtime import SPIN_NS, RealTimeLoop
 from host_pc.state import rad_to_counts
 from host_pc.trajectory import GaitPlanner
 from plant.params import PlantParams
@@ -63,7 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     cpus = sorted(os.sched_getaffinity(0))
     ap.add_argument("--cpu", type=int, default=cpus[-1], help=f"CPU to pin to (default {cpus[-1]})")
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority, 0 = none")
-    ap.add_argument("--spin-us", type=int, default=200, help="spin before each deadline, us")
+    ap.add_argument("--spin-us", type=int, default=SPIN_NS // 1000,
+                    help=f"spin before each deadline, us (default {SPIN_NS // 1000})")
     ap.add_argument("--link", default=None, help="bus link URL instead of the in-process mirror")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = ap.parse_args(argv)

@@ -15,7 +15,10 @@ its own duration N times against one serve (the robot back on its stand in betwe
 and prints, per run, whether its criteria passed, the ZMP range, the worst tracking
 error, the deadline misses and the share of periods whose telemetry did not answer
 the period's own request (*stale*: an older reply or none); then the stale share over
-all runs and, as the last line, ``served paper runs passed: K of N``. ``--load`` starts
+all runs and, as the last line, ``served paper runs passed: K of N``. ``--rtt N`` times N
+request -> reply exchanges instead of a host, then the same exchanges between two
+bare processes on a pty once serve has stopped: the floor this machine's pty and
+wake-ups set. ``--load`` starts
 one extra busy process (a Python loop spinning, stopped by its PID at the end) for the
 whole benchmark.
 
@@ -125,7 +128,8 @@ def _round_trips(url: str, n: int, rt_host: dict[str, Any]) -> int:
     from bus.messages import IdentRequest
     from host_pc.realtime import apply_realtime
 
-    _setup, restore = apply_realtime(rt_host.get("cpu"), rt_host.get("rt_priority"))
+    _setup, restore = apply_realtime(rt_host.get("cpu"), rt_host.get("rt_priority"),
+                                     hold_cpu_latency=rt_host["hold_cpu_latency"])
     rng = random.Random(1)
     rtt = np.zeros(n, np.int64)
     try:
@@ -138,10 +142,75 @@ def _round_trips(url: str, n: int, rt_host: dict[str, Any]) -> int:
                 rtt[i] = time.perf_counter_ns() - t0
     finally:
         restore()
-    us = rtt / 1e3
-    print(f"round trip (us) over {n} requests: p50 {np.percentile(us, 50):.0f}, p90 "
-          f"{np.percentile(us, 90):.0f}, p99 {np.percentile(us, 99):.0f}, max {us.max():.0f}")
+    print(f"round trip (us) over {n} requests: {_percentiles_us(rtt)}")
     return 0
+
+
+def _percentiles_us(ns: Any) -> str:
+    import numpy as np
+
+    us = np.asarray(ns) / 1e3
+    return (f"p50 {np.percentile(us, 50):.0f}, p90 {np.percentile(us, 90):.0f}, "
+            f"p99 {np.percentile(us, 99):.0f}, max {us.max():.0f}")
+
+
+def _pty_floor_ns(n: int) -> Any:
+    """``n`` round trips over a raw pty between this process and a forked echo that
+    answers each request with a reply of the serial TELEMETRY frame's size, paced as
+    :func:`_round_trips` paces its requests: what the kernel's pty and the wake-ups
+    of two sleeping processes cost on this machine, before serve does any work."""
+    import random
+    import tty
+
+    import numpy as np
+
+    from bus.cobs_framing import CobsFraming
+    from bus.endpoint import Endpoint
+    from bus.messages import SPECS, MsgType
+
+    def frame_bytes(role: str, mtype: MsgType) -> int:
+        image = np.zeros(SPECS[mtype].image_len, np.uint16)
+        return sum(len(u) for u in Endpoint(CobsFraming(), role).encode_image(mtype, image)[1])
+
+    request = b"\1" * frame_bytes("host", MsgType.SETPOINTS)
+    reply = b"\2" * frame_bytes("robot", MsgType.TELEMETRY)
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    pid = os.fork()
+    if pid == 0:  # the echo: read a whole request, answer it; b"q" ends it
+        try:
+            os.close(slave)
+            got = 0
+            while True:
+                select.select([master], [], [])
+                data = os.read(master, 4096)
+                if not data or data.endswith(b"q"):
+                    break
+                got += len(data)
+                while got >= len(request):
+                    got -= len(request)
+                    os.write(master, reply)
+        finally:
+            os._exit(0)
+    os.close(master)
+    rng = random.Random(1)
+    rtt = np.zeros(n, np.int64)
+    try:
+        for i in range(n):
+            time.sleep(rng.uniform(0.5e-3, 1e-3))
+            t0 = time.perf_counter_ns()
+            os.write(slave, request)
+            got = 0
+            while got < len(reply):
+                select.select([slave], [], [])
+                got += len(os.read(slave, 4096))
+            rtt[i] = time.perf_counter_ns() - t0
+        os.write(slave, b"q")
+    finally:
+        os.waitpid(pid, 0)
+        os.close(slave)
+    return rtt
 
 
 def main() -> int:
@@ -161,6 +230,9 @@ def main() -> int:
                     "0.5..1 ms at a random phase) instead of running a host")
     ap.add_argument("--no-serve-log", action="store_true",
                     help="serve with --no-log (no run log written while serving)")
+    ap.add_argument("--no-cpu-latency-hold", action="store_false", dest="hold_cpu_latency",
+                    help="serve and the host without holding the CPUs' wake-up latency at "
+                    "0 us (their --no-cpu-latency-hold)")
     ap.add_argument("--cpu-pair", default="none", metavar="S,H",
                     help="CPUs for serve and the host (SCHED_FIFO 20 each); default 'none': "
                     "affinity and scheduling left alone")
@@ -168,11 +240,11 @@ def main() -> int:
     if args.scenario is None:
         args.scenario = PAPER if args.repeat else "air_walk"
     rt_serve: list[str] = []
-    rt_host: dict[str, Any] = {}
+    rt_host: dict[str, Any] = {"hold_cpu_latency": args.hold_cpu_latency}
     if args.cpu_pair != "none":
         cs, ch = (int(c) for c in args.cpu_pair.split(","))
         rt_serve = ["--cpu", str(cs), "--rt-priority", "20"]
-        rt_host = {"cpu": ch, "rt_priority": 20}
+        rt_host.update(cpu=ch, rt_priority=20)
     path = scenario_path(args.scenario)
     out = Path(tempfile.mkdtemp(prefix="lucy-served-"))
     busy = None
@@ -185,14 +257,15 @@ def main() -> int:
          # --repeat: until this script stops it (SIGINT), however long the runs take
          "--duration", str(SERVE_UNTIL_STOPPED_S if args.repeat else args.duration + 30),
          *(("--no-log",) if args.no_serve_log else ("--out", str(out / "serve"))),
+         *(() if args.hold_cpu_latency else ("--no-cpu-latency-hold",)),
          *rt_serve],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         url = _wait_for_line(serve, "host URL:", 60).split("host URL:")[1].strip()
         print(f"runs against: lucy-hil serve (pid {serve.pid}) at {url}")
         if args.rtt:
-            return _round_trips(url, args.rtt, rt_host)
-        if args.repeat:
+            _round_trips(url, args.rtt, rt_host)
+        elif args.repeat:
             verdict = _repeat(path, url, args.repeat, out, rt_host)
         else:
             scenario = load_scenario(path, duration_s=args.duration, link=url)
@@ -205,6 +278,19 @@ def main() -> int:
             os.kill(busy.pid, signal.SIGKILL)
             busy.wait()
         print(f"uptime after: {_uptime()}", flush=True)
+    if args.rtt:  # serve stopped: the machine as it was before
+        from host_pc.realtime import hold_cpu_wake_latency
+
+        held, release = (hold_cpu_wake_latency() if args.hold_cpu_latency
+                         else ("CPU wake-up latency not held", lambda: None))
+        try:
+            floor = _pty_floor_ns(args.rtt)
+        finally:
+            release()
+        print(f"the floor, serve stopped: the same exchanges between two bare Python "
+              f"processes on a pty (a SETPOINTS-sized request, a TELEMETRY-sized reply, "
+              f"each side sleeping in select; {held}): {_percentiles_us(floor)}")
+        return 0
     if args.repeat:
         print(_served_robot(out, tail))
         print(f"figures and logs in {out}")

@@ -113,6 +113,11 @@ def _realtime_arguments(parser: argparse.ArgumentParser, who: str) -> None:
     parser.add_argument("--rt-priority", type=int, metavar="P", default=None,
                         help=f"run {who} SCHED_FIFO at priority 1..99 when permitted "
                         "(default: SCHED_OTHER); reported either way")
+    parser.add_argument("--no-cpu-latency-hold", action="store_false",
+                        dest="hold_cpu_latency",
+                        help=f"do not hold the CPUs' wake-up latency at 0 us while {who} "
+                        "runs (by default it is held, when permitted: PM QoS, "
+                        "/dev/cpu_dma_latency, as cyclictest does; idle CPUs then poll)")
 
 
 def _check_realtime(args: argparse.Namespace) -> None:
@@ -223,6 +228,12 @@ def _run(args: argparse.Namespace) -> int:
             raise ParameterError("--can-trace, --listener and --live watch the robot's end: "
                                  "give them to lucy-hil serve, not to a host over a link")
         _check_realtime(args)
+    elif args.cpu is not None or args.rt_priority is not None or not args.hold_cpu_latency:
+        from lucy_hil.errors import ParameterError
+
+        raise ParameterError("--cpu, --rt-priority and --no-cpu-latency-hold set up the "
+                             "host's real-time loop over a link (--link to an external "
+                             "robot); this run is in virtual time")
     # the folder is checked, and marked in progress, before anything runs
     for note in begin_output(out, f"lucy-hil run {scenario.name} (seed {scenario.seed})"
                              + (f" --link {scenario.link}" if over_link else "")):
@@ -363,7 +374,7 @@ def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
     with _compile_notice("run"):
         result = run_host_over_link(
             scenario, out, cpu=args.cpu, rt_priority=args.rt_priority,
-            controller=args.controller,
+            controller=args.controller, hold_cpu_latency=args.hold_cpu_latency,
             on_start=lambda: print("lucy-hil run: robot identified, configured; real-time "
                                    "loop started", flush=True))
     print(format_summary(result.summary))
@@ -528,7 +539,8 @@ def _serve(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         report = robot.serve(args.duration, stop, out, cpu=args.cpu,
-                             rt_priority=args.rt_priority, on_ready=ready)
+                             rt_priority=args.rt_priority, on_ready=ready,
+                             hold_cpu_latency=args.hold_cpu_latency)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)

@@ -270,12 +270,15 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
                        rt_priority: int | None = None,
                        stop_after_s: float | None = None,
                        on_start: Callable[[], None] | None = None,
-                       controller: str | None = None) -> HostRunResult:
+                       controller: str | None = None,
+                       hold_cpu_latency: bool = True) -> HostRunResult:
     """Run the scenario's host in real time over ``url`` (default: the scenario's link).
 
     ``stop_after_s``: end the loop early (wall time), as a host that dies would.
     ``on_start`` is called when the real-time loop is about to start. ``controller``:
     the host's controller factory instead of the scenario's (host_pc.port).
+    ``hold_cpu_latency``: hold the CPUs' wake-up latency at 0 us during the loop, when
+    permitted (:class:`host_pc.realtime.RealTimeLoop`).
     """
     spec = spec_from_scenario(scenario, controller)
     url = url or spec.link_url
@@ -298,7 +301,8 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     gc.disable()
     try:
         ident, report, link_stats, session = _host_session(
-            url, spec, context, host, duration_ns, skip, rows, cpu, rt_priority, on_start)
+            url, spec, context, host, duration_ns, skip, rows, cpu, rt_priority, on_start,
+            hold_cpu_latency)
     finally:
         if gc_was_enabled:
             gc.enable()
@@ -330,6 +334,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
 def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPort,
                   duration_ns: int, skip: set[int], rows: list[Row], cpu: int | None,
                   rt_priority: int | None, on_start: Callable[[], None] | None,
+                  hold_cpu_latency: bool = True,
                   ) -> tuple[messages.Identity, LoopReport, Any, dict[str, Any]]:
     """Identify, start up, run the loop; the link is closed when it returns."""
     with open_link(url) as link:
@@ -358,7 +363,8 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
             rows.append((k, frame, stats.tau_nm if stats is not None else None, observed(),
                          tap.on_stand(frame)))
 
-        loop = RealTimeLoop(PERIOD_NS, cpu=cpu, rt_priority=rt_priority, pause_gc=False)
+        loop = RealTimeLoop(PERIOD_NS, cpu=cpu, rt_priority=rt_priority, pause_gc=False,
+                            hold_cpu_latency=hold_cpu_latency)
         if on_start is not None:
             on_start()
         report = loop.run(work, duration_ns)
@@ -438,7 +444,8 @@ def _summary(scenario: Scenario, spec: Any, host: Any, arrays: dict[str, Any], r
         "replies": {**replies, "stale_share": (replies["older"] + replies["none"])
                     / max(sum(replies.values()), 1)},
         "setup": {"affinity": report.setup.affinity, "scheduler": report.setup.scheduler,
-                  "gc": report.setup.gc, "timer_slack": report.setup.timer_slack},
+                  "gc": report.setup.gc, "timer_slack": report.setup.timer_slack,
+                  "cpu_latency": report.setup.cpu_latency},
     }
     summary = build_summary(
         arrays, scenario, sim_time_ns=duration_ns, wall_time_s=report.wall_ns / 1e9,

@@ -32,8 +32,9 @@ plain-Python ``mcap`` writer with ``json`` (``lucy-hil serve``'s log helper runs
 all along). Determinism: nothing from the wall clock or the host enters the
 file (the MCAP library field names foxglove-sdk's version, the metadata record
 lucy-hil's), so identical inputs give identical bytes with the same
-foxglove-sdk and orjson versions (the summary's ``environment``). Files are written under a temporary name and renamed when
-complete (:class:`AtomicFile`): an interrupted run leaves no truncated log.
+foxglove-sdk and orjson versions (the summary's ``environment``). Files are written
+under a temporary name and renamed when complete (:class:`AtomicFile`): an
+interrupted run leaves no truncated log.
 
 Output folders (:func:`begin_output`, :func:`end_output`): a run first checks
 that its folder can be written (one clear line if not, before anything runs),

@@ -353,7 +353,8 @@ class ServeReport:
             f"{_us(lag['max'])}; {lag['batches_later_than_period']} of {self.batches} "
             f"batches more than one period late",
             f"requests served {self.requests_served} ({self.requests_on_arrival} on "
-            f"arrival, {self.requests_caught_up} catching up); frames received {self.frames_received}, "
+            f"arrival, {self.requests_caught_up} catching up); frames received "
+            f"{self.frames_received}, "
             f"sent {self.frames_sent}, dropped (host not reading) {self.frames_dropped}; CRC "
             f"errors {self.crc_errors}, decode errors {self.decode_errors}, sequence gaps "
             f"{self.sequence_gaps}, late {self.late_frames}, lost to a fault {self.lost_units}"
@@ -529,12 +530,15 @@ class ServedRobot(RobotFaultTarget):
               out_dir: str | Path | None = None,
               clock_ns: Callable[[], int] = time.monotonic_ns, *, cpu: int | None = None,
               rt_priority: int | None = None,
-              on_ready: Callable[[], None] | None = None) -> ServeReport:
+              on_ready: Callable[[], None] | None = None,
+              hold_cpu_latency: bool = True) -> ServeReport:
         """Serve until ``stop`` is set, ``duration_s`` of wall time passed, or Ctrl-C;
         then close the port, finish the logs and return the report.
 
         ``cpu``, ``rt_priority``: pin the loop and run it SCHED_FIFO, when permitted
         (:func:`host_pc.realtime.apply_realtime`; what was applied is in the notes).
+        ``hold_cpu_latency``: hold the CPUs' wake-up latency at 0 us while serving, when
+        permitted (:func:`host_pc.realtime.hold_cpu_wake_latency`).
         ``on_ready`` is called when the robot is about to answer (the log's writer
         started, the real-time settings applied): ``lucy-hil serve`` prints the host
         URL there, so a host that connects at once is served at once.
@@ -567,9 +571,10 @@ class ServedRobot(RobotFaultTarget):
         # then walks only what serving allocates (milliseconds, not tens).
         gc.collect()
         gc.freeze()
-        setup, restore_setup = apply_realtime(cpu, rt_priority)
+        setup, restore_setup = apply_realtime(cpu, rt_priority,
+                                              hold_cpu_latency=hold_cpu_latency)
         report.notes.append(f"affinity: {setup.affinity}; scheduler: {setup.scheduler}; "
-                            f"{setup.timer_slack}")
+                            f"{setup.timer_slack}; {setup.cpu_latency}")
         if on_ready is not None:
             on_ready()
         t0 = clock_ns()

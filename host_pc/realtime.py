@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import gc
 import os
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,6 +37,18 @@ from lucy_hil.errors import ParameterError
 #: Latency histogram range (1 us bins, one overflow bin), us.
 HISTOGRAM_MAX_US = 1000
 
+
+#: How long before each deadline the loop stops sleeping and spins on the clock, ns.
+#: It covers the kernel's usual wake-up delay: with the timer slack at 1 us a 300 us
+#: sleep ended 23 us late (p50; p90 29 us, p99 110 us) on the 2-core development VM, so
+#: a wake-up later than this (about 1 % of periods there) starts that period late by the
+#: difference (the latency the loop reports). Every microsecond spun is CPU the process
+#: holds: 200 us spun 40 % of a core, which on two cores competed with serve and its log
+#: writer; against `lucy-hil serve` the paper run's telemetry was fresher with 60 us
+#: (bench/bench_served_loop.py --repeat 12, alternating, 2026-12-24: 94.5-94.6 % fresh
+#: vs 92.7-93.6 % with 200 us; with one busy process 93.4-95.5 % vs 87.7-93.6 %; fewer
+#: deadline misses and skipped periods; as many runs passed).
+SPIN_NS = 60_000
 
 #: ``prctl(PR_SET_TIMERSLACK, ...)``: how late the kernel may wake a sleeping thread.
 PR_SET_TIMERSLACK = 29
@@ -63,6 +76,38 @@ def set_timer_slack(slack_ns: int = TIMER_SLACK_NS) -> tuple[str, Callable[[], N
         libc.prctl(PR_SET_TIMERSLACK, old, 0, 0, 0)
 
     return f"timer slack {slack_ns / 1e3:g} us (was {old / 1e3:g} us)", restore
+
+
+#: The kernel's CPU wake-up latency limit (PM QoS): while a descriptor holding a value is
+#: open, no CPU enters an idle state slower to leave than that many us.
+CPU_DMA_LATENCY_PATH = "/dev/cpu_dma_latency"
+#: What the real-time loops hold it at, us: 0 keeps idle CPUs polling instead of halting,
+#: as cyclictest does by default. On the development VM (the haltpoll idle driver) a
+#: halted vCPU takes tens of us to wake: a request -> reply exchange between two
+#: processes on a pty took 85 us (p50; p99 206 us) halting and 32 us (p99 48 us)
+#: polling (bench/bench_served_loop.py --rtt's floor, 2026-12-24). A polling CPU
+#: takes no time from any process (the idle loop yields at once); it does keep the
+#: core (or the VM's vCPU) busy, drawing power, while the loop runs.
+CPU_WAKE_LATENCY_US = 0
+
+
+def hold_cpu_wake_latency(us: int = CPU_WAKE_LATENCY_US,
+                          path: str = CPU_DMA_LATENCY_PATH) -> tuple[str, Callable[[], None]]:
+    """Ask the kernel (PM QoS, ``path``) to keep every CPU's wake-up latency within
+    ``us`` microseconds until the returned function releases it; also returns a sentence
+    saying what happened (not permitted: why, and nothing held)."""
+    try:
+        fd = os.open(path, os.O_WRONLY)
+    except OSError as exc:
+        return (f"CPU wake-up latency not held ({type(exc).__name__}: {exc.strerror}: "
+                f"{path})"), lambda: None
+    try:
+        os.write(fd, struct.pack("i", int(us)))
+    except OSError as exc:
+        os.close(fd)
+        return (f"CPU wake-up latency not held ({type(exc).__name__}: {exc.strerror}: "
+                f"{path})"), lambda: None
+    return f"CPU wake-up latency held at {us} us (PM QoS)", lambda: os.close(fd)
 
 
 def check_realtime_request(cpu: int | None, rt_priority: int | None) -> None:
@@ -97,6 +142,7 @@ class RealTimeSetup:
     scheduler: str
     gc: str
     timer_slack: str = "not requested"
+    cpu_latency: str = "not requested"
 
 
 @dataclass
@@ -134,7 +180,7 @@ class LoopReport:
             f"compute us: p50 {self.compute_percentile_us(50):.1f}  p99 "
             f"{self.compute_percentile_us(99):.1f}  max {comp.max() / 1e3:.1f}",
             f"affinity: {self.setup.affinity}; scheduler: {self.setup.scheduler}; "
-            f"gc: {self.setup.gc}; {self.setup.timer_slack}",
+            f"gc: {self.setup.gc}; {self.setup.timer_slack}; {self.setup.cpu_latency}",
         ]) if len(lat) else "no periods run"
 
 
@@ -143,14 +189,17 @@ class RealTimeLoop:
 
     ``cpu``: pin to this CPU (None: leave the affinity alone).
     ``rt_priority``: SCHED_FIFO priority 1..99 (None: leave the policy alone).
-    ``clock_ns`` and ``sleep_s`` are injectable so the bookkeeping can be
-    tested on a simulated clock.
+    ``hold_cpu_latency``: hold the CPUs' wake-up latency at
+    :data:`CPU_WAKE_LATENCY_US` while the loop runs, when permitted
+    (:func:`hold_cpu_wake_latency`). ``clock_ns`` and ``sleep_s`` are injectable so the
+    bookkeeping can be tested on a simulated clock.
     """
 
-    def __init__(self, period_ns: int = 500_000, spin_ns: int = 200_000, cpu: int | None = None,
+    def __init__(self, period_ns: int = 500_000, spin_ns: int = SPIN_NS, cpu: int | None = None,
                  rt_priority: int | None = None, pause_gc: bool = True,
                  clock_ns: Callable[[], int] = time.monotonic_ns,
-                 sleep_s: Callable[[float], None] = time.sleep) -> None:
+                 sleep_s: Callable[[float], None] = time.sleep,
+                 hold_cpu_latency: bool = True) -> None:
         if period_ns <= 0:
             raise ParameterError(f"RealTimeLoop.period_ns must be > 0, got {period_ns}")
         if not 0 <= spin_ns <= period_ns:
@@ -161,6 +210,7 @@ class RealTimeLoop:
         self.cpu = cpu
         self.rt_priority = rt_priority
         self.pause_gc = pause_gc
+        self.hold_cpu_latency = hold_cpu_latency
         self._clock = clock_ns
         self._sleep = sleep_s
 
@@ -169,7 +219,8 @@ class RealTimeLoop:
         n = int(duration_ns // self.period_ns)
         if n <= 0:
             raise ParameterError(f"duration_ns {duration_ns} is shorter than one period")
-        setup, restore = apply_realtime(self.cpu, self.rt_priority, self.pause_gc)
+        setup, restore = apply_realtime(self.cpu, self.rt_priority, self.pause_gc,
+                                        self.hold_cpu_latency)
         lat = np.zeros(n, np.int64)
         comp = np.zeros(n, np.int64)
         clock, sleep, period, spin = self._clock, self._sleep, self.period_ns, self.spin_ns
@@ -207,10 +258,12 @@ class RealTimeLoop:
 
 
 def apply_realtime(cpu: int | None = None, rt_priority: int | None = None,
-                   pause_gc: bool = False) -> tuple[RealTimeSetup, Callable[[], None]]:
-    """Pin to ``cpu``, raise to SCHED_FIFO ``rt_priority``, pause the collector and set
-    the timer slack, each when asked and permitted (else said why); returns what was
-    applied and a function undoing it. For any wall-clock loop (the host's, ``serve``'s).
+                   pause_gc: bool = False, hold_cpu_latency: bool = False,
+                   ) -> tuple[RealTimeSetup, Callable[[], None]]:
+    """Pin to ``cpu``, raise to SCHED_FIFO ``rt_priority``, pause the collector, hold the
+    CPUs' wake-up latency (:func:`hold_cpu_wake_latency`) and set the timer slack, each
+    when asked and permitted (else said why); returns what was applied and a function
+    undoing it. For any wall-clock loop (the host's, ``serve``'s).
     A request that can never be met raises (:func:`check_realtime_request`).
     """
     check_realtime_request(cpu, rt_priority)
@@ -246,6 +299,10 @@ def apply_realtime(cpu: int | None = None, rt_priority: int | None = None,
 
     slack, undo_slack = set_timer_slack()
     undo.append(undo_slack)
+    cpu_latency = "not requested"
+    if hold_cpu_latency:
+        cpu_latency, release = hold_cpu_wake_latency()
+        undo.append(release)
 
     def restore() -> None:
         for fn in reversed(undo):
@@ -254,4 +311,4 @@ def apply_realtime(cpu: int | None = None, rt_priority: int | None = None,
             except OSError:
                 pass
 
-    return RealTimeSetup(affinity, scheduler, gc_text, slack), restore
+    return RealTimeSetup(affinity, scheduler, gc_text, slack, cpu_latency), restore

@@ -189,8 +189,8 @@ def test_recv_all_images_is_recv_all_as_images(name: str) -> None:
         frames, images = a.recv_all(), b.recv_all_images()
         assert [(f.seq, int(spec_of(f.msg).mtype), f.t_ns) for f in frames] == [
             (g.seq, g.mtype, g.t_ns) for g in images]
-        for f, g in zip(frames, images, strict=True):
-            assert np.array_equal(g.image, _image(f.msg))
+        for received, image in zip(frames, images, strict=True):
+            assert np.array_equal(image.image, _image(received.msg))
         taken += len(frames)
     assert taken > 50 and a.stats.as_dict() == b.stats.as_dict()
     a.close()

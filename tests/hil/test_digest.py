@@ -116,16 +116,16 @@ def test_docs_quote_every_shipped_scenario_with_a_fingerprint() -> None:
 @pytest.mark.slow
 def test_paper_scenario_gives_the_documented_data_digest() -> None:
     here = environment_fingerprint()
-    differ = {}
-    for rows, documented in documented_digests(RESULTS_MD.read_text()):
-        d = fingerprint_differences({k: v for k, v in documented.items() if k != "id"}, here)
-        if not d:
-            break
-        differ[documented["id"]] = d
-    else:
+    differ = {fp["id"]: fingerprint_differences({k: v for k, v in fp.items() if k != "id"},
+                                                here)
+              for _, fp in documented_digests(RESULTS_MD.read_text())}
+    mine = [rows for rows, fp in documented_digests(RESULTS_MD.read_text())
+            if not differ[fp["id"]]]
+    if not mine:
         pytest.skip("this machine's environment is none of those docs/results.md's digests "
                     "were measured under, so the numbers may differ in their last bits: "
                     + " / ".join(f"{k}: " + "; ".join(d) for k, d in differ.items()))
+    rows = mine[0]
     summary = run_scenario(load_scenario("paper_single_support"), None, plots=False).summary
     assert summary["environment"] == here
     assert summary["data_sha256"] == rows["paper_single_support"], (

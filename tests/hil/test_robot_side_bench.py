@@ -69,3 +69,14 @@ def test_instrumented_restores_the_classes() -> None:
     with cl.instrumented(meter):
         assert JointUnit.__dict__["isr"] is not isr
     assert JointUnit.__dict__["isr"] is isr
+
+
+def test_the_pty_floor_times_each_exchange_with_an_echo_of_the_reply_size() -> None:
+    """bench_served_loop.py --rtt's floor: two bare processes on a pty, each exchange a
+    SETPOINTS-sized request answered by a TELEMETRY-sized reply."""
+    sl = _load("bench_served_loop")
+    rtt = sl._pty_floor_ns(25)
+    assert rtt.shape == (25,) and (rtt > 0).all()
+    assert rtt.min() >= 1_000  # a pty round trip through two processes takes > 1 us
+    line = sl._percentiles_us(rtt)
+    assert line.startswith("p50 ") and ", max " in line

@@ -168,13 +168,14 @@ def host_attempts(url: str, scenario: Path, out: Path,
 
 
 def two_process_session(out: Path, link: str, *, faults: bool = True,
-                        attempts_max: int = MAX_ATTEMPTS) -> dict[str, Any]:
-    """``lucy-hil serve --link LINK`` in a subprocess and the host in this process: the
-    paper scenario up to ``attempts_max`` times (until one passes), then (``faults``) the
-    host-miss scenario and a second host killed mid-run; serve is stopped with SIGINT.
-    Returns what the tests look at."""
+                        attempts_max: int = MAX_ATTEMPTS,
+                        serve_args: tuple[str, ...] = ()) -> dict[str, Any]:
+    """``lucy-hil serve --link LINK [serve_args]`` in a subprocess and the host in this
+    process: the paper scenario up to ``attempts_max`` times (until one passes), then
+    (``faults``) the host-miss scenario and a second host killed mid-run; serve is stopped
+    with SIGINT. Returns what the tests look at."""
     serve = _cli("serve", str(PAPER), "--link", link, "--duration", "120",
-                 "--out", str(out / "serve"), *SERVE_REALTIME)
+                 "--out", str(out / "serve"), *SERVE_REALTIME, *serve_args)
     missed = None
     try:
         head, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
@@ -282,6 +283,11 @@ def test_serve_reports_its_statistics(pty_session: dict[str, Any]) -> None:
     assert all(ses["lag_us"]["batches"] > 0 for ses in st["sessions"])  # never a silent 0
     assert st["release_s"] is not None
     assert "lag behind real time" in pty_session["serve_out"]
+    # both loops held the CPUs' wake-up latency (or said why not), and say so
+    held = ("CPU wake-up latency held at 0 us", "CPU wake-up latency not held (")
+    setup = next(n for n in st["notes"] if n.startswith("affinity:"))
+    assert setup.split("; ")[-1].startswith(held), setup
+    assert pty_session["host"].summary["realtime"]["setup"]["cpu_latency"].startswith(held)
 
 
 def test_units_go_safe_when_the_host_is_killed(pty_session: dict[str, Any]) -> None:

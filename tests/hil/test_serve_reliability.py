@@ -200,7 +200,8 @@ def test_a_killed_serve_leaves_a_complete_readable_log(tmp_path: Path) -> None:
 # --- two processes over TCP -------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def tcp_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return two_process_session(tmp_path_factory.mktemp("serve_tcp"), "tcp://:0", faults=False)
+    return two_process_session(tmp_path_factory.mktemp("serve_tcp"), "tcp://:0", faults=False,
+                               serve_args=("--no-cpu-latency-hold",))
 
 
 def test_paper_scenario_passes_over_tcp_like_the_in_process_run(
@@ -216,6 +217,9 @@ def test_paper_scenario_passes_over_tcp_like_the_in_process_run(
     assert st["requests_on_arrival"] + st["requests_caught_up"] == st["requests_served"] > 0
     assert st["requests_on_arrival"] > st["requests_caught_up"]
     assert_paper_passes_like_in_process(tcp_session)
+    # serve was told --no-cpu-latency-hold: its set-up note says nothing was asked
+    setup = next(n for n in st["notes"] if n.startswith("affinity:"))
+    assert setup.endswith("; not requested"), setup
 
 
 def test_the_streamed_log_is_the_log_written_at_once(tmp_path: Path) -> None:

@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import struct
+from pathlib import Path
+
 import pytest
 
-from host_pc.realtime import HISTOGRAM_MAX_US, RealTimeLoop
+from host_pc.realtime import (
+    CPU_DMA_LATENCY_PATH,
+    HISTOGRAM_MAX_US,
+    RealTimeLoop,
+    hold_cpu_wake_latency,
+)
 from lucy_hil.errors import ParameterError
 
 
@@ -49,7 +58,45 @@ def test_short_real_run_reports_its_setup() -> None:
     assert report.periods_run + report.periods_skipped == 100
     for text in (report.setup.affinity, report.setup.scheduler):
         assert text.startswith(("pinned", "SCHED_FIFO", "not permitted"))
+    assert report.setup.cpu_latency.startswith(("CPU wake-up latency held at 0 us",
+                                                "CPU wake-up latency not held ("))
+    assert report.setup.cpu_latency in report.summary()
     assert "p99" in report.summary()
+    quiet = RealTimeLoop(period_ns=500_000, hold_cpu_latency=False).run(lambda k: None,
+                                                                       5_000_000)
+    assert quiet.setup.cpu_latency == "not requested"
+
+
+def test_the_wake_latency_request_is_written_held_and_released(tmp_path: Path) -> None:
+    text, release = hold_cpu_wake_latency(path=str(tmp_path / "absent"))
+    assert text == ("CPU wake-up latency not held (FileNotFoundError: No such file or "
+                    f"directory: {tmp_path / 'absent'})")
+    release()  # nothing held: a no-op
+    dev = tmp_path / "dev"  # a file stands in for the device: the value as written
+    dev.write_bytes(b"")
+    text, release = hold_cpu_wake_latency(7, str(dev))
+    assert text == "CPU wake-up latency held at 7 us (PM QoS)"
+    assert struct.unpack("i", dev.read_bytes()) == (7,)
+    release()
+
+
+def _kernel_cpu_latency_us() -> int:
+    with open(CPU_DMA_LATENCY_PATH, "rb") as f:
+        return int(struct.unpack("i", f.read(4))[0])
+
+
+@pytest.mark.skipif(not os.access(CPU_DMA_LATENCY_PATH, os.R_OK | os.W_OK),
+                    reason=f"{CPU_DMA_LATENCY_PATH} is absent or not writable here (not "
+                    "root): the loops then say 'not held'")
+def test_the_kernel_keeps_the_latency_while_the_descriptor_is_open() -> None:
+    before = _kernel_cpu_latency_us()
+    text, release = hold_cpu_wake_latency(0)
+    try:
+        assert text.startswith("CPU wake-up latency held at 0 us")
+        assert _kernel_cpu_latency_us() == 0
+    finally:
+        release()
+    assert _kernel_cpu_latency_us() == before  # released (another holder may keep 0)
 
 
 @pytest.mark.parametrize(("period_ns", "spin_ns", "rt_priority"), [
