@@ -208,8 +208,8 @@ def _pty_floor_ns(n: int) -> Any:
             rtt[i] = time.perf_counter_ns() - t0
         os.write(slave, b"q")
     finally:
+        os.close(slave)  # the echo then reads an error and ends, whatever happened here
         os.waitpid(pid, 0)
-        os.close(slave)
     return rtt
 
 

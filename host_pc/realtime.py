@@ -84,8 +84,8 @@ CPU_DMA_LATENCY_PATH = "/dev/cpu_dma_latency"
 #: What the real-time loops hold it at, us: 0 keeps idle CPUs polling instead of halting,
 #: as cyclictest does by default. On the development VM (the haltpoll idle driver) a
 #: halted vCPU takes tens of us to wake: a request -> reply exchange between two
-#: processes on a pty took 85 us (p50; p99 206 us) halting and 32 us (p99 48 us)
-#: polling (bench/bench_served_loop.py --rtt's floor, 2026-12-24). A polling CPU
+#: processes on a pty took 85-90 us (p50; p99 206-227 us) halting and 32-34 us (p99
+#: 48-58 us) polling (bench/bench_served_loop.py --rtt's floor, 2026-12-24). A polling CPU
 #: takes no time from any process (the idle loop yields at once); it does keep the
 #: core (or the VM's vCPU) busy, drawing power, while the loop runs.
 CPU_WAKE_LATENCY_US = 0
