@@ -242,6 +242,8 @@ def test_the_streamed_log_is_the_log_written_at_once(tmp_path: Path) -> None:
     stream = LogStream(tmp_path / "streamed.mcap", names, groups=("units", "plant"),
                        metadata=meta)
     stream.wait_ready()
+    # the helper runs in idle time only: the serving loop and the host come first
+    assert os.sched_getscheduler(stream.proc.pid) == os.SCHED_IDLE
     pending = sorted(events, key=lambda e: e.t_ns)
     t_all = arrays["t_ns"]
     for i, t in enumerate(t_all):
