@@ -81,6 +81,12 @@ SERVE_UNTIL_STOPPED_S = 86_400.0
 BUSY_LOOP = "while True:\n    pass\n"
 
 
+def _failed(summary: dict[str, Any]) -> str:
+    """``"  failed: NAME, ..."`` naming the criteria a run failed (empty when none)."""
+    names = sorted({c["name"] for c in summary["criteria"] if not c.get("passed", True)})
+    return f"  failed: {', '.join(names)}" if names else ""
+
+
 def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) -> str:
     """Run ``path`` ``n`` times over ``url``, print each run's figures; the verdict line."""
     passed = 0
@@ -106,7 +112,7 @@ def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) ->
               f"max tracking error {worst:.2f} deg  deadline misses {rt['deadline_misses']} "
               f"({rt['periods_skipped']} periods skipped) of {rt['periods_run']}  periods "
               f"without telemetry {s['link']['periods_without_telemetry']}  stale fraction "
-              f"{rt['replies']['stale_share']:.4f}", flush=True)
+              f"{rt['replies']['stale_share']:.4f}{_failed(s)}", flush=True)
     share = stale_periods / max(judged_periods, 1)
     if stale:
         print(f"stale fraction per run: {min(stale):.4f}..{max(stale):.4f}; over the "

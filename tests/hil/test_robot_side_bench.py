@@ -80,3 +80,11 @@ def test_the_pty_floor_times_each_exchange_with_an_echo_of_the_reply_size() -> N
     assert rtt.min() >= 1_000  # a pty round trip through two processes takes > 1 us
     line = sl._percentiles_us(rtt)
     assert line.startswith("p50 ") and ", max " in line
+
+
+def test_a_failed_served_run_names_the_criteria_it_failed() -> None:
+    sl = _load("bench_served_loop")
+    crit = [{"name": "zmp", "passed": True}, {"name": "tracking", "passed": False},
+            {"name": "no_safe_state", "passed": False}, {"name": "tracking", "passed": False}]
+    assert sl._failed({"criteria": crit}) == "  failed: no_safe_state, tracking"
+    assert sl._failed({"criteria": crit[:1]}) == ""
