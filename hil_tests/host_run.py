@@ -131,6 +131,10 @@ class _TapLink:
         #: (``previous_request``), an older one (``older``), or none came (``none``).
         self.replies = {"previous_request": 0, "older": 0, "none": 0}
         self._stand_tick: int | None = None
+        #: The sensor tick of the first reply to a request from period 0 on with every
+        #: joint unit running: serve let the stand go once it had served that request,
+        #: so that reply, and any later one carrying its sample, was measured on it.
+        self._release_tick: int | None = None
 
     @property
     def stats(self) -> Any:
@@ -141,8 +145,13 @@ class _TapLink:
         sensor sample marks replies measured on the stand); the newest is :attr:`last`."""
         for f in frames:
             ack, tick = _ack_tick(f)
-            if self.first_seq is not None and ack == self.first_seq:
+            if self.first_seq is None or ack is None:
+                continue
+            if ack == self.first_seq:
                 self._stand_tick = tick
+            if (self._release_tick is None and (ack - self.first_seq) % (1 << 16) < 1 << 15
+                    and _joints_up(f)):
+                self._release_tick = tick
         self.last = frames[-1] if frames else None
         if self._first is not None:
             if self.last is None:
@@ -189,22 +198,45 @@ class _TapLink:
             self.replies["older"] += 1
 
     def on_stand(self, frame: Any) -> bool:
-        """Whether a reply was measured while the stand held the robot: it answers a
-        request from before period 1 (``serve`` lets go when period 0's setpoints
-        arrive, after their reply's telemetry was read), or it carries the same sensor
-        sample as period 0's reply (a lagging robot served later requests at the same
-        instant, before any sensor interrupt)."""
+        """Whether a reply was measured while the stand held the robot. ``serve`` lets
+        go once it has served a request from period 0 on with every joint unit running
+        (``regmap.ST_UP_MASK``), after that request's reply was read: so a reply is
+        the stand's when it answers a request from before period 1, or came before the
+        first reply showing every joint unit running (to a request from period 0 on),
+        or carries the same sensor sample as that reply or as period 0's (the sensor
+        unit had not sampled again: a lagging robot served later requests at the same
+        instant). A unit that enables only after period 0's request was served (the
+        start-up's setpoints reached it late) moves the release to a later request."""
         ack, tick = _ack_tick(frame)
         if self.first_seq is None or ack is None:
             return True
         d = (ack - self.first_seq) % (1 << 16)
-        return d == 0 or d >= 1 << 15 or tick == self._stand_tick
+        return (d == 0 or d >= 1 << 15 or tick == self._stand_tick
+                or self._release_tick is None or tick == self._release_tick)
 
 
 _TELEMETRY_SPEC = messages.SPECS[messages.MsgType.TELEMETRY]
 #: Image index of the sensor unit's TM_TICK in a TELEMETRY reply.
 _SENSOR_TICK_WORD = (_TELEMETRY_SPEC.image_slices[-1][1]
                      + _TELEMETRY_SPEC.names[-1].index("TM_TICK"))
+
+
+#: Image indices of the joint units' TM_STATUS in a TELEMETRY reply.
+_JOINT_STATUS_WORDS = tuple(first + names.index("TM_STATUS") for (_head, first, _end), names
+                            in zip(_TELEMETRY_SPEC.image_slices[:-1],
+                                   _TELEMETRY_SPEC.names[:-1], strict=True))
+
+
+def _joints_up(frame: Any) -> bool:
+    """Whether a TELEMETRY reply (a :class:`Frame` or an :class:`ImageFrame`) shows
+    every joint unit running (``status & ST_UP_MASK == ST_ENABLED``)."""
+    up, mask = regmap.ST_ENABLED, regmap.ST_UP_MASK
+    if isinstance(frame, ImageFrame):
+        return (frame.mtype == messages.MsgType.TELEMETRY
+                and all(int(frame.image[i]) & mask == up for i in _JOINT_STATUS_WORDS))
+    msg = getattr(frame, "msg", None)
+    return isinstance(msg, messages.Telemetry) and all(
+        j.status & mask == up for j in msg.joints)
 
 
 def _ack_tick(frame: Any) -> tuple[int | None, int | None]:
