@@ -138,10 +138,10 @@ ST_CONFIG_BAD = 1 << 7  #: configuration block rejected
 ST_PRESSURE_CLAMPED = 1 << 8  #: a desired pressure was clamped this period
 ST_RESET = 1 << 9  #: unit reset since the last SPF_RESET_FAULTS
 ST_COP_INVALID = 1 << 10  #: sensor unit: vertical force too small for a centre of pressure
-#: The bits that say whether a joint unit runs: ``status & ST_UP_MASK == ST_ENABLED``
+#: The bits that say whether a joint unit runs: ``status & UP_STATUS_MASK == ST_ENABLED``
 #: (enabled, neither reset nor safe). ``lucy-hil serve`` lets its stand go at the first
 #: request it serves with every joint unit so; the host over a link reads the same.
-ST_UP_MASK = ST_ENABLED | ST_RESET | ST_SAFE
+UP_STATUS_MASK = ST_ENABLED | ST_RESET | ST_SAFE
 
 
 def unit_base(unit: int) -> int:

@@ -200,7 +200,7 @@ class _TapLink:
     def on_stand(self, frame: Any) -> bool:
         """Whether a reply was measured while the stand held the robot. ``serve`` lets
         go once it has served a request from period 0 on with every joint unit running
-        (``regmap.ST_UP_MASK``), after that request's reply was read: so a reply is
+        (``regmap.UP_STATUS_MASK``), after that request's reply was read: so a reply is
         the stand's when it answers a request from before period 1, or came before the
         first reply showing every joint unit running (to a request from period 0 on),
         or carries the same sensor sample as that reply or as period 0's (the sensor
@@ -229,8 +229,8 @@ _JOINT_STATUS_WORDS = tuple(first + names.index("TM_STATUS") for (_head, first, 
 
 def _joints_up(frame: Any) -> bool:
     """Whether a TELEMETRY reply (a :class:`Frame` or an :class:`ImageFrame`) shows
-    every joint unit running (``status & ST_UP_MASK == ST_ENABLED``)."""
-    up, mask = regmap.ST_ENABLED, regmap.ST_UP_MASK
+    every joint unit running (``status & UP_STATUS_MASK == ST_ENABLED``)."""
+    up, mask = regmap.ST_ENABLED, regmap.UP_STATUS_MASK
     if isinstance(frame, ImageFrame):
         return (frame.mtype == messages.MsgType.TELEMETRY
                 and all(int(frame.image[i]) & mask == up for i in _JOINT_STATUS_WORDS))

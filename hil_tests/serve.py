@@ -108,7 +108,7 @@ from plant.mechanics import Mechanics
 
 #: SP_FLAGS of the trajectory's setpoints, which make the stand let go (module docstring).
 _RUN_FLAGS, _RUN_MASK = regmap.SPF_ENABLE, regmap.SPF_ENABLE | regmap.SPF_RESET_FAULTS
-#: ... once every joint unit runs (regmap.ST_UP_MASK).
+#: ... once every joint unit runs (regmap.UP_STATUS_MASK).
 #: All six units safe this long after a release: the robot goes back on its stand.
 RESTAND_AFTER_NS = 200_000_000
 #: Virtual time the warm-up run covers after its release (every first-call path), ns.
@@ -460,7 +460,7 @@ class ServedRobot(RobotFaultTarget):
             robot = self.robot
             if robot.t_release_ns is None and all(
                     u.dpram.peek(regmap.SP_FLAGS) & _RUN_MASK == _RUN_FLAGS
-                    and u.status & regmap.ST_UP_MASK == regmap.ST_ENABLED
+                    and u.status & regmap.UP_STATUS_MASK == regmap.ST_ENABLED
                     for u in robot.units):
                 robot.t_release_ns = t
                 self.report.releases_ns.append(t)
