@@ -313,9 +313,10 @@ class MessageSpec:
     def message_of_words(self, words: NDArray[np.uint16]) -> Message:
         """The message of a received word image (:class:`ImageFrame`'s uint16 words,
         signed registers in two's complement): :meth:`build_image` of its typed values."""
-        typed = np.asarray(words, np.uint16).astype(np.int64)
+        raw = np.asarray(words, np.uint16)
+        typed = raw.astype(np.int64)
         mask = self._signed_words
-        typed[mask] = np.asarray(words, np.uint16)[mask].view(np.int16)
+        typed[mask] = raw[mask].view(np.int16)
         return self.build_image(typed.tolist())
 
     def image(self, msg: Any) -> tuple[int, ...]:

@@ -130,7 +130,6 @@ class _TapLink:
         #: Periods whose telemetry answered the newest request before them
         #: (``previous_request``), an older one (``older``), or none came (``none``).
         self.replies = {"previous_request": 0, "older": 0, "none": 0}
-        self._stand_tick: int | None = None
         #: The sensor tick of the first reply to a request from period 0 on with every
         #: joint unit running: serve let the stand go once it had served that request,
         #: so that reply, and any later one carrying its sample, was measured on it.
@@ -141,17 +140,15 @@ class _TapLink:
         return self.link.stats
 
     def _took(self, frames: Sequence[Any]) -> Any:
-        """Note period 0's reply among ``frames`` (it may come with a newer one: its
-        sensor sample marks replies measured on the stand); the newest is :attr:`last`."""
-        for f in frames:
-            ack, tick = _ack_tick(f)
-            if self.first_seq is None or ack is None:
-                continue
-            if ack == self.first_seq:
-                self._stand_tick = tick
-            if (self._release_tick is None and (ack - self.first_seq) % (1 << 16) < 1 << 15
-                    and _joints_up(f)):
-                self._release_tick = tick
+        """Note among ``frames``, until found, the reply that marks the stand's release
+        (:meth:`on_stand`; it may come with a newer one); the newest is :attr:`last`."""
+        if self._release_tick is None and self.first_seq is not None:
+            for f in frames:
+                ack, tick = _ack_tick(f)
+                if (ack is not None and (ack - self.first_seq) % (1 << 16) < 1 << 15
+                        and _joints_up(f)):
+                    self._release_tick = tick
+                    break
         self.last = frames[-1] if frames else None
         if self._first is not None:
             if self.last is None:
@@ -201,18 +198,16 @@ class _TapLink:
         """Whether a reply was measured while the stand held the robot. ``serve`` lets
         go once it has served a request from period 0 on with every joint unit running
         (``regmap.UP_STATUS_MASK``), after that request's reply was read: so a reply is
-        the stand's when it answers a request from before period 1, or came before the
-        first reply showing every joint unit running (to a request from period 0 on),
-        or carries the same sensor sample as that reply or as period 0's (the sensor
-        unit had not sampled again: a lagging robot served later requests at the same
-        instant). A unit that enables only after period 0's request was served (the
-        start-up's setpoints reached it late) moves the release to a later request."""
+        the stand's until the first reply to such a request showing every joint unit
+        running, that reply included, and later ones carrying its sensor sample (the
+        sensor unit had not sampled again: a lagging robot served later requests at the
+        same instant). Usually that is period 0's reply; a unit that enables only after
+        period 0's request was served (the start-up's setpoints reached it late) moves
+        the release to a later request."""
         ack, tick = _ack_tick(frame)
-        if self.first_seq is None or ack is None:
+        if self.first_seq is None or ack is None or self._release_tick is None:
             return True
-        d = (ack - self.first_seq) % (1 << 16)
-        return (d == 0 or d >= 1 << 15 or tick == self._stand_tick
-                or self._release_tick is None or tick == self._release_tick)
+        return tick == self._release_tick
 
 
 _TELEMETRY_SPEC = messages.SPECS[messages.MsgType.TELEMETRY]

@@ -116,7 +116,7 @@ class RobotScene:
         L = body.links
         self.z0 = body.ankle_height_m + (0.0 if self.single
                                          else L[0].length_m + L[1].length_m)
-        self._prev: tuple[int, NDArray[np.float64]] | None = None  # (t_ns, joint rates)
+        self._prev: tuple[int, NDArray[np.float64]] | None = None  # (t_ns, joint rad/s)
 
     def due(self, t_ns: int) -> bool:
         """Whether a row at ``t_ns`` gets a scene."""
@@ -221,7 +221,7 @@ class RobotScene:
         if math.isfinite(zmp_x_m):
             out["spheres"] = [self._sphere((zmp_x_m, lateral, 0.0), 0.04, _ZMP)]
         w = self._absolute_rates(qd_joint)
-        prev, self._prev = self._prev, (t_ns, qd_joint)
+        prev, self._prev = self._prev, (t_ns, np.array(qd_joint, float))
         if not (math.isfinite(zmp_x_m) and np.isfinite(w).all()):
             return out
         wdot = np.zeros(6) if prev is None or prev[0] >= t_ns else (
@@ -239,10 +239,12 @@ class RobotScene:
     def note_row(self, t_ns: int, qd_joint: NDArray[np.float64]) -> None:
         """Remember a row without a scene (its rates are the next scene's reference)."""
         if self.single:
-            self._prev = (t_ns, qd_joint)  # solved (eq. 9) only if the next row has a scene
+            # a copy (the caller's row may be reused); solved (eq. 9) only if the next
+            # row has a scene
+            self._prev = (t_ns, np.array(qd_joint, float))
 
     def _absolute_rates(self, qd_joint: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Absolute link rates from joint rates (eq. 9)."""
+        """Absolute link rates (rad/s) from joint rates (rad/s), eq. 9."""
         return np.linalg.solve(self.mechanics.rel_matrix, np.asarray(qd_joint, float))
 
     def rows(self, t: Sequence[int], cols: Mapping[str, NDArray[Any]]) -> list[

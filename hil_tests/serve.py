@@ -106,9 +106,9 @@ from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
 from plant.mechanics import Mechanics
 
-#: SP_FLAGS of the trajectory's setpoints, which make the stand let go (module docstring).
+#: SP_FLAGS of the trajectory's setpoints, which make the stand let go (module docstring)
+#: once every joint unit runs (``regmap.UP_STATUS_MASK``).
 _RUN_FLAGS, _RUN_MASK = regmap.SPF_ENABLE, regmap.SPF_ENABLE | regmap.SPF_RESET_FAULTS
-#: ... once every joint unit runs (regmap.UP_STATUS_MASK).
 #: All six units safe this long after a release: the robot goes back on its stand.
 RESTAND_AFTER_NS = 200_000_000
 #: Virtual time the warm-up run covers after its release (every first-call path), ns.
@@ -262,7 +262,8 @@ class ServeReport:
     host_sessions: list[ServeSession] = field(default_factory=list)
     requests_served: int = 0
     #: Requests served the moment they arrived (the loop woke on the port's descriptor);
-    #: the rest by the 125 us poll (a port without a descriptor: CAN).
+    #: the rest by the 125 us poll (a port without a descriptor: CAN; or catching up,
+    #: :attr:`requests_caught_up`).
     requests_on_arrival: int = 0
     #: Requests a port with a descriptor had waiting while the loop was more than
     #: :data:`CATCH_UP_LAG_NS` behind: the 125 us poll served them as the loop caught up.
