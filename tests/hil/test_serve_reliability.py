@@ -312,6 +312,7 @@ def test_requests_sent_during_a_stall_of_serve_reach_the_units_as_it_catches_up(
         seen.append([(round(e["t_s"] - session["release_s"], 4), e["unit"])
                      for e in report["safe_state_entries"] if e["t_s"] >= session["release_s"]])
         if host["safe_state_entries"] == 0:  # what the host saw of the units all along
+            assert report["requests_caught_up"] > 0  # the catch-up poll served them
             return
     raise AssertionError(f"units went safe in each of {STALL_ATTEMPTS} runs (s after the "
                          f"release, unit): {seen}")
