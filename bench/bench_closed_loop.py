@@ -45,13 +45,14 @@ def build(scenario: str | None, record: bool = True) -> Testbench:
 HOST = "host: controller (observer, eq. 3, delta-p)"
 LINK = "link framing: host end + FX2 USB/8051 (CRC)"
 GATEWAY = "gateway + parallel bus word cycles (DPRAM)"
-UNITS = "joint-unit ISRs (6 units)"
+CORE = "robot core: joint-unit ISRs + plant (spans)"
+UNITS = "joint-unit ISRs (6 units; per-event path)"
 SENSOR = "sensor-unit ISR"
 PLANT = "plant: RK4, valve delay line (advance_to)"
 PINS = "plant pins, valve commands, sensor values"
 RECORD = "recording (signals, rows)"
 #: The breakdown's order.
-ORDER = (HOST, LINK, GATEWAY, UNITS, SENSOR, PLANT, PINS, RECORD)
+ORDER = (HOST, LINK, GATEWAY, CORE, UNITS, SENSOR, PLANT, PINS, RECORD)
 
 
 def _entry_points() -> list[tuple[Any, str, str]]:
@@ -59,7 +60,7 @@ def _entry_points() -> list[tuple[Any, str, str]]:
     (those a class does not have are skipped: another plant, host or link)."""
     from bus import fx2, gateway, link
     from firmware_py import joint_unit, sensor_unit
-    from hil_tests import recorder, recording
+    from hil_tests import core, recorder, recording
     from host_pc import cycle, walking_control
     from plant import plant, walking
 
@@ -71,7 +72,8 @@ def _entry_points() -> list[tuple[Any, str, str]]:
     out += [(fx2.Fx2Gateway, "microframe", LINK), (fx2.Fx2Gateway, "_process", LINK),
             (gateway.RobotGateway, "poll", LINK),
             (gateway.GatewayCore, "handle", GATEWAY), (gateway.GatewayCore, "serve", GATEWAY),
-            (joint_unit.JointUnit, "isr", UNITS), (sensor_unit.SensorUnit, "isr", SENSOR)]
+            (core.RobotCore, "_run", CORE), (joint_unit.JointUnit, "isr", UNITS),
+            (sensor_unit.SensorUnit, "isr", SENSOR)]
     for plant_cls in (plant.LucyPlant, walking.WalkingPlant):
         cls: Any = plant_cls
         out += [(cls, "advance_to", PLANT)]

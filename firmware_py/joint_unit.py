@@ -41,6 +41,7 @@ reset request (its encoder count restarted, so the host must re-home).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba as nb
@@ -58,7 +59,15 @@ from firmware_py.dpram import (
     read_seqlocked_into,
     write_identity,
 )
-from firmware_py.faults import JointFaults
+from firmware_py.faults import (
+    F_EXTRA_CYCLES,
+    F_GLITCH,
+    F_OPEN_MASK,
+    F_STUCK_1,
+    F_STUCK_2,
+    NOT_STUCK,
+    JointFaults,
+)
 from firmware_py.fixed import sat16_jit, sat_u16_jit
 from firmware_py.params import SEQLOCK_READ_RETRIES, JointUnitParams
 from firmware_py.qdec import counts_per_rad, disc_position_jit, extend_jit
@@ -107,26 +116,26 @@ _to_int16 = nb.njit(cache=True)(regmap.to_int16)
 
 # The unit's state: one int64 array, ``JointUnit._s``. First the firmware's RAM
 # (cleared by a reset), then the emulator's statistics (kept), then the TPU
-# decoder's registers (hardware, cleared by a reset), then constants from the
-# parameters, then the ADC calibration table (gauge mbar of each code).
+# decoder's registers (hardware, cleared by a reset), the converters' place in
+# their noise block (-1: no noise), the valve lines as driven and when they last
+# changed, then constants from the parameters, then the ADC calibration table
+# (gauge mbar of each code).
 (S_POS, S_LAST_COUNT, S_KP, S_KI, S_BB_CLOSE, S_BB_ONE, S_BB_ALL, S_TIMEOUT, S_ENC_OFFSET,
  S_P_MAX, S_LAST_CFG_SEQ, S_LAST_SP_SEQ, S_SP_FLAGS, S_SP_THETA, S_SP_PM, S_SP_DP, S_STALE,
  S_LATCHED, S_STATUS, S_RAIL1, S_RAIL2, S_INTEG, S_ACT1, S_ACT2, S_PORT, S_TICK, S_TM_SEQ,
  S_OVERRUN_COUNT, S_LAST_CYCLES, S_LAST_OVERRUN,
  S_STALE_TOTAL, S_TORN, S_SAFE_ENTRIES,
- H_TPU_COUNT, H_TPU_EDGE, H_TPU_VALID,
+ H_TPU_COUNT, H_TPU_EDGE, H_TPU_VALID, H_NOISE_IX, H_VALVE_PINS, H_PORT_T_NS,
  K_MAX_CODE, K_RAIL_N, K_ENC_MAX_STEP, K_I_LIMIT_Q12, K_P_MAX_LIMIT, K_ADC_LATENCY_CYCLES,
  K_RD_NS, K_WR_NS, K_CY_ENTRY, K_CY_QDEC, K_CY_SEQ_SAME, K_CY_CFG_READ, K_CY_SP_READ,
  K_CY_CONFIG_APPLY, K_CY_SETPOINT_UNPACK, K_CY_ADC, K_CY_SUPERVISOR, K_CY_PI,
  K_CY_PRESSURE_BB, K_CY_PORT, K_CY_PACK, K_CY_TM_EXIT, K_SEQ_RETRIES,
- K_CAL) = range(60)
+ K_CAL) = range(63)
 _N_FIRMWARE_RAM = S_STALE_TOTAL
 
 # The hardware's float constants, ``JointUnit._hw``: decoder counts per rad and
 # phase (qdec.disc_position), converter codes per Pa and offset (adc.code_of).
 HW_CPR, HW_PHASE, HW_ADC_K, HW_ADC_B = range(4)
-#: ``stuck`` argument of the kernel for a channel without a stuck code.
-_NOT_STUCK = -(1 << 62)
 if NOISE_BLOCK % 2:
     raise ImportError("the joint unit draws its noise in pairs: NOISE_BLOCK must be even")
 
@@ -200,7 +209,7 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, hw: np.ndarray,
 
     ``noise[noise_ix]``, ``noise[noise_ix + 1]``: the two channels' input noise
     (Pa; ``noise_ix`` < 0: none). ``glitch``: spurious TPU flanks; ``stuck1``,
-    ``stuck2``: codes replacing the conversions (or ``_NOT_STUCK``).
+    ``stuck2``: codes replacing the conversions (or ``NOT_STUCK``).
     Returns ``(valve_pins, port_t_ns)``."""
     # 0. the hardware: QSPI sample-and-hold of both pressures (PressureAdc.convert),
     # the TPU count register (QuadratureDecoder.track, .glitch).
@@ -221,9 +230,9 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, hw: np.ndarray,
     if glitch:
         count = (count + glitch) & 0xFFFF
     s[H_TPU_COUNT] = count
-    if stuck1 != _NOT_STUCK:
+    if stuck1 != NOT_STUCK:
         code1 = stuck1
-    if stuck2 != _NOT_STUCK:
+    if stuck2 != NOT_STUCK:
         code2 = stuck2
 
     # 1. entry, QSPI start: both pressures were sampled now (the codes).
@@ -386,6 +395,28 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, hw: np.ndarray,
     return valve_pins, port_t
 
 
+@nb.njit(cache=True)
+def isr_step(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, hw: np.ndarray,
+             noise: np.ndarray, faults: np.ndarray, t_ns: int, angle_rad: float,
+             p1_abs_pa: float, p2_abs_pa: float) -> tuple[int, int]:
+    """One ISR of the unit whose arrays these are (:meth:`JointUnit.isr`), its
+    faults (``firmware_py.faults.F_*``: the one-shot glitch cleared here) and its
+    noise block (the caller draws a new one when the unit's place in it,
+    ``s[H_NOISE_IX]``, reached its end). The valve lines and their time are kept in
+    ``s`` and returned: ``(valve_pins, port_t_ns)``."""
+    glitch = faults[F_GLITCH]
+    faults[F_GLITCH] = 0
+    ix = s[H_NOISE_IX]
+    if ix >= 0:
+        s[H_NOISE_IX] = ix + 2
+    valve_pins, port_t = _isr_kernel(s, mem, clk, hw, noise, ix, t_ns, angle_rad, p1_abs_pa,
+                                     p2_abs_pa, glitch, faults[F_STUCK_1], faults[F_STUCK_2],
+                                     faults[F_EXTRA_CYCLES], faults[F_OPEN_MASK])
+    s[H_VALVE_PINS] = valve_pins
+    s[H_PORT_T_NS] = port_t
+    return valve_pins, port_t
+
+
 class JointUnit:
     """One joint unit. Construct, then call :meth:`isr` at :meth:`next_isr_ns`.
 
@@ -397,11 +428,14 @@ class JointUnit:
     functions' of :mod:`firmware_py.adc`, :mod:`firmware_py.control`,
     :mod:`firmware_py.qdec` and :mod:`firmware_py.fixed`, compiled from the same
     source. Only the noise stream's blocks are drawn here, in Python.
+
+    The unit's arrays (state, DPRAM, clock, hardware constants, noise block, faults)
+    can move into rows of larger ones (:meth:`adopt`): the robot core
+    (:mod:`hil_tests.core`) runs the ISRs of all six units in one compiled call.
     """
 
-    __slots__ = ("_clk", "_hw", "_mem", "_noise", "_noise_ix", "_resets", "_rng", "_s",
-                 "_sigma", "clock", "dpram", "faults", "params", "port_t_ns", "unit",
-                 "valve_pins")
+    __slots__ = ("_clk", "_hw", "_mem", "_noise", "_resets", "_rng", "_s", "_sigma",
+                 "clock", "dpram", "faults", "on_restart", "params", "unit")
 
     def __init__(self, params: JointUnitParams, unit: int, rng: np.random.Generator, *,
                  dpram: DPRAM | None = None, first_isr_ns: int = 0) -> None:
@@ -425,8 +459,7 @@ class JointUnit:
         # scaled to Pa, two per ISR (channel 1, channel 2); index -1: no noise.
         self._rng = rng
         self._sigma = adc.noise_sigma_pa
-        self._noise = np.zeros(2)
-        self._noise_ix = NOISE_BLOCK if self._sigma else -1
+        self._noise = np.zeros(NOISE_BLOCK)
         self._mem = self.dpram.mem
         self._clk = self.clock.state
         cal = calibration_table(params.calibration, params.adc.max_code)
@@ -458,16 +491,26 @@ class JointUnit:
         s[K_CY_PACK] = c.telemetry_pack
         s[K_CY_TM_EXIT] = _N_TM * c.dpram_write + c.isr_exit
         s[K_SEQ_RETRIES] = SEQLOCK_READ_RETRIES
+        s[H_NOISE_IX] = NOISE_BLOCK if self._sigma else -1  # the first ISR draws a block
+        s[H_PORT_T_NS] = first_isr_ns
         self._s = s
+        #: Called (no arguments) when a reset restarts the unit's clock.
+        self.on_restart: Callable[[], None] | None = None
         # Emulator statistics (survive resets).
         self._resets = -1
-        #: The valve lines as driven (firmware port | stuck-open faults) and
-        #: the virtual time they last changed.
-        self.valve_pins = 0
-        self.port_t_ns = first_isr_ns
         self._init_firmware(first_isr_ns, boot_ns=None)
 
     # --- public interface -----------------------------------------------------------
+    @property
+    def valve_pins(self) -> int:
+        """The valve lines as driven (firmware port | stuck-open faults)."""
+        return int(self._s[H_VALVE_PINS])
+
+    @property
+    def port_t_ns(self) -> int:
+        """The virtual time the valve lines last changed."""
+        return int(self._s[H_PORT_T_NS])
+
     def next_isr_ns(self) -> int:
         """Virtual time of the next periodic interrupt's service."""
         return self.clock.next_isr_ns
@@ -476,9 +519,11 @@ class JointUnit:
         """Hardware reset at ``t_ns``: the port lines drop (valves close), firmware
         RAM and the TPU count clear, the DPRAM keeps its contents; the first ISR
         follows ``CpuParams.boot_ns`` later, with ST_RESET set."""
-        self.valve_pins = self.faults.valve_stuck_open_mask
-        self.port_t_ns = t_ns
+        self._s[H_VALVE_PINS] = self.faults.valve_stuck_open_mask
+        self._s[H_PORT_T_NS] = t_ns
         self._init_firmware(t_ns, boot_ns=self.params.cpu.boot_ns)
+        if self.on_restart is not None:
+            self.on_restart()
 
     @property
     def port(self) -> int:
@@ -557,22 +602,42 @@ class JointUnit:
         the firmware's port OR'ed with stuck-open faults) and the virtual time
         the port was written.
         """
-        faults = self.faults
-        glitch = faults.encoder_glitch_counts  # one-shot
-        if glitch:
-            faults.encoder_glitch_counts = 0
-        stuck1, stuck2 = faults.adc_stuck_code
-        ix = self._noise_ix
-        if ix >= 0:
-            if ix == NOISE_BLOCK:  # the block is used up: the next one
-                self._noise = self._rng.standard_normal(NOISE_BLOCK) * self._sigma
-                ix = 0
-            self._noise_ix = ix + 2
-        valve_pins, port_t = _isr_kernel(
-            self._s, self._mem, self._clk, self._hw, self._noise, ix, t_ns, pins.angle_rad,
-            pins.p1_abs_pa, pins.p2_abs_pa, glitch, _NOT_STUCK if stuck1 is None else stuck1,
-            _NOT_STUCK if stuck2 is None else stuck2, faults.extra_isr_cycles,
-            faults.valve_stuck_open_mask)
-        self.valve_pins = valve_pins
-        self.port_t_ns = port_t
-        return valve_pins, port_t
+        if self._s[H_NOISE_IX] == NOISE_BLOCK:
+            self.draw_noise()
+        return isr_step(self._s, self._mem, self._clk, self._hw, self._noise,  # type: ignore[no-any-return]
+                        self.faults.array, t_ns, pins.angle_rad, pins.p1_abs_pa, pins.p2_abs_pa)
+
+    # --- the arrays -------------------------------------------------------------------
+    @property
+    def needs_noise(self) -> bool:
+        """Whether the next ISR starts a new noise block (:meth:`draw_noise` first)."""
+        return bool(self._s[H_NOISE_IX] == NOISE_BLOCK)
+
+    def draw_noise(self) -> None:
+        """The converters' next block of noise (``NOISE_BLOCK`` draws scaled to Pa, two
+        per ISR: channel 1, channel 2), drawn into the unit's noise array."""
+        self._rng.standard_normal(out=self._noise)
+        self._noise *= self._sigma
+        self._s[H_NOISE_IX] = 0
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                              np.ndarray]:
+        """The unit's state, DPRAM, clock, hardware constants, noise block and faults
+        (the arguments of :func:`isr_step`), as :meth:`adopt` takes them."""
+        return self._s, self._mem, self._clk, self._hw, self._noise, self.faults.array
+
+    def adopt(self, s: np.ndarray, mem: np.ndarray, clk: np.ndarray, hw: np.ndarray,
+              noise: np.ndarray, faults: np.ndarray) -> None:
+        """Move the unit's arrays (:meth:`arrays`) into the given ones, of the same shapes
+        (rows of the robot core's): their contents copied, every holder rebound (the
+        DPRAM chip, the clock, the faults). Call it before anyone else holds them (the
+        parallel bus)."""
+        for new, old in zip((s, mem, clk, hw, noise, faults), self.arrays(), strict=True):
+            if new.shape != old.shape or new.dtype != old.dtype:
+                raise ParameterError(f"adopt: an array of shape {old.shape} ({old.dtype}) "
+                                     f"cannot move into {new.shape} ({new.dtype})")
+            new[...] = old
+        self._s, self._mem, self._clk, self._hw, self._noise = s, mem, clk, hw, noise
+        self.dpram.mem = mem
+        self.clock.state = clk
+        self.faults.array = faults

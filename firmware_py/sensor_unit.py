@@ -22,6 +22,7 @@ other setpoint words are ignored) with SPF_RESET_FAULTS into this window.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba as nb
@@ -222,6 +223,8 @@ class SensorUnit:
         self._s = s
         self._cop_min_fy_n = params.cop_min_fy_n
         self._resets = -1
+        #: Called (no arguments) when a reset restarts the unit's clock.
+        self.on_restart: Callable[[], None] | None = None
         self._init_firmware(first_isr_ns, boot_ns=None)
 
     def next_isr_ns(self) -> int:
@@ -229,8 +232,11 @@ class SensorUnit:
         return self.clock.next_isr_ns
 
     def reset(self, t_ns: int) -> None:
-        """Hardware reset at ``t_ns`` (the DPRAM keeps its contents)."""
+        """Hardware reset at ``t_ns`` (the DPRAM keeps its contents); the first ISR
+        follows ``CpuParams.boot_ns`` later."""
         self._init_firmware(t_ns, boot_ns=self.params.cpu.boot_ns)
+        if self.on_restart is not None:
+            self.on_restart()
 
     @property
     def status(self) -> int:

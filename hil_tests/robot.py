@@ -13,7 +13,10 @@ Events it schedules (``hil_tests/scheduler.py``):
   the plant is brought to the ISR's instant, the unit samples its pins (joint
   angle, muscle pressures; the sensor unit: ground force, centre of pressure,
   body angle) and its port change is handed to the plant at the instant the
-  firmware writes it (the valves follow after their delay, in the plant);
+  firmware writes it (the valves follow after their delay, in the plant). The
+  six joint units' ISRs run as one compiled span up to the next other event
+  (:mod:`hil_tests.core`) when the plant allows it, one event each otherwise:
+  the same bytes either way;
 * every 125 us, ``poll(t_ns, bus)``: the gateway's turn (the caller's), which
   performs the parallel-bus word cycles into the DPRAMs.
 
@@ -42,6 +45,7 @@ from bus import params, regmap
 from bus.parallel_bus import ParallelBus
 from firmware_py.joint_unit import JointPins, JointUnit
 from firmware_py.sensor_unit import SensorPins, SensorUnit
+from hil_tests.core import RobotCore, supports
 from hil_tests.scheduler import PRIO_BUS, PRIO_FAULT, PRIO_UNIT_ISR, Scheduler
 from hil_tests.spec import PERIOD_NS, BenchSpec
 from host_pc.delta_p import DeltaPUnit
@@ -69,7 +73,7 @@ class EmulatedRobot:
 
     def __init__(self, spec: BenchSpec, sched: Scheduler,
                  initial: tuple[np.ndarray, np.ndarray, np.ndarray], poll: Poll,
-                 t_release_ns: int | None = None) -> None:
+                 t_release_ns: int | None = None, compiled_core: bool = True) -> None:
         self.spec = spec
         self.sched = sched
         self.poll = poll
@@ -96,8 +100,11 @@ class EmulatedRobot:
                                                    crystal_ppm=spec.crystal_ppm[6]))
         self.sensor = SensorUnit(sparams, np.random.default_rng(seeds[6]),
                                  first_isr_ns=int(phase_rng.integers(0, PERIOD_NS)))
+        #: The joint units and the plant in one compiled span (None: an ISR event each,
+        #: for a plant that cannot join it, or ``compiled_core=False``).
+        self.core = (RobotCore(self.units, self.plant, sched)
+                     if compiled_core and supports(self.plant, self.units) else None)
         self.bus = ParallelBus([u.dpram for u in self.units] + [self.sensor.dpram])
-        self._pins = [JointPins() for _ in self.units]
         #: Release instant (virtual ns), None while the stand holds the robot.
         self.t_release_ns: int | None = None
         self._pending: list[tuple[int, Callable[[int], None]]] = []
@@ -111,9 +118,10 @@ class EmulatedRobot:
     # --- wiring ----------------------------------------------------------------------------
     def _schedule(self) -> None:
         s = self.sched
-        for unit, pins in zip(self.units, self._pins, strict=True):
-            s.at(unit.next_isr_ns(), self._make_isr(unit, pins), PRIO_UNIT_ISR)
-        s.at(self.sensor.next_isr_ns(), self._make_sensor_isr(), PRIO_UNIT_ISR)
+        if self.core is None:
+            for unit in self.units:
+                self._chain(unit, self._make_isr(unit, JointPins()))
+        self._chain(self.sensor, self._make_sensor_isr())
         bus, poll, push = self.bus, self.poll, s.push
 
         def turn(t: int) -> None:  # the gateway's turn, re-armed every microframe
@@ -122,16 +130,38 @@ class EmulatedRobot:
 
         s.at(0, turn, PRIO_BUS)
 
+    def _chain(self, unit: JointUnit | SensorUnit,
+               body: Callable[[int], None]) -> None:
+        """``unit``'s ISR events: ``body(t)`` at the unit's next ISR, re-armed after
+        each. A reset restarts the unit's clock (its first ISR after the boot): it
+        starts a new chain there and the pending event of the old one does nothing."""
+        push, at = self.sched.push, self.sched.at
+        clock = unit.clock
+        chains = [0]
+
+        def start() -> None:
+            chains[0] += 1
+            this = chains[0]
+
+            def isr(t: int) -> None:
+                if chains[0] == this:
+                    body(t)
+                    push(clock.next_isr_ns, isr, PRIO_UNIT_ISR)
+
+            at(clock.next_isr_ns, isr, PRIO_UNIT_ISR)
+
+        unit.on_restart = start
+        start()
+
     def _make_isr(self, unit: JointUnit, pins: JointPins) -> Callable[[int], None]:
-        """Joint unit ``unit``'s ISR event: bring the plant to ``t``, set the pins
-        (encoder angle, absolute pressures), run the unit, hand its port to the
-        plant, re-arm at the unit's next interrupt. Runs ~12 000 times per
-        simulated second: everything it needs is bound here, once."""
+        """Joint unit ``unit``'s ISR (the per-event path, :meth:`_chain`): bring the
+        plant to ``t``, set the pins (encoder angle, absolute pressures), run the
+        unit, hand its port to the plant. Runs ~12 000 times per simulated second:
+        everything it needs is bound here, once."""
         plant = self.plant
         k = unit.unit
         advance_to, joint_pins = plant.advance_to, plant.joint_pins
-        command_valves, unit_isr, clock = plant.command_valves, unit.isr, unit.clock
-        push = self.sched.push
+        command_valves, unit_isr = plant.command_valves, unit.isr
 
         def isr(t: int) -> None:
             advance_to(t)
@@ -139,17 +169,14 @@ class EmulatedRobot:
             port, t_port = unit_isr(t, pins)
             t_plant = plant.t_ns
             command_valves(t_port if t_port > t_plant else t_plant, k, port)
-            push(clock.next_isr_ns, isr, PRIO_UNIT_ISR)
 
         return isr
 
     def _make_sensor_isr(self) -> Callable[[int], None]:
-        """The sensor unit's ISR event (as :meth:`_make_isr`)."""
+        """The sensor unit's ISR (as :meth:`_make_isr`)."""
         plant, sensor = self.plant, self.sensor
         advance_to, sensor_pins, sensor_isr = plant.advance_to, plant.sensor_pins, sensor.isr
         feet = foot_force_source(plant)
-        clock = sensor.clock
-        push = self.sched.push
         pins = SensorPins()
 
         def isr(t: int) -> None:
@@ -157,7 +184,6 @@ class EmulatedRobot:
             pins.fx_n, pins.fy_n, pins.cop_x_m, pins.body_angle_rad = sensor_pins()
             pins.fy_left_n, pins.fy_right_n = feet()
             sensor_isr(t, pins)
-            push(clock.next_isr_ns, isr, PRIO_UNIT_ISR)
 
         return isr
 

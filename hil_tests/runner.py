@@ -36,11 +36,15 @@ __all__ = ["CANDUMP_NAME", "PROGRESS_CHUNK_NS", "RunResult", "bench_result", "bu
 PROGRESS_CHUNK_NS = 10_000_000
 
 
-def build_bench(scenario: Scenario, controller: str | None = None) -> Testbench:
+def build_bench(scenario: Scenario, controller: str | None = None, *,
+                compiled_core: bool = True) -> Testbench:
     """The testbench of a scenario, its faults scheduled (a gait it cannot plan is a
-    ScenarioError); ``controller``: the command line's ``--controller``."""
+    ScenarioError); ``controller``: the command line's ``--controller``;
+    ``compiled_core``: :class:`hil_tests.robot.EmulatedRobot`'s (False: an event per
+    joint-unit ISR, the same bytes)."""
     try:
-        bench = Testbench(spec_from_scenario(scenario, controller), scenario=scenario)
+        bench = Testbench(spec_from_scenario(scenario, controller), scenario=scenario,
+                          compiled_core=compiled_core)
     except GaitInfeasibleError as exc:
         raise scenario.gait_error(exc) from None
     if scenario.duration_ns is None:

@@ -53,6 +53,8 @@ class Scheduler:
         self._queue: list[list] = []  # type: ignore[type-arg]
         self._seq = 0
         self.events_run = 0
+        #: The end of the :meth:`run_until` in progress (or of the last one), ns.
+        self.run_end_ns = 0
 
     def at(self, t_ns: int, callback: Callable[[int], None], priority: int = PRIO_PROBE,
            ) -> EventHandle:
@@ -115,6 +117,7 @@ class Scheduler:
         """Run every event with time <= ``t_end_ns``; then the clock reads ``t_end_ns``."""
         if t_end_ns < self.now_ns:
             raise ParameterError(f"cannot run back to {t_end_ns} ns (now {self.now_ns} ns)")
+        self.run_end_ns = t_end_ns
         queue = self._queue
         pop = heapq.heappop
         n = 0  # events run (added to events_run at the end, also when a callback raises)
@@ -136,6 +139,14 @@ class Scheduler:
         while queue and queue[0][_CB] is None:
             heapq.heappop(queue)  # a cancelled event
         return int(queue[0][_T]) if queue else None
+
+    def horizon(self) -> tuple[int | None, int]:
+        """``(time, priority)`` of the earliest pending event (``(None, 0)`` when the
+        queue is empty): what an event that runs compiled work ahead may run up to."""
+        queue = self._queue
+        while queue and queue[0][_CB] is None:
+            heapq.heappop(queue)  # a cancelled event
+        return (queue[0][_T], queue[0][_PRIO]) if queue else (None, 0)
 
     def run_for(self, duration_ns: int) -> None:
         """Run for ``duration_ns`` of virtual time."""

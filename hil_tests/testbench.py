@@ -107,7 +107,8 @@ class Testbench(RobotFaultTarget):
 
     def __init__(self, spec: BenchSpec | None = None,
                  on_period: Callable[[Testbench, int], None] | None = None, *,
-                 scenario: Scenario | None = None, record: bool = True) -> None:
+                 scenario: Scenario | None = None, record: bool = True,
+                 compiled_core: bool = True) -> None:
         self.spec = spec = spec or BenchSpec()
         self.scenario = scenario
         check_bench_url(spec.link_url)  # before anything is built
@@ -124,7 +125,7 @@ class Testbench(RobotFaultTarget):
         # --- the robot: plant on its stand, units, bus; the link's turn every 125 us
         # (the gateway's poll, bound: LinkPair.poll is RobotEnd.poll is the gateway's) ---
         self.robot = EmulatedRobot(spec, self.sched, self.trajectory.sample(0),
-                                   self.pair.gateway.poll)
+                                   self.pair.gateway.poll, compiled_core=compiled_core)
         self.plant = self.robot.plant
         self.units = self.robot.units
         self.sensor = self.robot.sensor

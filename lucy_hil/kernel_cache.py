@@ -26,7 +26,8 @@ from pathlib import Path
 #: Project folders (relative to the repository) whose ``*.py`` files a kernel may
 #: compile in, and the single files of other folders that hold kernels.
 KERNEL_SOURCES = ("lucy_hil", "plant", "firmware_py", "bus", "host_pc",
-                  "hil_tests/recording.py", "scripts/design_joint_geometry.py")
+                  "hil_tests/core.py", "hil_tests/recording.py",
+                  "scripts/design_joint_geometry.py")
 #: The stamp beside the cached kernels.
 STAMP_NAME = "numba-sources.sha256"
 

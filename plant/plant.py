@@ -14,7 +14,7 @@ muscle 1, bits 2-5 its outlets, bits 6-7 and 8-11 the same for muscle 2
 
 from __future__ import annotations
 
-import heapq
+import operator
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,6 +22,31 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lucy_hil.errors import ParameterError
+from plant.inputs import (
+    CK_DELAY_NS,
+    CK_STEPS,
+    CK_SUPPLY_N,
+    CK_T_NS,
+    CK_WIDTH,
+    FK_ATM_PA,
+    FK_SUPPLY_GAUGE_PA,
+    FK_WIDTH,
+    INLET_BITS,
+    J_CLOSED,
+    J_OPEN,
+    J_PORT,
+    J_SWITCHES,
+    J_WIDTH,
+    KIND_LUCY,
+    OUTLET_BITS,
+    PORT_MASK,
+    QUEUE_CAPACITY,
+    RK4_OF_KIND,
+    VALVE_GROUP_BITS,
+    advance,
+    apply_port,
+    command,
+)
 from plant.integrator import (
     IN_N_IN,
     IN_N_OUT,
@@ -41,7 +66,6 @@ from plant.integrator import (
     STATE_SIZE,
     evaluate,
     pack_model,
-    rk4_advance_packed,
 )
 from plant.joints import GEOMETRY_WIDTH, AntagonisticJoint, geometry_row
 from plant.mechanics import Configuration, Mechanics
@@ -49,14 +73,8 @@ from plant.muscle import muscle_vector, volume_m3
 from plant.params import PlantParams
 from plant.pneumatics import pneumatic_vector
 
-VALVE_GROUP_BITS = 6
-PORT_MASK = 0xFFF
-_INLET_BITS = 0b000011
-_OUTLET_BITS = 0b111100
-
-
 #: (inlets open, outlets open) of one muscle's 6-bit valve group, by group value.
-_GROUP_COUNTS = tuple(((g & _INLET_BITS).bit_count(), (g & _OUTLET_BITS).bit_count())
+_GROUP_COUNTS = tuple(((g & INLET_BITS).bit_count(), (g & OUTLET_BITS).bit_count())
                       for g in range(1 << VALVE_GROUP_BITS))
 
 
@@ -85,9 +103,15 @@ class PlantOutputs:
 class LucyPlant:
     """Lucy's hybrid model: mechanics (eq. 11) + 12 muscle chambers (eqs. 12-16)."""
 
-    #: The compiled RK4 entry :meth:`advance_to` calls; a plant built on the same
-    #: valves and chambers with another mechanism (:mod:`plant.walking`) sets its own.
-    _rk4 = staticmethod(rk4_advance_packed)
+    #: Which compiled RK4 :meth:`advance_to` runs (:data:`plant.inputs.RK4_OF_KIND`); a
+    #: plant built on the same valves and chambers with another mechanism
+    #: (:mod:`plant.walking`) names its own.
+    _rk4_kind = KIND_LUCY
+
+    @property
+    def _rk4(self) -> Any:
+        """The compiled RK4 of this plant (``x, t_ns, t_end_ns, packed, packed_c``)."""
+        return RK4_OF_KIND[self._rk4_kind]
 
     def __init__(self, params: PlantParams | None = None,
                  configuration: Configuration = "single_support",
@@ -122,13 +146,13 @@ class LucyPlant:
 
     def _init_inputs(self) -> None:
         """Time, the valves (delay line, faults), the supply and the counters: the
-        input side, shared by the plants built on these pneumatics."""
+        input side, shared by the plants built on these pneumatics (the arrays of
+        :mod:`plant.inputs`, which its compiled kernels advance)."""
         p = self.params
         self._step_ns = int(p.integrator.step_ns)
         self._delay_ns = int(p.valves.delay_ns)
         if self._step_ns <= 0 or self._delay_ns < 0:
             raise ParameterError("integrator step must be > 0 ns and valve delay >= 0 ns")
-        self.t_ns = 0
         # The RK4's inputs lead its packed vector (plant.integrator.IN_*): the grid step,
         # the absolute supply pressure, the inlets and outlets open per muscle (views).
         self._packed[IN_STEP] = float(self._step_ns)
@@ -136,19 +160,52 @@ class LucyPlant:
         self._n_out = self._packed[IN_N_OUT:INPUTS_SIZE]
         self._n_in[:] = 0.0
         self._n_out[:] = 0.0
-        self._commanded = [0] * 6  # last commanded port per joint (before delay)
-        self._ports = [0] * 6  # port in effect per joint (after delay)
-        self._effective = [0] * 6  # after delay and faults
-        self._force_open = [0] * 6  # fault: valves stuck open (port bit masks)
-        self._force_closed = [0] * 6  # fault: valves stuck closed
-        self._pending: list[tuple[int, int, int, int]] = []  # (t_eff, seq, joint, port)
-        self._seq = 0
-        self._supply_gauge_pa = float(p.pneumatics.supply_gauge_pa)
-        self._atm_pa = float(p.pneumatics.atmosphere_pa)
-        self._packed[IN_SUPPLY] = self._supply_gauge_pa + self._atm_pa  # the RK4's input
-        self._supply_events: list[tuple[int, int, float]] = []
-        self.steps = 0
-        self.valve_switches = np.zeros(6, dtype=np.int64)  # individual valve toggles per joint
+        self._joints = np.zeros((6, J_WIDTH), dtype=np.int64)
+        self._queue = np.zeros((6, QUEUE_CAPACITY, 2), dtype=np.int64)
+        self._supply_t = np.zeros(QUEUE_CAPACITY, dtype=np.int64)
+        self._supply_gauge = np.zeros(QUEUE_CAPACITY)
+        self._clock = np.zeros(CK_WIDTH, dtype=np.int64)
+        self._clock[CK_DELAY_NS] = self._delay_ns
+        self._fclock = np.zeros(FK_WIDTH)
+        self._fclock[FK_SUPPLY_GAUGE_PA] = float(p.pneumatics.supply_gauge_pa)
+        self._fclock[FK_ATM_PA] = self._atm_pa = float(p.pneumatics.atmosphere_pa)
+        self._packed[IN_SUPPLY] = self._fclock[FK_SUPPLY_GAUGE_PA] + self._atm_pa  # the RK4's
+        self._bind_inputs()
+
+    def _bind_inputs(self) -> None:
+        """The input arrays in :func:`plant.inputs.advance`'s argument order (rebound
+        when a queue grows): what :meth:`advance_to` and the robot core pass."""
+        self._inputs = (self._joints, self._queue, self._supply_t, self._supply_gauge,
+                        self._clock, self._fclock)
+
+    @property
+    def t_ns(self) -> int:
+        """The plant's time, integer ns of the virtual clock."""
+        return int(self._clock[CK_T_NS])
+
+    @t_ns.setter
+    def t_ns(self, value: int) -> None:
+        self._clock[CK_T_NS] = value
+
+    @property
+    def steps(self) -> int:
+        """RK4 steps taken so far (a step split at an input change counts twice)."""
+        return int(self._clock[CK_STEPS])
+
+    @steps.setter
+    def steps(self, value: int) -> None:
+        self._clock[CK_STEPS] = value
+
+    @property
+    def valve_switches(self) -> NDArray[np.int64]:
+        """Individual valve toggles per joint so far (after delay and faults; a view)."""
+        return self._joints[:, J_SWITCHES]
+
+    def _grow_queue(self) -> None:
+        q = self._queue
+        self._queue = np.zeros((q.shape[0], 2 * q.shape[1], 2), dtype=np.int64)
+        self._queue[:, :q.shape[1]] = q
+        self._bind_inputs()
 
     # --- state ----------------------------------------------------------------------------
     def reset(self, joint_angles_rad: NDArray[np.float64] | None = None,
@@ -206,39 +263,39 @@ class LucyPlant:
         if t_ns < self.t_ns:
             raise ParameterError(
                 f"valve command at {t_ns} ns lies before plant time {self.t_ns} ns")
-        port &= PORT_MASK
-        if port == self._commanded[joint]:
-            return
-        self._commanded[joint] = port
-        heapq.heappush(self._pending, (t_ns + self._delay_ns, self._seq, joint, port))
-        self._seq += 1
+        while not command(self._joints, self._queue, self._clock, t_ns, joint, port):
+            self._grow_queue()
 
     def set_supply_pressure(self, t_ns: int, gauge_pa: float) -> None:
         """Change the supply pressure (gauge, Pa) at ``t_ns`` (a step)."""
         if t_ns < self.t_ns:
             raise ParameterError(
                 f"supply change at {t_ns} ns lies before plant time {self.t_ns} ns")
-        heapq.heappush(self._supply_events, (t_ns, self._seq, float(gauge_pa)))
-        self._seq += 1
+        n = int(self._clock[CK_SUPPLY_N])
+        if n == len(self._supply_t):
+            self._supply_t = np.concatenate([self._supply_t, np.zeros(n, dtype=np.int64)])
+            self._supply_gauge = np.concatenate([self._supply_gauge, np.zeros(n)])
+            self._bind_inputs()
+        # After the steps queued for the same instant: the order they were given.
+        i = int(np.searchsorted(self._supply_t[:n], t_ns, side="right"))
+        self._supply_t[i + 1:n + 1] = self._supply_t[i:n].copy()
+        self._supply_gauge[i + 1:n + 1] = self._supply_gauge[i:n].copy()
+        self._supply_t[i] = t_ns
+        self._supply_gauge[i] = float(gauge_pa)
+        self._clock[CK_SUPPLY_N] = n + 1
 
     def set_valve_faults(self, joint: int, stuck_open: int = 0, stuck_closed: int = 0) -> None:
         """Fault injection: port bits of ``joint`` stuck open / closed, from now on."""
-        self._force_open[joint] = stuck_open & PORT_MASK
-        self._force_closed[joint] = stuck_closed & PORT_MASK
-        self._apply_port(joint, self._ports[joint])
+        self._joints[joint, J_OPEN] = stuck_open & PORT_MASK
+        self._joints[joint, J_CLOSED] = stuck_closed & PORT_MASK
+        self._apply_port(joint, int(self._joints[joint, J_PORT]))
 
     def _apply_port(self, joint: int, port: int) -> None:
-        effective = (port | self._force_open[joint]) & ~self._force_closed[joint]
-        self.valve_switches[joint] += (effective ^ self._effective[joint]).bit_count()
-        self._effective[joint] = effective
-        self._ports[joint] = port
-        i1, o1, i2, o2 = valve_counts(effective)
-        self._n_in[2 * joint], self._n_out[2 * joint] = i1, o1
-        self._n_in[2 * joint + 1], self._n_out[2 * joint + 1] = i2, o2
+        apply_port(self._joints, self._packed, joint, port)
 
     def valve_ports(self) -> list[int]:
         """The ports in effect now (after the delay, before faults), one per joint."""
-        return list(self._ports)
+        return self._joints[:, J_PORT].tolist()  # type: ignore[no-any-return]
 
     def valve_counts_open(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """(inlets open, outlets open) per muscle now, after delay and faults."""
@@ -247,43 +304,13 @@ class LucyPlant:
     # --- time -------------------------------------------------------------------------------
     def advance_to(self, t_end_ns: int) -> None:
         """Integrate to ``t_end_ns`` (integer ns), applying delayed valve commands and
-        supply changes exactly at their instants."""
-        t_ns = self.t_ns
-        pending = self._pending
-        supply = self._supply_events
-        if (t_end_ns > t_ns and (not pending or pending[0][0] >= t_end_ns)
-                and (not supply or supply[0][0] >= t_end_ns)):
-            # The common case (every unit ISR): no input changes before t_end_ns (none
-            # is due now either, since t_ns < t_end_ns): one RK4 call, then what is due
-            # at t_end_ns.
-            self.steps += self._rk4(self.x, t_ns, t_end_ns, self._packed, self._packed_c)
-            self.t_ns = t_end_ns
-            if (pending and pending[0][0] == t_end_ns) or (supply and supply[0][0] == t_end_ns):
-                self._apply_due()
-            return
-        if t_end_ns < t_ns:
-            raise ParameterError(f"cannot go back in time: {t_end_ns} < {t_ns} ns")
-        while True:
-            self._apply_due()
-            t_next = t_end_ns
-            if pending and pending[0][0] < t_next:
-                t_next = pending[0][0]
-            if supply and supply[0][0] < t_next:
-                t_next = supply[0][0]
-            if t_next > self.t_ns:
-                self.steps += self._rk4(self.x, self.t_ns, t_next, self._packed, self._packed_c)
-                self.t_ns = t_next
-            if t_next >= t_end_ns:
-                self._apply_due()
-                return
-
-    def _apply_due(self) -> None:
-        while self._pending and self._pending[0][0] <= self.t_ns:
-            _, _, joint, port = heapq.heappop(self._pending)
-            self._apply_port(joint, port)
-        while self._supply_events and self._supply_events[0][0] <= self.t_ns:
-            self._supply_gauge_pa = heapq.heappop(self._supply_events)[2]
-            self._packed[IN_SUPPLY] = self._supply_gauge_pa + self._atm_pa
+        supply changes exactly at their instants (one compiled call:
+        :func:`plant.inputs.advance`)."""
+        if type(t_end_ns) is not int:
+            t_end_ns = operator.index(t_end_ns)
+        if not advance(self._rk4_kind, self.x, self._packed, self._packed_c, *self._inputs,
+                       t_end_ns):
+            raise ParameterError(f"cannot go back in time: {t_end_ns} < {self.t_ns} ns")
 
     # --- outputs ----------------------------------------------------------------------------
     def derivatives(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -293,7 +320,7 @@ class LucyPlant:
     @property
     def supply_gauge_pa(self) -> float:
         """Supply pressure in force now, gauge Pa."""
-        return self._supply_gauge_pa
+        return float(self._fclock[FK_SUPPLY_GAUGE_PA])
 
     @property
     def q(self) -> NDArray[np.float64]:

@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from lucy_hil.errors import ParameterError
 from plant.floating import CONTACT_POINTS, JOINT_NAMES, N_DOF, FloatingMechanics
 from plant.ground import elastic_energy
+from plant.inputs import KIND_WALKING
 from plant.integrator import F_FROZEN, IX_M, IX_P, IX_W
 from plant.joints import AntagonisticJoint, geometry_row
 from plant.mechanics import Mechanics
@@ -63,7 +64,6 @@ from plant.walking_integrator import (
     contact_state_into,
     pack_walking_model,
     walking_evaluate_into,
-    walking_rk4_packed,
 )
 
 FloatArray = NDArray[np.float64]
@@ -94,7 +94,7 @@ class WalkingPlant(LucyPlant):
     :data:`STANDING_POSE_DEG`) at rest and free, muscles at ``gauge_pressures_pa``.
     """
 
-    _rk4 = staticmethod(walking_rk4_packed)
+    _rk4_kind = KIND_WALKING
 
     mechanics: FloatingMechanics  # type: ignore[assignment]  # the 9-DOF model
 

@@ -1,0 +1,191 @@
+"""The plant's input side as compiled kernels on arrays: the valve command delay
+line, valve faults, supply steps and the plant's clock (paper §4.3: the valves
+follow their commands after a fixed delay; the RK4 splits exactly there).
+
+:class:`plant.plant.LucyPlant` (and the walking plant built on it) keeps its
+inputs in the arrays below, and :func:`advance` is its ``advance_to``: one
+compiled call integrates with RK4 on the 50 us grid up to an instant, applying
+every delayed valve command and supply step exactly at its time on the way. The
+robot core (:mod:`hil_tests.core`) runs the joint units' ISRs and this plant in
+one compiled span with the same kernels, so both paths run one implementation.
+
+Arrays (``int64`` unless said):
+
+* ``joints`` (joints x :data:`J_WIDTH`): per joint the last port commanded
+  (before the delay), the port in effect (after it), the lines in effect (after
+  the valve faults), the stuck-open and stuck-closed masks, the individual valve
+  toggles so far, and the number of commands queued;
+* ``queue`` (joints x capacity x 2): each joint's queued ``(t_effective_ns,
+  port)``, in time order (a command for an instant already queued goes after
+  the ones queued for it: the order they were given);
+* ``supply_t`` / ``supply_gauge`` (``float64``): the queued supply steps'
+  instants and gauge pressures (Pa), in time order;
+* ``clock``: the plant's time (ns), the RK4 steps taken, the supply steps
+  queued, the valve delay (ns); ``fclock`` (``float64``): the supply gauge
+  pressure in force and the atmosphere (Pa).
+
+Only one joint's columns change when its command takes effect, so the joints'
+queues are independent: their order among each other at one instant does not
+matter. The valves' counts feed the RK4 through its packed vector
+(:data:`plant.integrator.IN_N_IN`, ``IN_N_OUT``, ``IN_SUPPLY``).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from plant.integrator import IN_N_IN, IN_N_OUT, IN_SUPPLY, rk4_advance_packed
+from plant.walking_integrator import walking_rk4_packed
+
+#: The 12-bit valve port of one joint unit (regmap layout: 6 lines per muscle).
+PORT_MASK = 0xFFF
+VALVE_GROUP_BITS = 6
+INLET_BITS = 0b000011
+OUTLET_BITS = 0b111100
+
+# Columns of ``joints``.
+J_COMMANDED, J_PORT, J_EFFECTIVE, J_OPEN, J_CLOSED, J_SWITCHES, J_QUEUED = range(7)
+J_WIDTH = 7
+# Entries of a queued command.
+Q_T, Q_PORT = 0, 1
+# Fields of ``clock`` and ``fclock``.
+CK_T_NS, CK_STEPS, CK_SUPPLY_N, CK_DELAY_NS = range(4)
+CK_WIDTH = 4
+FK_SUPPLY_GAUGE_PA, FK_ATM_PA = range(2)
+FK_WIDTH = 2
+
+#: Which compiled RK4 :func:`advance` runs (the plant class's ``_rk4_kind``).
+KIND_LUCY, KIND_WALKING = 0, 1
+
+#: The compiled RK4 (``x, t_ns, t_end_ns, packed, packed_c -> steps``) of each kind.
+RK4_OF_KIND = {KIND_LUCY: rk4_advance_packed, KIND_WALKING: walking_rk4_packed}
+
+#: Queued commands per joint a new plant has room for (grown on demand).
+QUEUE_CAPACITY = 8
+
+
+@nb.njit(cache=True)
+def _bits(v: int) -> int:
+    n = 0
+    while v:
+        v &= v - 1
+        n += 1
+    return n
+
+
+@nb.njit(cache=True)
+def apply_port(joints: np.ndarray, packed: np.ndarray, j: int, port: int) -> None:
+    """Joint ``j``'s valves follow ``port`` now: the faults' masks applied, the
+    toggles counted, the open inlets and outlets of both muscles into the RK4's
+    inputs."""
+    effective = (port | joints[j, J_OPEN]) & ~joints[j, J_CLOSED]
+    joints[j, J_SWITCHES] += _bits(effective ^ joints[j, J_EFFECTIVE])
+    joints[j, J_EFFECTIVE] = effective
+    joints[j, J_PORT] = port
+    g1 = effective & 0x3F
+    g2 = (effective >> VALVE_GROUP_BITS) & 0x3F
+    packed[IN_N_IN + 2 * j] = _bits(g1 & INLET_BITS)
+    packed[IN_N_OUT + 2 * j] = _bits(g1 & OUTLET_BITS)
+    packed[IN_N_IN + 2 * j + 1] = _bits(g2 & INLET_BITS)
+    packed[IN_N_OUT + 2 * j + 1] = _bits(g2 & OUTLET_BITS)
+
+
+@nb.njit(cache=True)
+def command(joints: np.ndarray, queue: np.ndarray, clock: np.ndarray, t_ns: int, j: int,
+            port: int) -> bool:
+    """Joint ``j`` commands ``port`` at ``t_ns``: queued to take effect one valve
+    delay later (nothing when it is the port last commanded). False, with nothing
+    changed, when the joint's queue is full (the caller grows it and repeats)."""
+    port &= PORT_MASK
+    if port == joints[j, J_COMMANDED]:
+        return True
+    n = joints[j, J_QUEUED]
+    if n == queue.shape[1]:
+        return False
+    joints[j, J_COMMANDED] = port
+    t_eff = t_ns + clock[CK_DELAY_NS]
+    i = n
+    while i > 0 and queue[j, i - 1, Q_T] > t_eff:
+        queue[j, i, Q_T] = queue[j, i - 1, Q_T]
+        queue[j, i, Q_PORT] = queue[j, i - 1, Q_PORT]
+        i -= 1
+    queue[j, i, Q_T] = t_eff
+    queue[j, i, Q_PORT] = port
+    joints[j, J_QUEUED] = n + 1
+    return True
+
+
+@nb.njit(cache=True)
+def apply_due(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
+              supply_gauge: np.ndarray, clock: np.ndarray, fclock: np.ndarray,
+              packed: np.ndarray) -> None:
+    """Every queued command and supply step due at or before the plant's time, applied."""
+    t = clock[CK_T_NS]
+    for j in range(joints.shape[0]):
+        n = joints[j, J_QUEUED]
+        if n == 0 or queue[j, 0, Q_T] > t:
+            continue
+        i = 0
+        while i < n and queue[j, i, Q_T] <= t:
+            apply_port(joints, packed, j, queue[j, i, Q_PORT])
+            i += 1
+        for r in range(n - i):
+            queue[j, r, Q_T] = queue[j, r + i, Q_T]
+            queue[j, r, Q_PORT] = queue[j, r + i, Q_PORT]
+        joints[j, J_QUEUED] = n - i
+    n = clock[CK_SUPPLY_N]
+    if n == 0 or supply_t[0] > t:
+        return
+    i = 0
+    while i < n and supply_t[i] <= t:
+        fclock[FK_SUPPLY_GAUGE_PA] = supply_gauge[i]
+        i += 1
+    packed[IN_SUPPLY] = fclock[FK_SUPPLY_GAUGE_PA] + fclock[FK_ATM_PA]
+    for r in range(n - i):
+        supply_t[r] = supply_t[r + i]
+        supply_gauge[r] = supply_gauge[r + i]
+    clock[CK_SUPPLY_N] = n - i
+
+
+@nb.njit(cache=True)
+def next_due_ns(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
+                clock: np.ndarray, t_end_ns: int) -> int:
+    """The first instant before ``t_end_ns`` an input changes (else ``t_end_ns``)."""
+    t_next = t_end_ns
+    for j in range(joints.shape[0]):
+        if joints[j, J_QUEUED] and queue[j, 0, Q_T] < t_next:
+            t_next = queue[j, 0, Q_T]
+    if clock[CK_SUPPLY_N] and supply_t[0] < t_next:
+        t_next = supply_t[0]
+    return t_next
+
+
+@nb.njit(cache=True)
+def _rk4(kind: int, x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
+         packed_c: np.ndarray) -> int:
+    if kind == KIND_WALKING:
+        return walking_rk4_packed(x, t_ns, t_end_ns, packed, packed_c)  # type: ignore[no-any-return]
+    return rk4_advance_packed(x, t_ns, t_end_ns, packed, packed_c)  # type: ignore[no-any-return]
+
+
+@nb.njit(cache=True)
+def advance(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
+            joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
+            supply_gauge: np.ndarray, clock: np.ndarray, fclock: np.ndarray,
+            t_end_ns: int) -> bool:
+    """Integrate the state ``x`` to ``t_end_ns`` with the plant's RK4 (``kind``),
+    applying every input change exactly at its instant (the RK4 splits there).
+    False, with nothing done, when ``t_end_ns`` lies before the plant's time."""
+    if t_end_ns < clock[CK_T_NS]:
+        return False
+    while True:
+        apply_due(joints, queue, supply_t, supply_gauge, clock, fclock, packed)
+        t_next = next_due_ns(joints, queue, supply_t, clock, t_end_ns)
+        t = clock[CK_T_NS]
+        if t_next > t:
+            clock[CK_STEPS] += _rk4(kind, x, t, t_next, packed, packed_c)
+            clock[CK_T_NS] = t_next
+        if t_next >= t_end_ns:
+            apply_due(joints, queue, supply_t, supply_gauge, clock, fclock, packed)
+            return True
