@@ -230,6 +230,10 @@ class UnitSignals:
         rows[:, _P_DES], rows[:, _P_MEAS] = _pressures_pa(words)
         rows[:, _SAFE] = _safe(rows[:, _STATUS].astype(np.int64))
 
+    def safe(self) -> NDArray[np.bool_]:
+        """Which units are in their safe state now (the ``safe`` signal, at once)."""
+        return _safe(np.array([u.status for u in self._all], np.int64))
+
     def __call__(self) -> dict[str, Any]:
         words = self._words
         for i, v in enumerate(self._views):

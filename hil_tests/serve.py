@@ -417,10 +417,12 @@ class ServedRobot(RobotFaultTarget):
             self.port.close()
             raise
         warm_up(spec, self.port.kind, url)
-        self.recording = RunRecording(scenario.joint_names, capacity=RECORDER_BLOCK_ROWS)
+        # The units group captured raw each row, computed per block (UnitSignals).
+        self._unit_signals = UnitSignals(self.robot.units, self.robot.sensor)
+        self.recording = RunRecording(scenario.joint_names, capacity=RECORDER_BLOCK_ROWS,
+                                      units=self._unit_signals)
         self._names = [*self.robot.plant.joint_names, "sensor"]
         self._safe = np.zeros(regmap.N_UNITS, bool)
-        self._unit_signals = UnitSignals(self.robot.units, self.robot.sensor)
         self._last_request_ns: int | None = None
         self._all_safe_since: int | None = None
         #: The lag of the stretch being served (a host session's, or between hosts).
@@ -474,12 +476,12 @@ class ServedRobot(RobotFaultTarget):
 
     def _probe(self, t: int) -> None:
         """Once per period: safe-state entries, the stand, one row of the log (the
-        units' pressure words read straight from their DPRAM arrays: this runs 2000
-        times a second on the wall clock), the log's writer fed."""
+        units' status and pressure words captured raw from their DPRAM arrays, made
+        pressures per block: this runs 2000 times a second on the wall clock), the
+        log's writer fed."""
         robot = self.robot
         robot.plant.advance_to(t)
-        units = self._unit_signals()
-        safe = units["safe"]
+        safe = self._unit_signals.safe()
         if (safe != self._safe).any():
             for u in np.flatnonzero(safe & ~self._safe):
                 since = None if self._last_request_ns is None else t - self._last_request_ns
@@ -498,7 +500,7 @@ class ServedRobot(RobotFaultTarget):
                 self._all_safe_since = None
         else:
             self._all_safe_since = None
-        self.recording.row(t, NAN_HOST, units, robot.plant.signals())
+        self.recording.row(t, NAN_HOST, {}, robot.plant.signals())
         log = self._log
         blocks = self.recording.recorder.take_full()  # a block every RECORDER_BLOCK_ROWS
         if log is not None:
