@@ -182,7 +182,7 @@ class EmulatedRobot:
         def isr(t: int) -> None:
             advance_to(t)
             pins.fx_n, pins.fy_n, pins.cop_x_m, pins.body_angle_rad = sensor_pins()
-            pins.fy_left_n, pins.fy_right_n = feet()
+            pins.fy_left_n, pins.fy_right_n = feet(pins.fy_n)
             sensor_isr(t, pins)
 
         return isr

@@ -99,8 +99,9 @@ class PlantPort(Protocol):
         """The recorder's plant signals now (:data:`PLANT_SIGNALS`, SI units)."""
 
 
-def foot_force_source(plant: PlantPort) -> Callable[[], tuple[float, float]]:
-    """What the sensor unit's feet channels see (word map 1.1): a function giving each
+def foot_force_source(plant: PlantPort) -> Callable[[float], tuple[float, float]]:
+    """What the sensor unit's feet channels see (word map 1.1): a function of the
+    ground force's F_y just sampled (:meth:`PlantPort.sensor_pins`, N) giving each
     foot's vertical ground force ``(fy_left, fy_right)`` in N now. A plant with
     ``foot_forces()`` (rows left heel, left toe, right heel, right toe; columns F_x, F_y:
     the walking plant) sums each foot's heel and toe; otherwise the whole ground force
@@ -108,14 +109,13 @@ def foot_force_source(plant: PlantPort) -> Callable[[], tuple[float, float]]:
     the air."""
     forces = getattr(plant, "foot_forces", None)
     if forces is not None:
-        def feet() -> tuple[float, float]:
+        def feet(fy_n: float) -> tuple[float, float]:
             f = forces()
             return (float(f[0, 1] + f[1, 1]), float(f[2, 1] + f[3, 1]))
         return feet
-    pins = plant.sensor_pins
 
-    def stance() -> tuple[float, float]:
-        return (pins()[1], 0.0)
+    def stance(fy_n: float) -> tuple[float, float]:
+        return (fy_n, 0.0)
     return stance
 
 
