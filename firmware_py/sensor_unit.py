@@ -64,6 +64,16 @@ _ST_COP_INVALID, _ST_OVERRUN = regmap.ST_COP_INVALID, regmap.ST_OVERRUN
  K_WR_NS, K_SEQ_RETRIES) = range(16)
 _N_FIRMWARE_RAM = K_CY_ENTRY
 
+# The unit's hardware side, ``SensorUnit._io`` (int64): its place in the noise
+# buffer and the end of the draws there, the draws per ISR, the stuck channels
+# (bit c: channel c) and their codes, the extra ISR cycles (the faults').
+IO_NOISE_IX, IO_NOISE_END, IO_DRAWS, IO_STUCK_MASK, IO_EXTRA_CYCLES, IO_STUCK = range(6)
+IO_WIDTH = IO_STUCK + 6
+# Its float constants, ``SensorUnit._k``: each channel's noise sigma (LSB), then
+# the least |Fy| (N) for a valid centre of pressure.
+KF_SIGMA, KF_COP_MIN_FY = 0, 6
+KF_WIDTH = KF_COP_MIN_FY + 1
+
 
 @dataclass(slots=True)
 class SensorPins:
@@ -177,6 +187,22 @@ def _isr_kernel(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, t_ns: int,
     s[S_LAST_CYCLES] = cyc
 
 
+@nb.njit(cache=True)
+def sensor_step(s: np.ndarray, mem: np.ndarray, clk: np.ndarray, io: np.ndarray,
+                k: np.ndarray, noise: np.ndarray, t_ns: int, fx_n: float, fy_n: float,
+                cop_x_m: float, body_angle_rad: float, fy_left_n: float,
+                fy_right_n: float) -> None:
+    """One ISR of the unit whose arrays these are (:meth:`SensorUnit.isr`): the next
+    draws of its noise buffer (the caller refills it first when they run past its
+    end), its faults as :meth:`SensorUnit.sync_faults` left them in ``io``."""
+    ix = io[IO_NOISE_IX]
+    io[IO_NOISE_IX] = ix + io[IO_DRAWS]
+    _sample_kernel(s, mem, clk, t_ns, fx_n, fy_n, cop_x_m, body_angle_rad, fy_left_n,
+                   fy_right_n, k[KF_SIGMA:KF_SIGMA + _N_CHANNELS], noise, ix,
+                   io[IO_STUCK_MASK], io[IO_STUCK:IO_STUCK + _N_CHANNELS], k[KF_COP_MIN_FY],
+                   io[IO_EXTRA_CYCLES])
+
+
 class SensorUnit:
     """The sensor unit. Call :meth:`isr` at :meth:`next_isr_ns`.
 
@@ -205,11 +231,14 @@ class SensorUnit:
                                     n.body_angle_sigma_rad / regmap.RAD_PER_BODY_ANGLE_LSB,
                                     force, force])
         # The noise stream: standard normal draws in blocks of _NOISE_BLOCK, one per
-        # noisy channel and ISR, in channel order; _noise[_noise_ix] is the next.
-        self._draws_per_isr = int(np.count_nonzero(self._sigma_lsb))
-        self._noise = np.zeros(0)
-        self._noise_ix = 0
-        self._stuck = np.zeros(_N_CHANNELS, dtype=np.int64)
+        # noisy channel and ISR, in channel order, in a buffer that holds a block and
+        # what is left of the last one: _noise[_io[IO_NOISE_IX]] is the next draw.
+        self._noise = np.zeros(_NOISE_BLOCK + _N_CHANNELS)
+        self._io = np.zeros(IO_WIDTH, dtype=np.int64)
+        self._io[IO_DRAWS] = np.count_nonzero(self._sigma_lsb)
+        self._k = np.zeros(KF_WIDTH)
+        self._k[KF_SIGMA:KF_SIGMA + _N_CHANNELS] = self._sigma_lsb
+        self._k[KF_COP_MIN_FY] = params.cop_min_fy_n
         c = params.cost
         s = np.zeros(K_SEQ_RETRIES + 1, dtype=np.int64)
         s[K_SEQ_RETRIES] = SEQLOCK_READ_RETRIES
@@ -221,7 +250,6 @@ class SensorUnit:
         s[K_RD_NS] = self.clock.ns(c.dpram_read)
         s[K_WR_NS] = self.clock.ns(c.dpram_write)
         self._s = s
-        self._cop_min_fy_n = params.cop_min_fy_n
         self._resets = -1
         #: Called (no arguments) when a reset restarts the unit's clock.
         self.on_restart: Callable[[], None] | None = None
@@ -261,22 +289,45 @@ class SensorUnit:
 
     def isr(self, t_ns: int, pins: SensorPins) -> None:
         """Sample ``pins`` and publish them; one ISR starting at ``t_ns``."""
-        ix = self._noise_ix
-        n = self._draws_per_isr
-        if ix + n > self._noise.shape[0]:  # the stream goes on in the next block
-            self._noise = np.concatenate((self._noise[ix:],
-                                          self._rng.standard_normal(_NOISE_BLOCK)))
-            ix = 0
-        self._noise_ix = ix + n
-        faults = self.faults
-        stuck_words = faults.stuck_words
+        if self.needs_noise:
+            self.draw_noise()
+        self.sync_faults()
+        sensor_step(self._s, self.dpram.mem, self.clock.state, self._io, self._k, self._noise,
+                    t_ns, pins.fx_n, pins.fy_n, pins.cop_x_m, pins.body_angle_rad,
+                    pins.fy_left_n, pins.fy_right_n)
+
+    # --- the arrays -------------------------------------------------------------------
+    @property
+    def needs_noise(self) -> bool:
+        """Whether the next ISR's draws run past the noise buffer (:meth:`draw_noise`)."""
+        io = self._io
+        return bool(io[IO_NOISE_IX] + io[IO_DRAWS] > io[IO_NOISE_END])
+
+    def draw_noise(self) -> None:
+        """The stream goes on in the next block: what is left of the buffer moves to
+        its front, the next ``_NOISE_BLOCK`` draws of the generator follow it."""
+        io, noise = self._io, self._noise
+        rest = int(io[IO_NOISE_END] - io[IO_NOISE_IX])
+        noise[:rest] = noise[io[IO_NOISE_IX]:io[IO_NOISE_END]].copy()
+        self._rng.standard_normal(out=noise[rest:rest + _NOISE_BLOCK])
+        io[IO_NOISE_IX] = 0
+        io[IO_NOISE_END] = rest + _NOISE_BLOCK
+
+    def sync_faults(self) -> None:
+        """The faults (:attr:`faults`) into the hardware side the compiled ISR reads."""
+        io = self._io
+        stuck_words = self.faults.stuck_words
         mask = 0
         if stuck_words:
             for c, reg in enumerate(_CHANNEL_REGS):
                 if reg in stuck_words:
-                    self._stuck[c] = stuck_words[reg]
+                    io[IO_STUCK + c] = stuck_words[reg]
                     mask |= 1 << c
-        _sample_kernel(self._s, self.dpram.mem, self.clock.state, t_ns, pins.fx_n, pins.fy_n,
-                       pins.cop_x_m, pins.body_angle_rad, pins.fy_left_n, pins.fy_right_n,
-                       self._sigma_lsb, self._noise, ix,
-                       mask, self._stuck, self._cop_min_fy_n, faults.extra_isr_cycles)
+        io[IO_STUCK_MASK] = mask
+        io[IO_EXTRA_CYCLES] = self.faults.extra_isr_cycles
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                              np.ndarray]:
+        """The unit's state, DPRAM, clock, hardware side, float constants and noise
+        buffer (the first arguments of :func:`sensor_step`)."""
+        return self._s, self.dpram.mem, self.clock.state, self._io, self._k, self._noise

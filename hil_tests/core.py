@@ -1,14 +1,16 @@
 """The robot core: the six joint units' ISRs and the plant in one compiled span.
 
 Between two events the scheduler's Python has to see (the gateway's turn, the
-sensor unit, the host, a fault, a probe), the joint units only talk to the
-plant: each ISR brings the plant to its instant (RK4, the valve delay line),
-samples its pins (encoder angle, two absolute pressures), runs the firmware and
-hands its port to the valve delay line. :func:`span` does all of that for every
-ISR up to the next Python-visible event in one compiled call, with the same
-kernels the per-event path calls (:func:`firmware_py.joint_unit.isr_step`,
-:func:`plant.inputs.advance`, :func:`plant.inputs.command`), so both paths give
-the same bytes (``tests/hil/test_core.py`` runs both).
+host, a fault, a probe), the units only talk to the plant: each joint unit's ISR
+brings the plant to its instant (RK4, the valve delay line), samples its pins
+(encoder angle, two absolute pressures), runs the firmware and hands its port to
+the valve delay line; the sensor unit's samples the ground reaction and the body
+angle. :func:`span` does all of that for every ISR up to the next Python-visible
+event in one compiled call, with the same kernels the per-event path calls
+(:func:`firmware_py.joint_unit.isr_step`, :func:`firmware_py.sensor_unit.sensor_step`,
+:func:`plant.inputs.advance`, :func:`plant.inputs.command`, the plant's right-hand
+side and :func:`plant.mechanics.ground_reaction_kernel`), so both paths give the
+same bytes (``tests/hil/test_core.py`` runs both).
 
 :class:`RobotCore` is one self-re-arming scheduler event at the earliest unit's
 next ISR (priority :data:`~hil_tests.scheduler.PRIO_UNIT_ISR`). When it runs it
@@ -27,7 +29,9 @@ raises it).
 
 Only a :class:`plant.plant.LucyPlant` (or a plant built on it, the walking plant)
 that keeps its pins, valves and time as LucyPlant does can join the span
-(:func:`supports`); any other plant behind the port runs the per-event path.
+(:func:`supports`); any other plant behind the port runs the per-event path. The
+sensor unit joins it where its pins are LucyPlant's own (:func:`sensor_supported`:
+single support and the suspended robot; the walking plant's feet keep it an event).
 """
 
 from __future__ import annotations
@@ -41,13 +45,15 @@ import numpy as np
 from firmware_py.adc import NOISE_BLOCK
 from firmware_py.cpu import C_NEXT_ISR
 from firmware_py.joint_unit import H_NOISE_IX, JointUnit, isr_step
+from firmware_py.sensor_unit import IO_DRAWS, IO_NOISE_END, IO_NOISE_IX, SensorUnit, sensor_step
 from hil_tests.scheduler import PRIO_UNIT_ISR, EventHandle, Scheduler
 from lucy_hil.errors import ParameterError
-from plant.inputs import CK_T_NS, FK_ATM_PA, J_QUEUED, advance, command
-from plant.integrator import IX_P
+from plant.inputs import CK_T_NS, FK_ATM_PA, J_QUEUED, KIND_LUCY, advance, command
+from plant.integrator import IX_P, IX_Q, IX_W, STATE_SIZE, evaluate_into
+from plant.mechanics import Mechanics, ground_reaction_kernel
 from plant.plant import LucyPlant
 
-__all__ = ["RobotCore", "span", "supports"]
+__all__ = ["RobotCore", "sensor_supported", "span", "supports"]
 
 # What span returns; its ``out`` array: [the next ISR's time, the unit concerned].
 SPAN_DONE, SPAN_NOISE, SPAN_QUEUE_FULL, SPAN_BEHIND = range(4)
@@ -58,6 +64,15 @@ _P0 = IX_P.start
 
 #: The methods a plant must keep as LucyPlant's to join the span.
 _PLANT_METHODS = ("advance_to", "command_valves", "joint_pins", "joint_angle_rad")
+#: ... and for the sensor unit to join it too (its pins).
+_SENSOR_METHODS = ("sensor_pins", "sensor_values", "derivatives", "sensor_body_angle")
+# The sensor unit's pins in the span (``sensor_mode``): not in the span, the stance
+# foot's ground reaction (single support), a suspended robot (no ground force).
+SENSOR_OFF, SENSOR_STANCE, SENSOR_SUSPENDED = -1, 0, 1
+# The float constants of the sensor unit's pins (``sensor_pins_k``): the suspended
+# body angle, then ground_reaction_kernel's gravity, ground height, foot mass and x.
+SK_BODY, SK_G, SK_Y0, SK_M_FOOT, SK_X_FOOT = range(5)
+_Q0, _Q1, _W0, _W1 = IX_Q.start, IX_Q.stop, IX_W.start, IX_W.stop
 
 
 @nb.njit(cache=True)
@@ -65,18 +80,28 @@ def span(t_limit_ns: int, inclusive: bool, s: np.ndarray, mem: np.ndarray, clk: 
          hw: np.ndarray, noise: np.ndarray, faults: np.ndarray, pinmap: np.ndarray, kind: int,
          x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray, joints: np.ndarray,
          queue: np.ndarray, supply_t: np.ndarray, supply_gauge: np.ndarray,
-         clock: np.ndarray, fclock: np.ndarray, out: np.ndarray) -> int:
-    """Every joint unit's ISR before ``t_limit_ns`` (at it too when ``inclusive``), in
-    time order, each as the per-event path runs it (:meth:`RobotCore` doc): the
-    plant advanced to the ISR's instant, the pins sampled, :func:`isr_step`, the
-    port to the valve delay line.
+         clock: np.ndarray, fclock: np.ndarray, sensor_mode: int, sensor_s: np.ndarray,
+         sensor_mem: np.ndarray, sensor_clk: np.ndarray, sensor_io: np.ndarray,
+         sensor_k: np.ndarray, sensor_noise: np.ndarray, com_map: np.ndarray,
+         masses_inertias: np.ndarray, sensor_pins_k: np.ndarray, dx: np.ndarray,
+         out: np.ndarray) -> int:
+    """Every joint unit's ISR, and the sensor unit's, before ``t_limit_ns`` (at it too
+    when ``inclusive``), in time order, each as the per-event path runs it
+    (:class:`RobotCore`): the plant advanced to the ISR's instant, the pins sampled,
+    the unit's compiled ISR, a joint unit's port to the valve delay line.
 
-    Unit ``k``'s arrays are row ``k`` of ``s``, ``mem``, ``clk``, ``hw``, ``noise``,
-    ``faults`` (:meth:`JointUnit.arrays`); its encoder angle is ``pinmap[k, -1] +
-    sum_j pinmap[k, j] x[j]`` over the non-zero ``pinmap[k, j]``, in order of ``j``
-    (the plant's ``joint_angle_rad``); its pressures are muscles ``2k``, ``2k+1``
-    plus the atmosphere. The plant's arrays are :func:`plant.inputs.advance`'s.
-    Returns ``SPAN_*``; ``out`` (:data:`O_NEXT_NS`, :data:`O_UNIT`)."""
+    Joint unit ``k``'s arrays are row ``k`` of ``s``, ``mem``, ``clk``, ``hw``,
+    ``noise``, ``faults`` (:meth:`JointUnit.arrays`); its encoder angle is
+    ``pinmap[k, -1] + sum_j pinmap[k, j] x[j]`` over the non-zero ``pinmap[k, j]``, in
+    order of ``j`` (the plant's ``joint_angle_rad``); its pressures are muscles
+    ``2k``, ``2k+1`` plus the atmosphere. The plant's arrays are
+    :func:`plant.inputs.advance`'s. The sensor unit's are ``sensor_*``
+    (:meth:`SensorUnit.arrays`; ``sensor_mode`` :data:`SENSOR_OFF`: not in the span);
+    its pins are LucyPlant's ``sensor_values`` (the right-hand side into ``dx``, the
+    ground reaction of :func:`plant.mechanics.ground_reaction_kernel` with
+    ``com_map``, ``masses_inertias`` and ``sensor_pins_k``), the feet's the stance
+    foot's. Returns ``SPAN_*``; ``out`` (:data:`O_NEXT_NS`, :data:`O_UNIT`: the sensor
+    unit is ``len(s)``)."""
     n_units = s.shape[0]
     n_map = pinmap.shape[1] - 1
     atm = fclock[FK_ATM_PA]
@@ -87,10 +112,32 @@ def span(t_limit_ns: int, inclusive: bool, s: np.ndarray, mem: np.ndarray, clk: 
             if clk[u, C_NEXT_ISR] < t:
                 t = clk[u, C_NEXT_ISR]
                 k = u
+        if sensor_mode != SENSOR_OFF and sensor_clk[C_NEXT_ISR] < t:
+            t = sensor_clk[C_NEXT_ISR]
+            k = n_units
         if k < 0 or t > t_limit_ns or (t == t_limit_ns and not inclusive):
             out[O_NEXT_NS] = t
             return SPAN_DONE
         out[O_UNIT] = k
+        if k == n_units:  # the sensor unit
+            if sensor_io[IO_NOISE_IX] + sensor_io[IO_DRAWS] > sensor_io[IO_NOISE_END]:
+                return SPAN_NOISE
+            if not advance(kind, x, packed, packed_c, joints, queue, supply_t, supply_gauge,
+                           clock, fclock, t):
+                return SPAN_BEHIND
+            evaluate_into(x, packed, packed_c, dx)  # sensor_values' derivatives()
+            if sensor_mode == SENSOR_STANCE:
+                fx, fy, cop = ground_reaction_kernel(
+                    com_map, masses_inertias[0], masses_inertias[1], x[_Q0:_Q1], x[_W0:_W1],
+                    dx[_W0:_W1], sensor_pins_k[SK_G], sensor_pins_k[SK_Y0],
+                    sensor_pins_k[SK_M_FOOT], sensor_pins_k[SK_X_FOOT])
+                body = x[2]
+            else:
+                fx, fy, cop = 0.0, 0.0, np.nan
+                body = sensor_pins_k[SK_BODY]
+            sensor_step(sensor_s, sensor_mem, sensor_clk, sensor_io, sensor_k, sensor_noise, t,
+                        fx, fy, cop, body, fy, 0.0)
+            continue
         if s[k, H_NOISE_IX] == NOISE_BLOCK:
             return SPAN_NOISE
         if joints[k, J_QUEUED] == queue.shape[1]:
@@ -125,14 +172,25 @@ def supports(plant: object, units: Sequence[JointUnit]) -> TypeGuard[LucyPlant]:
     return len(shapes) == 1
 
 
-class RobotCore:
-    """``units`` and ``plant`` on ``sched`` as one compiled span (module doc).
+def sensor_supported(plant: LucyPlant) -> bool:
+    """Whether the sensor unit's pins can be sampled in the span too: LucyPlant's own
+    (its right-hand side and Mechanics' ground reaction; the stance foot's feet)."""
+    cls = type(plant)
+    return (plant._rk4_kind == KIND_LUCY and getattr(plant, "foot_forces", None) is None
+            and all(getattr(cls, n) is getattr(LucyPlant, n) for n in _SENSOR_METHODS)
+            and type(plant.mechanics).ground_reaction_fast is Mechanics.ground_reaction_fast)
 
-    The units' arrays move into rows of the core's (:meth:`JointUnit.adopt`):
+
+class RobotCore:
+    """``units`` (and ``sensor``, when its pins allow: :func:`sensor_supported`) and
+    ``plant`` on ``sched`` as one compiled span (module doc).
+
+    The joint units' arrays move into rows of the core's (:meth:`JointUnit.adopt`):
     build the core before anything else holds them (the parallel bus).
     """
 
-    def __init__(self, units: Sequence[JointUnit], plant: LucyPlant, sched: Scheduler) -> None:
+    def __init__(self, units: Sequence[JointUnit], plant: LucyPlant, sched: Scheduler,
+                 sensor: SensorUnit | None = None) -> None:
         if not supports(plant, units):
             raise ParameterError("this plant or these units cannot run in the compiled core "
                                  "(hil_tests.core.supports)")
@@ -150,52 +208,74 @@ class RobotCore:
             for j, b in row:
                 self._pinmap[k, j] = b
             self._pinmap[k, width] = plant._rel_off[k]
+        #: The sensor unit when it runs in the span (else it stays an event).
+        self.sensor = sensor if sensor is not None and sensor_supported(plant) else None
+        self._sensor_args = self._sensor_arrays(plant, self.sensor)
         self._out = np.zeros(2, dtype=np.int64)
-        #: Spans run and joint-unit ISRs they ran (statistics).
+        #: Spans run (statistics).
         self.spans = 0
         self._handle: EventHandle | None = None
+        if self.sensor is not None:
+            self.sensor.on_restart = self._rearm
         self._rearm()
+
+    @staticmethod
+    def _sensor_arrays(plant: LucyPlant, sensor: SensorUnit | None) -> tuple[Any, ...]:
+        """:func:`span`'s ``sensor_mode`` .. ``dx`` arguments (without the sensor unit:
+        arrays of the right types, unused)."""
+        if sensor is None:
+            i1, f1 = np.zeros(1, np.int64), np.zeros(1)
+            return (SENSOR_OFF, i1, np.zeros((1, 1), np.int64), i1, i1, f1, f1,
+                    np.zeros((1, 1), np.complex128), np.zeros((2, 1)), np.zeros(5), f1)
+        mech = plant.mechanics
+        k = np.zeros(5)
+        k[SK_BODY] = plant.params.body.suspended_body_angle_rad
+        com_map, m, inertia, k[SK_G], k[SK_Y0], k[SK_M_FOOT], k[SK_X_FOOT] = (
+            mech.ground_reaction_args())
+        mode = SENSOR_STANCE if mech.configuration == "single_support" else SENSOR_SUSPENDED
+        return (mode, *sensor.arrays(), np.ascontiguousarray(com_map),
+                np.ascontiguousarray(np.stack([m, inertia])), k, np.zeros(STATE_SIZE))
 
     def _rearm(self) -> None:
         """The event at the earliest unit's next ISR (replacing the one pending)."""
         if self._handle is not None:
             self._handle.cancel()
         t = int(self._rows[2][:, C_NEXT_ISR].min())
+        if self.sensor is not None:
+            t = min(t, self.sensor.clock.next_isr_ns)
         t = max(t, self.sched.now_ns)  # a reset's first ISR is never before now
         self._handle = self.sched.at(t, self._run, PRIO_UNIT_ISR)
 
     def _run(self, t_ns: int) -> None:
         """The event: every ISR before the scheduler's next event, then re-armed."""
         self._handle = None
-        limit, inclusive = self.sched.horizon()
-        if limit is None:
-            inclusive = True
-            limit = self.sched.run_end_ns
-        elif limit > self.sched.run_end_ns:
-            limit, inclusive = self.sched.run_end_ns, True
+        limit, prio = self.sched.horizon()
+        end = self.sched.run_end_ns
+        if limit is None or limit > end:
+            limit, inclusive = end, True
         else:
-            inclusive = inclusive >= PRIO_UNIT_ISR
-        plant, out = self.plant, self._out
+            inclusive = prio >= PRIO_UNIT_ISR
+        plant, out, sensor = self.plant, self._out, self.sensor
         s, mem, clk, hw, noise, faults = self._rows
-        pinmap, kind = self._pinmap, plant._rk4_kind
+        pinmap, kind, sensor_args = self._pinmap, plant._rk4_kind, self._sensor_args
+        if sensor is not None:
+            sensor.sync_faults()
         while True:
-            status = span(limit, inclusive, s, mem, clk, hw, noise, faults, pinmap, kind,
-                          plant.x, plant._packed, plant._packed_c, *plant._inputs, out)
+            status = span(  # type: ignore[call-arg]
+                limit, inclusive, s, mem, clk, hw, noise, faults, pinmap, kind, plant.x,
+                plant._packed, plant._packed_c, *plant._inputs, *sensor_args, out)
             self.spans += 1
             if status == SPAN_DONE:
                 break
-            unit = self.units[int(out[O_UNIT])]
+            k = int(out[O_UNIT])
+            unit: JointUnit | SensorUnit = self.units[k] if k < len(self.units) else sensor  # type: ignore[assignment]
             if status == SPAN_NOISE:
                 unit.draw_noise()
             elif status == SPAN_QUEUE_FULL:
                 plant._grow_queue()
             else:
-                raise ParameterError(f"cannot go back in time: joint unit {unit.unit}'s ISR at "
+                raise ParameterError(f"cannot go back in time: unit {unit.unit}'s ISR at "
                                      f"{unit.next_isr_ns()} ns < plant time {plant.t_ns} ns")
         t_next = int(out[O_NEXT_NS])
         if t_next != _NEVER_NS:
             self._handle = self.sched.at(t_next, self._run, PRIO_UNIT_ISR)
-
-    def stats(self) -> dict[str, Any]:
-        """Spans run so far."""
-        return {"spans": self.spans}

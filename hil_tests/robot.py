@@ -14,9 +14,9 @@ Events it schedules (``hil_tests/scheduler.py``):
   angle, muscle pressures; the sensor unit: ground force, centre of pressure,
   body angle) and its port change is handed to the plant at the instant the
   firmware writes it (the valves follow after their delay, in the plant). The
-  six joint units' ISRs run as one compiled span up to the next other event
-  (:mod:`hil_tests.core`) when the plant allows it, one event each otherwise:
-  the same bytes either way;
+  units' ISRs run as one compiled span up to the next other event
+  (:mod:`hil_tests.core`) when the plant allows it (the sensor unit's where its
+  pins are LucyPlant's own), one event each otherwise: the same bytes either way;
 * every 125 us, ``poll(t_ns, bus)``: the gateway's turn (the caller's), which
   performs the parallel-bus word cycles into the DPRAMs.
 
@@ -102,7 +102,7 @@ class EmulatedRobot:
                                  first_isr_ns=int(phase_rng.integers(0, PERIOD_NS)))
         #: The joint units and the plant in one compiled span (None: an ISR event each,
         #: for a plant that cannot join it, or ``compiled_core=False``).
-        self.core = (RobotCore(self.units, self.plant, sched)
+        self.core = (RobotCore(self.units, self.plant, sched, self.sensor)
                      if compiled_core and supports(self.plant, self.units) else None)
         self.bus = ParallelBus([u.dpram for u in self.units] + [self.sensor.dpram])
         #: Release instant (virtual ns), None while the stand holds the robot.
@@ -121,7 +121,8 @@ class EmulatedRobot:
         if self.core is None:
             for unit in self.units:
                 self._chain(unit, self._make_isr(unit, JointPins()))
-        self._chain(self.sensor, self._make_sensor_isr())
+        if self.core is None or self.core.sensor is None:
+            self._chain(self.sensor, self._make_sensor_isr())
         bus, poll, push = self.bus, self.poll, s.push
 
         def turn(t: int) -> None:  # the gateway's turn, re-armed every microframe

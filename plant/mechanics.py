@@ -37,7 +37,7 @@ and gravity G_j = -g Re(sum_i m_i K_ij e^{-i theta_j}).
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numba as nb
 import numpy as np
@@ -253,14 +253,22 @@ class Mechanics:
         moment += self.stance_foot_mass_kg * g * self.stance_foot_com[0]
         return fx, fy, float(moment / fy) if fy != 0.0 else float("nan")
 
+    def ground_reaction_args(self) -> tuple[Any, FloatArray, FloatArray, float, float, float,
+                                            float]:
+        """The constants :func:`ground_reaction_kernel` takes besides q, w, w_dot: the
+        bodies' centre-of-mass map, masses, inertias, gravity, the ground's height
+        below the ankle, the stance foot's mass and its centre of mass's x."""
+        return (self.K_com, self.masses_kg, self.inertias_kgm2, float(self.gravity_mps2),
+                -float(self.body.ankle_height_m), float(self.stance_foot_mass_kg),
+                float(self.stance_foot_com[0]))
+
     def ground_reaction_fast(self, q: FloatArray, w: FloatArray, wdot: FloatArray,
                              ) -> tuple[float, float, float]:
         """:meth:`ground_reaction` in one compiled call (the sensor unit's 2 kHz path)."""
         if self.configuration != "single_support":
             return 0.0, 0.0, float("nan")
-        return _ground_reaction(self.K_com, self.masses_kg, self.inertias_kgm2, q, w, wdot,
-                                float(self.gravity_mps2), -float(self.body.ankle_height_m),
-                                float(self.stance_foot_mass_kg), float(self.stance_foot_com[0]))
+        K, m, inertia, g, y0, m_foot, x_foot = self.ground_reaction_args()
+        return ground_reaction_kernel(K, m, inertia, q, w, wdot, g, y0, m_foot, x_foot)
 
     def zmp_x(self, q: FloatArray, w: FloatArray, wdot: FloatArray) -> float:
         """X of the zero-moment point on the ground (m), origin below the ankle."""
@@ -338,10 +346,11 @@ def _bias_gravity(M: np.ndarray, Kg: np.ndarray, g: float, q: np.ndarray, w: np.
 
 
 @nb.njit(cache=True)
-def _ground_reaction(K: np.ndarray, m: np.ndarray, inertia: np.ndarray, q: np.ndarray,
-                     w: np.ndarray, wdot: np.ndarray, g: float, y0: float, m_foot: float,
-                     x_foot: float) -> tuple[float, float, float]:
-    """Fx, Fy and the ZMP x of :meth:`Mechanics.ground_reaction` (same equations)."""
+def ground_reaction_kernel(K: np.ndarray, m: np.ndarray, inertia: np.ndarray, q: np.ndarray,
+                           w: np.ndarray, wdot: np.ndarray, g: float, y0: float,
+                           m_foot: float, x_foot: float) -> tuple[float, float, float]:
+    """Fx, Fy and the ZMP x of :meth:`Mechanics.ground_reaction` (same equations), with
+    :meth:`Mechanics.ground_reaction_fast`'s arguments (:meth:`ground_reaction_args`)."""
     n = q.shape[0]
     e = np.exp(-1j * q)
     acc_c = (-1j * wdot - w * w) * e

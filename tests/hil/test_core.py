@@ -59,15 +59,19 @@ def _both(scenario: str, until_s: float) -> tuple[Testbench, Testbench]:
 @pytest.mark.parametrize("scenario", ["paper_single_support", "fault_unit_reset",
                                       "fault_valve_stuck_open", "fault_supply_drop_4bar",
                                       "fault_encoder_glitch_20", "fault_sensor_stuck_low",
-                                      "walk_ground"])
+                                      "air_walk", "walk_ground"])
 def test_the_span_gives_the_bytes_of_an_event_per_isr(scenario: str) -> None:
     core, events = _both(scenario, 0.4)
     assert core.sched.now_ns == events.sched.now_ns
     assert _differences(_state(core), _state(events)) == []
-    # the core ran: fewer scheduler events, several ISRs per span on the whole
-    isrs = sum(int(u.clock.state[C_ISR_COUNT]) for u in core.units)
+    # the core ran: fewer scheduler events, several ISRs per span on the whole; the
+    # sensor unit in it but on the walking plant (its feet are the plant's own)
+    robot = core.robot
+    assert robot.core is not None
+    assert (robot.core.sensor is None) is (scenario == "walk_ground")
+    isrs = sum(int(u.clock.state[C_ISR_COUNT]) for u in robot.all_units)
     assert core.sched.events_run < events.sched.events_run
-    assert 0 < core.robot.core.spans < isrs  # type: ignore[union-attr]
+    assert 0 < robot.core.spans < isrs
 
 
 def test_a_new_noise_block_inside_a_span() -> None:
