@@ -82,12 +82,23 @@ def targets(t_s: float) -> np.ndarray:
     return (2.0 + 0.6 * np.sin(2 * np.pi * 3.0 * t_s + phase)) * PA_PER_BAR
 
 
+def warm_up(plant: LucyPlant) -> None:
+    """Every entry point the timed loop calls, called on ``plant``: the kernels compiled
+    (or loaded from numba's cache) outside the timed loop. A valve command, the RK4
+    to it, to its effect (the inputs due at the end), past the next one (a split)."""
+    plant.command_valves(0, 0, 0b000011)
+    plant.advance_to(PERIOD_NS)
+    plant.command_valves(PERIOD_NS + 1, 1, 0b000011)
+    plant.advance_to(2 * PERIOD_NS)
+    plant.advance_to(4 * PERIOD_NS)
+
+
 def run_plant(duration_s: float,
               ) -> tuple[LucyPlant, float, float, list[tuple[np.ndarray, np.ndarray]]]:
     """The timed run: (plant at the end, wall s and CPU s of its calls, the valve counts
     in force during each period)."""
     plant = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
-    plant.advance_to(PERIOD_NS)  # compile outside the timed loop
+    warm_up(plant)
     plant = LucyPlant(joint_angles_rad=POSE_RAD, gauge_pressures_pa=2.0 * PA_PER_BAR)
     schedule = []
     n = int(round(duration_s * 1e9 / PERIOD_NS))
@@ -174,8 +185,7 @@ def run_walking(duration_s: float) -> tuple[WalkingPlant, float, float, float]:
     worst tracking error deg)."""
     pose = np.radians(STANDING_POSE_DEG)
     amplitude = np.radians(SQUAT_AMPLITUDE_DEG)
-    warm = WalkingPlant()
-    warm.advance_to(PERIOD_NS)  # compile outside the timed loop
+    warm_up(WalkingPlant())
     plant = WalkingPlant()
     delta_p = DeltaPUnit(plant.joints, PM_PA, plant.params.muscle.max_gauge_pa)
     plant.put_on_stand(pose, np.full(12, PM_PA), np.zeros(6))  # braced, at rest

@@ -21,8 +21,10 @@ Arrays (``int64`` unless said):
 * ``supply_t`` / ``supply_gauge`` (``float64``): the queued supply steps'
   instants and gauge pressures (Pa), in time order;
 * ``clock``: the plant's time (ns), the RK4 steps taken, the supply steps
-  queued, the valve delay (ns); ``fclock`` (``float64``): the supply gauge
-  pressure in force and the atmosphere (Pa).
+  queued, the valve delay (ns), the first instant an input changes (ns; kept by
+  the kernels here and the plant's ``set_supply_pressure``: the plant's Python
+  fast path reads it); ``fclock`` (``float64``): the supply gauge pressure in
+  force and the atmosphere (Pa).
 
 Only one joint's columns change when its command takes effect, so the joints'
 queues are independent: their order among each other at one instant does not
@@ -50,8 +52,10 @@ J_WIDTH = 7
 # Entries of a queued command.
 Q_T, Q_PORT = 0, 1
 # Fields of ``clock`` and ``fclock``.
-CK_T_NS, CK_STEPS, CK_SUPPLY_N, CK_DELAY_NS = range(4)
-CK_WIDTH = 4
+CK_T_NS, CK_STEPS, CK_SUPPLY_N, CK_DELAY_NS, CK_NEXT_DUE_NS = range(5)
+CK_WIDTH = 5
+#: ``clock[CK_NEXT_DUE_NS]`` with nothing queued.
+NOTHING_DUE_NS = np.iinfo(np.int64).max
 FK_SUPPLY_GAUGE_PA, FK_ATM_PA = range(2)
 FK_WIDTH = 2
 
@@ -113,6 +117,8 @@ def command(joints: np.ndarray, queue: np.ndarray, clock: np.ndarray, t_ns: int,
     queue[j, i, Q_T] = t_eff
     queue[j, i, Q_PORT] = port
     joints[j, J_QUEUED] = n + 1
+    if t_eff < clock[CK_NEXT_DUE_NS]:
+        clock[CK_NEXT_DUE_NS] = t_eff
     return True
 
 
@@ -122,6 +128,8 @@ def apply_due(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
               packed: np.ndarray) -> None:
     """Every queued command and supply step due at or before the plant's time, applied."""
     t = clock[CK_T_NS]
+    if clock[CK_NEXT_DUE_NS] > t:
+        return
     for j in range(joints.shape[0]):
         n = joints[j, J_QUEUED]
         if n == 0 or queue[j, 0, Q_T] > t:
@@ -135,17 +143,17 @@ def apply_due(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
             queue[j, r, Q_PORT] = queue[j, r + i, Q_PORT]
         joints[j, J_QUEUED] = n - i
     n = clock[CK_SUPPLY_N]
-    if n == 0 or supply_t[0] > t:
-        return
-    i = 0
-    while i < n and supply_t[i] <= t:
-        fclock[FK_SUPPLY_GAUGE_PA] = supply_gauge[i]
-        i += 1
-    packed[IN_SUPPLY] = fclock[FK_SUPPLY_GAUGE_PA] + fclock[FK_ATM_PA]
-    for r in range(n - i):
-        supply_t[r] = supply_t[r + i]
-        supply_gauge[r] = supply_gauge[r + i]
-    clock[CK_SUPPLY_N] = n - i
+    if n and supply_t[0] <= t:
+        i = 0
+        while i < n and supply_t[i] <= t:
+            fclock[FK_SUPPLY_GAUGE_PA] = supply_gauge[i]
+            i += 1
+        packed[IN_SUPPLY] = fclock[FK_SUPPLY_GAUGE_PA] + fclock[FK_ATM_PA]
+        for r in range(n - i):
+            supply_t[r] = supply_t[r + i]
+            supply_gauge[r] = supply_gauge[r + i]
+        clock[CK_SUPPLY_N] = n - i
+    clock[CK_NEXT_DUE_NS] = next_due_ns(joints, queue, supply_t, clock, NOTHING_DUE_NS)
 
 
 @nb.njit(cache=True)
@@ -167,6 +175,26 @@ def _rk4(kind: int, x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
     if kind == KIND_WALKING:
         return walking_rk4_packed(x, t_ns, t_end_ns, packed, packed_c)  # type: ignore[no-any-return]
     return rk4_advance_packed(x, t_ns, t_end_ns, packed, packed_c)  # type: ignore[no-any-return]
+
+
+#: What :func:`advance_quiet` did.
+QUIET_NOT, QUIET_DONE, QUIET_DUE = range(3)
+
+
+@nb.njit(cache=True)
+def advance_quiet(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
+                  clock: np.ndarray, t_end_ns: int) -> int:
+    """:func:`advance`'s common case in a call of fewer arguments: when no input
+    changes before ``t_end_ns`` (a later instant), the RK4 alone to it
+    (:data:`QUIET_DONE`; :data:`QUIET_DUE`: inputs are due at ``t_end_ns``, the caller
+    applies them, :func:`apply_due`); :data:`QUIET_NOT`, with nothing done, otherwise
+    (the caller runs :func:`advance`). The same steps as :func:`advance`'s."""
+    t = clock[CK_T_NS]
+    if not t < t_end_ns <= clock[CK_NEXT_DUE_NS]:
+        return QUIET_NOT
+    clock[CK_STEPS] += _rk4(kind, x, t, t_end_ns, packed, packed_c)
+    clock[CK_T_NS] = t_end_ns
+    return QUIET_DUE if t_end_ns == clock[CK_NEXT_DUE_NS] else QUIET_DONE
 
 
 @nb.njit(cache=True)

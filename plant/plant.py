@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from lucy_hil.errors import ParameterError
 from plant.inputs import (
     CK_DELAY_NS,
+    CK_NEXT_DUE_NS,
     CK_STEPS,
     CK_SUPPLY_N,
     CK_T_NS,
@@ -33,17 +34,23 @@ from plant.inputs import (
     FK_WIDTH,
     INLET_BITS,
     J_CLOSED,
+    J_COMMANDED,
     J_OPEN,
     J_PORT,
     J_SWITCHES,
     J_WIDTH,
     KIND_LUCY,
+    NOTHING_DUE_NS,
     OUTLET_BITS,
     PORT_MASK,
     QUEUE_CAPACITY,
+    QUIET_DONE,
+    QUIET_DUE,
     RK4_OF_KIND,
     VALVE_GROUP_BITS,
     advance,
+    advance_quiet,
+    apply_due,
     apply_port,
     command,
 )
@@ -166,6 +173,7 @@ class LucyPlant:
         self._supply_gauge = np.zeros(QUEUE_CAPACITY)
         self._clock = np.zeros(CK_WIDTH, dtype=np.int64)
         self._clock[CK_DELAY_NS] = self._delay_ns
+        self._clock[CK_NEXT_DUE_NS] = NOTHING_DUE_NS
         self._fclock = np.zeros(FK_WIDTH)
         self._fclock[FK_SUPPLY_GAUGE_PA] = float(p.pneumatics.supply_gauge_pa)
         self._fclock[FK_ATM_PA] = self._atm_pa = float(p.pneumatics.atmosphere_pa)
@@ -260,9 +268,11 @@ class LucyPlant:
         """
         if not 0 <= joint < 6:
             raise ParameterError(f"joint must be 0..5, got {joint}")
-        if t_ns < self.t_ns:
+        if t_ns < self._clock.item(CK_T_NS):
             raise ParameterError(
                 f"valve command at {t_ns} ns lies before plant time {self.t_ns} ns")
+        if port & PORT_MASK == self._joints.item(joint, J_COMMANDED):
+            return  # the port last commanded (the kernel's own first check, spared its call)
         while not command(self._joints, self._queue, self._clock, t_ns, joint, port):
             self._grow_queue()
 
@@ -283,6 +293,7 @@ class LucyPlant:
         self._supply_t[i] = t_ns
         self._supply_gauge[i] = float(gauge_pa)
         self._clock[CK_SUPPLY_N] = n + 1
+        self._clock[CK_NEXT_DUE_NS] = min(int(self._clock[CK_NEXT_DUE_NS]), t_ns)
 
     def set_valve_faults(self, joint: int, stuck_open: int = 0, stuck_closed: int = 0) -> None:
         """Fault injection: port bits of ``joint`` stuck open / closed, from now on."""
@@ -308,6 +319,14 @@ class LucyPlant:
         :func:`plant.inputs.advance`)."""
         if type(t_end_ns) is not int:
             t_end_ns = operator.index(t_end_ns)
+        # The common case first (no input changes before t_end_ns): one short call.
+        quiet = advance_quiet(self._rk4_kind, self.x, self._packed, self._packed_c,
+                              self._clock, t_end_ns)
+        if quiet == QUIET_DONE:
+            return
+        if quiet == QUIET_DUE:
+            apply_due(*self._inputs, self._packed)
+            return
         if not advance(self._rk4_kind, self.x, self._packed, self._packed_c, *self._inputs,
                        t_end_ns):
             raise ParameterError(f"cannot go back in time: {t_end_ns} < {self.t_ns} ns")
