@@ -333,7 +333,7 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     finally:
         if gc_was_enabled:
             gc.enable()
-    missed = sum(1 for k, _msg, tau, _a, _s in rows if tau is None and k in skip)
+    missed = fault_missed_periods(rows, skip)
     arrays, recorder = _recording(scenario, spec, context, rows)
     for t_ev, text in target.events:
         recorder.event(t_ev, FAULT_EVENT, "host", text=text)
@@ -356,6 +356,15 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
         files.append(Path(out_dir) / "summary.json")
         end_output(out_dir, files)
     return HostRunResult(summary, arrays, report, ident, files)
+
+
+def fault_missed_periods(rows: Sequence[Row], skip: set[int]) -> int:
+    """The periods a ``host_miss`` fault kept the host silent in a run: those of
+    ``skip`` up to the last period the loop reached, whether the loop ran them (and
+    sent nothing) or skipped them as it caught up after a deadline miss (a stall
+    inside the fault's window sends nothing either)."""
+    last = max((row[0] for row in rows), default=-1)
+    return sum(1 for k in skip if k <= last)
 
 
 def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPort,
