@@ -142,6 +142,10 @@ ST_COP_INVALID = 1 << 10  #: sensor unit: vertical force too small for a centre 
 #: (enabled, neither reset nor safe). ``lucy-hil serve`` lets its stand go at the first
 #: request it serves with every joint unit so; the host over a link reads the same.
 UP_STATUS_MASK = ST_ENABLED | ST_RESET | ST_SAFE
+#: The setpoint flags of a run: ``flags & RUN_SETPOINT_MASK == SPF_ENABLE`` (the control
+#: enabled, no reset request). ``lucy-hil serve`` lets its stand go only after a request
+#: that left every joint unit's setpoint so (and every joint unit running).
+RUN_SETPOINT_MASK = SPF_ENABLE | SPF_RESET_FAULTS
 
 
 def unit_base(unit: int) -> int:

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from bus import messages, regmap
+from bus.endpoint import Endpoint
 from bus.link import Link, open_link, parse_url
 from bus.messages import Frame, ImageFrame
 from firmware_py.params import AdcParams
@@ -70,6 +71,7 @@ from host_pc.link_io import LinkCycle, setpoints_message
 from host_pc.port import HostContext, HostPort, make_controller
 from host_pc.realtime import LoopReport, RealTimeLoop, histogram_dict
 from host_pc.startup import start_up
+from host_pc.state import rad_to_counts
 from lucy_hil.errors import LinkError, WallTimeoutError
 
 #: How long the host waits for the robot's identity, s.
@@ -130,10 +132,15 @@ class _TapLink:
         #: Periods whose telemetry answered the newest request before them
         #: (``previous_request``), an older one (``older``), or none came (``none``).
         self.replies = {"previous_request": 0, "older": 0, "none": 0}
-        #: The sensor tick of the first reply to a request from period 0 on with every
-        #: joint unit running: serve let the stand go once it had served that request,
-        #: so that reply, and any later one carrying its sample, was measured on it.
+        #: The sensor tick of the first reply to a request from period 0 on that left
+        #: every joint unit's setpoint at run flags, showing every joint unit running:
+        #: serve let the stand go once it had served that request, so that reply, and any
+        #: later one carrying its sample, was measured on it.
         self._release_tick: int | None = None
+        #: Per request sequence number: whether it left every joint unit's setpoint at
+        #: run flags (``regmap.RUN_SETPOINT_MASK``; a CONFIG leaves the last SETPOINTS').
+        self._run_request = np.zeros(1 << 16, np.bool_)
+        self._setpoints_run = False
 
     @property
     def stats(self) -> Any:
@@ -146,7 +153,7 @@ class _TapLink:
             for f in frames:
                 ack, tick = _ack_tick(f)
                 if (ack is not None and (ack - self.first_seq) % (1 << 16) < 1 << 15
-                        and _joints_up(f)):
+                        and self._run_request[ack & 0xFFFF] and _joints_up(f)):
                     self._release_tick = tick
                     break
         self.last = frames[-1] if frames else None
@@ -168,17 +175,28 @@ class _TapLink:
             self.last = last
         return last
 
-    def _sent(self, seq: int) -> int:
+    def _sent(self, seq: int, run: bool | None = None) -> int:
+        """Note request ``seq``; ``run``: whether it is a SETPOINTS with every joint
+        unit's flags at run flags (None: a CONFIG, which leaves the last SETPOINTS')."""
         if self.first_seq is None:
             self.first_seq = seq
         self.last_seq = seq
+        if self._release_tick is None:
+            if run is not None:
+                self._setpoints_run = run
+            self._run_request[seq & 0xFFFF] = self._setpoints_run
         return seq
 
     def send(self, msg: Any) -> int:
-        return self._sent(self.link.send(msg))
+        run = (all(u.flags & regmap.RUN_SETPOINT_MASK == regmap.SPF_ENABLE for u in msg.units)
+               if isinstance(msg, messages.Setpoints) else None)
+        return self._sent(self.link.send(msg), run)
 
     def send_image(self, mtype: messages.MsgType, image: Any) -> int:
-        return self._sent(self.link.send_image(mtype, image))
+        run = (all(int(image[i]) & regmap.RUN_SETPOINT_MASK == regmap.SPF_ENABLE
+                   for i in _SETPOINT_FLAG_WORDS)
+               if mtype == messages.MsgType.SETPOINTS else None)
+        return self._sent(self.link.send_image(mtype, image), run)
 
     def classify(self, previous_seq: int | None) -> None:
         """Count what this period's telemetry answered (:attr:`replies`);
@@ -196,7 +214,9 @@ class _TapLink:
 
     def on_stand(self, frame: Any) -> bool:
         """Whether a reply was measured while the stand held the robot. ``serve`` lets
-        go once it has served a request from period 0 on with every joint unit running
+        go once it has served a request from period 0 on that left every joint unit's
+        setpoint at run flags (``regmap.RUN_SETPOINT_MASK``: a request still resetting a
+        unit's faults does not count) with every joint unit running
         (``regmap.UP_STATUS_MASK``), after that request's reply was read: so a reply is
         the stand's until the first reply to such a request showing every joint unit
         running, that reply included, and later ones carrying its sensor sample (the
@@ -220,6 +240,13 @@ _SENSOR_TICK_WORD = (_TELEMETRY_SPEC.image_slices[-1][1]
 _JOINT_STATUS_WORDS = tuple(first + names.index("TM_STATUS") for (_head, first, _end), names
                             in zip(_TELEMETRY_SPEC.image_slices[:-1],
                                    _TELEMETRY_SPEC.names[:-1], strict=True))
+
+
+_SETPOINTS_SPEC = messages.SPECS[messages.MsgType.SETPOINTS]
+#: Image indices of the joint units' SP_FLAGS in a SETPOINTS request.
+_SETPOINT_FLAG_WORDS = tuple(first + names.index("SP_FLAGS") for (_head, first, _end), names
+                             in zip(_SETPOINTS_SPEC.image_slices[:-1],
+                                    _SETPOINTS_SPEC.names[:-1], strict=True))
 
 
 def _joints_up(frame: Any) -> bool:
@@ -377,7 +404,7 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
         ident = identify(link)
         angles0 = stand_angles_rad(context.trajectory, context.estimated)
         cfg = startup_config(spec, angles0)
-        _warm_up(spec, context, angles0)
+        _warm_up(spec, context, angles0, link)
         started = start_up(link, host, cfg, stand_angles_rad=angles0,
                            joint_names=spec_joint_names(spec), period_ns=PERIOD_NS)
         tap = _TapLink(link, started.reply)
@@ -419,18 +446,42 @@ def spec_joint_names(spec: BenchSpec) -> tuple[str, ...]:
     return JOINT_NAMES[spec.configuration]
 
 
-def _warm_up(spec: BenchSpec, context: HostContext, angles0: np.ndarray) -> None:
+def _warm_up(spec: BenchSpec, context: HostContext, angles0: np.ndarray,
+             link: Link | None = None) -> None:
     """Run a second controller of the same factory through its first periods on
     made-up telemetry (the stand's angles, as from a running robot) and throw it
     away: every first call (lazy set-up, numba kernels loaded from their cache)
     happens here, not in the real-time loop (a 3 ms first period made it skip six).
-    The link's framing is warmed by the identify and start-up exchanges.
+    Both of the loop's paths: messages (:meth:`HostPort.step`) and word images
+    (``step_image``, which the loop runs over a link), and ``link``'s framing on
+    word images (a TELEMETRY reply decoded and a SETPOINTS request encoded by
+    throwaway endpoints of the same framing: the link itself is not touched). The
+    identify and start-up exchanges warm the link's message paths.
     """
     trial = make_controller(controller_of(spec), context)
     trial.step(None, 0)
+    setpoints = None
     for k in range(1, 4):
         setpoints, _stats = trial.step(telemetry_from_angles(angles0, seq=k), k)
         setpoints_message(setpoints)
+    trial.pending_config()
+    step_image = getattr(trial, "step_image", None)
+    if step_image is None or link is None or setpoints is None:
+        return
+    tm_spec = messages.SPECS[messages.MsgType.TELEMETRY]
+    counts = [int(c) & 0xFFFF for c in rad_to_counts(np.asarray(angles0, float))]
+    framing = link.endpoint.framing
+    robot_end, host_end = Endpoint(framing, "robot"), Endpoint(framing, "host")
+    for k in range(4, 7):
+        msg = messages.Telemetry(0, 0, (0,) * regmap.N_UNITS,
+                                 tuple(messages.JointTelemetry(angle=c, tick=k) for c in counts),
+                                 messages.SensorTelemetry(tick=k))
+        image = np.array(tm_spec.image(msg), np.uint16)
+        _seq, units = robot_end.encode_image(messages.MsgType.TELEMETRY, image)
+        for unit in units:
+            host_end.feed_images(unit, 0)
+        out, _stats = step_image(image, k, 0)
+        host_end.encode_image(messages.MsgType.SETPOINTS, out)
     trial.pending_config()
 
 

@@ -108,7 +108,7 @@ from plant.mechanics import Mechanics
 
 #: SP_FLAGS of the trajectory's setpoints, which make the stand let go (module docstring)
 #: once every joint unit runs (``regmap.UP_STATUS_MASK``).
-_RUN_FLAGS, _RUN_MASK = regmap.SPF_ENABLE, regmap.SPF_ENABLE | regmap.SPF_RESET_FAULTS
+_RUN_FLAGS, _RUN_MASK = regmap.SPF_ENABLE, regmap.RUN_SETPOINT_MASK
 #: All six units safe this long after a release: the robot goes back on its stand.
 RESTAND_AFTER_NS = 200_000_000
 #: Virtual time the warm-up run covers after its release (every first-call path), ns.

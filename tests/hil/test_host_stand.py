@@ -25,9 +25,12 @@ def _reply(ack: int, tick: int, down: tuple[int, ...] = ()) -> ImageFrame:
     return ImageFrame(ack, int(messages.MsgType.TELEMETRY), image, 0)
 
 
-def _tap(first_seq: int) -> _TapLink:
+def _tap(first_seq: int, resetting: tuple[int, ...] = ()) -> _TapLink:
+    """A tap that sent the requests from ``first_seq`` (period 0's) on: SETPOINTS at run
+    flags, but those in ``resetting`` still asking a unit to reset its faults."""
     tap = _TapLink(link=None)  # type: ignore[arg-type]
-    tap._sent(first_seq)  # period 0's request
+    for seq in range(first_seq, first_seq + 8):
+        tap._sent(seq, run=seq not in resetting)
     return tap
 
 
@@ -63,3 +66,25 @@ def test_replies_to_the_start_up_never_release_and_a_later_reset_changes_nothing
     got = _classify(tap, [_reply(9, 99), _reply(10, 100, down=(0,)), _reply(11, 101),
                           _reply(12, 102), _reply(13, 103, down=(4,))])
     assert got == [True, True, True, False, False]
+
+
+def test_a_request_still_resetting_faults_does_not_release() -> None:
+    # the units timed out before period 0 (a slow start under load) and went safe; the
+    # host's requests 10 and 11 reset their faults: request 11's reply shows every unit
+    # running again, but serve keeps the stand until it serves a request at run flags
+    # (12), so 12's reply and 13's (the same sensor sample) are the stand's, 14's free.
+    # Before, 12's reply was taken for the free robot's: a ZMP of -6.3 cm at 3 ms.
+    tap = _tap(10, resetting=(10, 11))
+    got = _classify(tap, [_reply(10, 100, down=(0, 1, 2, 3, 4, 5)), _reply(11, 101),
+                          _reply(12, 102), _reply(13, 102), _reply(14, 103)])
+    assert got == [True, True, True, True, False]
+
+
+def test_a_config_request_keeps_the_last_setpoints_flags() -> None:
+    tap = _TapLink(link=None)  # type: ignore[arg-type]
+    tap._sent(10, run=False)  # SETPOINTS resetting a unit
+    tap._sent(11)  # a CONFIG (re-homing): the setpoints in force still reset
+    tap._sent(12, run=True)
+    tap._sent(13)  # a CONFIG after run setpoints
+    got = _classify(tap, [_reply(11, 100), _reply(13, 101), _reply(14, 101), _reply(15, 102)])
+    assert got == [True, True, True, False]
