@@ -59,7 +59,7 @@ def _both(scenario: str, until_s: float) -> tuple[Testbench, Testbench]:
 @pytest.mark.parametrize("scenario", ["paper_single_support", "fault_unit_reset",
                                       "fault_valve_stuck_open", "fault_supply_drop_4bar",
                                       "fault_encoder_glitch_20", "fault_sensor_stuck_low",
-                                      "air_walk", "walk_ground"])
+                                      "fault_crystal_100ppm", "air_walk", "walk_ground"])
 def test_the_span_gives_the_bytes_of_an_event_per_isr(scenario: str) -> None:
     core, events = _both(scenario, 0.4)
     assert core.sched.now_ns == events.sched.now_ns
