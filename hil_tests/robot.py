@@ -100,8 +100,8 @@ class EmulatedRobot:
                                                    crystal_ppm=spec.crystal_ppm[6]))
         self.sensor = SensorUnit(sparams, np.random.default_rng(seeds[6]),
                                  first_isr_ns=int(phase_rng.integers(0, PERIOD_NS)))
-        #: The joint units and the plant in one compiled span (None: an ISR event each,
-        #: for a plant that cannot join it, or ``compiled_core=False``).
+        #: The units and the plant in one compiled span (None: an ISR event each, for a
+        #: plant that cannot join it, or ``compiled_core=False``).
         self.core = (RobotCore(self.units, self.plant, sched, self.sensor)
                      if compiled_core and supports(self.plant, self.units) else None)
         self.bus = ParallelBus([u.dpram for u in self.units] + [self.sensor.dpram])

@@ -73,3 +73,17 @@ def test_push_orders_like_at_and_checks_the_past() -> None:
 def test_every_needs_an_integer_period() -> None:
     with pytest.raises(ParameterError):
         Scheduler().every(0, 1.5e3, lambda t: None)  # type: ignore[arg-type]
+
+
+def test_horizon_is_the_next_pending_event_past_cancelled_ones() -> None:
+    s = Scheduler()
+    assert s.horizon() == (None, 0)
+    first = s.at(100, lambda t: None, 20)
+    s.at(100, lambda t: None, 40)
+    assert s.horizon() == (100, 20)
+    first.cancel()
+    assert s.horizon() == (100, 40)  # the cancelled head is skipped
+    seen = []
+    s.at(50, lambda t: seen.append(s.run_end_ns), 0)
+    s.run_until(70)
+    assert seen == [70] and s.run_end_ns == 70  # the run in progress's end
