@@ -434,8 +434,8 @@ class JointUnit:
     (:mod:`hil_tests.core`) runs the ISRs of all six units in one compiled call.
     """
 
-    __slots__ = ("_clk", "_hw", "_mem", "_noise", "_resets", "_rng", "_s", "_sigma",
-                 "clock", "dpram", "faults", "on_restart", "params", "unit")
+    __slots__ = ("_clk", "_faults", "_hw", "_mem", "_noise", "_resets", "_rng", "_s", "_sigma",
+                 "clock", "dpram", "on_restart", "params", "unit")
 
     def __init__(self, params: JointUnitParams, unit: int, rng: np.random.Generator, *,
                  dpram: DPRAM | None = None, first_isr_ns: int = 0) -> None:
@@ -450,7 +450,7 @@ class JointUnit:
         self.dpram = dpram if dpram is not None else DPRAM(params.dpram)
         if self.dpram.n_words < regmap.UNIT_WINDOW_WORDS:
             raise ParameterError(f"a joint unit needs a {regmap.UNIT_WINDOW_WORDS}-word DPRAM")
-        self.faults = JointFaults()
+        self._faults = JointFaults()
         self.clock = CpuClock(params.cpu, first_isr_ns)
         adc, enc = params.adc, params.encoder
         self._hw = np.array([counts_per_rad(enc), enc.phase_counts, adc.codes_per_pa,
@@ -501,6 +501,11 @@ class JointUnit:
         self._init_firmware(first_isr_ns, boot_ns=None)
 
     # --- public interface -----------------------------------------------------------
+    @property
+    def faults(self) -> JointFaults:
+        """The unit's hardware faults (set its fields; the compiled ISR reads them)."""
+        return self._faults
+
     @property
     def valve_pins(self) -> int:
         """The valve lines as driven (firmware port | stuck-open faults)."""
