@@ -15,7 +15,9 @@ recorded host frames.
 
 The replay must reproduce the in-process run's robot: the plant's state and
 every unit's state at the end are compared bit for bit (printed; a mismatch
-is an error, exit status 1).
+is an error, exit status 1). Each round replays twice, alternately: with the
+robot core (the units and the plant in one compiled span, what serve runs)
+and with an event per ISR (``compiled_core=False``), for the ratio.
 
     .venv/bin/python bench/bench_robot_side.py [--repeat N]
 
@@ -68,13 +70,15 @@ def record_host_frames(spec: BenchSpec) -> tuple[HostFrames, Testbench]:
 class Replay:
     """The robot side of ``spec`` behind the ``emu://`` FX2 gateway, fed ``frames``."""
 
-    def __init__(self, spec: BenchSpec, frames: HostFrames, t_end_ns: int) -> None:
+    def __init__(self, spec: BenchSpec, frames: HostFrames, t_end_ns: int,
+                 compiled_core: bool = True) -> None:
         self.sched = sched = Scheduler()
         self.t_end_ns = t_end_ns
         self.pair = pair_link("emu://", lambda: sched.now_ns)
         channel: Any = self.pair.link.channel  # type: ignore[attr-defined]
         self.robot = EmulatedRobot(spec, sched, plan_trajectory(spec).sample(0),
-                                   self.pair.poll, t_release_ns=PREROLL_NS)
+                                   self.pair.poll, t_release_ns=PREROLL_NS,
+                                   compiled_core=compiled_core)
         self.replies = 0
         def submit(unit: bytes) -> Callable[[int], None]:
             return lambda _t: channel.host_submit(unit)
@@ -135,19 +139,35 @@ def main() -> None:
     print(f"recorded {len(frames)} host transfers over {sim_s:.3f} s simulated "
           f"(in-process run: {tb.wall_s:.2f} s wall, real-time factor "
           f"{tb.duration_ns * 1e-9 / tb.wall_s:.2f})")
-    Replay(spec, frames, t_end).run()  # warm-up
-    factors, cpu_factors = [], []
+    Replay(spec, frames, t_end).run()  # warm-ups
+    Replay(spec, frames, t_end, compiled_core=False).run()
+    factors, cpu_factors, per_event = [], [], []
     for _ in range(max(1, args.repeat)):
-        replay = Replay(spec, frames, t_end)
-        wall, cpu = replay.run()
-        factors.append(sim_s / wall)
-        cpu_factors.append(sim_s / cpu)
-        differs = same_robot(tb.robot, replay.robot)
-        if differs:
-            print(f"replay differs from the in-process run: {', '.join(differs)}")
-            sys.exit(1)
-    print(f"replay: {replay.sched.events_run} scheduler events, {replay.replies} replies; "
-          f"plant and every unit bit-identical to the in-process run")
+        # alternately: the robot core (units and plant in one compiled span), and an
+        # event per ISR (the per-event path, for the ratio); both must give the same robot
+        for core in (True, False):
+            replay = Replay(spec, frames, t_end, compiled_core=core)
+            wall, cpu = replay.run()
+            differs = same_robot(tb.robot, replay.robot)
+            if differs:
+                print(f"replay ({'core' if core else 'an event per ISR'}) differs from the "
+                      f"in-process run: {', '.join(differs)}")
+                sys.exit(1)
+            if core:
+                factors.append(sim_s / wall)
+                cpu_factors.append(sim_s / cpu)
+                events = replay.sched.events_run
+            else:
+                per_event.append(sim_s / cpu)
+                events_per_isr = replay.sched.events_run
+    print(f"replay: {events} scheduler events ({events_per_isr} with an event per ISR), "
+          f"{replay.replies} replies; plant and every unit bit-identical to the in-process "
+          f"run, with the core and without")
+    print(f"an event per ISR instead of the core (compiled_core=False), alternately, on CPU "
+          f"time: {min(per_event):.2f}..{max(per_event):.2f}, median "
+          f"{statistics.median(per_event):.2f}")
+    replay = Replay(spec, frames, t_end)
+    replay.run()
     steps = replay.robot.plant.steps  # type: ignore[attr-defined]
     floor = rk4_floor_s(replay.robot.plant, steps)
     grid = t_end // replay.robot.plant._step_ns  # type: ignore[attr-defined]

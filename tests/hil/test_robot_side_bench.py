@@ -33,6 +33,10 @@ def test_replayed_host_frames_reproduce_the_robot() -> None:
     replay.run()
     assert rs.same_robot(tb.robot, replay.robot) == []
     assert replay.replies > 50
+    per_event = rs.Replay(spec, frames, t_end, compiled_core=False)  # the bench's ratio
+    per_event.run()
+    assert per_event.robot.core is None and replay.robot.core is not None
+    assert rs.same_robot(tb.robot, per_event.robot) == []
     # the replay depends on the frames: one SETPOINTS lost and the robot differs
     cut = rs.Replay(spec, frames[:40] + frames[41:], t_end)
     cut.run()
