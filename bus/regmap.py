@@ -148,6 +148,16 @@ UP_STATUS_MASK = ST_ENABLED | ST_RESET | ST_SAFE
 RUN_SETPOINT_MASK = SPF_ENABLE | SPF_RESET_FAULTS
 
 
+def unit_up(status: int) -> bool:
+    """Whether a joint unit's status word says it runs (:data:`UP_STATUS_MASK`)."""
+    return status & UP_STATUS_MASK == ST_ENABLED
+
+
+def run_setpoint(flags: int) -> bool:
+    """Whether a joint unit's setpoint flags are a run's (:data:`RUN_SETPOINT_MASK`)."""
+    return flags & RUN_SETPOINT_MASK == SPF_ENABLE
+
+
 def unit_base(unit: int) -> int:
     """Word address of unit ``unit``'s window on the parallel bus."""
     if not 0 <= unit < N_UNITS:

@@ -68,10 +68,11 @@ _N_FIRMWARE_RAM = K_CY_ENTRY
 # buffer and the end of the draws there, the draws per ISR, the stuck channels
 # (bit c: channel c) and their codes, the extra ISR cycles (the faults').
 IO_NOISE_IX, IO_NOISE_END, IO_DRAWS, IO_STUCK_MASK, IO_EXTRA_CYCLES, IO_STUCK = range(6)
-IO_WIDTH = IO_STUCK + 6
+IO_WIDTH = IO_STUCK + _N_CHANNELS
 # Its float constants, ``SensorUnit._k``: each channel's noise sigma (LSB), then
 # the least |Fy| (N) for a valid centre of pressure.
-KF_SIGMA, KF_COP_MIN_FY = 0, 6
+KF_SIGMA = 0
+KF_COP_MIN_FY = KF_SIGMA + _N_CHANNELS
 KF_WIDTH = KF_COP_MIN_FY + 1
 
 
@@ -227,7 +228,7 @@ class SensorUnit:
         # Noise sigma of each channel in register LSBs (Fy, Fx, CoP, body angle, then
         # the feet's Fy: the same force sensors' noise).
         force = n.force_sigma_n / regmap.N_PER_FORCE_LSB
-        self._sigma_lsb = np.array([force, force, n.cop_sigma_m / regmap.M_PER_COP_LSB,
+        sigma_lsb = np.array([force, force, n.cop_sigma_m / regmap.M_PER_COP_LSB,
                                     n.body_angle_sigma_rad / regmap.RAD_PER_BODY_ANGLE_LSB,
                                     force, force])
         # The noise stream: standard normal draws in blocks of _NOISE_BLOCK, one per
@@ -235,9 +236,9 @@ class SensorUnit:
         # what is left of the last one: _noise[_io[IO_NOISE_IX]] is the next draw.
         self._noise = np.zeros(_NOISE_BLOCK + _N_CHANNELS)
         self._io = np.zeros(IO_WIDTH, dtype=np.int64)
-        self._io[IO_DRAWS] = np.count_nonzero(self._sigma_lsb)
+        self._io[IO_DRAWS] = np.count_nonzero(sigma_lsb)
         self._k = np.zeros(KF_WIDTH)
-        self._k[KF_SIGMA:KF_SIGMA + _N_CHANNELS] = self._sigma_lsb
+        self._k[KF_SIGMA:KF_SIGMA + _N_CHANNELS] = sigma_lsb
         self._k[KF_COP_MIN_FY] = params.cop_min_fy_n
         c = params.cost
         s = np.zeros(K_SEQ_RETRIES + 1, dtype=np.int64)

@@ -99,7 +99,8 @@ def span(t_limit_ns: int, inclusive: bool, s: np.ndarray, mem: np.ndarray, clk: 
     (:meth:`SensorUnit.arrays`; ``sensor_mode`` :data:`SENSOR_OFF`: not in the span);
     its pins are LucyPlant's ``sensor_values`` (the right-hand side into ``dx``, the
     ground reaction of :func:`plant.mechanics.ground_reaction_kernel` with
-    ``com_map``, ``masses_inertias`` and ``sensor_pins_k``), the feet's the stance
+    ``com_map``, ``masses_inertias`` (kg; kg m^2) and ``sensor_pins_k`` (rad, m/s^2,
+    m, kg, m)), the feet's the stance
     foot's. Returns ``SPAN_*``; ``out`` (:data:`O_NEXT_NS`, :data:`O_UNIT`: the sensor
     unit is ``len(s)``)."""
     n_units = s.shape[0]
@@ -199,6 +200,7 @@ class RobotCore:
         self.sched = sched
         rows = [u.arrays() for u in self.units]
         self._rows = tuple(np.stack([r[i] for r in rows]) for i in range(6))
+        self._clk = self._rows[2]  # the units' clocks (firmware_py.cpu.C_*), a row each
         for k, u in enumerate(self.units):
             u.adopt(*(a[k] for a in self._rows))
             u.on_restart = self._rearm
@@ -240,7 +242,7 @@ class RobotCore:
         """The event at the earliest unit's next ISR (replacing the one pending)."""
         if self._handle is not None:
             self._handle.cancel()
-        t = int(self._rows[2][:, C_NEXT_ISR].min())
+        t = int(self._clk[:, C_NEXT_ISR].min())
         if self.sensor is not None:
             t = min(t, self.sensor.clock.next_isr_ns)
         t = max(t, self.sched.now_ns)  # a reset's first ISR is never before now

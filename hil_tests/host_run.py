@@ -188,14 +188,15 @@ class _TapLink:
         return seq
 
     def send(self, msg: Any) -> int:
-        run = (all(u.flags & regmap.RUN_SETPOINT_MASK == regmap.SPF_ENABLE for u in msg.units)
-               if isinstance(msg, messages.Setpoints) else None)
+        run = None  # the flags matter only until the release is found
+        if self._release_tick is None and isinstance(msg, messages.Setpoints):
+            run = all(regmap.run_setpoint(u.flags) for u in msg.units)
         return self._sent(self.link.send(msg), run)
 
     def send_image(self, mtype: messages.MsgType, image: Any) -> int:
-        run = (all(int(image[i]) & regmap.RUN_SETPOINT_MASK == regmap.SPF_ENABLE
-                   for i in _SETPOINT_FLAG_WORDS)
-               if mtype == messages.MsgType.SETPOINTS else None)
+        run = None
+        if self._release_tick is None and mtype == messages.MsgType.SETPOINTS:
+            run = all(regmap.run_setpoint(int(image[i])) for i in _SETPOINT_FLAG_WORDS)
         return self._sent(self.link.send_image(mtype, image), run)
 
     def classify(self, previous_seq: int | None) -> None:
@@ -251,14 +252,13 @@ _SETPOINT_FLAG_WORDS = tuple(first + names.index("SP_FLAGS") for (_head, first, 
 
 def _joints_up(frame: Any) -> bool:
     """Whether a TELEMETRY reply (a :class:`Frame` or an :class:`ImageFrame`) shows
-    every joint unit running (``status & UP_STATUS_MASK == ST_ENABLED``)."""
-    up, mask = regmap.ST_ENABLED, regmap.UP_STATUS_MASK
+    every joint unit running (:func:`bus.regmap.unit_up`)."""
     if isinstance(frame, ImageFrame):
         return (frame.mtype == messages.MsgType.TELEMETRY
-                and all(int(frame.image[i]) & mask == up for i in _JOINT_STATUS_WORDS))
+                and all(regmap.unit_up(int(frame.image[i])) for i in _JOINT_STATUS_WORDS))
     msg = getattr(frame, "msg", None)
     return isinstance(msg, messages.Telemetry) and all(
-        j.status & mask == up for j in msg.joints)
+        regmap.unit_up(j.status) for j in msg.joints)
 
 
 def _ack_tick(frame: Any) -> tuple[int | None, int | None]:
@@ -460,13 +460,12 @@ def _warm_up(spec: BenchSpec, context: HostContext, angles0: np.ndarray,
     """
     trial = make_controller(controller_of(spec), context)
     trial.step(None, 0)
-    setpoints = None
     for k in range(1, 4):
         setpoints, _stats = trial.step(telemetry_from_angles(angles0, seq=k), k)
         setpoints_message(setpoints)
     trial.pending_config()
     step_image = getattr(trial, "step_image", None)
-    if step_image is None or link is None or setpoints is None:
+    if step_image is None or link is None:
         return
     tm_spec = messages.SPECS[messages.MsgType.TELEMETRY]
     counts = [int(c) & 0xFFFF for c in rad_to_counts(np.asarray(angles0, float))]

@@ -106,9 +106,6 @@ from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
 from plant.mechanics import Mechanics
 
-#: SP_FLAGS of the trajectory's setpoints, which make the stand let go (module docstring)
-#: once every joint unit runs (``regmap.UP_STATUS_MASK``).
-_RUN_FLAGS, _RUN_MASK = regmap.SPF_ENABLE, regmap.RUN_SETPOINT_MASK
 #: All six units safe this long after a release: the robot goes back on its stand.
 RESTAND_AFTER_NS = 200_000_000
 #: Virtual time the warm-up run covers after its release (every first-call path), ns.
@@ -461,9 +458,10 @@ class ServedRobot(RobotFaultTarget):
         if served:
             self._last_request_ns = t
             robot = self.robot
+            # the stand lets go after a request at run flags with every joint unit up
+            # (module docstring; the host over a link reads the same rule)
             if robot.t_release_ns is None and all(
-                    u.dpram.peek(regmap.SP_FLAGS) & _RUN_MASK == _RUN_FLAGS
-                    and u.status & regmap.UP_STATUS_MASK == regmap.ST_ENABLED
+                    regmap.run_setpoint(u.dpram.peek(regmap.SP_FLAGS)) and regmap.unit_up(u.status)
                     for u in robot.units):
                 robot.t_release_ns = t
                 self.report.releases_ns.append(t)

@@ -19,7 +19,7 @@ Arrays (``int64`` unless said):
   port)``, in time order (a command for an instant already queued goes after
   the ones queued for it: the order they were given);
 * ``supply_t`` / ``supply_gauge`` (``float64``): the queued supply steps'
-  instants and gauge pressures (Pa), in time order;
+  instants (ns) and gauge pressures (Pa), in time order;
 * ``clock``: the plant's time (ns), the RK4 steps taken, the supply steps
   queued, the valve delay (ns), the first instant an input changes (ns; kept by
   the kernels here and the plant's ``set_supply_pressure``: the plant's Python
@@ -153,14 +153,14 @@ def apply_due(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
             supply_t[r] = supply_t[r + i]
             supply_gauge[r] = supply_gauge[r + i]
         clock[CK_SUPPLY_N] = n - i
-    clock[CK_NEXT_DUE_NS] = next_due_ns(joints, queue, supply_t, clock, NOTHING_DUE_NS)
+    clock[CK_NEXT_DUE_NS] = next_due_ns(joints, queue, supply_t, clock)
 
 
 @nb.njit(cache=True)
 def next_due_ns(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
-                clock: np.ndarray, t_end_ns: int) -> int:
-    """The first instant before ``t_end_ns`` an input changes (else ``t_end_ns``)."""
-    t_next = t_end_ns
+                clock: np.ndarray) -> int:
+    """The first instant a queued input changes (:data:`NOTHING_DUE_NS`: none)."""
+    t_next = NOTHING_DUE_NS
     for j in range(joints.shape[0]):
         if joints[j, J_QUEUED] and queue[j, 0, Q_T] < t_next:
             t_next = queue[j, 0, Q_T]
@@ -209,7 +209,7 @@ def advance(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
         return False
     while True:
         apply_due(joints, queue, supply_t, supply_gauge, clock, fclock, packed)
-        t_next = next_due_ns(joints, queue, supply_t, clock, t_end_ns)
+        t_next = min(t_end_ns, clock[CK_NEXT_DUE_NS])  # kept by command and apply_due
         t = clock[CK_T_NS]
         if t_next > t:
             clock[CK_STEPS] += _rk4(kind, x, t, t_next, packed, packed_c)

@@ -32,7 +32,6 @@ from plant.inputs import (
     FK_ATM_PA,
     FK_SUPPLY_GAUGE_PA,
     FK_WIDTH,
-    INLET_BITS,
     J_CLOSED,
     J_COMMANDED,
     J_OPEN,
@@ -41,13 +40,11 @@ from plant.inputs import (
     J_WIDTH,
     KIND_LUCY,
     NOTHING_DUE_NS,
-    OUTLET_BITS,
     PORT_MASK,
     QUEUE_CAPACITY,
     QUIET_DONE,
     QUIET_DUE,
     RK4_OF_KIND,
-    VALVE_GROUP_BITS,
     advance,
     advance_quiet,
     apply_due,
@@ -79,17 +76,6 @@ from plant.mechanics import Configuration, Mechanics
 from plant.muscle import muscle_vector, volume_m3
 from plant.params import PlantParams
 from plant.pneumatics import pneumatic_vector
-
-#: (inlets open, outlets open) of one muscle's 6-bit valve group, by group value.
-_GROUP_COUNTS = tuple(((g & INLET_BITS).bit_count(), (g & OUTLET_BITS).bit_count())
-                      for g in range(1 << VALVE_GROUP_BITS))
-
-
-def valve_counts(port: int) -> tuple[int, int, int, int]:
-    """(inlets open, outlets open) of muscle 1 then muscle 2, from a 12-bit port value."""
-    i1, o1 = _GROUP_COUNTS[port & 0x3F]
-    i2, o2 = _GROUP_COUNTS[(port >> VALVE_GROUP_BITS) & 0x3F]
-    return i1, o1, i2, o2
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from bus import regmap
 from plant.params import PA_PER_BAR, PlantParams
-from plant.plant import LucyPlant, valve_counts
+from plant.plant import LucyPlant
 from plant.pneumatics import flow_shape, pneumatic_vector, valve_mass_flow
 
 PARAMS = PlantParams.default()
@@ -43,8 +43,11 @@ def test_choked_flow_is_the_iso_formula() -> None:
 
 
 def test_valve_bit_layout_matches_the_register_map() -> None:
+    plant = LucyPlant()
     for port in range(1 << 12):
-        i1, o1, i2, o2 = valve_counts(port)
+        plant._apply_port(3, port)  # the compiled valve line's own counting
+        n_in, n_out = plant.valve_counts_open()
+        i1, o1, i2, o2 = n_in[6], n_out[6], n_in[7], n_out[7]
         g1, g2 = regmap.muscle_valve_bits(port, 0), regmap.muscle_valve_bits(port, 1)
         assert i1 == bin(g1 & regmap.INLET_MASK).count("1")
         assert o1 == bin(g1 & regmap.OUTLET_MASK).count("1")
