@@ -7,7 +7,8 @@ recorded host frames.
    final state.
 2. The robot side is rebuilt without a host: an
    :class:`hil_tests.robot.EmulatedRobot` (plant, six joint units, the sensor
-   unit, the parallel bus) behind the ``emu://`` pair's FX2 gateway, on its own
+   unit, the parallel bus) behind the ``emu://`` pair's FX2 gateway (its turns
+   at the microframes with work, as the bench's), on its own
    scheduler; the recorded transfers are submitted to the USB channel at their
    times, the replies taken and dropped each host period, and the plant brought
    to each host period's instant as the bench's recording does (the same RK4
@@ -38,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from bus.gateway import SparseTurns
 from bus.scheme import pair_link
 from hil_tests.robot import EmulatedRobot
 from hil_tests.scheduler import PRIO_HOST, Scheduler
@@ -76,9 +78,11 @@ class Replay:
         self.t_end_ns = t_end_ns
         self.pair = pair_link("emu://", lambda: sched.now_ns)
         channel: Any = self.pair.link.channel  # type: ignore[attr-defined]
+        gateway = self.pair.gateway
+        assert isinstance(gateway, SparseTurns)  # emu://'s FX2
         self.robot = EmulatedRobot(spec, sched, plan_trajectory(spec).sample(0),
                                    self.pair.poll, t_release_ns=PREROLL_NS,
-                                   compiled_core=compiled_core)
+                                   compiled_core=compiled_core, sparse=gateway)
         self.replies = 0
         def submit(unit: bytes) -> Callable[[int], None]:
             return lambda _t: channel.host_submit(unit)

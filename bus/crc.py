@@ -27,6 +27,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import crcmod
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
 
 try:  # crcmod picks its C extension itself when it is built; say whether it did
     import crcmod._crcfunext  # noqa: F401
@@ -56,6 +59,22 @@ crc16: Callable[[bytes], int] = crcmod.mkCrcFun(
     0x10000 | CRC16_POLY, initCrc=CRC16_INIT ^ CRC16_XOROUT, rev=CRC16_REFLECT,
     xorOut=CRC16_XOROUT)
 """CRC-16/CCITT-FALSE of a bytes-like object."""
+
+#: CRC-16/CCITT-FALSE's byte table (crcmod's), for :func:`crc16_kernel`.
+CRC16_TABLE: NDArray[np.int64] = np.array(crcmod.Crc(
+    0x10000 | CRC16_POLY, initCrc=CRC16_INIT ^ CRC16_XOROUT, rev=CRC16_REFLECT,
+    xorOut=CRC16_XOROUT).table, np.int64)
+
+
+@nb.njit(cache=True)
+def crc16_kernel(buf: NDArray[np.uint8] | bytes, n: int, table: NDArray[np.int64]) -> int:
+    """:func:`crc16` of ``buf[:n]`` in compiled code (the frame codec's, bus.frame),
+    ``table`` :data:`CRC16_TABLE` (MSB first: CRC-16/CCITT-FALSE is not reflected)."""
+    crc = CRC16_INIT
+    for i in range(n):
+        crc = ((crc << 8) & 0xFFFF) ^ table[((crc >> 8) ^ buf[i]) & 0xFF]
+    return crc ^ CRC16_XOROUT
+
 
 crc8: Callable[[bytes], int] = crcmod.mkCrcFun(
     0x100 | CRC8_POLY, initCrc=CRC8_INIT ^ CRC8_XOROUT, rev=CRC8_REFLECT, xorOut=CRC8_XOROUT)

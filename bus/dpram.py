@@ -459,6 +459,34 @@ class _ReadPlan:
         self.short = tuple((u, size) for u, size in enumerate(sizes) if size < width)
 
 
+class WordBlocks(Sequence[Sequence[int]]):
+    """Per-window blocks of words held as one int64 array: block ``u`` is the
+    ``widths[u]`` words of ``values`` after those of the blocks before it. What a
+    gateway takes from a request's word image (:meth:`bus.gateway.GatewayCore.serve_image`)
+    without a list per block; :class:`HostGroup` writes ``values`` as they are, and as
+    a sequence of lists it serves every other path."""
+
+    __slots__ = ("values", "widths", "_starts")
+
+    def __init__(self, values: np.ndarray, widths: np.ndarray) -> None:
+        self.values = values  # int64, as many as the int64 widths add up to
+        self.widths = widths
+        self._starts: list[int] | None = None
+
+    def __len__(self) -> int:
+        return len(self.widths)
+
+    def __getitem__(self, u):  # type: ignore[no-untyped-def, override]
+        if isinstance(u, slice):
+            return [self[i] for i in range(*u.indices(len(self)))]
+        if not -len(self) <= u < len(self):
+            raise IndexError(u)
+        if self._starts is None:
+            self._starts = [0, *np.cumsum(self.widths).tolist()]
+        u %= len(self)
+        return self.values[self._starts[u]:self._starts[u + 1]].tolist()
+
+
 class HostGroup:
     """The host ports of the DPRAMs behind one parallel bus, as one object: the
     ``bus.parallel_bus.SeqlockGroup`` fast path (one compiled call per request).
@@ -519,12 +547,15 @@ class HostGroup:
                   data: int, seq_end: int, runs: Sequence[Sequence[tuple[int, int]]],
                   retries: int, t_ns: int, cycle_ns: int, error_ns: int,
                   ) -> tuple[_ReadPlan, tuple[int, int, int, int, int, int]]:
-        lens = tuple(map(len, blocks))
-        shape = self._shapes.get(lens)
-        if shape is None:
-            shape = self._shapes[lens] = np.array(lens, dtype=np.int64), sum(lens)
-        widths, total = shape
-        values = np.fromiter(chain.from_iterable(blocks), np.int64, total)
+        if type(blocks) is WordBlocks:  # the words in one array already
+            values, widths = blocks.values, blocks.widths
+        else:
+            lens = tuple(map(len, blocks))
+            shape = self._shapes.get(lens)
+            if shape is None:
+                shape = self._shapes[lens] = np.array(lens, dtype=np.int64), sum(lens)
+            widths, total = shape
+            values = np.fromiter(chain.from_iterable(blocks), np.int64, total)
         plan = self._plans.get(id(runs))
         if plan is None or plan.runs is not runs:
             if len(self._plans) >= 16:  # plans made afresh per call: keep the cache small

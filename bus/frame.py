@@ -31,11 +31,12 @@ from collections.abc import Callable, Collection, Sequence
 from operator import itemgetter
 from typing import Any
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
 from bus import params
-from bus.crc import crc16
+from bus.crc import CRC16_TABLE, crc16, crc16_kernel
 from bus.endpoint import Decoder, DecodeResult, Framing, ImageResult
 from bus.errors import (
     BusProtocolError,
@@ -68,9 +69,8 @@ def _getter(keys: tuple[object, ...]) -> Callable[[Sequence[int]], tuple[Any, ..
 class _Layout:
     """Precompiled structs of one message type."""
 
-    __slots__ = ("spec", "raw", "typed", "size", "slices", "status_idx", "uid_idx", "n",
-                 "get_uids", "get_status", "get_blocks", "get_uid_bytes", "image_words",
-                 "heads")
+    __slots__ = ("spec", "raw", "typed", "size", "slices", "status_idx", "n", "get_status",
+                 "get_blocks", "image_words")
 
     def __init__(self, spec: MessageSpec) -> None:
         self.spec = spec
@@ -79,12 +79,10 @@ class _Layout:
         # raw: a block head is one word, unit | status << 8 (the image's form)
         slices: list[tuple[int, int]] = []
         status_idx: list[int] = []
-        uid_idx: list[int] = []
         pos = 6  # values before the first block: the six header fields
         for regs, signed in zip(spec.regs, spec.signed, strict=True):
             raw += "H" + "H" * len(regs)
             typed += "BB" + "".join("h" if s else "H" for s in signed)
-            uid_idx.append(pos)
             status_idx.append(pos + 1)
             slices.append((pos + 2, pos + 2 + len(regs)))
             pos += 2 + len(regs)
@@ -93,17 +91,11 @@ class _Layout:
         self.size = self.raw.size + CRC_BYTES
         self.slices = tuple(slices)
         self.status_idx = tuple(status_idx)
-        self.uid_idx = tuple(uid_idx)
         self.n = len(spec.units)
         # C-level gathering of the unpacked fields (tuple-valued even for one item)
-        self.get_uids = _getter(self.uid_idx)
         self.get_status = _getter(self.status_idx)
         self.get_blocks = _getter(tuple(slice(a, b) for a, b in self.slices))
-        # the unit byte of each block head, read straight from the frame's bytes
-        self.get_uid_bytes = _getter(tuple(HEADER_BYTES + 2 * (s - 2)
-                                           for s, _, _ in spec.image_slices))
         self.image_words = spec.image_len
-        self.heads = np.array([s for s, _, _ in spec.image_slices], np.intp)  # image indices
         if self.size > MAX_FRAME_BYTES:
             raise AssertionError(f"{spec.mtype.name} frame of {self.size} B exceeds one packet")
 
@@ -126,8 +118,12 @@ def encode_image(mtype: MsgType, seq: int, image: Sequence[int] | NDArray[np.uin
         if image.dtype != np.uint16 or image.shape != (lay.image_words,):
             raise ValueError(f"{MsgType(mtype).name}: a word image is {lay.image_words} uint16 "
                              f"words, got {image.dtype} {image.shape}")
+        out = _encode_kernel(params.PROTOCOL_VERSION, int(mtype), seq & 0xFFFF, lay.n, image,
+                             CRC16_TABLE)
+        if len(out):
+            return out.tobytes()
         body = HEADER.pack(params.PROTOCOL_VERSION, int(mtype), seq & 0xFFFF, int(image[0]),
-                           lay.n, int(image[1])) + image[2:].astype("<u2", copy=False).tobytes()
+                           lay.n, int(image[1]))  # raises: the flags do not fit their byte
     else:
         body = lay.raw.pack(params.PROTOCOL_VERSION, int(mtype), seq & 0xFFFF, image[0], lay.n,
                             image[1], *image[2:])
@@ -159,39 +155,161 @@ def encode(msg: Message, seq: int) -> bytes:
     return body + crc16(body).to_bytes(2, "big")
 
 
-def _check(data: bytes, accept: Collection[int]) -> _Layout:
-    """The checks of a received frame up to its block count (see the module doc), in
-    their order; returns the frame type's layout."""
-    n = len(data)
-    if n < MIN_FRAME_BYTES:
-        raise LengthError(f"truncated frame: {n} bytes, at least {MIN_FRAME_BYTES}")
+# --- the compiled codec ------------------------------------------------------------------
+# The receive checks (module doc, in their order) and the image of a frame in one compiled
+# call (_frame_kernel), and the frame of a uint16 image (_encode_kernel); the tables per
+# type byte below are the layouts' (_type_tables).
+
+# _frame_kernel's result: OK, or which check failed.
+_OK, _E_SHORT, _E_LONG, _E_CRC, _E_VERSION, _E_TYPE, _E_DIRECTION, _E_LENGTH, _E_BLOCKS, \
+    _E_UNIT = range(10)
+
+
+def _type_tables() -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_],
+                            NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Per type byte (0..255): the frame's size (0: no such type), its block count,
+    whether it is a reply, its image's words; per block the head's byte offset in the
+    frame and the unit it must name."""
+    size = np.zeros(256, np.int64)
+    blocks = np.zeros(256, np.int64)
+    reply = np.zeros(256, np.bool_)
+    words = np.zeros(256, np.int64)
+    width = max(lay.n for lay in LAYOUTS.values())
+    head_at = np.zeros((256, width), np.int64)
+    unit = np.zeros((256, width), np.int64)
+    for t, lay in LAYOUTS.items():
+        size[t], blocks[t], reply[t], words[t] = lay.size, lay.n, lay.spec.reply, lay.image_words
+        for i, (h, _, _) in enumerate(lay.spec.image_slices):
+            head_at[t, i] = HEADER_BYTES + 2 * (h - 2)
+            unit[t, i] = lay.spec.units[i]
+    return size, blocks, reply, words, head_at, unit
+
+
+_T_SIZE, _T_BLOCKS, _T_REPLY, _T_WORDS, _T_HEAD_AT, _T_UNIT = _type_tables()
+_NO_IMAGE = np.zeros(0, np.uint16)
+
+
+@nb.njit(cache=True)
+def _frame_kernel(buf: bytes, accept: NDArray[np.bool_], size: NDArray[np.int64],
+                  blocks: NDArray[np.int64], reply: NDArray[np.bool_], words: NDArray[np.int64],
+                  head_at: NDArray[np.int64], unit: NDArray[np.int64], table: NDArray[np.int64],
+                  major: int) -> tuple[int, np.int64, NDArray[np.uint16]]:
+    """The receive checks of frame ``buf`` in their order: ``(_OK, seq, image)`` (the
+    word image :func:`decode_image` returns) or ``(_E_*, detail, empty)``, the detail
+    the failing block's index for ``_E_UNIT``. ``accept[t]``: type ``t`` is received
+    here; the other tables are :func:`_type_tables`'."""
+    n = len(buf)
+    if n < HEADER_BYTES + CRC_BYTES:
+        return _E_SHORT, np.int64(0), np.zeros(0, np.uint16)
     if n > MAX_FRAME_BYTES:
+        return _E_LONG, np.int64(0), np.zeros(0, np.uint16)
+    if crc16_kernel(buf, n, table) != 0:
+        return _E_CRC, np.int64(0), np.zeros(0, np.uint16)
+    if buf[0] >> 4 != major:
+        return _E_VERSION, np.int64(0), np.zeros(0, np.uint16)
+    t = buf[1]
+    if size[t] == 0:
+        return _E_TYPE, np.int64(0), np.zeros(0, np.uint16)
+    if not accept[t]:
+        return _E_DIRECTION, np.int64(0), np.zeros(0, np.uint16)
+    if n != size[t]:
+        return _E_LENGTH, np.int64(0), np.zeros(0, np.uint16)
+    if buf[6] != blocks[t]:
+        return _E_BLOCKS, np.int64(0), np.zeros(0, np.uint16)
+    for i in range(blocks[t]):
+        if buf[head_at[t, i]] != unit[t, i]:
+            return _E_UNIT, np.int64(i), np.zeros(0, np.uint16)
+    # the frame's words from ``ack`` on are the image, but for the word holding
+    # n_blocks (low byte) and flags (high byte): the image holds flags alone there
+    w = words[t]
+    image = np.empty(w, np.uint16)
+    for i in range(w):
+        image[i] = np.int64(buf[4 + 2 * i]) | np.int64(buf[5 + 2 * i]) << 8
+    if reply[t]:
+        image[1] = buf[7]
+    else:  # a request's ack, flags and block statuses are 0 whatever the frame held
+        image[0] = 0
+        image[1] = 0
+        for i in range(blocks[t]):
+            image[(head_at[t, i] - HEADER_BYTES) // 2 + 2] &= 0xFF
+    return _OK, np.int64(buf[2]) | np.int64(buf[3]) << 8, image
+
+
+@nb.njit(cache=True)
+def _encode_kernel(version: int, mtype: int, seq: int, n_blocks: int,
+                   image: NDArray[np.uint16], table: NDArray[np.int64]) -> NDArray[np.uint8]:
+    """The frame of a uint16 word image (:func:`encode_image`'s array form): the header,
+    the words after ``ack, flags`` little-endian, the CRC big-endian; empty when the
+    flags do not fit their byte (the caller raises)."""
+    if image[1] > 0xFF:
+        return np.zeros(0, np.uint8)
+    w = image.shape[0]
+    n = HEADER_BYTES + 2 * (w - 2)
+    out = np.empty(n + CRC_BYTES, np.uint8)
+    out[0] = version
+    out[1] = mtype
+    out[2] = seq & 0xFF
+    out[3] = (seq >> 8) & 0xFF
+    out[4] = image[0] & 0xFF
+    out[5] = image[0] >> 8
+    out[6] = n_blocks
+    out[7] = image[1]
+    for i in range(2, w):
+        out[HEADER_BYTES + 2 * (i - 2)] = image[i] & 0xFF
+        out[HEADER_BYTES + 2 * (i - 2) + 1] = image[i] >> 8
+    crc = crc16_kernel(out, n, table)
+    out[n] = crc >> 8
+    out[n + 1] = crc & 0xFF
+    return out
+
+
+_MASKS: dict[frozenset[int], NDArray[np.bool_]] = {}
+
+
+def _accept_mask(accept: Collection[int]) -> NDArray[np.bool_]:
+    """``accept`` as a mask over the type byte (kept per frozen set)."""
+    key = accept if isinstance(accept, frozenset) else frozenset(accept)
+    mask = _MASKS.get(key)
+    if mask is None:
+        mask = np.zeros(256, np.bool_)
+        mask[[t for t in key if 0 <= t < 256]] = True
+        _MASKS[key] = mask
+    return mask
+
+
+def _checked(data: bytes, accept: Collection[int]) -> tuple[int, NDArray[np.uint16]]:
+    """The receive checks of a frame (module doc), in their order, one compiled call:
+    ``(seq, image)`` (:func:`decode_image`'s), or the BusProtocolError naming the first
+    check that failed."""
+    code, raw, image = _frame_kernel(bytes(data), _accept_mask(accept), _T_SIZE, _T_BLOCKS,
+                                     _T_REPLY, _T_WORDS, _T_HEAD_AT, _T_UNIT, CRC16_TABLE,
+                                     params.PROTOCOL_MAJOR)
+    detail = int(raw)  # the sequence number, or the block a unit error names
+    if code == _OK:
+        return detail, image
+    n = len(data)
+    if code == _E_SHORT:
+        raise LengthError(f"truncated frame: {n} bytes, at least {MIN_FRAME_BYTES}")
+    if code == _E_LONG:
         raise LengthError(f"oversized frame: {n} bytes, at most {MAX_FRAME_BYTES}")
-    if crc16(data):
+    if code == _E_CRC:
         raise CrcError(f"CRC-16 mismatch in a {n}-byte frame")
-    version = data[0]
-    if version >> 4 != params.PROTOCOL_MAJOR:
+    version, mtype = data[0], data[1]
+    if code == _E_VERSION:
         raise VersionError(f"protocol version {version >> 4}.{version & 15}, this side "
                            f"speaks {params.PROTOCOL_MAJOR}.x")
-    mtype = data[1]
-    if mtype not in _KNOWN_TYPES:
+    if code == _E_TYPE:
         raise MessageTypeError(f"unknown message type 0x{mtype:02X}")
-    if mtype not in accept:
-        raise MessageTypeError(f"{MsgType(mtype).name} is not received on this side")
+    name = MsgType(mtype).name
+    if code == _E_DIRECTION:
+        raise MessageTypeError(f"{name} is not received on this side")
     lay = LAYOUTS[mtype]
-    if n != lay.size:
-        raise LengthError(f"{MsgType(mtype).name} frame is {lay.size} bytes, got {n}")
-    if data[6] != lay.n:
-        raise LengthError(f"{MsgType(mtype).name} carries {lay.n} blocks, header says {data[6]}")
-    return lay
-
-
-def _check_units(lay: _Layout, uids: Sequence[int]) -> None:
-    units = lay.spec.units
-    if uids != units:
-        i = next(i for i, (a, b) in enumerate(zip(uids, units, strict=True)) if a != b)
-        raise UnitError(f"{lay.spec.mtype.name} block {i} names unit {uids[i]}, "
-                        f"expected unit {units[i]}")
+    if code == _E_LENGTH:
+        raise LengthError(f"{name} frame is {lay.size} bytes, got {n}")
+    if code == _E_BLOCKS:
+        raise LengthError(f"{name} carries {lay.n} blocks, header says {data[6]}")
+    raise UnitError(f"{name} block {detail} names unit {data[int(_T_HEAD_AT[mtype, detail])]}, "
+                    f"expected unit {lay.spec.units[detail]}")
 
 
 def decode(data: bytes, accept: Collection[int] = _KNOWN_TYPES) -> tuple[int, Message]:
@@ -200,9 +318,9 @@ def decode(data: bytes, accept: Collection[int] = _KNOWN_TYPES) -> tuple[int, Me
     Raises a :class:`bus.errors.BusProtocolError` subclass naming what is wrong;
     ``accept`` is the set of types this side receives (others: type error).
     """
-    lay = _check(data, accept)
+    _checked(data, accept)
+    lay = LAYOUTS[data[1]]
     v = lay.typed.unpack_from(data)
-    _check_units(lay, lay.get_uids(v))
     return v[2], lay.spec.build(v[3], v[5], lay.get_status(v), lay.get_blocks(v))
 
 
@@ -211,18 +329,10 @@ def decode_image(data: bytes, accept: Collection[int] = _KNOWN_TYPES,
     """Check a frame as :func:`decode` does; return ``(seq, type, image)`` with the
     message's word image (:class:`bus.messages.MessageSpec`) as a new uint16 array,
     every word as it travels (signed registers in two's complement). As for the
-    message, a request's ack, flags and block statuses are 0 whatever the frame held."""
-    lay = _check(data, accept)
-    _check_units(lay, lay.get_uid_bytes(data))
-    # the frame's words from ``ack`` on are the image, but for the word holding
-    # n_blocks (low byte) and flags (high byte): the image holds flags alone there
-    image = np.frombuffer(data, "<u2", lay.image_words, 4).astype(np.uint16)
-    if lay.spec.reply:
-        image[1] = data[7]
-    else:
-        image[:2] = 0
-        image[lay.heads] &= 0xFF
-    return int.from_bytes(data[2:4], "little"), data[1], image
+    message, a request's ack, flags and block statuses are 0 whatever the frame held.
+    One compiled call (:func:`_frame_kernel`)."""
+    seq, image = _checked(data, accept)
+    return seq, data[1], image
 
 
 class CoreDecoder(Decoder):

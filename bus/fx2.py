@@ -131,9 +131,16 @@ class Fx2Channel:
     def __init__(self, timing: Fx2Timing | None = None) -> None:
         self.timing = timing or Fx2Timing()
         self.stats = Fx2Stats()
-        #: Virtual time of the newest microframe.
+        #: Virtual time of the newest microframe the gateway ran (a testbench runs only
+        #: those with something to do: :meth:`Fx2Gateway.next_turn_ns`).
         self.now_ns = 0
+        #: Virtual time of the first microframe (None before it): ``stats.microframes``
+        #: counts every microframe from it, the idle ones nobody ran included.
+        self.first_ns: int | None = None
         self.fault: FaultHook | None = None
+        #: Called after the host queues a transfer (:meth:`host_submit`): a testbench
+        #: that runs only the microframes with something to do schedules the next one.
+        self.on_submit: Callable[[], None] | None = None
         self.host_out: deque[bytes] = deque()  # packets queued in the host controller
         self.host_in: deque[tuple[bytes, int]] = deque()  # IN transfers completed at the host
         self.ep_out: deque[tuple[bytes, int]] = deque()  # EP2: (packet, arrival t_ns)
@@ -144,6 +151,8 @@ class Fx2Channel:
     def host_submit(self, transfer: bytes) -> None:
         """Queue one OUT transfer (it moves at the next microframes)."""
         self.host_out.extend(packetize(transfer))
+        if self.on_submit is not None:
+            self.on_submit()
 
     def host_take(self) -> tuple[bytes, int] | None:
         """The oldest IN transfer the host has received, with its arrival time."""
@@ -187,7 +196,9 @@ class Fx2Gateway:
         ch = self.channel
         st = ch.stats
         ch.now_ns = t_ns
-        st.microframes += 1
+        if ch.first_ns is None:
+            ch.first_ns = t_ns
+        st.microframes = (t_ns - ch.first_ns) // params.MICROFRAME_NS + 1
         ep_in = ch.ep_in
         if not ch.host_out and not ch.ep_out and (not ep_in or ep_in[0][1] > t_ns):
             # nothing due: no OUT packet to move or take, no IN packet ready yet (two
@@ -239,6 +250,26 @@ class Fx2Gateway:
             if taken is not None:
                 self._process(taken[0], taken[1], t_ns, bus)
 
+    def next_turn_ns(self, t_ns: int) -> int | None:
+        """After the microframe at ``t_ns``: the next microframe that has anything to
+        do (move a packet, take a transfer) unless the host queues a transfer first,
+        or None when none has (then the next is the first after
+        :attr:`Fx2Channel.on_submit`). The microframes in between return at once
+        (:meth:`microframe`'s first test): a testbench need not run them, and the
+        spans of the robot core between two of them join (half the microframes at
+        2 kHz; :class:`hil_tests.robot.EmulatedRobot`)."""
+        ch = self.channel
+        mf = params.MICROFRAME_NS
+        if ch.host_out or ch.ep_out:
+            return t_ns + mf
+        if ch.ep_in:  # the first microframe at or after the reply is ready
+            return t_ns + max(1, -(-(ch.ep_in[0][1] - t_ns) // mf)) * mf
+        return None
+
+    def on_input(self, hook: Callable[[], None] | None) -> None:
+        """Call ``hook()`` whenever the host queues a transfer (None: stop)."""
+        self.channel.on_submit = hook
+
     def poll(self, t_ns: int, bus: ParallelBus) -> int:
         """The gateway's turn (:class:`bus.gateway.Gateway`): one :meth:`microframe`;
         returns the requests it served."""
@@ -257,8 +288,9 @@ class Fx2Gateway:
         st = ch.stats
         st.transfers_to_fx2 += 1
         t = t_ns + tm.frame_cost_ns(len(transfer))
-        for frame in self.endpoint.feed(transfer, t):
-            rtype, image, t = self.core.serve(frame, bus, t, self.endpoint)
+        for frame in self.endpoint.feed_images(transfer, t):
+            rtype, image, t = self.core.serve_image(frame.mtype, frame.image, frame.seq, bus, t,
+                                                    self.endpoint)
             _seq, units = self.endpoint.encode_image(rtype, image)
             reply = units[0]
             t += tm.frame_cost_ns(len(reply))

@@ -18,14 +18,15 @@ BUS_ERROR; WRITTEN when this request's block reached the unit.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, Protocol
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
 from bus import params, regmap
+from bus.dpram import WordBlocks
 from bus.endpoint import Endpoint, Framing
 from bus.messages import (
     BS_BUS_ERROR,
@@ -42,10 +43,9 @@ from bus.messages import (
     SENSOR_TM_REGS,
     SP_REGS,
     SPECS,
-    Config,
     Frame,
     MsgType,
-    Setpoints,
+    spec_of,
 )
 from bus.parallel_bus import ParallelBus
 from bus.ports import BytePort, FramePort
@@ -80,6 +80,21 @@ assert regmap.SENSOR_UNIT_INDEX == regmap.N_JOINT_UNITS  # the sensor's block co
 #: The words of a TELEMETRY reply's image (ack, flags, per unit its head and words).
 _TM_IMAGE_LEN = SPECS[MsgType.TELEMETRY].image_len
 assert _TM_IMAGE_LEN == 2 + sum(1 + n for n in _TM_LEN)
+
+
+def _image_words(mtype: MsgType) -> tuple[NDArray[np.intp], NDArray[np.int64]]:
+    """A request's words in its image (the blocks' words, without ack, flags and the
+    block heads) and the words per block: what the gateway writes, from the image."""
+    sl = SPECS[mtype].image_slices
+    return (np.concatenate([np.arange(a, b) for _, a, b in sl]).astype(np.intp),
+            np.array([b - a for _, a, b in sl], np.int64))
+
+
+#: Per request type that writes the units' windows: its words in the image, the words
+#: per block, and the seqlock's begin word, first data word and end word.
+_WRITES = {MsgType.SETPOINTS: (*_image_words(MsgType.SETPOINTS), _SP_BEGIN, _SP_DATA, _SP_END),
+           MsgType.CONFIG: (*_image_words(MsgType.CONFIG), regmap.CFG_SEQ_BEGIN, _CFG_DATA,
+                            regmap.CFG_SEQ)}
 # telemetry_reply's inputs (arrays: a compiled kernel's cache does not see module constants)
 _TM_LEN_ARRAY = np.array(_TM_LEN, np.int64)
 _BS = np.array([BS_WRITTEN, BS_BUS_ERROR, BS_PRESENT, BS_FRESH, BS_TORN], np.int64)
@@ -153,34 +168,35 @@ class GatewayCore:
 
     def serve(self, frame: Frame, bus: ParallelBus, t_ns: int, endpoint: Endpoint,
               ) -> tuple[MsgType, list[int] | NDArray[np.uint16], int]:
-        """:meth:`handle` as the gateways call it: a TELEMETRY reply's image is a new
-        uint16 array (what the framings encode without a Python int per word).
+        """:meth:`handle` with a TELEMETRY reply's image as a new uint16 array: the
+        message's word image served (:meth:`serve_image`)."""
+        spec = spec_of(frame.msg)
+        return self.serve_image(spec.mtype, np.array(spec.image(frame.msg), np.uint16),
+                                frame.seq, bus, t_ns, endpoint)
+
+    def serve_image(self, mtype: int, request: NDArray[np.uint16], seq: int, bus: ParallelBus,
+                    t_ns: int, endpoint: Endpoint,
+                    ) -> tuple[MsgType, list[int] | NDArray[np.uint16], int]:
+        """Carry out the request of type ``mtype`` given as its word image (an
+        :class:`bus.messages.ImageFrame`'s: what the gateways decode) with sequence
+        number ``seq``: ``(reply type, reply image, t_end_ns)``, a TELEMETRY reply's
+        image a new uint16 array (what the framings encode without a Python int per
+        word).
 
         Written for speed: it runs every period of the closed loop. A SETPOINTS
         or CONFIG request is one :meth:`ParallelBus.exchange_seqlocked_array` (all
-        the seqlocked writes, then every unit's telemetry; one compiled call when
-        the ports are the firmware's DPRAMs) and one compiled call building the
-        reply's blocks (:func:`telemetry_reply`)."""
-        msg = frame.msg
-        seq = frame.seq & 0xFFFF
+        the seqlocked writes of the image's words, then every unit's telemetry; one
+        compiled call when the ports are the firmware's DPRAMs) and one compiled call
+        building the reply's blocks (:func:`telemetry_reply`)."""
+        seq &= 0xFFFF
         errors0 = bus.stats.bus_errors
         bus.begin(t_ns)
         t = t_ns
         image: list[int] | NDArray[np.uint16]
-        if type(msg) is Setpoints:
-            units = msg.units
-            if len(units) != regmap.N_JOINT_UNITS:
-                raise ValueError(f"SETPOINTS carries {regmap.N_JOINT_UNITS} joint units, "
-                                 f"got {len(units)}")
-            # the sensor unit (the last window) takes its flags only
-            blocks: Sequence[Sequence[int]] | None = (*units, msg.sensor)
-            seq_begin, data, seq_end = _SP_BEGIN, _SP_DATA, _SP_END
-        elif type(msg) is Config:
-            blocks = msg.units
-            seq_begin, data, seq_end = regmap.CFG_SEQ_BEGIN, _CFG_DATA, regmap.CFG_SEQ
-        else:
-            blocks = None
-        if blocks is not None:
+        writes = _WRITES.get(mtype)  # type: ignore[call-overload]
+        if writes is not None:  # SETPOINTS (the sensor unit, last, takes its flags only)
+            words, widths, seq_begin, data, seq_end = writes  # or CONFIG
+            blocks = WordBlocks(request[words].astype(np.int64), widths)
             oks, passes, answered, t = bus.exchange_seqlocked_array(
                 blocks, seq, seq_begin, data, seq_end, _TM_READ_RUNS, self.seqlock_retries, t)
             rtype = MsgType.TELEMETRY
@@ -239,6 +255,19 @@ class Gateway(Protocol):
         """Put one raw unit on the medium towards the host (fault injection, tests)."""
 
 
+@runtime_checkable
+class SparseTurns(Protocol):
+    """A gateway that knows which of its turns have anything to do (the FX2's:
+    :meth:`bus.fx2.Fx2Gateway.next_turn_ns`): a testbench runs only those."""
+
+    def next_turn_ns(self, t_ns: int) -> int | None:
+        """After the turn at ``t_ns``: the next turn with anything to do unless input
+        arrives first (None: none until then)."""
+
+    def on_input(self, hook: Callable[[], None] | None) -> None:
+        """Call ``hook()`` when input arrives (the host queued a request)."""
+
+
 class RobotGateway:
     """A gateway on a byte or frame transport: an :class:`Endpoint` (role robot)
     and a :class:`GatewayCore`. Subclasses move units; :meth:`poll` serves every
@@ -256,8 +285,9 @@ class RobotGateway:
     def serve_unit(self, unit: Any, bus: ParallelBus, t_ns: int) -> list[Any]:
         """Feed one received unit; return the units of the replies, in order."""
         out: list[Any] = []
-        for frame in self.endpoint.feed(unit, t_ns):
-            rtype, image, _t_end = self.core.serve(frame, bus, t_ns, self.endpoint)
+        for frame in self.endpoint.feed_images(unit, t_ns):
+            rtype, image, _t_end = self.core.serve_image(frame.mtype, frame.image, frame.seq,
+                                                         bus, t_ns, self.endpoint)
             _, units = self.endpoint.encode_image(rtype, image)
             out += units
             self.requests_served += 1

@@ -42,11 +42,12 @@ from typing import Any
 import numpy as np
 
 from bus import params, regmap
+from bus.gateway import SparseTurns
 from bus.parallel_bus import ParallelBus
 from firmware_py.joint_unit import JointPins, JointUnit
 from firmware_py.sensor_unit import SensorPins, SensorUnit
 from hil_tests.core import RobotCore, supports
-from hil_tests.scheduler import PRIO_BUS, PRIO_FAULT, PRIO_UNIT_ISR, Scheduler
+from hil_tests.scheduler import PRIO_BUS, PRIO_FAULT, PRIO_UNIT_ISR, EventHandle, Scheduler
 from hil_tests.spec import PERIOD_NS, BenchSpec
 from host_pc.delta_p import DeltaPUnit
 from lucy_hil.errors import ParameterError
@@ -67,16 +68,21 @@ class EmulatedRobot:
     ``initial``: the trajectory's first sample ``(q, w, wdot)`` (absolute
     angles, eq. 9), where the stand holds the robot and from which the
     muscles' start pressures follow (delta-p at the initial torques).
-    ``poll`` is the gateway's turn. ``t_release_ns``: when the stand lets go
-    (scheduled here), or None to call :meth:`release` later.
+    ``poll`` is the gateway's turn, every microframe; ``sparse``: the gateway itself
+    when it names the turns that have anything to do (:class:`bus.gateway.SparseTurns`,
+    the FX2's): only those run (:meth:`_sparse_turns`). ``t_release_ns``: when the
+    stand lets go (scheduled here), or None to call :meth:`release` later.
+    ``compiled_core=False``: an event per ISR instead of the robot core's spans.
     """
 
     def __init__(self, spec: BenchSpec, sched: Scheduler,
                  initial: tuple[np.ndarray, np.ndarray, np.ndarray], poll: Poll,
-                 t_release_ns: int | None = None, compiled_core: bool = True) -> None:
+                 t_release_ns: int | None = None, compiled_core: bool = True,
+                 sparse: SparseTurns | None = None) -> None:
         self.spec = spec
         self.sched = sched
         self.poll = poll
+        self._sparse = sparse
         seeds = np.random.SeedSequence(spec.seed).spawn(regmap.N_UNITS + 2)
         # --- plant, held at the trajectory's initial state ----------------------------
         self.plant: PlantPort = make_plant(spec.plant_model, spec.plant, spec.configuration)
@@ -124,12 +130,48 @@ class EmulatedRobot:
         if self.core is None or self.core.sensor is None:
             self._chain(self.sensor, self._make_sensor_isr())
         bus, poll, push = self.bus, self.poll, s.push
+        if self._sparse is not None:
+            self._sparse_turns(self._sparse)
+            return
 
         def turn(t: int) -> None:  # the gateway's turn, re-armed every microframe
             poll(t, bus)
             push(t + MICROFRAME_NS, turn, PRIO_BUS)
 
         s.at(0, turn, PRIO_BUS)
+
+    def _sparse_turns(self, gateway: SparseTurns) -> None:
+        """The gateway's turns on the microframe grid, only those with anything to
+        do: after each, the next one it names (``next_turn_ns``), and when the host
+        queues a request (``on_input``) the first microframe that has not run yet.
+        Every microframe left out would have returned at once, so the bytes are
+        the same as with a turn every microframe (``tests/hil/test_core.py``); the
+        robot core's spans between them join."""
+        s, bus, poll = self.sched, self.bus, self.poll
+        next_turn = gateway.next_turn_ns
+        pending: list[EventHandle | None] = [None]
+
+        def turn(t: int) -> None:
+            pending[0] = None
+            poll(t, bus)
+            t_next = next_turn(t)
+            if t_next is not None:
+                pending[0] = s.at(t_next, turn, PRIO_BUS)
+
+        def wake() -> None:  # a request queued now: the first microframe still to run
+            now = s.now_ns
+            t = -(-now // MICROFRAME_NS) * MICROFRAME_NS
+            if t == now and not s.still_to_run(PRIO_BUS):
+                t += MICROFRAME_NS
+            handle = pending[0]
+            if handle is not None:
+                if handle.t_ns <= t:
+                    return
+                handle.cancel()
+            pending[0] = s.at(t, turn, PRIO_BUS)
+
+        gateway.on_input(wake)
+        pending[0] = s.at(0, turn, PRIO_BUS)
 
     def _chain(self, unit: JointUnit | SensorUnit,
                body: Callable[[int], None]) -> None:

@@ -37,14 +37,14 @@ PROGRESS_CHUNK_NS = 10_000_000
 
 
 def build_bench(scenario: Scenario, controller: str | None = None, *,
-                compiled_core: bool = True) -> Testbench:
+                compiled_core: bool = True, every_microframe: bool = False) -> Testbench:
     """The testbench of a scenario, its faults scheduled (a gait it cannot plan is a
     ScenarioError); ``controller``: the command line's ``--controller``;
-    ``compiled_core``: :class:`hil_tests.robot.EmulatedRobot`'s (False: an event per
-    joint-unit ISR, the same bytes)."""
+    ``compiled_core`` and ``every_microframe``: :class:`hil_tests.testbench.Testbench`'s
+    (the references of the faster paths, the same bytes)."""
     try:
         bench = Testbench(spec_from_scenario(scenario, controller), scenario=scenario,
-                          compiled_core=compiled_core)
+                          compiled_core=compiled_core, every_microframe=every_microframe)
     except GaitInfeasibleError as exc:
         raise scenario.gait_error(exc) from None
     if scenario.duration_ns is None:

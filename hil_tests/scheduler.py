@@ -21,6 +21,9 @@ PRIO_UNIT_ISR = 20
 PRIO_BUS = 30  # FX2 microframes and gateway transfers
 PRIO_HOST = 40
 PRIO_PROBE = 90  # logging and assertions see the instant after everyone acted
+#: :attr:`Scheduler.now_priority` before the first :meth:`Scheduler.run_until` (every
+#: event at the clock's instant is still to run) and between two runs (all have run).
+PRIO_BEFORE_ALL, PRIO_AFTER_ALL = -1, 1 << 30
 
 
 # An event is a list [t_ns, priority, seq, callback]: heap order is (t, priority,
@@ -55,6 +58,10 @@ class Scheduler:
         self.events_run = 0
         #: The end of the :meth:`run_until` in progress (or of the last one), ns.
         self.run_end_ns = 0
+        #: The priority of the event running (:data:`PRIO_BEFORE_ALL` before the first
+        #: run, :data:`PRIO_AFTER_ALL` between runs): whether an event scheduled now at
+        #: another priority still runs at this instant (:meth:`still_to_run`).
+        self.now_priority = PRIO_BEFORE_ALL
 
     def at(self, t_ns: int, callback: Callable[[int], None], priority: int = PRIO_PROBE,
            ) -> EventHandle:
@@ -123,15 +130,25 @@ class Scheduler:
         n = 0  # events run (added to events_run at the end, also when a callback raises)
         try:
             while queue and queue[0][0] <= t_end_ns:
-                t, _prio, _seq, callback = pop(queue)
+                t, prio, _seq, callback = pop(queue)
                 if callback is None:
                     continue
                 self.now_ns = t
+                self.now_priority = prio
                 callback(t)
                 n += 1
         finally:
             self.events_run += n
+            self.now_priority = PRIO_AFTER_ALL
         self.now_ns = t_end_ns
+
+    def still_to_run(self, priority: int) -> bool:
+        """Whether an event at ``priority`` at the clock's instant has yet to run (one
+        scheduled now still runs at this instant): its priority comes after the running
+        event's (one at the same priority counts as run). What a component that
+        schedules its turns only when they have work asks when work arrives
+        (:meth:`hil_tests.robot.EmulatedRobot`'s gateway turns)."""
+        return priority > self.now_priority
 
     def next_event_ns(self) -> int | None:
         """Time of the earliest pending event (None when the queue is empty)."""

@@ -45,6 +45,7 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 from bus import regmap
+from bus.gateway import SparseTurns
 from bus.link import check_url, parse_url
 from bus.medium import Medium
 from bus.scheme import LinkPair, pair_link
@@ -100,7 +101,11 @@ class Testbench(RobotFaultTarget):
     the link an in-process :class:`bus.scheme.LinkPair` (:attr:`pair`: :attr:`link`,
     :attr:`gateway`, :attr:`medium`), the host a :class:`host_pc.port.HostPort`
     (:attr:`host`) given :attr:`context`. ``scenario``: the scenario the spec came
-    from (its name and criteria for :meth:`save`).
+    from (its name and criteria for :meth:`save`). ``compiled_core=False``: an event
+    per ISR instead of the robot core's spans; ``every_microframe``: the gateway's turn
+    at every microframe, the idle ones too, instead of only those with anything to do
+    (:class:`bus.gateway.SparseTurns`). Both give the same bytes; they are the
+    references the faster paths are tested against.
     """
 
     __test__ = False  # not a pytest test class despite its name
@@ -108,7 +113,7 @@ class Testbench(RobotFaultTarget):
     def __init__(self, spec: BenchSpec | None = None,
                  on_period: Callable[[Testbench, int], None] | None = None, *,
                  scenario: Scenario | None = None, record: bool = True,
-                 compiled_core: bool = True) -> None:
+                 compiled_core: bool = True, every_microframe: bool = False) -> None:
         self.spec = spec = spec or BenchSpec()
         self.scenario = scenario
         check_bench_url(spec.link_url)  # before anything is built
@@ -124,8 +129,11 @@ class Testbench(RobotFaultTarget):
         self._finalizer = weakref.finalize(self, self.pair.close)
         # --- the robot: plant on its stand, units, bus; the link's turn every 125 us
         # (the gateway's poll, bound: LinkPair.poll is RobotEnd.poll is the gateway's) ---
-        self.robot = EmulatedRobot(spec, self.sched, self.trajectory.sample(0),
-                                   self.pair.gateway.poll, compiled_core=compiled_core)
+        gateway = self.pair.gateway
+        sparse = (gateway if not every_microframe and isinstance(gateway, SparseTurns)
+                  else None)
+        self.robot = EmulatedRobot(spec, self.sched, self.trajectory.sample(0), gateway.poll,
+                                   compiled_core=compiled_core, sparse=sparse)
         self.plant = self.robot.plant
         self.units = self.robot.units
         self.sensor = self.robot.sensor

@@ -41,3 +41,17 @@ def test_crc16_residue_is_zero_when_appended_big_endian() -> None:
 
 def test_crcmod_uses_its_c_extension() -> None:
     assert crc.USING_C_EXTENSION
+
+
+def test_the_compiled_crc16_is_crcmods() -> None:
+    """The frame codec's compiled CRC-16 (bus.frame) against crcmod and the bitwise
+    reference, on random data of every length up to one packet."""
+    import numpy as np
+
+    rng = random.Random(2)
+    for n in range(0, 513, 7):
+        data = rng.randbytes(n)
+        want = crc.crc16(data)
+        assert crc.crc16_kernel(data, n, crc.CRC16_TABLE) == want
+        assert crc.crc16_kernel(np.frombuffer(data, np.uint8), n, crc.CRC16_TABLE) == want
+        assert want == _bitwise(data, 16, crc.CRC16_POLY, crc.CRC16_INIT, crc.CRC16_XOROUT)

@@ -85,6 +85,52 @@ def test_decode_rejects(bad: bytes, error: type[Exception]) -> None:
         frame.decode(bad)
 
 
+def _reference_verdict(data: bytes, accept: frozenset[int]) -> type[Exception] | None:
+    """The receive checks as the module doc lists them, in its order, written from it
+    (an independent reference for the compiled checks): the error type, or None."""
+    n = len(data)
+    if n < frame.MIN_FRAME_BYTES or n > frame.MAX_FRAME_BYTES:
+        return LengthError
+    if frame.crc16(data[:-2]) != int.from_bytes(data[-2:], "big"):
+        return CrcError
+    if data[0] >> 4 != params.PROTOCOL_MAJOR:
+        return VersionError
+    if data[1] not in {int(t) for t in MsgType} or data[1] not in accept:
+        return MessageTypeError
+    spec = SPECS[MsgType(data[1])]
+    if n != frame.FRAME_BYTES[spec.mtype] or data[6] != len(spec.units):
+        return LengthError
+    for unit, (head, _, _) in zip(spec.units, spec.image_slices, strict=True):
+        if data[8 + 2 * (head - 2)] != unit:
+            return UnitError
+    return None
+
+
+@pytest.mark.parametrize("accept", [frozenset(REPLY_TYPES), frozenset(REQUEST_TYPES)])
+def test_the_compiled_checks_follow_the_documented_order(accept: frozenset[int]) -> None:
+    """Random damage to every golden frame (half resealed, so the later checks are
+    reached): the verdict of decode and decode_image is the reference's; a frame
+    both accept decodes to the same sequence number and image."""
+    import random
+
+    rng = random.Random(3)
+    base = [bytes.fromhex(h) for h in golden.CORE.values()]
+    verdicts = set()
+    for i in range(4000):
+        unit = rng.choice(base)
+        bad = mutate.mutate(unit, rng) if i % 2 else mutate.mutate_resealed(unit, rng)
+        want = _reference_verdict(bad, accept)
+        verdicts.add(want)
+        for decoder in (frame.decode, frame.decode_image):
+            if want is None:
+                seq = decoder(bad, accept)[0]
+                assert type(seq) is int and seq == int.from_bytes(bad[2:4], "little")
+            else:
+                with pytest.raises(want):
+                    decoder(bad, accept)
+    assert len(verdicts) >= 6  # the damage reached most of the checks
+
+
 def test_minor_version_is_accepted() -> None:
     msg = frame.decode(mutate.reseal_core(b"\x27" + TM[1:]))[1]
     assert msg == golden.TELEMETRY
@@ -132,3 +178,25 @@ def test_round_trip_telemetry_images(words: list[int], seq: int) -> None:
         image[s] = unit | (image[s] & 0xFF) << 8  # block head: unit | status << 8
     got_seq, msg = frame.decode(frame.encode_image(spec.mtype, seq, tuple(image)))
     assert got_seq == seq and spec.image(msg) == tuple(image)
+
+
+@given(words=st.lists(_u16, min_size=SPECS[MsgType.TELEMETRY].image_len,
+                      max_size=SPECS[MsgType.TELEMETRY].image_len), seq=_u16,
+       flags=st.integers(0, 0x1FF))
+def test_the_compiled_encoder_gives_the_struct_encoders_bytes(words: list[int], seq: int,
+                                                              flags: int) -> None:
+    """A uint16 image (the compiled encoder) and the same words as a tuple (struct):
+    the same frame, or the same refusal when the flags do not fit their byte."""
+    import struct
+
+    import numpy as np
+
+    image = [words[0], flags, *words[2:]]
+    if flags > 0xFF:
+        with pytest.raises(struct.error):
+            frame.encode_image(MsgType.TELEMETRY, seq, tuple(image))
+        with pytest.raises(struct.error):
+            frame.encode_image(MsgType.TELEMETRY, seq, np.array(image, np.uint16))
+        return
+    assert frame.encode_image(MsgType.TELEMETRY, seq, np.array(image, np.uint16)) == \
+        frame.encode_image(MsgType.TELEMETRY, seq, tuple(image))

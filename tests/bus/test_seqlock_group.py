@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from bus import regmap
-from bus.dpram import DPRAM, HostGroup
+from bus.dpram import DPRAM, HostGroup, WordBlocks
 from bus.endpoint import Endpoint
 from bus.frame import CoreFraming
 from bus.gateway import _TM_READ_RUNS, GatewayCore
@@ -215,10 +215,14 @@ def test_write_and_read_seqlocked_fast_path_equals_run_by_run(seed: int) -> None
                                               retries, t0)
             want = bus_slow.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end, runs,
                                                retries, t0)
-        else:  # the array form (the gateway's) on both paths, as lists
+        else:  # the array form (the gateway's) on both paths, as lists; the fast one
+            # given the words in one array (WordBlocks, as the gateway gives them)
             retries = rng.randrange(3)
+            flat = WordBlocks(np.array([v for b in blocks for v in b], np.int64),
+                              np.array([len(b) for b in blocks], np.int64))
+            assert [list(b) for b in flat] == blocks and len(flat) == len(blocks)
             got = _as_lists(bus_fast.exchange_seqlocked_array(
-                blocks, seq, seq_begin, data, seq_end, runs, retries, t0), runs)
+                flat, seq, seq_begin, data, seq_end, runs, retries, t0), runs)
             want = _as_lists(bus_slow.exchange_seqlocked_array(
                 blocks, seq, seq_begin, data, seq_end, runs, retries, t0), runs)
             if n % 7 == 0:  # and the same as the list form would have said

@@ -74,6 +74,50 @@ def test_the_span_gives_the_bytes_of_an_event_per_isr(scenario: str) -> None:
     assert 0 < robot.core.spans < isrs
 
 
+@pytest.mark.parametrize("scenario", ["paper_single_support", "fault_usb_corrupt_1pct",
+                                      "fault_link_loss_50ms", "fault_host_miss_10",
+                                      "fault_unit_reset"])
+def test_only_the_microframes_with_work_give_the_bytes_of_every_microframe(
+        scenario: str) -> None:
+    """The FX2 gateway's turns only where it has anything to do (bus.fx2's
+    next_turn_ns, woken by the host's requests) against a turn every 125 us."""
+    benches = []
+    for each in (False, True):
+        bench = build_bench(load_scenario(SCENARIOS / f"{scenario}.toml"),
+                            every_microframe=each)
+        bench.sched.run_until(int(min(0.3e9, bench.duration_ns)))
+        benches.append(bench)
+    sparse, every = benches
+    assert _differences(_state(sparse), _state(every)) == []
+    for a, b in ((sparse.link.stats, every.link.stats),
+                 (sparse.gateway.stats, every.gateway.stats),
+                 (sparse.gateway.usb_stats, every.gateway.usb_stats)):
+        assert a.as_dict() == b.as_dict()
+    assert sparse.pair.figures() == every.pair.figures()
+    # the sparse turns ran: about two microframes in four at 2 kHz were left out
+    skipped = every.sched.events_run - sparse.sched.events_run
+    assert skipped > 0.4 * every.gateway.usb_stats.microframes
+
+
+def test_a_request_between_two_runs_moves_at_the_next_microframe() -> None:
+    """A request queued between two ``run_until`` calls (a script's) at a microframe's
+    instant: that microframe ran, so the request moves at the next one, as with a
+    turn every microframe (before the release: nothing else is sent then)."""
+    mf = 125_000
+    seen = []
+    for each in (False, True):
+        bench = Testbench(BenchSpec(), record=False, every_microframe=each)
+        usb = bench.gateway.usb_stats
+        bench.sched.run_until(3 * mf)
+        n0 = usb.transfers_to_fx2
+        bench.link.send(bench.host.hold_setpoints())
+        bench.sched.run_until(4 * mf - 1)
+        early = usb.transfers_to_fx2 - n0
+        bench.sched.run_until(4 * mf)
+        seen.append((early, usb.transfers_to_fx2 - n0, usb.microframes))
+    assert seen[0] == seen[1] == (0, 1, 5)
+
+
 def test_a_new_noise_block_inside_a_span() -> None:
     """Past 2048 ISRs a unit draws its second noise block (the first at its first ISR)."""
     t_s = (NOISE_BLOCK // 2 + 10) * 500e-6

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import pytest
 
-from hil_tests.scheduler import PRIO_FAULT, PRIO_HOST, PRIO_UNIT_ISR, Scheduler
+from hil_tests.scheduler import (
+    PRIO_BUS,
+    PRIO_FAULT,
+    PRIO_HOST,
+    PRIO_PROBE,
+    PRIO_UNIT_ISR,
+    Scheduler,
+)
 from lucy_hil.errors import ParameterError, SimTimeoutError
 
 
@@ -87,3 +94,16 @@ def test_horizon_is_the_next_pending_event_past_cancelled_ones() -> None:
     s.at(50, lambda t: seen.append(s.run_end_ns), 0)
     s.run_until(70)
     assert seen == [70] and s.run_end_ns == 70  # the run in progress's end
+
+
+def test_still_to_run_names_what_runs_at_this_instant() -> None:
+    s = Scheduler()
+    assert s.still_to_run(PRIO_FAULT)  # before the first run every event is to come
+    seen: list[tuple[bool, bool]] = []
+    s.at(100, lambda t: seen.append((s.still_to_run(PRIO_BUS), s.still_to_run(PRIO_UNIT_ISR))),
+         PRIO_UNIT_ISR)
+    s.at(100, lambda t: seen.append((s.still_to_run(PRIO_BUS), s.still_to_run(PRIO_HOST))),
+         PRIO_BUS)
+    s.run_until(100)
+    assert seen == [(True, False), (False, True)]  # the same priority counts as run
+    assert not s.still_to_run(PRIO_PROBE)  # between two runs every event has run
