@@ -72,6 +72,7 @@ def _entry_points() -> list[tuple[Any, str, str]]:
     out += [(fx2.Fx2Gateway, "microframe", LINK), (fx2.Fx2Gateway, "_process", LINK),
             (gateway.RobotGateway, "poll", LINK),
             (gateway.GatewayCore, "handle", GATEWAY), (gateway.GatewayCore, "serve", GATEWAY),
+            (gateway.GatewayCore, "serve_image", GATEWAY),
             (core.RobotCore, "_run", CORE), (joint_unit.JointUnit, "isr", UNITS),
             (sensor_unit.SensorUnit, "isr", SENSOR)]
     for plant_cls in (plant.LucyPlant, walking.WalkingPlant):

@@ -271,7 +271,7 @@ class MessageSpec:
     def signed(self) -> tuple[tuple[bool, ...], ...]:
         return tuple(_signed(n) for n in self.names)
 
-    @property
+    @cached_property
     def image_len(self) -> int:
         return 2 + sum(1 + len(r) for r in self.regs)
 

@@ -49,9 +49,9 @@ from firmware_py.sensor_unit import IO_DRAWS, IO_NOISE_END, IO_NOISE_IX, SensorU
 from hil_tests.scheduler import PRIO_UNIT_ISR, EventHandle, Scheduler
 from lucy_hil.errors import ParameterError
 from plant.inputs import CK_T_NS, FK_ATM_PA, J_QUEUED, KIND_LUCY, advance, command
-from plant.integrator import IX_P, IX_Q, IX_W, STATE_SIZE, evaluate_into
-from plant.mechanics import Mechanics, ground_reaction_kernel
-from plant.plant import LucyPlant
+from plant.integrator import IX_P, STATE_SIZE, evaluate_into
+from plant.mechanics import Mechanics
+from plant.plant import LucyPlant, stance_reaction
 
 __all__ = ["RobotCore", "sensor_supported", "span", "supports"]
 
@@ -69,10 +69,6 @@ _SENSOR_METHODS = ("sensor_pins", "sensor_values", "derivatives", "sensor_body_a
 # The sensor unit's pins in the span (``sensor_mode``): not in the span, the stance
 # foot's ground reaction (single support), a suspended robot (no ground force).
 SENSOR_OFF, SENSOR_STANCE, SENSOR_SUSPENDED = -1, 0, 1
-# The float constants of the sensor unit's pins (``sensor_pins_k``): the suspended
-# body angle, then ground_reaction_kernel's gravity, ground height, foot mass and x.
-SK_BODY, SK_G, SK_Y0, SK_M_FOOT, SK_X_FOOT = range(5)
-_Q0, _Q1, _W0, _W1 = IX_Q.start, IX_Q.stop, IX_W.start, IX_W.stop
 
 
 @nb.njit(cache=True)
@@ -98,11 +94,10 @@ def span(t_limit_ns: int, inclusive: bool, s: np.ndarray, mem: np.ndarray, clk: 
     :func:`plant.inputs.advance`'s. The sensor unit's are ``sensor_*``
     (:meth:`SensorUnit.arrays`; ``sensor_mode`` :data:`SENSOR_OFF`: not in the span);
     its pins are LucyPlant's ``sensor_values`` (the right-hand side into ``dx``, the
-    ground reaction of :func:`plant.mechanics.ground_reaction_kernel` with
-    ``com_map``, ``masses_inertias`` (kg; kg m^2) and ``sensor_pins_k`` (rad, m/s^2,
-    m, kg, m)), the feet's the stance
-    foot's. Returns ``SPAN_*``; ``out`` (:data:`O_NEXT_NS`, :data:`O_UNIT`: the sensor
-    unit is ``len(s)``)."""
+    ground reaction and body angle of :func:`plant.plant.stance_reaction` with
+    ``com_map``, ``masses_inertias`` and ``sensor_pins_k``: LucyPlant.ground_arrays'),
+    the feet's the stance foot's. Returns ``SPAN_*``; ``out`` (:data:`O_NEXT_NS`,
+    :data:`O_UNIT`: the sensor unit is ``len(s)``)."""
     n_units = s.shape[0]
     n_map = pinmap.shape[1] - 1
     atm = fclock[FK_ATM_PA]
@@ -127,15 +122,8 @@ def span(t_limit_ns: int, inclusive: bool, s: np.ndarray, mem: np.ndarray, clk: 
                            clock, fclock, t):
                 return SPAN_BEHIND
             evaluate_into(x, packed, packed_c, dx)  # sensor_values' derivatives()
-            if sensor_mode == SENSOR_STANCE:
-                fx, fy, cop = ground_reaction_kernel(
-                    com_map, masses_inertias[0], masses_inertias[1], x[_Q0:_Q1], x[_W0:_W1],
-                    dx[_W0:_W1], sensor_pins_k[SK_G], sensor_pins_k[SK_Y0],
-                    sensor_pins_k[SK_M_FOOT], sensor_pins_k[SK_X_FOOT])
-                body = x[2]
-            else:
-                fx, fy, cop = 0.0, 0.0, np.nan
-                body = sensor_pins_k[SK_BODY]
+            fx, fy, cop, body = stance_reaction(x, dx, com_map, masses_inertias,
+                                                sensor_pins_k, sensor_mode == SENSOR_STANCE)
             sensor_step(sensor_s, sensor_mem, sensor_clk, sensor_io, sensor_k, sensor_noise, t,
                         fx, fy, cop, body, fy, 0.0)
             continue
@@ -229,14 +217,9 @@ class RobotCore:
             i1, f1 = np.zeros(1, np.int64), np.zeros(1)
             return (SENSOR_OFF, i1, np.zeros((1, 1), np.int64), i1, i1, f1, f1,
                     np.zeros((1, 1), np.complex128), np.zeros((2, 1)), np.zeros(5), f1)
-        mech = plant.mechanics
-        k = np.zeros(5)
-        k[SK_BODY] = plant.params.body.suspended_body_angle_rad
-        com_map, m, inertia, k[SK_G], k[SK_Y0], k[SK_M_FOOT], k[SK_X_FOOT] = (
-            mech.ground_reaction_args())
-        mode = SENSOR_STANCE if mech.configuration == "single_support" else SENSOR_SUSPENDED
-        return (mode, *sensor.arrays(), np.ascontiguousarray(com_map),
-                np.ascontiguousarray(np.stack([m, inertia])), k, np.zeros(STATE_SIZE))
+        stance, com_map, masses_inertias, k = plant.ground_arrays()
+        mode = SENSOR_STANCE if stance else SENSOR_SUSPENDED
+        return (mode, *sensor.arrays(), com_map, masses_inertias, k, np.zeros(STATE_SIZE))
 
     def _rearm(self) -> None:
         """The event at the earliest unit's next ISR (replacing the one pending)."""

@@ -246,14 +246,16 @@ new one of the same size started, so recording never copies what it holds
         self._deferred: frozenset[str] = frozenset()
         self._filled = 0  # rows of the current buffer whose deferred signals are filled
 
-    def defer(self, names: Sequence[str], fill: Fill, capture: Capture | None = None) -> None:
+    def defer(self, names: Sequence[str], fill: Fill | None,
+              capture: Capture | None = None) -> None:
         """Compute the signals ``names`` later, a block of rows at a time (module
         docstring): :meth:`record` no longer requires them (values given for them are
         overwritten): their columns hold what ``capture``, called at each :meth:`record`
         after the given signals are stored, writes there (else NaN), until
         ``fill(rows, t_ns)`` writes their values in place, before any row is read or
         handed out. The fill must treat each row on its own (a block's rows give the
-        values they would give one by one). Only before the first row."""
+        values they would give one by one). ``fill`` None: what the capture writes are
+        the values. Only before the first row."""
         unknown = [n for n in names if n not in SIGNAL_BY_NAME]
         if unknown:
             raise ParameterError(
@@ -265,7 +267,8 @@ new one of the same size started, so recording never copies what it holds
         self._deferred |= frozenset(names)
         self._required -= self._deferred
         self._n_all = len(SIGNALS) - len(self._deferred)
-        self._fills.append(fill)
+        if fill is not None:
+            self._fills.append(fill)
         if capture is not None:
             self._captures = (*self._captures, capture)
 

@@ -30,6 +30,7 @@ from bus import messages, regmap
 from bus.dpram import VAL
 from hil_tests.recorder import ROW_SLOTS, Recorder
 from plant.mechanics import Mechanics, bias_gravity_into, mass_matrix_into
+from plant.port import PLANT_SIGNALS, SignalRows
 
 if TYPE_CHECKING:
     from firmware_py.joint_unit import JointUnit
@@ -318,6 +319,10 @@ class TelemetrySignals:
 RowTap = Callable[[int, Mapping[str, Any]], None]
 
 
+def _first_column(slot: slice | int) -> int:
+    return int(slot.start) if isinstance(slot, slice) else int(slot)
+
+
 class RunRecording:
     """A run's :class:`Recorder` fed by groups (module docstring): :meth:`row` takes
     the host, units and plant groups of one period (a mapping each) and hands the
@@ -326,11 +331,14 @@ class RunRecording:
     ``host``: a :class:`HostSignals` whose :data:`HostSignals.REFERENCES` the recorder
     computes when the rows are read (then :meth:`row`'s host group is
     :meth:`HostSignals.measured`); ``units``: a :class:`UnitSignals` that captures the
-    units group of every row itself (then :meth:`row`'s units group is empty).
+    units group of every row itself (then :meth:`row`'s units group is empty);
+    ``plant``: a plant that writes its group into every row itself
+    (:class:`plant.port.SignalRows`; then :meth:`row`'s plant group is empty).
     """
 
     def __init__(self, joint_names: Sequence[str], capacity: int = 4096, *,
-                 host: HostSignals | None = None, units: UnitSignals | None = None) -> None:
+                 host: HostSignals | None = None, units: UnitSignals | None = None,
+                 plant: SignalRows | None = None) -> None:
         self.recorder = Recorder(joint_names, capacity=capacity)
         #: Called with every row recorded (``hil_tests.live``); they must not keep it.
         self.taps: list[RowTap] = []
@@ -341,6 +349,20 @@ class RunRecording:
         if units is not None:
             self.recorder.defer(UnitSignals.SIGNALS, units.fill, units.capture)
             self._bound += UnitSignals.SIGNALS
+        self._plant_bound = plant is not None
+        if plant is not None:
+            cols = np.array([_first_column(ROW_SLOTS[n]) for n in PLANT_SIGNALS], np.int64)
+            write = plant.signals_into
+            self.recorder.defer(PLANT_SIGNALS, None, lambda row: write(row, cols))
+            self._bound += PLANT_SIGNALS
+
+    def plant_group(self, plant: Any) -> Callable[[], Mapping[str, Any]]:
+        """What :meth:`row`'s plant group is for ``plant`` each period: nothing when the
+        recording writes it itself (bound as ``plant``), else its :meth:`signals`."""
+        if self._plant_bound:
+            return dict
+        signals: Callable[[], Mapping[str, Any]] = plant.signals
+        return signals
 
     def row(self, t_ns: int, host: Mapping[str, Any], units: Mapping[str, Any],
             plant: Mapping[str, Any]) -> None:

@@ -105,6 +105,7 @@ from host_pc.startup import stand_setpoints
 from lucy_hil.errors import ParameterError
 from plant.joints import lucy_joints
 from plant.mechanics import Mechanics
+from plant.port import signal_rows
 
 #: All six units safe this long after a release: the robot goes back on its stand.
 RESTAND_AFTER_NS = 200_000_000
@@ -416,8 +417,12 @@ class ServedRobot(RobotFaultTarget):
         warm_up(spec, self.port.kind, url)
         # The units group captured raw each row, computed per block (UnitSignals).
         self._unit_signals = UnitSignals(self.robot.units, self.robot.sensor)
+        # The plant group written into each row by the plant itself (LucyPlant's kernel).
+        plant = self.robot.plant
         self.recording = RunRecording(scenario.joint_names, capacity=RECORDER_BLOCK_ROWS,
-                                      units=self._unit_signals)
+                                      units=self._unit_signals,
+                                      plant=signal_rows(plant))
+        self._plant_group = self.recording.plant_group(plant)
         self._names = [*self.robot.plant.joint_names, "sensor"]
         self._safe = np.zeros(regmap.N_UNITS, bool)
         self._last_request_ns: int | None = None
@@ -498,7 +503,7 @@ class ServedRobot(RobotFaultTarget):
                 self._all_safe_since = None
         else:
             self._all_safe_since = None
-        self.recording.row(t, NAN_HOST, {}, robot.plant.signals())
+        self.recording.row(t, NAN_HOST, {}, self._plant_group())
         log = self._log
         blocks = self.recording.recorder.take_full()  # a block every RECORDER_BLOCK_ROWS
         if log is not None:

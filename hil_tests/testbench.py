@@ -68,6 +68,7 @@ from hil_tests.spec import (
 from host_pc.link_io import LinkCycle
 from lucy_hil.errors import LinkError, ParameterError
 from plant.mechanics import Mechanics
+from plant.port import signal_rows
 
 if TYPE_CHECKING:
     from hil_tests.scenario import Scenario
@@ -159,9 +160,11 @@ class Testbench(RobotFaultTarget):
             n = self.duration_ns // PERIOD_NS + 1
             # the references and the units' pressures are computed when the rows are read
             self._host_signals = HostSignals(self.trajectory, spec.plant, spec.configuration)
-            self.recording = RunRecording(self.plant.joint_names, capacity=max(1, n),
-                                          host=self._host_signals,
-                                          units=UnitSignals(self.units, self.sensor))
+            self.recording = RunRecording(
+                self.plant.joint_names, capacity=max(1, n), host=self._host_signals,
+                units=UnitSignals(self.units, self.sensor),
+                plant=signal_rows(self.plant))
+            self._plant_group = self.recording.plant_group(self.plant)
         self._schedule(self.robot.angles0)
 
     def close(self) -> None:
@@ -224,7 +227,7 @@ class Testbench(RobotFaultTarget):
         assert rec is not None
         host = self._host_signals.measured(self.host.measured_angles_rad(),
                                            self.last_cycle_stats)
-        rec.row(t_rel, host, {}, self.plant.signals())
+        rec.row(t_rel, host, {}, self._plant_group())
 
     # --- running -------------------------------------------------------------------------------
     @property

@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import operator
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -67,12 +69,14 @@ from plant.integrator import (
     IX_W,
     N_MUSCLES,
     PK_FLAGS,
+    PK_TAU,
     STATE_SIZE,
     evaluate,
+    evaluate_into,
     pack_model,
 )
 from plant.joints import GEOMETRY_WIDTH, AntagonisticJoint, geometry_row
-from plant.mechanics import Configuration, Mechanics
+from plant.mechanics import Configuration, Mechanics, ground_reaction_kernel
 from plant.muscle import muscle_vector, volume_m3
 from plant.params import PlantParams
 from plant.pneumatics import pneumatic_vector
@@ -91,6 +95,69 @@ class PlantOutputs:
     cop_x_m: float  # centre of pressure = ZMP on flat ground (nan when suspended)
     body_angle_rad: float  # absolute upper-body angle (theta_3)
     air_drawn_kg: float
+
+
+#: The float constants of the ground reaction and the body angle
+#: (:meth:`LucyPlant.ground_arrays`): the suspended body angle, then
+#: :func:`plant.mechanics.ground_reaction_kernel`'s gravity, ground height, foot mass
+#: and foot x (rad, m/s^2, m, kg, m).
+GK_BODY, GK_G, GK_Y0, GK_M_FOOT, GK_X_FOOT = range(5)
+_Q0, _Q1, _W0, _W1, _P0 = IX_Q.start, IX_Q.stop, IX_W.start, IX_W.stop, IX_P.start
+_D0 = IX_DRAWN.start
+
+
+@nb.njit(cache=True)
+def stance_reaction(x: NDArray[np.float64], dx: NDArray[np.float64],
+                    com_map: NDArray[np.float64], masses_inertias: NDArray[np.float64],
+                    k: NDArray[np.float64], stance: bool) -> tuple[float, float, float, float]:
+    """``(fx, fy, cop_x, body angle)`` of state ``x`` with derivatives ``dx``: the stance
+    foot's ground reaction (N, N, m; :func:`plant.mechanics.ground_reaction_kernel`) and
+    the upper body's absolute angle (rad) in single support (``stance``), else no force,
+    no centre of pressure and the suspended body angle. The arrays are
+    :meth:`LucyPlant.ground_arrays`'. The sensor unit's pins (LucyPlant.sensor_values,
+    the robot core's span) and the recorded ZMP (:func:`signals_kernel`)."""
+    if stance:
+        fx, fy, cop = ground_reaction_kernel(
+            com_map, masses_inertias[0], masses_inertias[1], x[_Q0:_Q1], x[_W0:_W1],
+            dx[_W0:_W1], k[GK_G], k[GK_Y0], k[GK_M_FOOT], k[GK_X_FOOT])
+        return fx, fy, cop, x[2]
+    return 0.0, 0.0, np.nan, k[GK_BODY]
+
+
+@nb.njit(cache=True)
+def signals_kernel(x: NDArray[np.float64], packed: NDArray[np.float64],
+                   packed_c: NDArray[np.complex128], dx: NDArray[np.float64],
+                   rel: NDArray[np.float64], rel_off: NDArray[np.float64],
+                   com_map: NDArray[np.float64], masses_inertias: NDArray[np.float64],
+                   k: NDArray[np.float64], stance: bool, row: NDArray[np.float64],
+                   cols: NDArray[np.int64]) -> None:
+    """:meth:`LucyPlant.signals` into ``row``: signal ``i`` of
+    :data:`plant.port.PLANT_SIGNALS` from column ``cols[i]`` on, its values side by side.
+    The same arithmetic, so the same bits: the right-hand side (:func:`evaluate_into`,
+    ``dx`` scratch), the relative angles and rates ``rel @ q + rel_off`` and ``rel @ w``
+    (every ``rel`` entry -1, 0 or 1, at most two not 0 in a row: any order of the sum
+    rounds once), the ZMP and body angle of :func:`stance_reaction`."""
+    dx[:] = 0.0
+    evaluate_into(x, packed, packed_c, dx)
+    c_q, c_qd, c_tau, c_p, c_v, c_zmp, c_body, c_air, c_air_j = (
+        cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6], cols[7], cols[8])
+    for i in range(rel.shape[0]):
+        a = 0.0
+        b = 0.0
+        for j in range(rel.shape[1]):
+            a += rel[i, j] * x[_Q0 + j]
+            b += rel[i, j] * x[_W0 + j]
+        row[c_q + i] = a + rel_off[i]
+        row[c_qd + i] = b
+        row[c_tau + i] = packed[PK_TAU + i]
+        row[c_air_j + i] = x[_D0 + 2 * i] + x[_D0 + 2 * i + 1]
+    for i in range(N_MUSCLES):
+        row[c_p + i] = x[_P0 + i]
+        row[c_v + i] = packed[IN_N_IN + i] - packed[IN_N_OUT + i]
+    _fx, _fy, cop, body = stance_reaction(x, dx, com_map, masses_inertias, k, stance)
+    row[c_zmp] = cop
+    row[c_body] = body
+    row[c_air] = x[IX_SUPPLY]
 
 
 class LucyPlant:
@@ -462,6 +529,55 @@ class LucyPlant:
                 "valves": (self._n_in - self._n_out).astype(np.int64),
                 "zmp_x_m": zmp, "body_angle_rad": self.sensor_body_angle(),
                 "air_drawn_kg": self.air_drawn_kg, "air_drawn_joint_kg": self.air_drawn_joints_kg()}
+
+    def ground_arrays(self) -> tuple[bool, NDArray[np.float64], NDArray[np.float64],
+                                     NDArray[np.float64]]:
+        """``(stance, com_map, masses_inertias, k)``: :func:`stance_reaction`'s arrays
+        (single support or not, Mechanics' ground reaction arguments: the COM map, the
+        masses (kg) and inertias (kg m^2) stacked, the constants ``GK_*``)."""
+        mech = self.mechanics
+        k = np.zeros(5)
+        k[GK_BODY] = self.params.body.suspended_body_angle_rad
+        com_map, m, inertia, k[GK_G], k[GK_Y0], k[GK_M_FOOT], k[GK_X_FOOT] = (
+            mech.ground_reaction_args())
+        return (self.configuration == "single_support", np.ascontiguousarray(com_map),
+                np.ascontiguousarray(np.stack([m, inertia])), k)
+
+    def signals_into(self, row: NDArray[np.float64], cols: NDArray[np.int64]) -> None:
+        """:meth:`signals` written into ``row``: signal ``i`` of
+        :data:`plant.port.PLANT_SIGNALS` from column ``cols[i]`` on (int64), its values
+        side by side (a recorder row: :class:`plant.port.SignalRows`). One compiled call
+        (:func:`signals_kernel`, the same bits); a plant that overrides :meth:`signals`
+        has its values written instead."""
+        args = self._signal_args
+        if args is None:
+            from plant.port import PLANT_SIGNALS
+
+            values = self.signals()
+            for name, c in zip(PLANT_SIGNALS, cols.tolist(), strict=True):
+                v = np.asarray(values[name], np.float64)
+                row[c:c + v.size] = v.ravel()
+            return
+        signals_kernel(self.x, self._packed, self._packed_c, *args, row, cols)  # type: ignore[call-arg]
+
+    @property
+    def writes_signal_rows(self) -> bool:
+        """Whether :meth:`signals_into` is one compiled call writing exactly
+        :data:`plant.port.PLANT_SIGNALS` (not for a plant that overrides :meth:`signals`)."""
+        return self._signal_args is not None
+
+    @cached_property
+    def _signal_args(self) -> tuple[Any, ...] | None:
+        """:func:`signals_kernel`'s arrays after the state (None: not for this plant)."""
+        rel = np.ascontiguousarray(self.mechanics.rel_matrix, np.float64)
+        exact = bool(np.all(np.isin(rel, (-1.0, 0.0, 1.0))) and
+                     np.all(np.count_nonzero(rel, axis=1) <= 2))
+        if type(self).signals is not LucyPlant.signals or not exact:
+            return None
+        stance, com_map, masses_inertias, k = self.ground_arrays()
+        return (np.zeros(STATE_SIZE), rel, np.ascontiguousarray(self.mechanics.rel_offset,
+                                                                  np.float64),
+                com_map, masses_inertias, k, stance)
 
     def mechanical_energy_j(self) -> float:
         """Kinetic + gravitational potential energy of the moving links, J."""

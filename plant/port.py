@@ -99,6 +99,27 @@ class PlantPort(Protocol):
         """The recorder's plant signals now (:data:`PLANT_SIGNALS`, SI units)."""
 
 
+@runtime_checkable
+class SignalRows(Protocol):
+    """A plant that writes its recorder signals straight into a row (LucyPlant's, one
+    compiled call): what a recording binds instead of taking :meth:`PlantPort.signals`'
+    mapping each period (``hil_tests.recording.RunRecording``'s ``plant``)."""
+
+    def signals_into(self, row: NDArray[np.float64], cols: NDArray[np.int64]) -> None:
+        """:meth:`PlantPort.signals` into ``row``: signal ``i`` of :data:`PLANT_SIGNALS`
+        from column ``cols[i]`` on, its values side by side (float64)."""
+
+
+def signal_rows(plant: object) -> SignalRows | None:
+    """``plant`` when it writes its recorder signals, exactly :data:`PLANT_SIGNALS`,
+    into a row itself (:class:`SignalRows` and its ``writes_signal_rows``: LucyPlant's
+    own signals), else None: a plant with other or more signals (the walking plant)
+    gives its :meth:`PlantPort.signals` mapping each period."""
+    if getattr(plant, "writes_signal_rows", False) and isinstance(plant, SignalRows):
+        return plant
+    return None
+
+
 def foot_force_source(plant: PlantPort) -> Callable[[float], tuple[float, float]]:
     """What the sensor unit's feet channels see (word map 1.1): a function of the
     ground force's F_y just sampled (:meth:`PlantPort.sensor_pins`, N) giving each
