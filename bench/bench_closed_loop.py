@@ -4,7 +4,9 @@ Runs the paper's single-support scenario (host, FX2 framing with CRC, parallel
 bus, six joint units and the sensor unit, the plant) on the virtual clock:
 
 * ``--repeat`` plain runs: the real-time factor (simulated s / wall s), range
-  and median;
+  and median; alternately with them as many runs with the gateway's turn at every
+  microframe (``every_microframe=True``, the reference of the sparse turns), for
+  the ratio, on CPU time;
 * one **instrumented** run for the breakdown: each component's entry points
   are wrapped by a timer (``time.perf_counter``; no profiler), each counting
   its *own* time (a nested entry point's time goes to the nested component),
@@ -16,7 +18,7 @@ bus, six joint units and the sensor unit, the plant) on the virtual clock:
 
 Last line: ``closed-loop real-time factor: X`` (the median of the plain runs,
 simulated s after the release per wall s; a run's wall time includes computing
-its recording's deferred signals, :func:`run`). The line before gives the same on
+its recording's deferred signals, :func:`run`). The lines before give the same on
 the process's CPU time, which a shared machine's other load disturbs less.
 """
 
@@ -32,14 +34,16 @@ from typing import Any
 from hil_tests.testbench import BenchSpec, Testbench
 
 
-def build(scenario: str | None, record: bool = True) -> Testbench:
+def build(scenario: str | None, record: bool = True,
+          every_microframe: bool = False) -> Testbench:
     if scenario is None:
-        return Testbench(BenchSpec(), record=record)
+        return Testbench(BenchSpec(), record=record, every_microframe=every_microframe)
     from hil_tests.scenario import load_scenario
     from hil_tests.spec import spec_from_scenario
 
     sc = load_scenario(scenario)
-    return Testbench(spec_from_scenario(sc), scenario=sc, record=record)
+    return Testbench(spec_from_scenario(sc), scenario=sc, record=record,
+                     every_microframe=every_microframe)
 
 
 HOST = "host: controller (observer, eq. 3, delta-p)"
@@ -194,7 +198,7 @@ def main() -> None:
     args = parser.parse_args()
 
     run(build(args.scenario))  # warm-up: compiled kernels loaded, caches filled
-    factors, cpu_factors = [], []
+    factors, cpu_factors, every = [], [], []
     for _ in range(max(1, args.repeat)):
         tb = build(args.scenario)
         c0 = time.process_time()
@@ -202,6 +206,11 @@ def main() -> None:
         cpu = time.process_time() - c0
         factors.append(tb.duration_ns * 1e-9 / wall)
         cpu_factors.append(tb.duration_ns * 1e-9 / cpu)
+        # alternately: the gateway's turn at every microframe, the idle ones too
+        ref = build(args.scenario, every_microframe=True)
+        c0 = time.process_time()
+        run(ref)
+        every.append(ref.duration_ns * 1e-9 / (time.process_time() - c0))
     sim_s = tb.duration_ns * 1e-9
     events = tb.sched.events_run
     steps = getattr(tb.plant, "steps", 0)
@@ -229,6 +238,8 @@ def main() -> None:
     print(f"on CPU time (this process's, the machine's other load left out): "
           f"{min(cpu_factors):.2f}..{max(cpu_factors):.2f}, median "
           f"{statistics.median(cpu_factors):.2f}")
+    print(f"a turn at every microframe (every_microframe=True), alternately, on CPU time: "
+          f"{min(every):.2f}..{max(every):.2f}, median {statistics.median(every):.2f}")
     print(f"without the recording (record=False), on CPU time: {min(bare):.2f}..{max(bare):.2f}"
           f", median {statistics.median(bare):.2f}")
     print(f"closed-loop real-time factor: {statistics.median(factors):.2f}")
