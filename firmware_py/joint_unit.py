@@ -554,6 +554,12 @@ class JointUnit:
         """The status word of the last telemetry (ST_* bits)."""
         return int(self._s[S_STATUS])
 
+    def status_word_at(self) -> tuple[np.ndarray, int]:
+        """Where :attr:`status` lives: ``(array, index)``, the unit's state array (int64,
+        kept in place for the unit's life) and the word's index in it (a recorder reads
+        it in compiled code: ``hil_tests.recording.UnitSignals``)."""
+        return self._s, S_STATUS
+
     @property
     def tpu_count(self) -> int:
         """The TPU decoder's 16-bit position-count register (hardware)."""

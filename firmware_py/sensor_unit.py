@@ -271,6 +271,12 @@ class SensorUnit:
     def status(self) -> int:
         return int(self._s[S_STATUS])
 
+    def status_word_at(self) -> tuple[np.ndarray, int]:
+        """Where :attr:`status` lives: ``(array, index)``, the unit's state array (int64,
+        kept in place for the unit's life) and the word's index in it (a recorder reads
+        it in compiled code: ``hil_tests.recording.UnitSignals``)."""
+        return self._s, S_STATUS
+
     def stats(self) -> UnitStats:
         """CPU load and overruns so far (the joint-only fields are 0)."""
         return UnitStats.of(self.clock, resets=self._resets)

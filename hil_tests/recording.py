@@ -218,10 +218,22 @@ class UnitSignals:
         #: Each joint unit's four telemetry words (p1, p2, p1_des, p2_des), live views.
         self._views = [u.dpram.mem[VAL, _TM_P_FIRST:_TM_P_FIRST + 4] for u in units]
         self._words = np.empty((len(units), 4), np.int64)
+        # capture's compiled form: the DPRAMs and the status words where they live
+        mems = tuple(u.dpram.mem for u in units)
+        at = [u.status_word_at() for u in self._all]
+        states = tuple(a for a, _ in at)
+        same = len({nb.typeof(m) for m in mems}) == 1 and len({nb.typeof(a) for a in states}) == 1
+        self._compiled = ((mems, states, np.array([i for _, i in at], np.int64))
+                          if same and mems else None)
 
     def capture(self, row: NDArray[np.float64]) -> None:
         """Into a recorder row: the status words, and each joint unit's four words, raw,
-        side by side in the 24 columns of ``p_des_pa`` and ``p_meas_pa``."""
+        side by side in the 24 columns of ``p_des_pa`` and ``p_meas_pa`` (one compiled
+        call, :func:`_capture_words`, when the units' arrays are of one type)."""
+        c = self._compiled
+        if c is not None:
+            _capture_words(c[0], c[1], c[2], row, VAL, _TM_P_FIRST, _P_LO, _STATUS_LO)
+            return
         np.concatenate(self._views, out=row[_P_LO:_P_LO + 24])
         row[_STATUS] = [u.status for u in self._all]
 
@@ -245,6 +257,20 @@ class UnitSignals:
                 "safe": _safe(status)}
 
 
+@nb.njit(cache=True)
+def _capture_words(mems: tuple[NDArray[np.int64], ...], states: tuple[NDArray[np.int64], ...],
+                   status_ix: NDArray[np.int64], row: NDArray[np.float64], val: int,
+                   first: int, p_lo: int, status_lo: int) -> None:
+    """:meth:`UnitSignals.capture`: joint unit ``k``'s four telemetry words from row
+    ``val`` of its DPRAM (words ``first`` ..) into columns ``p_lo + 4 k ..``, unit ``u``'s
+    status word (``states[u][status_ix[u]]``) into column ``status_lo + u``."""
+    for k in range(len(mems)):
+        for i in range(4):
+            row[p_lo + 4 * k + i] = mems[k][val, first + i]
+    for u in range(len(states)):
+        row[status_lo + u] = states[u][status_ix[u]]
+
+
 def _pressures_pa(words: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Desired and measured muscle pressures (Pa, (..., 12), muscle ``2*k + i``) from
     the joint units' telemetry words p1, p2, p1_des, p2_des ((..., 6, 4), int16 mbar)."""
@@ -265,6 +291,8 @@ assert isinstance(_P_DES, slice) and isinstance(_P_MEAS, slice)
 if _P_DES.stop != _P_MEAS.start:  # UnitSignals.capture's 24 columns
     raise ImportError("hil_tests.recorder: p_des_pa and p_meas_pa are no longer side by side")
 _P_LO = int(_P_DES.start)
+assert isinstance(_STATUS, slice)
+_STATUS_LO = int(_STATUS.start)
 
 
 class TelemetrySignals:

@@ -177,3 +177,29 @@ def test_run_recording_without_sources_records_as_given() -> None:
     host = {k: r.pop(k) for k in ("q_des_rad", "qd_des_rad_s", "q_meas_rad", "tau_ff_nm")}
     rec.row(0, host, {}, r)
     np.testing.assert_array_equal(rec.recorder.as_arrays()["tau_ff_nm"][0], host["tau_ff_nm"])
+
+
+def test_units_capture_compiled_and_in_numpy_write_the_same_row() -> None:
+    """UnitSignals.capture's compiled form (the units' arrays of one type) against its
+    numpy form, at every period of a run whose units reset and go safe (their status
+    words change): the same columns, bit for bit."""
+    from hil_tests.recorder import ROW_WIDTH
+    from hil_tests.runner import build_bench
+
+    bench = build_bench(load_scenario("fault_unit_reset"))
+    units = UnitSignals(bench.units, bench.sensor)
+    assert units._compiled is not None
+    numpy_form = UnitSignals(bench.units, bench.sensor)
+    numpy_form._compiled = None
+    statuses = set()
+
+    def on_period(tb: Testbench, t_rel: int) -> None:
+        a, b = np.full(ROW_WIDTH, np.nan), np.full(ROW_WIDTH, np.nan)
+        units.capture(a)
+        numpy_form.capture(b)
+        assert a.tobytes() == b.tobytes()
+        statuses.add(tuple(u.status for u in tb.robot.all_units))
+
+    bench.on_period = on_period
+    bench.run_until(int(0.3e9))
+    assert len(statuses) > 3  # the status words did change along the run
