@@ -25,6 +25,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bus import can_framing, cobs_framing, frame, fx2, golden, params  # noqa: E402
@@ -37,7 +39,9 @@ from bus.messages import REPLY_TYPES, REQUEST_TYPES, SPECS, MsgType  # noqa: E40
 
 def rate(fn: Callable[[], object], seconds: float) -> float:
     """Calls per second of ``fn``: the best of batches of 200 calls over about
-    ``seconds`` (the best batch is the least disturbed by other processes)."""
+    ``seconds`` (the best batch is the least disturbed by other processes), after one
+    call outside them (the compiled kernels it calls loaded)."""
+    fn()
     batch = 200
     best = float("inf")
     t_end = time.perf_counter() + seconds
@@ -55,6 +59,7 @@ def codec_rates(seconds: float) -> list[tuple[str, float]]:
     sp, sp_seq = golden.SETPOINTS, golden.SETPOINTS_SEQ
     tm, tm_seq = golden.TELEMETRY, golden.TELEMETRY_SEQ
     tm_image = SPECS[MsgType.TELEMETRY].image(tm)
+    tm_array = np.array(tm_image, np.uint16)
     sp_b = frame.encode(sp, sp_seq)
     tm_b = frame.encode(tm, tm_seq)
     req = frozenset(REQUEST_TYPES)
@@ -78,6 +83,11 @@ def codec_rates(seconds: float) -> list[tuple[str, float]]:
               seconds)),
         ("core TELEMETRY decode", rate(lambda: frame.decode(tm_b, rep), seconds)),
         ("core SETPOINTS decode", rate(lambda: frame.decode(sp_b, req), seconds)),
+        # the image paths the host, the FX2 and the gateways run (one compiled call each)
+        ("core TELEMETRY decode_image", rate(lambda: frame.decode_image(tm_b, rep), seconds)),
+        ("core SETPOINTS decode_image", rate(lambda: frame.decode_image(sp_b, req), seconds)),
+        ("core TELEMETRY encode_image (array)",
+         rate(lambda: frame.encode_image(MsgType.TELEMETRY, tm_seq, tm_array), seconds)),
         ("serial TELEMETRY encode+decode",
          rate(lambda: cobs_dec.feed(cobs.encode_image(MsgType.TELEMETRY, tm_seq, tm_image)[0]),
               seconds)),
