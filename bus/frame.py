@@ -186,7 +186,6 @@ def _type_tables() -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.boo
 
 
 _T_SIZE, _T_BLOCKS, _T_REPLY, _T_WORDS, _T_HEAD_AT, _T_UNIT = _type_tables()
-_NO_IMAGE = np.zeros(0, np.uint16)
 
 
 @nb.njit(cache=True)
