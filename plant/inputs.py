@@ -37,7 +37,19 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from plant.integrator import IN_N_IN, IN_N_OUT, IN_SUPPLY, rk4_advance_packed
+from plant.integrator import (
+    IN_N_IN,
+    IN_N_OUT,
+    IN_STEP,
+    IN_SUPPLY,
+    PK_STAGES,
+    PK_XB,
+    PK_XG,
+    PK_XV,
+    STATE_SIZE,
+    dense_output,
+    rk4_advance_packed,
+)
 from plant.walking_integrator import walking_rk4_packed
 
 #: The 12-bit valve port of one joint unit (regmap layout: 6 lines per muscle).
@@ -52,8 +64,8 @@ J_WIDTH = 7
 # Entries of a queued command.
 Q_T, Q_PORT = 0, 1
 # Fields of ``clock`` and ``fclock``.
-CK_T_NS, CK_STEPS, CK_SUPPLY_N, CK_DELAY_NS, CK_NEXT_DUE_NS = range(5)
-CK_WIDTH = 5
+CK_T_NS, CK_STEPS, CK_SUPPLY_N, CK_DELAY_NS, CK_NEXT_DUE_NS, CK_STEP_NS, CK_AHEAD_NS = range(7)
+CK_WIDTH = 7
 #: ``clock[CK_NEXT_DUE_NS]`` with nothing queued.
 NOTHING_DUE_NS = np.iinfo(np.int64).max
 FK_SUPPLY_GAUGE_PA, FK_ATM_PA = range(2)
@@ -170,11 +182,82 @@ def next_due_ns(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
 
 
 @nb.njit(cache=True)
-def _rk4(kind: int, x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
-         packed_c: np.ndarray) -> int:
+def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
+               clock: np.ndarray, t_end_ns: int) -> None:
+    """The state ``x`` from the plant's time to ``t_end_ns`` (not before it), with no
+    input changing in between (at ``t_end_ns`` one may: then it ends a step).
+
+    The walking plant's RK4 (:data:`KIND_WALKING`) integrates to ``t_end_ns``, a step
+    ending there. LucyPlant's (:data:`KIND_LUCY`) takes its steps on the 50 us grid and
+    ends one early only where an input changes (``clock[CK_NEXT_DUE_NS]``); at an
+    instant inside a step ``x`` is the step's continuous extension
+    (:func:`plant.integrator.dense_output`), and the step itself is taken whole, so
+    where the plant is looked at (a unit's ISR, a probe) changes none of its steps.
+    Inside a step ``clock[CK_STEP_NS]`` is the step's start (its state in
+    packed[PK_XG:]) and ``clock[CK_AHEAD_NS]`` its end (packed[PK_XB:], stages in
+    packed[PK_STAGES:]); on a step's end ``clock[CK_STEP_NS]`` is the plant's time.
+    The step starts again from ``x`` (as from a step's end) when ``x`` is not the state
+    last written here (someone set it) or when the step's end moved (an input queued
+    inside it)."""
+    t = clock[CK_T_NS]
+    if t_end_ns <= t:
+        return
     if kind == KIND_WALKING:
-        return walking_rk4_packed(x, t_ns, t_end_ns, packed, packed_c)  # type: ignore[no-any-return]
-    return rk4_advance_packed(x, t_ns, t_end_ns, packed, packed_c)  # type: ignore[no-any-return]
+        clock[CK_STEPS] += walking_rk4_packed(x, t, t_end_ns, packed, packed_c)
+        clock[CK_T_NS] = t_end_ns
+        clock[CK_STEP_NS] = t_end_ns
+        return
+    step_ns = int(packed[IN_STEP])
+    due = clock[CK_NEXT_DUE_NS]
+    xg = packed[PK_XG:PK_XB]
+    xb = packed[PK_XB:PK_XV]
+    xv = packed[PK_XV:PK_STAGES]
+    t0 = clock[CK_STEP_NS]
+    if t0 < t:  # inside a step: its end, unless x was set since the extension wrote it
+        for i in range(STATE_SIZE):
+            if x[i] != xv[i]:
+                t0 = t
+                break
+        if t0 < t:
+            t1 = min((t0 // step_ns + 1) * step_ns, due)
+            if clock[CK_AHEAD_NS] != t1:
+                xb[:] = xg
+                clock[CK_STEPS] += rk4_advance_packed(xb, t0, t1, packed, packed_c)
+                clock[CK_AHEAD_NS] = t1
+            if t_end_ns < t1:
+                dense_output(xg, packed[PK_STAGES:], (t1 - t0) * 1e-9,
+                             (t_end_ns - t0) / (t1 - t0), x)
+                xv[:] = x
+                clock[CK_T_NS] = t_end_ns
+                return
+            x[:] = xb
+            t = t1
+    # on a step's end: whole steps up to the last step end at or before t_end_ns
+    t_last = t_end_ns if t_end_ns == due else (t_end_ns // step_ns) * step_ns
+    if t_last > t:
+        clock[CK_STEPS] += rk4_advance_packed(x, t, t_last, packed, packed_c)
+        t = t_last
+    clock[CK_STEP_NS] = t
+    if t_end_ns > t:  # into the next step: taken whole, x its extension at t_end_ns
+        t1 = min((t // step_ns + 1) * step_ns, due)
+        xg[:] = x
+        xb[:] = x
+        clock[CK_STEPS] += rk4_advance_packed(xb, t, t1, packed, packed_c)
+        clock[CK_AHEAD_NS] = t1
+        dense_output(xg, packed[PK_STAGES:], (t1 - t) * 1e-9, (t_end_ns - t) / (t1 - t), x)
+        xv[:] = x
+    clock[CK_T_NS] = t_end_ns
+
+
+@nb.njit(cache=True)
+def _apply_due(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
+               supply_gauge: np.ndarray, clock: np.ndarray, fclock: np.ndarray,
+               packed: np.ndarray) -> None:
+    """:func:`apply_due`; an input due inside a step (queued for the plant's time when
+    that lies inside one) ends the step there: the state now starts the next."""
+    if clock[CK_NEXT_DUE_NS] <= clock[CK_T_NS]:
+        clock[CK_STEP_NS] = clock[CK_T_NS]
+        apply_due(joints, queue, supply_t, supply_gauge, clock, fclock, packed)
 
 
 #: What :func:`advance_quiet` did.
@@ -189,11 +272,9 @@ def advance_quiet(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.nda
     (:data:`QUIET_DONE`; :data:`QUIET_DUE`: inputs are due at ``t_end_ns``, the caller
     applies them, :func:`apply_due`); :data:`QUIET_NOT`, with nothing done, otherwise
     (the caller runs :func:`advance`). The same steps as :func:`advance`'s."""
-    t = clock[CK_T_NS]
-    if not t < t_end_ns <= clock[CK_NEXT_DUE_NS]:
+    if not clock[CK_T_NS] < t_end_ns <= clock[CK_NEXT_DUE_NS]:
         return QUIET_NOT
-    clock[CK_STEPS] += _rk4(kind, x, t, t_end_ns, packed, packed_c)
-    clock[CK_T_NS] = t_end_ns
+    _integrate(kind, x, packed, packed_c, clock, t_end_ns)
     return QUIET_DUE if t_end_ns == clock[CK_NEXT_DUE_NS] else QUIET_DONE
 
 
@@ -203,17 +284,15 @@ def advance(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
             supply_gauge: np.ndarray, clock: np.ndarray, fclock: np.ndarray,
             t_end_ns: int) -> bool:
     """Integrate the state ``x`` to ``t_end_ns`` with the plant's RK4 (``kind``),
-    applying every input change exactly at its instant (the RK4 splits there).
-    False, with nothing done, when ``t_end_ns`` lies before the plant's time."""
+    applying every input change exactly at its instant (a step ends there;
+    :func:`_integrate`). False, with nothing done, when ``t_end_ns`` lies before the
+    plant's time."""
     if t_end_ns < clock[CK_T_NS]:
         return False
     while True:
-        apply_due(joints, queue, supply_t, supply_gauge, clock, fclock, packed)
+        _apply_due(joints, queue, supply_t, supply_gauge, clock, fclock, packed)
         t_next = min(t_end_ns, clock[CK_NEXT_DUE_NS])  # kept by command and apply_due
-        t = clock[CK_T_NS]
-        if t_next > t:
-            clock[CK_STEPS] += _rk4(kind, x, t, t_next, packed, packed_c)
-            clock[CK_T_NS] = t_next
+        _integrate(kind, x, packed, packed_c, clock, t_next)
         if t_next >= t_end_ns:
-            apply_due(joints, queue, supply_t, supply_gauge, clock, fclock, packed)
+            _apply_due(joints, queue, supply_t, supply_gauge, clock, fclock, packed)
             return True

@@ -331,7 +331,14 @@ PK_RW = PK_D + N_Q * N_Q  # B^T tau - C w - G, then w_dot
 PK_BIAS = PK_RW + N_Q
 PK_GRAV = PK_BIAS + N_Q
 PK_LN = PK_GRAV + N_Q
-PACKED_SIZE = PK_LN + LN_CACHE_SIZE
+# The RK4's continuous extension (plant.inputs.advance): the state at the start of the
+# step the plant's time lies in, its end, the state last written by the extension, and
+# the step's four stages (every integrating call leaves its last step's there).
+PK_XG = PK_LN + LN_CACHE_SIZE
+PK_XB = PK_XG + STATE_SIZE
+PK_XV = PK_XB + STATE_SIZE
+PK_STAGES = PK_XV + STATE_SIZE
+PACKED_SIZE = PK_STAGES + 4 * STATE_SIZE
 PKC_M = 0
 PKC_KG = N_Q * N_Q
 PACKED_COMPLEX_SIZE = PKC_KG + N_Q
@@ -436,7 +443,8 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
     rw = packed[PK_RW:PK_BIAS]
     bias = packed[PK_BIAS:PK_GRAV]
     grav = packed[PK_GRAV:PK_LN]
-    ln_cache = packed[PK_LN:PACKED_SIZE]
+    ln_cache = packed[PK_LN:PK_XG]
+    stages = packed[PK_STAGES:PACKED_SIZE]
     steps = 0
     t = t_ns
     while evaluate or t < t_end_ns:
@@ -492,12 +500,15 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
             if evaluate:
                 return 0
             wgt = _WEIGHT[stage]
+            rec = stage * STATE_SIZE
             if stage == 0:
                 for i in range(STATE_SIZE):
                     acc[i] = wgt * k[i]
+                    stages[i] = k[i]
             else:
                 for i in range(STATE_SIZE):
                     acc[i] += wgt * k[i]
+                    stages[rec + i] = k[i]
         for i in range(STATE_SIZE):
             x[i] += h * acc[i]
         t = t_next
@@ -513,6 +524,33 @@ def rk4_advance_packed(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarr
     if t_end_ns <= t_ns:
         return 0
     return rk4_advance(x, t_ns, t_end_ns, packed, packed_c, x)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def dense_output(xg: np.ndarray, stages: np.ndarray, h: float, theta: float,
+                 out: np.ndarray) -> None:
+    """The state a fraction ``theta`` (0 < theta < 1) into the RK4 step of ``h`` s from
+    ``xg`` whose stages are ``stages`` (4 x :data:`STATE_SIZE`, flat: the step's
+    k1..k4, as :func:`rk4_advance` leaves them in packed[PK_STAGES:]) into ``out``:
+    classic RK4's continuous extension of order 3 (Hairer, Norsett & Wanner, Solving
+    ODEs I, II.6),
+
+        x(t0 + theta h) = x0 + h (b1 k1 + b2 k2 + b3 k3 + b4 k4),
+        b1 = theta - 3 theta^2/2 + 2 theta^3/3,  b2 = b3 = theta^2 - 2 theta^3/3,
+        b4 = -theta^2/2 + 2 theta^3/3,
+
+    which is the step's own end at theta = 1 (the weights 1/6, 1/3, 1/3, 1/6) and, being
+    linear in the stages, keeps every linear invariant the step keeps (a muscle's air
+    mass against the air it drew and let out)."""
+    t2 = theta * theta
+    t3 = t2 * theta
+    b1 = h * (theta - 1.5 * t2 + t3 * (2.0 / 3.0))
+    b23 = h * (t2 - t3 * (2.0 / 3.0))
+    b4 = h * (t3 * (2.0 / 3.0) - 0.5 * t2)
+    n = out.shape[0]
+    for i in range(n):
+        out[i] = xg[i] + (b1 * stages[i] + b23 * (stages[n + i] + stages[2 * n + i])
+                          + b4 * stages[3 * n + i])
 
 
 @nb.njit(cache=True, error_model="numpy")

@@ -4,8 +4,11 @@ The plant holds the 12 mechanical and 24 pneumatic states (plus the supply /
 exhaust mass integrals, in total and per muscle, see :mod:`plant.integrator`),
 the 72 valves with their command delay line, and the supply pressure. It
 advances in integer nanoseconds: :meth:`LucyPlant.advance_to` integrates with
-RK4 on the 50 us grid and splits exactly at every instant where a valve's delayed command takes
-effect or the supply changes.
+RK4 on the 50 us grid and ends a step early exactly at every instant where a valve's
+delayed command takes effect or the supply changes; at an instant inside a step its
+state is the step's continuous extension (order 3), the step itself taken whole, so
+looking at the plant (a unit's ISR, a probe) changes none of its steps
+(:func:`plant.inputs.advance`).
 
 Valve commands use each joint unit's 12-bit port: bits 0-1 the inlets of
 muscle 1, bits 2-5 its outlets, bits 6-7 and 8-11 the same for muscle 2
@@ -27,6 +30,7 @@ from lucy_hil.errors import ParameterError
 from plant.inputs import (
     CK_DELAY_NS,
     CK_NEXT_DUE_NS,
+    CK_STEP_NS,
     CK_STEPS,
     CK_SUPPLY_N,
     CK_T_NS,
@@ -247,10 +251,19 @@ class LucyPlant:
     @t_ns.setter
     def t_ns(self, value: int) -> None:
         self._clock[CK_T_NS] = value
+        self._rebase()
+
+    def _rebase(self) -> None:
+        """The state now starts the next RK4 step (:func:`plant.inputs.advance`): what
+        changes the right-hand side between two of its steps (the stand, a valve fault, a
+        new state) calls it, so the step the plant's time may lie in is not finished with
+        the old one."""
+        self._clock[CK_STEP_NS] = self._clock[CK_T_NS]
 
     @property
     def steps(self) -> int:
-        """RK4 steps taken so far (a step split at an input change counts twice)."""
+        """RK4 steps computed so far (a step an input change ends early counts as one,
+        and a step computed again because an input was queued inside it, twice)."""
         return int(self._clock[CK_STEPS])
 
     @steps.setter
@@ -287,6 +300,7 @@ class LucyPlant:
         if np.any(pn.atmosphere_pa + pressures <= 0):
             raise ParameterError("absolute muscle pressure must be > 0")
         q = self.mechanics.absolute_from_joint_angles(joint)
+        self._rebase()
         self.x[:] = 0.0
         self.x[IX_Q] = q
         if joint_rates_rad_s is not None:
@@ -350,6 +364,7 @@ class LucyPlant:
 
     def set_valve_faults(self, joint: int, stuck_open: int = 0, stuck_closed: int = 0) -> None:
         """Fault injection: port bits of ``joint`` stuck open / closed, from now on."""
+        self._rebase()
         self._joints[joint, J_OPEN] = stuck_open & PORT_MASK
         self._joints[joint, J_CLOSED] = stuck_closed & PORT_MASK
         self._apply_port(joint, int(self._joints[joint, J_PORT]))
@@ -504,10 +519,11 @@ class LucyPlant:
                      joint_rates_rad_s: NDArray[np.float64]) -> None:
         """Set pose, pressures and rates (:meth:`reset`) and hold the mechanism there."""
         self.reset(joint_angles_rad, gauge_pressures_pa, joint_rates_rad_s)
-        self._flags[1] = 1.0
+        self._flags[1] = 1.0  # reset() started the step
 
     def release(self) -> None:
         """The stand lets go: the mechanism moves from now on."""
+        self._rebase()
         self._flags[1] = 0.0
 
     @property
