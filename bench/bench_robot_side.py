@@ -177,8 +177,9 @@ def main() -> None:
     grid = t_end // replay.robot.plant._step_ns  # type: ignore[attr-defined]
     print(f"the plant's RK4 alone, on CPU time: {floor / sim_s * 1e3:.0f} ms per simulated s "
           f"for this run's {steps / sim_s:.0f} steps per s (at most {sim_s / floor:.1f}x real "
-          f"time); on the 50 us grid alone ({grid / sim_s:.0f} steps per s, no step split "
-          f"at an ISR's instant): {floor * grid / steps / sim_s * 1e3:.0f} ms (at most "
+          f"time; the steps beyond the grid's end early at a valve change); on the 50 us "
+          f"grid alone ({grid / sim_s:.0f} steps per s, no valve change off the grid): "
+          f"{floor * grid / steps / sim_s * 1e3:.0f} ms (at most "
           f"{sim_s * steps / (floor * grid):.1f}x)")
     meter = Meter()
     with instrumented(meter):

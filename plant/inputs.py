@@ -5,7 +5,9 @@ follow their commands after a fixed delay; the RK4 splits exactly there).
 :class:`plant.plant.LucyPlant` (and the walking plant built on it) keeps its
 inputs in the arrays below, and :func:`advance` is its ``advance_to``: one
 compiled call integrates with RK4 on the 50 us grid up to an instant, applying
-every delayed valve command and supply step exactly at its time on the way. The
+every delayed valve command and supply step exactly at its time on the way (a
+step ends there); LucyPlant's state at an instant inside a step is the step's
+continuous extension, the step itself taken whole (:func:`_integrate`). The
 robot core (:mod:`hil_tests.core`) runs the joint units' ISRs and this plant in
 one compiled span with the same kernels, so both paths run one implementation.
 
@@ -20,11 +22,12 @@ Arrays (``int64`` unless said):
   the ones queued for it: the order they were given);
 * ``supply_t`` / ``supply_gauge`` (``float64``): the queued supply steps'
   instants (ns) and gauge pressures (Pa), in time order;
-* ``clock``: the plant's time (ns), the RK4 steps taken, the supply steps
+* ``clock``: the plant's time (ns), the RK4 steps computed, the supply steps
   queued, the valve delay (ns), the first instant an input changes (ns; kept by
   the kernels here and the plant's ``set_supply_pressure``: the plant's Python
-  fast path reads it); ``fclock`` (``float64``): the supply gauge pressure in
-  force and the atmosphere (Pa).
+  fast path reads it), the start of the RK4 step the plant's time lies in and
+  that step's end (:func:`_integrate`); ``fclock`` (``float64``): the supply gauge
+  pressure in force and the atmosphere (Pa).
 
 Only one joint's columns change when its command takes effect, so the joints'
 queues are independent: their order among each other at one instant does not
