@@ -224,10 +224,10 @@ class Endpoint:
             ack: int | None = None
             status: Sequence[int] = ()
             if mtype & REPLY_BIT:
-                ack = int(image[0])
+                word = image.item
+                ack = word(0)
                 if mtype == MsgType.TELEMETRY and self.role == "host":
-                    words = image.tolist()
-                    status = [words[i] >> 8 for i in _TELEMETRY_HEADS]
+                    status = [word(i) >> 8 for i in _TELEMETRY_HEADS]
             if self._admit(seq, mtype, ack, status):
                 out.append(ImageFrame(seq, mtype, image, t_ns))
         return out

@@ -118,8 +118,7 @@ def encode_image(mtype: MsgType, seq: int, image: Sequence[int] | NDArray[np.uin
         if image.dtype != np.uint16 or image.shape != (lay.image_words,):
             raise ValueError(f"{MsgType(mtype).name}: a word image is {lay.image_words} uint16 "
                              f"words, got {image.dtype} {image.shape}")
-        out = _encode_kernel(params.PROTOCOL_VERSION, int(mtype), seq & 0xFFFF, lay.n, image,
-                             CRC16_TABLE)
+        out = _encode_kernel(int(mtype), seq & 0xFFFF, lay.n, image)
         if len(out):
             return out.tobytes()
         body = HEADER.pack(params.PROTOCOL_VERSION, int(mtype), seq & 0xFFFF, int(image[0]),
@@ -186,17 +185,21 @@ def _type_tables() -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.boo
 
 
 _T_SIZE, _T_BLOCKS, _T_REPLY, _T_WORDS, _T_HEAD_AT, _T_UNIT = _type_tables()
+_MAJOR = params.PROTOCOL_MAJOR
+_VERSION = params.PROTOCOL_VERSION
 
 
 @nb.njit(cache=True)
-def _frame_kernel(buf: bytes, accept: NDArray[np.bool_], size: NDArray[np.int64],
-                  blocks: NDArray[np.int64], reply: NDArray[np.bool_], words: NDArray[np.int64],
-                  head_at: NDArray[np.int64], unit: NDArray[np.int64], table: NDArray[np.int64],
-                  major: int) -> tuple[int, np.int64, NDArray[np.uint16]]:
+def _frame_kernel(buf: bytes, accept: NDArray[np.bool_]) -> tuple[int, np.int64,
+                                                                  NDArray[np.uint16]]:
     """The receive checks of frame ``buf`` in their order: ``(_OK, seq, image)`` (the
     word image :func:`decode_image` returns) or ``(_E_*, detail, empty)``, the detail
     the failing block's index for ``_E_UNIT``. ``accept[t]``: type ``t`` is received
-    here; the other tables are :func:`_type_tables`'."""
+    here; the tables are :func:`_type_tables`' and crcmod's, compiled in as constants
+    (two arguments: a compiled call costs per argument, and this runs twice a period;
+    a change of the layouts recompiles it, :mod:`lucy_hil.kernel_cache`)."""
+    size, blocks, reply, words = _T_SIZE, _T_BLOCKS, _T_REPLY, _T_WORDS
+    head_at, unit, table, major = _T_HEAD_AT, _T_UNIT, CRC16_TABLE, _MAJOR
     n = len(buf)
     if n < HEADER_BYTES + CRC_BYTES:
         return _E_SHORT, np.int64(0), np.zeros(0, np.uint16)
@@ -235,11 +238,13 @@ def _frame_kernel(buf: bytes, accept: NDArray[np.bool_], size: NDArray[np.int64]
 
 
 @nb.njit(cache=True)
-def _encode_kernel(version: int, mtype: int, seq: int, n_blocks: int,
-                   image: NDArray[np.uint16], table: NDArray[np.int64]) -> NDArray[np.uint8]:
+def _encode_kernel(mtype: int, seq: int, n_blocks: int,
+                   image: NDArray[np.uint16]) -> NDArray[np.uint8]:
     """The frame of a uint16 word image (:func:`encode_image`'s array form): the header,
     the words after ``ack, flags`` little-endian, the CRC big-endian; empty when the
-    flags do not fit their byte (the caller raises)."""
+    flags do not fit their byte (the caller raises). The protocol version and the CRC
+    table are compiled in (as :func:`_frame_kernel`'s tables)."""
+    version, table = _VERSION, CRC16_TABLE
     if image[1] > 0xFF:
         return np.zeros(0, np.uint8)
     w = image.shape[0]
@@ -280,9 +285,7 @@ def _checked(data: bytes, accept: Collection[int]) -> tuple[int, NDArray[np.uint
     """The receive checks of a frame (module doc), in their order, one compiled call:
     ``(seq, image)`` (:func:`decode_image`'s), or the BusProtocolError naming the first
     check that failed."""
-    code, raw, image = _frame_kernel(bytes(data), _accept_mask(accept), _T_SIZE, _T_BLOCKS,
-                                     _T_REPLY, _T_WORDS, _T_HEAD_AT, _T_UNIT, CRC16_TABLE,
-                                     params.PROTOCOL_MAJOR)
+    code, raw, image = _frame_kernel(bytes(data), _accept_mask(accept))
     detail = int(raw)  # the sequence number, or the block a unit error names
     if code == _OK:
         return detail, image

@@ -202,6 +202,10 @@ class RobotCore:
         self.sensor = sensor if sensor is not None and sensor_supported(plant) else None
         self._sensor_args = self._sensor_arrays(plant, self.sensor)
         self._out = np.zeros(2, dtype=np.int64)
+        self._args_inputs: tuple[Any, ...] | None = None
+        self._args_x = self._args_packed = np.zeros(0)
+        self._args: tuple[Any, ...] = ()
+        self._bind_args()
         #: Spans run (statistics).
         self.spans = 0
         self._handle: EventHandle | None = None
@@ -220,6 +224,17 @@ class RobotCore:
         stance, com_map, masses_inertias, k = plant.ground_arrays()
         mode = SENSOR_STANCE if stance else SENSOR_SUSPENDED
         return (mode, *sensor.arrays(), com_map, masses_inertias, k, np.zeros(STATE_SIZE))
+
+    def _bind_args(self) -> tuple[Any, ...]:
+        """:func:`span`'s arguments after ``inclusive`` (built again when the plant
+        rebinds an array: its input arrays when a queue grows)."""
+        plant = self.plant
+        self._args_inputs = plant._inputs
+        self._args_x = plant.x
+        self._args_packed = plant._packed
+        self._args = (*self._rows, self._pinmap, plant._rk4_kind, plant.x, plant._packed,
+                      plant._packed_c, *plant._inputs, *self._sensor_args, self._out)
+        return self._args
 
     def _rearm(self) -> None:
         """The event at the earliest unit's next ISR (replacing the one pending)."""
@@ -241,14 +256,12 @@ class RobotCore:
         else:
             inclusive = prio >= PRIO_UNIT_ISR
         plant, out, sensor = self.plant, self._out, self.sensor
-        s, mem, clk, hw, noise, faults = self._rows
-        pinmap, kind, sensor_args = self._pinmap, plant._rk4_kind, self._sensor_args
         if sensor is not None:
             sensor.sync_faults()
         while True:
-            status = span(  # type: ignore[call-arg]
-                limit, inclusive, s, mem, clk, hw, noise, faults, pinmap, kind, plant.x,
-                plant._packed, plant._packed_c, *plant._inputs, *sensor_args, out)
+            args = (self._args if plant._inputs is self._args_inputs and plant.x is self._args_x
+                    and plant._packed is self._args_packed else self._bind_args())
+            status = span(limit, inclusive, *args)  # type: ignore[call-arg]
             self.spans += 1
             if status == SPAN_DONE:
                 break
