@@ -45,6 +45,7 @@ from plant.integrator import (
     IN_N_OUT,
     IN_STEP,
     IN_SUPPLY,
+    PK_KA,
     PK_STAGES,
     PK_XB,
     PK_XG,
@@ -197,8 +198,9 @@ def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarra
     (:func:`plant.integrator.dense_output`), and the step itself is taken whole, so
     where the plant is looked at (a unit's ISR, a probe) changes none of its steps.
     Inside a step ``clock[CK_STEP_NS]`` is the step's start (its state in
-    packed[PK_XG:]) and ``clock[CK_AHEAD_NS]`` its end (packed[PK_XB:], stages in
-    packed[PK_STAGES:]); on a step's end ``clock[CK_STEP_NS]`` is the plant's time.
+    packed[PK_XG:]) and ``clock[CK_AHEAD_NS]`` its end (packed[PK_XB:], its stages
+    copied to packed[PK_KA:], out of reach of any other RK4 call on this vector); on a
+    step's end ``clock[CK_STEP_NS]`` is the plant's time.
     The step starts again from ``x`` (as from a step's end) when ``x`` is not the state
     last written here (someone set it) or when the step's end moved (an input queued
     inside it)."""
@@ -214,7 +216,8 @@ def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarra
     due = clock[CK_NEXT_DUE_NS]
     xg = packed[PK_XG:PK_XB]
     xb = packed[PK_XB:PK_XV]
-    xv = packed[PK_XV:PK_STAGES]
+    xv = packed[PK_XV:PK_KA]
+    ka = packed[PK_KA:PK_STAGES]
     t0 = clock[CK_STEP_NS]
     if t0 < t:  # inside a step: its end, unless x was set since the extension wrote it
         for i in range(STATE_SIZE):
@@ -226,10 +229,10 @@ def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarra
             if clock[CK_AHEAD_NS] != t1:
                 xb[:] = xg
                 clock[CK_STEPS] += rk4_advance_packed(xb, t0, t1, packed, packed_c)
+                ka[:] = packed[PK_STAGES:]
                 clock[CK_AHEAD_NS] = t1
             if t_end_ns < t1:
-                dense_output(xg, packed[PK_STAGES:], (t1 - t0) * 1e-9,
-                             (t_end_ns - t0) / (t1 - t0), x)
+                dense_output(xg, ka, (t1 - t0) * 1e-9, (t_end_ns - t0) / (t1 - t0), x)
                 xv[:] = x
                 clock[CK_T_NS] = t_end_ns
                 return
@@ -246,8 +249,9 @@ def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarra
         xg[:] = x
         xb[:] = x
         clock[CK_STEPS] += rk4_advance_packed(xb, t, t1, packed, packed_c)
+        ka[:] = packed[PK_STAGES:]
         clock[CK_AHEAD_NS] = t1
-        dense_output(xg, packed[PK_STAGES:], (t1 - t) * 1e-9, (t_end_ns - t) / (t1 - t), x)
+        dense_output(xg, ka, (t1 - t) * 1e-9, (t_end_ns - t) / (t1 - t), x)
         xv[:] = x
     clock[CK_T_NS] = t_end_ns
 

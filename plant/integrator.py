@@ -332,12 +332,13 @@ PK_BIAS = PK_RW + N_Q
 PK_GRAV = PK_BIAS + N_Q
 PK_LN = PK_GRAV + N_Q
 # The RK4's continuous extension (plant.inputs.advance): the state at the start of the
-# step the plant's time lies in, its end, the state last written by the extension, and
-# the step's four stages (every integrating call leaves its last step's there).
+# step the plant's time lies in, its end, the state last written by the extension, that
+# step's four stages; then scratch: the stages of the last step any call took.
 PK_XG = PK_LN + LN_CACHE_SIZE
 PK_XB = PK_XG + STATE_SIZE
 PK_XV = PK_XB + STATE_SIZE
-PK_STAGES = PK_XV + STATE_SIZE
+PK_KA = PK_XV + STATE_SIZE
+PK_STAGES = PK_KA + 4 * STATE_SIZE
 PACKED_SIZE = PK_STAGES + 4 * STATE_SIZE
 PKC_M = 0
 PKC_KG = N_Q * N_Q

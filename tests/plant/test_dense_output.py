@@ -160,3 +160,23 @@ def test_a_state_set_inside_a_step_starts_a_step_of_its_own() -> None:
     finished.advance_to(5_031_000)
     finished.advance_to(6_000_000)
     assert not np.allclose(finished.x[IX_W], plant.x[IX_W], rtol=0, atol=1e-3)
+
+
+def test_another_rk4_call_on_the_plants_vectors_leaves_its_step_alone() -> None:
+    """A step taken elsewhere on the plant's packed vectors (a benchmark's, a test's)
+    between two looks inside one step changes nothing of the plant's."""
+    def run(meddle: bool) -> np.ndarray:
+        plant = _plant()
+        for j in range(6):
+            plant.command_valves(0, j, 0b000011 << (6 * (j % 2)))
+        plant.advance_to(3_000_000)
+        plant.advance_to(3_012_345)  # inside a step: the step taken, its stages kept
+        if meddle:
+            other = plant.x + 0.01
+            rk4_advance_packed(other, 0, 50_000, plant._packed, plant._packed_c)
+        plant.advance_to(3_031_000)  # the same step's extension again
+        seen = plant.x.copy()
+        plant.advance_to(4_000_000)
+        return np.concatenate([seen, plant.x])
+
+    assert np.array_equal(run(False), run(True))
