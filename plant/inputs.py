@@ -6,7 +6,7 @@ follow their commands after a fixed delay; the RK4 splits exactly there).
 inputs in the arrays below, and :func:`advance` is its ``advance_to``: one
 compiled call integrates with RK4 on the 50 us grid up to an instant, applying
 every delayed valve command and supply step exactly at its time on the way (a
-step ends there); LucyPlant's state at an instant inside a step is the step's
+step ends there); the plant's state at an instant inside a step is the step's
 continuous extension, the step itself taken whole (:func:`_integrate`). The
 robot core (:mod:`hil_tests.core`) runs the joint units' ISRs and this plant in
 one compiled span with the same kernels, so both paths run one implementation.
@@ -50,11 +50,19 @@ from plant.integrator import (
     PK_XB,
     PK_XG,
     PK_XV,
-    STATE_SIZE,
     dense_output,
     rk4_advance_packed,
 )
-from plant.walking_integrator import walking_rk4_packed
+from plant.walking_integrator import (
+    WP_KA,
+    WP_STAGES,
+    WP_XB,
+    WP_XG,
+    WP_XV,
+    note_fall,
+    walking_rk4,
+    walking_rk4_packed,
+)
 
 #: The 12-bit valve port of one joint unit (regmap layout: 6 lines per muscle).
 PORT_MASK = 0xFFF
@@ -186,41 +194,57 @@ def next_due_ns(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
 
 
 @nb.njit(cache=True)
+def _dense_offsets(kind: int) -> tuple[int, int, int, int, int]:
+    """Where the plant's packed vector (``kind``'s) keeps the continuous extension: the
+    step's start, end, the state last written, its stages, the stages of any last step."""
+    if kind == KIND_WALKING:
+        return WP_XG, WP_XB, WP_XV, WP_KA, WP_STAGES
+    return PK_XG, PK_XB, PK_XV, PK_KA, PK_STAGES
+
+
+@nb.njit(cache=True)
+def _rk4(kind: int, x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
+         packed_c: np.ndarray, ahead: bool) -> int:
+    """The plant's RK4 (``kind``) from ``t_ns`` to ``t_end_ns``; ``ahead``: a step taken
+    before the plant reaches its end (the walking plant's fall check waits for it)."""
+    if kind == KIND_WALKING:
+        return walking_rk4(x, t_ns, t_end_ns, packed, packed_c, not ahead)  # type: ignore[no-any-return]
+    return rk4_advance_packed(x, t_ns, t_end_ns, packed, packed_c)  # type: ignore[no-any-return]
+
+
+@nb.njit(cache=True)
 def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray,
                clock: np.ndarray, t_end_ns: int) -> None:
     """The state ``x`` from the plant's time to ``t_end_ns`` (not before it), with no
     input changing in between (at ``t_end_ns`` one may: then it ends a step).
 
-    The walking plant's RK4 (:data:`KIND_WALKING`) integrates to ``t_end_ns``, a step
-    ending there. LucyPlant's (:data:`KIND_LUCY`) takes its steps on the 50 us grid and
-    ends one early only where an input changes (``clock[CK_NEXT_DUE_NS]``); at an
-    instant inside a step ``x`` is the step's continuous extension
-    (:func:`plant.integrator.dense_output`), and the step itself is taken whole, so
-    where the plant is looked at (a unit's ISR, a probe) changes none of its steps.
-    Inside a step ``clock[CK_STEP_NS]`` is the step's start (its state in
-    packed[PK_XG:]) and ``clock[CK_AHEAD_NS]`` its end (packed[PK_XB:], its stages
-    copied to packed[PK_KA:], out of reach of any other RK4 call on this vector); on a
-    step's end ``clock[CK_STEP_NS]`` is the plant's time.
-    The step starts again from ``x`` (as from a step's end) when ``x`` is not the state
-    last written here (someone set it) or when the step's end moved (an input queued
-    inside it)."""
+    The plant's RK4 takes its steps on the 50 us grid and ends one early only where an
+    input changes (``clock[CK_NEXT_DUE_NS]``); at an instant inside a step ``x`` is the
+    step's continuous extension (:func:`plant.integrator.dense_output`), and the step
+    itself is taken whole, so where the plant is looked at (a unit's ISR, a probe)
+    changes none of its steps. Inside a step ``clock[CK_STEP_NS]`` is the step's start
+    (its state in the packed vector's XG block, :func:`_dense_offsets`) and
+    ``clock[CK_AHEAD_NS]`` its end (XB; its stages copied to KA, out of reach of any
+    other RK4 call on this vector); on a step's end ``clock[CK_STEP_NS]`` is the plant's
+    time. The step starts again from ``x`` (as from a step's end) when ``x`` is not the
+    state last written here (someone set it) or when the step's end moved (an input
+    queued inside it). The walking plant's fall check runs at each step's end as the
+    plant reaches it."""
     t = clock[CK_T_NS]
     if t_end_ns <= t:
         return
-    if kind == KIND_WALKING:
-        clock[CK_STEPS] += walking_rk4_packed(x, t, t_end_ns, packed, packed_c)
-        clock[CK_T_NS] = t_end_ns
-        clock[CK_STEP_NS] = t_end_ns
-        return
+    n = x.shape[0]
+    o_xg, o_xb, o_xv, o_ka, o_st = _dense_offsets(kind)
+    xg = packed[o_xg:o_xg + n]
+    xb = packed[o_xb:o_xb + n]
+    xv = packed[o_xv:o_xv + n]
+    ka = packed[o_ka:o_ka + 4 * n]
+    st = packed[o_st:o_st + 4 * n]
     step_ns = int(packed[IN_STEP])
     due = clock[CK_NEXT_DUE_NS]
-    xg = packed[PK_XG:PK_XB]
-    xb = packed[PK_XB:PK_XV]
-    xv = packed[PK_XV:PK_KA]
-    ka = packed[PK_KA:PK_STAGES]
     t0 = clock[CK_STEP_NS]
     if t0 < t:  # inside a step: its end, unless x was set since the extension wrote it
-        for i in range(STATE_SIZE):
+        for i in range(n):
             if x[i] != xv[i]:
                 t0 = t
                 break
@@ -228,8 +252,8 @@ def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarra
             t1 = min((t0 // step_ns + 1) * step_ns, due)
             if clock[CK_AHEAD_NS] != t1:
                 xb[:] = xg
-                clock[CK_STEPS] += rk4_advance_packed(xb, t0, t1, packed, packed_c)
-                ka[:] = packed[PK_STAGES:]
+                clock[CK_STEPS] += _rk4(kind, xb, t0, t1, packed, packed_c, True)
+                ka[:] = st
                 clock[CK_AHEAD_NS] = t1
             if t_end_ns < t1:
                 dense_output(xg, ka, (t1 - t0) * 1e-9, (t_end_ns - t0) / (t1 - t0), x)
@@ -238,18 +262,20 @@ def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarra
                 return
             x[:] = xb
             t = t1
+            if kind == KIND_WALKING:
+                note_fall(x, packed, t)
     # on a step's end: whole steps up to the last step end at or before t_end_ns
     t_last = t_end_ns if t_end_ns == due else (t_end_ns // step_ns) * step_ns
     if t_last > t:
-        clock[CK_STEPS] += rk4_advance_packed(x, t, t_last, packed, packed_c)
+        clock[CK_STEPS] += _rk4(kind, x, t, t_last, packed, packed_c, False)
         t = t_last
     clock[CK_STEP_NS] = t
     if t_end_ns > t:  # into the next step: taken whole, x its extension at t_end_ns
         t1 = min((t // step_ns + 1) * step_ns, due)
         xg[:] = x
         xb[:] = x
-        clock[CK_STEPS] += rk4_advance_packed(xb, t, t1, packed, packed_c)
-        ka[:] = packed[PK_STAGES:]
+        clock[CK_STEPS] += _rk4(kind, xb, t, t1, packed, packed_c, True)
+        ka[:] = st
         clock[CK_AHEAD_NS] = t1
         dense_output(xg, ka, (t1 - t) * 1e-9, (t_end_ns - t) / (t1 - t), x)
         xv[:] = x

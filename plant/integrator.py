@@ -331,15 +331,19 @@ PK_RW = PK_D + N_Q * N_Q  # B^T tau - C w - G, then w_dot
 PK_BIAS = PK_RW + N_Q
 PK_GRAV = PK_BIAS + N_Q
 PK_LN = PK_GRAV + N_Q
-# The RK4's continuous extension (plant.inputs.advance): the state at the start of the
-# step the plant's time lies in, its end, the state last written by the extension, that
-# step's four stages; then scratch: the stages of the last step any call took.
-PK_XG = PK_LN + LN_CACHE_SIZE
-PK_XB = PK_XG + STATE_SIZE
-PK_XV = PK_XB + STATE_SIZE
-PK_KA = PK_XV + STATE_SIZE
-PK_STAGES = PK_KA + 4 * STATE_SIZE
-PACKED_SIZE = PK_STAGES + 4 * STATE_SIZE
+
+
+def dense_blocks(start: int, n: int) -> tuple[int, int, int, int, int, int]:
+    """Where a packed vector keeps the RK4's continuous extension (plant.inputs.advance)
+    for a state of ``n`` values, from ``start``: the state at the start of the step the
+    plant's time lies in (XG), its end (XB), the state last written by the extension
+    (XV), that step's four stages (KA); then scratch, the stages of the last step any
+    call took (STAGES); and the vector's end."""
+    return start, start + n, start + 2 * n, start + 3 * n, start + 7 * n, start + 11 * n
+
+
+PK_XG, PK_XB, PK_XV, PK_KA, PK_STAGES, PACKED_SIZE = dense_blocks(PK_LN + LN_CACHE_SIZE,
+                                                                  STATE_SIZE)
 PKC_M = 0
 PKC_KG = N_Q * N_Q
 PACKED_COMPLEX_SIZE = PKC_KG + N_Q
@@ -531,8 +535,9 @@ def rk4_advance_packed(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarr
 def dense_output(xg: np.ndarray, stages: np.ndarray, h: float, theta: float,
                  out: np.ndarray) -> None:
     """The state a fraction ``theta`` (0 < theta < 1) into the RK4 step of ``h`` s from
-    ``xg`` whose stages are ``stages`` (4 x :data:`STATE_SIZE`, flat: the step's
-    k1..k4, as :func:`rk4_advance` leaves them in packed[PK_STAGES:]) into ``out``:
+    ``xg`` whose stages are ``stages`` (4 x the state's size, flat: the step's k1..k4,
+    as :func:`rk4_advance` leaves them in packed[PK_STAGES:], the walking RK4 in its
+    own vector's) into ``out``:
     classic RK4's continuous extension of order 3 (Hairer, Norsett & Wanner, Solving
     ODEs I, II.6),
 

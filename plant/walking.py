@@ -161,6 +161,7 @@ class WalkingPlant(LucyPlant):
         pn = self.params.pneumatics
         if np.any(pn.atmosphere_pa + pressures <= 0):
             raise ParameterError("absolute muscle pressure must be > 0")
+        self._rebase()
         phi = mech.phi_from_joint_angles(joint)
         th_b = _flat_foot_body_angle(mech, phi) if body_angle_rad is None else body_angle_rad
         x = self.x
@@ -231,6 +232,7 @@ class WalkingPlant(LucyPlant):
         return hip_x_m, float(unknown[0]), float(unknown[1])
 
     def _set_hold(self, hold: int) -> None:
+        self._rebase()
         self._packed[WP_HOLD] = float(hold)
         self._flags[F_FROZEN] = 0.0 if hold == HOLD_FREE else 1.0
 
@@ -258,13 +260,15 @@ class WalkingPlant(LucyPlant):
         B = _GROUND_B
         angles = B @ np.asarray(q, float)
         rates = B @ np.asarray(w, float)
-        saved_x, saved_packed = self.x.copy(), self._packed.copy()
+        saved_x, saved_packed, saved_clock = self.x.copy(), self._packed.copy(), \
+            self._clock.copy()
         try:
             self.place(angles, hold="braced")
             tau, _ = self.mechanics.static_joint_torques(self.q, self.foot_forces())
         finally:
             self.x[:] = saved_x
             self._packed[:] = saved_packed
+            self._clock[:] = saved_clock
         return angles, rates, tau
 
     def put_on_stand(self, joint_angles_rad: FloatArray, gauge_pressures_pa: FloatArray,
@@ -296,6 +300,7 @@ class WalkingPlant(LucyPlant):
         e.g. a push; ``apply_force(0)`` ends it. Its work is :meth:`external_work_j`."""
         if height_m is None:
             height_m = self.params.body.links[2].com_m
+        self._rebase()  # the right-hand side changes now: a step ends here
         self._packed[WP_FORCE:WP_FORCE + 3] = (force_x_n, force_y_n, height_m)
 
     # --- outputs ----------------------------------------------------------------------------

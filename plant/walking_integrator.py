@@ -76,6 +76,7 @@ from plant.integrator import (
     MUSCLE_WIDTH,
     PNEUMATIC_WIDTH,
     STATE_SIZE,
+    dense_blocks,
     joint_rows,
     muscles_into,
     sincos_small,
@@ -123,7 +124,9 @@ WP_HOLD = WP_FALL_ANGLE + 1
 WP_FORCE = WP_HOLD + 1  # f_x N, f_y N, height above the hip along the upper body m
 WP_FALL = WP_FORCE + 3  # written by the kernel: code, t_ns
 WP_LN = WP_FALL + 2  # scratch: plant.integrator.muscles_into's ln eps cache
-WALKING_PACKED_SIZE = WP_LN + LN_CACHE_SIZE
+# The RK4's continuous extension (plant.integrator.dense_blocks)
+WP_XG, WP_XB, WP_XV, WP_KA, WP_STAGES, WALKING_PACKED_SIZE = dense_blocks(
+    WP_LN + LN_CACHE_SIZE, WALKING_STATE_SIZE)
 WPC_M = 0
 WPC_KG = WPC_M + N_ANGLES * N_ANGLES
 WPC_KC = WPC_KG + N_ANGLES
@@ -159,7 +162,8 @@ def pack_walking_model(mech: FloatingMechanics, params: PlantParams, geom: np.nd
         [gr.stiffness_n_per_m, gr.dissipation_s_per_m, gr.friction_coefficient,
          gr.tangential_stiffness_n_per_m, gr.tangential_damping_n_s_per_m],
         mech.fall_lengths_m, [gr.fall_body_angle_rad], [float(HOLD_FREE)], [0.0, 0.0, 0.0],
-        [float(FALL_NONE), 0.0], np.zeros(LN_CACHE_SIZE)])
+        [float(FALL_NONE), 0.0], np.zeros(LN_CACHE_SIZE),
+        np.zeros(WALKING_PACKED_SIZE - WP_XG)])
     packed_c = np.concatenate([mech.M.ravel(), mech.Kg, mech.K_contact.ravel()])
     assert packed.shape == (WALKING_PACKED_SIZE,)
     assert packed_c.shape == (WALKING_PACKED_COMPLEX_SIZE,)
@@ -388,6 +392,26 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarr
     absolute grid of packed[IN_STEP] (as :func:`plant.integrator.rk4_advance`: an
     off-grid start or end gives one shorter step); the fall check after every step. Same
     arguments as :func:`plant.integrator.rk4_advance_packed`. Returns the steps."""
+    return walking_rk4(x, t_ns, t_end_ns, packed, packed_c, True)
+
+
+@nb.njit(cache=True)
+def note_fall(x: np.ndarray, packed: np.ndarray, t_ns: int) -> None:
+    """The fall check of a step that ended at ``t_ns`` in state ``x``: the first fall's
+    code and time into packed[WP_FALL:]."""
+    if packed[WP_FALL] == FALL_NONE:
+        code = fall_check(x, packed)
+        if code != FALL_NONE:
+            packed[WP_FALL] = code
+            packed[WP_FALL + 1] = t_ns
+
+
+@nb.njit(cache=True, error_model="numpy")
+def walking_rk4(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
+                packed_c: np.ndarray, check_fall: bool) -> int:
+    """:func:`walking_rk4_packed`, the fall check after each step only when
+    ``check_fall`` (a step taken ahead, :func:`plant.inputs.advance`, is checked when the
+    plant reaches its end); every step's stages into packed[WP_STAGES:]."""
     step_ns = int(packed[IN_STEP])
     p_supply_abs = packed[IN_SUPPLY]
     n = x.shape[0]
@@ -405,6 +429,7 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarr
     s0 = wk[_WK_S0:_WK_S0 + N_ANGLES]
     n_in = packed[IN_N_IN:IN_N_OUT]
     n_out = packed[IN_N_OUT:INPUTS_SIZE]
+    stages = packed[WP_STAGES:WP_STAGES + 4 * n]
     steps = 0
     t = t_ns
     while t < t_end_ns:
@@ -431,17 +456,16 @@ def walking_rk4_packed(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarr
             walking_rhs(stage == 0, xt, packed, B, joints, mv, pv, flags, M, Kg, Kc, inertia,
                         ground, n_in, n_out, p_supply_abs, k, tau, wk, D, contacts)
             wgt = _WEIGHT[stage]
+            rec = stage * n
             for i in range(n):
                 acc[i] += wgt * k[i]
+                stages[rec + i] = k[i]
         for i in range(n):
             x[i] += h * acc[i]
         t = t_next
         steps += 1
-        if packed[WP_FALL] == FALL_NONE:
-            code = fall_check(x, packed)
-            if code != FALL_NONE:
-                packed[WP_FALL] = code
-                packed[WP_FALL + 1] = t
+        if check_fall:
+            note_fall(x, packed, t)
     return steps
 
 

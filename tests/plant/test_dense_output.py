@@ -1,6 +1,7 @@
-"""LucyPlant between two RK4 steps: the step's continuous extension (plant.inputs.advance).
+"""The plant between two RK4 steps: the step's continuous extension (plant.inputs.advance).
 
-The plant takes its RK4 steps on the 50 us grid, ending one early only where an input
+The plant (LucyPlant; the walking plant, last test) takes its RK4 steps on the 50 us
+grid, ending one early only where an input
 changes; at an instant inside a step its state is the step's continuous extension of
 order 3 (plant.integrator.dense_output). Checked here: looking at the plant (advancing
 it to instants inside steps, as the units' ISRs and probes do) changes none of its
@@ -180,3 +181,29 @@ def test_another_rk4_call_on_the_plants_vectors_leaves_its_step_alone() -> None:
         return np.concatenate([seen, plant.x])
 
     assert np.array_equal(run(False), run(True))
+
+
+def test_the_walking_plant_too_is_not_changed_by_looking_at_it() -> None:
+    """The walking plant's steps on the floor (contacts, the fall check at each step's
+    end) are the same whether or not it is looked at inside its steps."""
+    from plant.walking import WalkingPlant
+
+    def run(looks: list[int]) -> tuple[dict[int, np.ndarray], int, str | None, int | None]:
+        plant = WalkingPlant()
+        plant.release()
+        due = {t: (j, port) for t, j, port in _commands(11, 80, 200_000_000)}
+        states = {}
+        for t in sorted(set(range(0, 200_000_001, STEP_NS)) | set(due) | set(looks)):
+            plant.advance_to(t)
+            if t in due:
+                plant.command_valves(t, *due[t])
+            if t % STEP_NS == 0:
+                states[t] = plant.x.copy()
+        return states, plant.steps, plant.fallen, plant.fall_time_ns
+
+    want, steps, fallen, fall_t = run([])
+    got, steps2, fallen2, fall_t2 = run([int(t) for t in np.random.default_rng(12).integers(
+        0, 200_000_000, 2000)])
+    assert all(np.array_equal(want[t], got[t]) for t in want)
+    assert (steps2, fallen2, fall_t2) == (steps, fallen, fall_t)
+    assert steps > 200_000_000 // STEP_NS  # valves switched off the grid
