@@ -95,7 +95,8 @@ def _image_words(mtype: MsgType) -> tuple[NDArray[np.intp], NDArray[np.int64]]:
 _WRITES = {MsgType.SETPOINTS: (*_image_words(MsgType.SETPOINTS), _SP_BEGIN, _SP_DATA, _SP_END),
            MsgType.CONFIG: (*_image_words(MsgType.CONFIG), regmap.CFG_SEQ_BEGIN, _CFG_DATA,
                             regmap.CFG_SEQ)}
-# telemetry_reply's inputs (arrays: a compiled kernel's cache does not see module constants)
+# telemetry_reply's inputs, passed as arrays (bus.frame's kernels compile their tables in
+# instead: numba's cache does not see module constants, lucy_hil.kernel_cache does)
 _TM_LEN_ARRAY = np.array(_TM_LEN, np.int64)
 _BS = np.array([BS_WRITTEN, BS_BUS_ERROR, BS_PRESENT, BS_FRESH, BS_TORN], np.int64)
 

@@ -178,6 +178,12 @@ class RobotCore:
     build the core before anything else holds them (the parallel bus).
     """
 
+    # span's arguments after ``inclusive``, and the plant's arrays they were built from
+    _args: tuple[Any, ...]
+    _args_inputs: tuple[Any, ...]
+    _args_x: np.ndarray
+    _args_packed: np.ndarray
+
     def __init__(self, units: Sequence[JointUnit], plant: LucyPlant, sched: Scheduler,
                  sensor: SensorUnit | None = None) -> None:
         if not supports(plant, units):
@@ -202,9 +208,6 @@ class RobotCore:
         self.sensor = sensor if sensor is not None and sensor_supported(plant) else None
         self._sensor_args = self._sensor_arrays(plant, self.sensor)
         self._out = np.zeros(2, dtype=np.int64)
-        self._args_inputs: tuple[Any, ...] | None = None
-        self._args_x = self._args_packed = np.zeros(0)
-        self._args: tuple[Any, ...] = ()
         self._bind_args()
         #: Spans run (statistics).
         self.spans = 0
