@@ -529,19 +529,15 @@ class HostGroup:
                 passes[u] = None
         return passes, counters
 
-    def exchange_seqlocked_array(self, blocks: Sequence[Sequence[int]], seq: int,
-                                 seq_begin: int, data: int, seq_end: int,
-                                 runs: Sequence[Sequence[tuple[int, int]]], retries: int,
-                                 t_ns: int, cycle_ns: int, error_ns: int,
-                                 ) -> tuple[np.ndarray, np.ndarray,
-                                            tuple[int, int, int, int, int, int]]:
-        """:meth:`exchange_seqlocked` with the passes left in one int64 array (no
-        lists): ``(passes, present, counters)``, row ``u`` of ``passes`` unit ``u``'s
-        last pass from column 0 (the group's buffer: read it before the next call),
-        ``present[u]`` whether window ``u`` is populated (else its row is not read)."""
-        plan, counters = self._exchange(blocks, seq, seq_begin, data, seq_end, runs, retries,
-                                        t_ns, cycle_ns, error_ns)
-        return plan.out, self._present, counters
+    def request_arrays(self, runs: Sequence[Sequence[tuple[int, int]]],
+                       ) -> tuple[tuple[np.ndarray, ...], np.ndarray, int, _ReadPlan]:
+        """What :func:`host_exchange_seqlocked` takes of the group for reads of ``runs``
+        (held by the caller for as long as it passes them): ``(mems, present,
+        n_words_max, plan)``, the plan's ``out`` the buffer its passes land in. For a
+        kernel that carries out whole requests in one call (the gateway's,
+        :func:`bus.gateway.serve_seqlocked`)."""
+        return self._mems, self._present, self._n_words, _ReadPlan(runs, len(self._mems),
+                                                                   self._n_words)
 
     def _exchange(self, blocks: Sequence[Sequence[int]], seq: int, seq_begin: int,
                   data: int, seq_end: int, runs: Sequence[Sequence[tuple[int, int]]],

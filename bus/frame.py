@@ -340,10 +340,11 @@ def decode_image(data: bytes, accept: Collection[int] = _KNOWN_TYPES,
 class CoreDecoder(Decoder):
     """Decodes one core frame per unit (an FX2 transfer)."""
 
-    __slots__ = ("accept",)
+    __slots__ = ("accept", "_mask")
 
     def __init__(self, accept: Collection[int]) -> None:
         self.accept = frozenset(accept)
+        self._mask = _accept_mask(self.accept)
 
     def feed(self, unit: bytes) -> list[DecodeResult]:
         try:
@@ -352,8 +353,14 @@ class CoreDecoder(Decoder):
             return [exc]
 
     def feed_images(self, unit: bytes) -> list[ImageResult]:
+        # decode_image's checks: a good frame straight from the kernel (twice a period),
+        # a bad one again through _checked for the error naming what is wrong
+        data = bytes(unit)
+        code, seq, image = _frame_kernel(data, self._mask)
+        if code == _OK:
+            return [(int(seq), data[1], image)]
         try:
-            return [decode_image(unit, self.accept)]
+            return [decode_image(data, self.accept)]
         except BusProtocolError as exc:
             return [exc]
 

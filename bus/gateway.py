@@ -23,10 +23,11 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numba as nb
 import numpy as np
+from numba.experimental import structref
 from numpy.typing import NDArray
 
 from bus import params, regmap
-from bus.dpram import WordBlocks
+from bus.dpram import HostGroup, WordBlocks, host_exchange_seqlocked
 from bus.endpoint import Endpoint, Framing
 from bus.messages import (
     BS_BUS_ERROR,
@@ -49,6 +50,7 @@ from bus.messages import (
 )
 from bus.parallel_bus import ParallelBus
 from bus.ports import BytePort, FramePort
+from lucy_hil.argpack import ArgPackType, define
 
 if TYPE_CHECKING:  # python-can is imported only by the CAN link and gateway
     import can
@@ -146,6 +148,49 @@ def telemetry_reply(passes: np.ndarray, answered: np.ndarray, oks: np.ndarray,
     return torn
 
 
+#: What :func:`serve_seqlocked` takes of a bus and of one request type, as one argument.
+REQUEST_FIELDS = ("mems", "present", "n_words_max", "oks", "words", "values", "widths",
+                  "seq_begin", "data", "seq_end", "runs", "n_runs", "passes", "tm_len", "bs",
+                  "tm_seq", "tm_last")
+
+
+@structref.register
+class _RequestArgsType(ArgPackType):
+    pass
+
+
+class RequestArgs(structref.StructRefProxy):
+    """:func:`serve_seqlocked`'s arrays (:data:`REQUEST_FIELDS`) for one bus and one
+    request type that writes the units' windows (:mod:`lucy_hil.argpack`)."""
+
+
+define(RequestArgs, _RequestArgsType, REQUEST_FIELDS)
+
+
+@nb.njit(cache=True)
+def serve_seqlocked(a: Any, request: np.ndarray, seq: int, retries: int, t_ns: int,
+                    cycle_ns: int, error_ns: int, image: np.ndarray,
+                    ) -> tuple[int, int, int, int, int, int, int]:
+    """A SETPOINTS or CONFIG request given as its word image ``request`` carried out
+    on the DPRAMs of one bus (:class:`bus.dpram.HostGroup`) in one call, with the
+    kernels :meth:`GatewayCore.serve_image` calls one by one otherwise: the words
+    ``request[a.words]`` written seqlocked (:func:`bus.dpram.host_exchange_seqlocked`),
+    every unit's telemetry read, the reply's unit blocks into ``image[2:]``
+    (:func:`telemetry_reply`) and ``seq`` into ``image[0]``. ``a``: a
+    :class:`RequestArgs`. Returns the exchange's ``(t_end_ns, words_written,
+    words_read, bus_errors, runs_that_waited, busy_wait_ns)`` and the torn reads."""
+    words, values = a.words, a.values
+    for i in range(words.shape[0]):
+        values[i] = request[words[i]]
+    t, n_w, n_r, err, waited, busy = host_exchange_seqlocked(
+        a.mems, a.present, seq, values, a.widths, a.seq_begin, a.data, a.seq_end, a.runs,
+        a.n_runs, retries, t_ns, cycle_ns, error_ns, a.n_words_max, a.passes)
+    image[0] = seq
+    torn = telemetry_reply(a.passes, a.present, a.oks, a.tm_len, a.bs, a.tm_seq, a.tm_last,
+                           image)
+    return t, n_w, n_r, err, waited, busy, torn
+
+
 class GatewayCore:
     """Request -> word cycles -> reply image, timed on the parallel bus."""
 
@@ -159,6 +204,9 @@ class GatewayCore:
         #: Duration of the newest transaction on the bus, ns.
         self.last_bus_ns = 0
         self.torn_reads = 0
+        # serve_seqlocked's arguments per request type, for the bus they were built on
+        self._fast_bus: ParallelBus | None = None
+        self._fast: dict[int, RequestArgs] = {}
 
     def handle(self, frame: Frame, bus: ParallelBus, t_ns: int,
                endpoint: Endpoint) -> tuple[MsgType, list[int], int]:
@@ -184,18 +232,30 @@ class GatewayCore:
         image a new uint16 array (what the framings encode without a Python int per
         word).
 
-        Written for speed: it runs every period of the closed loop. A SETPOINTS
-        or CONFIG request is one :meth:`ParallelBus.exchange_seqlocked_array` (all
-        the seqlocked writes of the image's words, then every unit's telemetry; one
-        compiled call when the ports are the firmware's DPRAMs) and one compiled call
-        building the reply's blocks (:func:`telemetry_reply`)."""
+        Written for speed: it runs every period of the closed loop. On the
+        firmware's DPRAMs (the bus's ports one :class:`bus.dpram.HostGroup`) a
+        SETPOINTS or CONFIG request is one compiled call, :func:`serve_seqlocked`:
+        all the seqlocked writes of the image's words, every unit's telemetry read,
+        the reply's blocks built. On any other ports it is the same steps one by one:
+        :meth:`ParallelBus.exchange_seqlocked_array`, then :func:`telemetry_reply`
+        (``tests/bus/test_seqlock_group.py`` holds the two to the same bytes)."""
         seq &= 0xFFFF
         errors0 = bus.stats.bus_errors
         bus.begin(t_ns)
         t = t_ns
         image: list[int] | NDArray[np.uint16]
         writes = _WRITES.get(mtype)  # type: ignore[call-overload]
-        if writes is not None:  # SETPOINTS (the sensor unit, last, takes its flags only)
+        fast = self._request_args(bus, mtype) if writes is not None else None
+        if fast is not None:  # the firmware's DPRAMs: the whole request in one call
+            rtype = MsgType.TELEMETRY
+            image = np.empty(_TM_IMAGE_LEN, np.uint16)
+            timing = bus.timing
+            t, n_w, n_r, err, waited, busy, torn = serve_seqlocked(
+                fast, request, seq, self.seqlock_retries, t, timing.cycle_ns, timing.error_ns,
+                image)
+            t = bus.count_exchange((t, n_w, n_r, err, waited, busy))
+            self.torn_reads += torn
+        elif writes is not None:  # SETPOINTS (the sensor unit, last, takes its flags only)
             words, widths, seq_begin, data, seq_end = writes  # or CONFIG
             blocks = WordBlocks(request[words].astype(np.int64), widths)
             oks, passes, answered, t = bus.exchange_seqlocked_array(
@@ -232,6 +292,30 @@ class GatewayCore:
             flags |= GW_BUS_ERROR
         image[1] = flags
         return rtype, image, t
+
+
+    def _request_args(self, bus: ParallelBus, mtype: int) -> RequestArgs | None:
+        """:func:`serve_seqlocked`'s arguments for requests of ``mtype`` on ``bus`` (built
+        once per bus and type), or None when the bus's ports are not one
+        :class:`bus.dpram.HostGroup` (then the request runs step by step)."""
+        if bus is not self._fast_bus:
+            self._fast_bus, self._fast = bus, {}
+        args = self._fast.get(mtype)
+        if args is None:
+            group = bus.group
+            if not isinstance(group, HostGroup):
+                return None
+            words, widths, seq_begin, data, seq_end = _WRITES[MsgType(mtype)]
+            windows = bus.windows_present
+            if len(widths) > len(windows) or len(_TM_READ_RUNS) > len(windows):
+                return None  # a bus with fewer windows: the step-by-step path's errors
+            mems, present, n_words, plan = group.request_arrays(_TM_READ_RUNS)
+            args = self._fast[mtype] = RequestArgs(
+                mems, present, n_words, np.array(windows[:len(widths)], np.bool_),
+                words.astype(np.int64), np.zeros(len(words), np.int64), widths, seq_begin,
+                data, seq_end, plan.rows, plan.n_runs, plan.out, _TM_LEN_ARRAY, _BS,
+                self._tm_seq, self._tm_last)
+        return args
 
 
 #: Per unit, the read runs of one seqlocked telemetry pass: TM_SEQ, data, TM_SEQ_BEGIN.

@@ -147,7 +147,6 @@ class ParallelBus:
         self.stats = BusStats()
         self._t_begin: int | None = None
         self._present = [p is not None for p in self._ports]
-        self._present_array = np.array(self._present, np.bool_)
         #: The whole-request fast path, when the ports offer one.
         self.group: SeqlockGroup | None = None
         first = next((p for p in self._ports if p is not None), None)
@@ -317,7 +316,7 @@ class ParallelBus:
         passes, counters = group.exchange_seqlocked(
             blocks, seq, seq_begin, data, seq_end, runs, retries, t_ns, timing.cycle_ns,
             timing.error_ns)
-        return self._present[:len(blocks)], passes, self._count(counters)
+        return self._present[:len(blocks)], passes, self.count_exchange(counters)
 
     def exchange_seqlocked_array(self, blocks: Sequence[Sequence[int]], seq: int,
                                  seq_begin: int, data: int, seq_end: int,
@@ -325,32 +324,31 @@ class ParallelBus:
                                  t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """:meth:`exchange_seqlocked` with its results as arrays: ``(ok per written
         window, passes, answered, t_end_ns)``, row ``u`` of the int64 ``passes`` the
-        last pass of window ``u`` from column 0 (valid until the next call), and
-        ``answered[u]`` whether window ``u`` answered (else its row means nothing).
-        The same cycles, times and counters; with a group that offers it
-        (:class:`bus.dpram.HostGroup`) no list is built."""
-        group = self.group
-        array_exchange = getattr(group, "exchange_seqlocked_array", None)
-        if array_exchange is None:
-            oks, passes, t = self.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end,
-                                                     runs, retries, t_ns)
-            width = max((len(p) for p in passes if p is not None), default=0)
-            out = np.zeros((len(passes), max(width, 1)), np.int64)
-            answered = np.zeros(len(passes), np.bool_)
-            for u, p in enumerate(passes):
-                if p is not None:
-                    out[u, :len(p)] = p
-                    answered[u] = True
-            return np.array(oks, np.bool_), out, answered, t
-        _check_windows(len(blocks), len(runs))
-        timing = self.timing
-        out, answered, counters = array_exchange(
-            blocks, seq, seq_begin, data, seq_end, runs, retries, t_ns, timing.cycle_ns,
-            timing.error_ns)
-        return self._present_array[:len(blocks)], out, answered, self._count(counters)
+        last pass of window ``u`` from column 0, and ``answered[u]`` whether window
+        ``u`` answered (else its row means nothing). The same cycles, times and
+        counters. (A gateway on the firmware's DPRAMs carries out its whole request
+        in one compiled call instead: :func:`bus.gateway.serve_seqlocked`.)"""
+        oks, passes, t = self.exchange_seqlocked(blocks, seq, seq_begin, data, seq_end,
+                                                 runs, retries, t_ns)
+        width = max((len(p) for p in passes if p is not None), default=0)
+        out = np.zeros((len(passes), max(width, 1)), np.int64)
+        answered = np.zeros(len(passes), np.bool_)
+        for u, p in enumerate(passes):
+            if p is not None:
+                out[u, :len(p)] = p
+                answered[u] = True
+        return np.array(oks, np.bool_), out, answered, t
 
-    def _count(self, counters: tuple[int, int, int, int, int, int]) -> int:
-        """Add a group call's counters to :attr:`stats`; its end time."""
+    @property
+    def windows_present(self) -> tuple[bool, ...]:
+        """:meth:`present` of every window, in window order."""
+        return tuple(self._present)
+
+    def count_exchange(self, counters: tuple[int, int, int, int, int, int]) -> int:
+        """Add the counters of a compiled exchange (``(t_end_ns, words_written,
+        words_read, bus_errors, runs_that_waited, busy_wait_ns)``, what
+        :func:`bus.dpram.host_exchange_seqlocked` returns) to :attr:`stats`; its end
+        time."""
         t, written, read, errors, waited, busy_ns = counters
         st = self.stats
         st.word_writes += written

@@ -41,19 +41,21 @@ from typing import Any, TypeGuard
 
 import numba as nb
 import numpy as np
+from numba.experimental import structref
 
 from firmware_py.adc import NOISE_BLOCK
 from firmware_py.cpu import C_NEXT_ISR
 from firmware_py.joint_unit import H_NOISE_IX, JointUnit, isr_step
 from firmware_py.sensor_unit import IO_DRAWS, IO_NOISE_END, IO_NOISE_IX, SensorUnit, sensor_step
 from hil_tests.scheduler import PRIO_UNIT_ISR, EventHandle, Scheduler
+from lucy_hil.argpack import ArgPackType, borrowed, define
 from lucy_hil.errors import ParameterError
 from plant.inputs import CK_T_NS, FK_ATM_PA, J_QUEUED, KIND_LUCY, advance, command
 from plant.integrator import IX_P, STATE_SIZE, evaluate_into
 from plant.mechanics import Mechanics
 from plant.plant import LucyPlant, stance_reaction
 
-__all__ = ["RobotCore", "sensor_supported", "span", "supports"]
+__all__ = ["RobotCore", "SpanArgs", "sensor_supported", "span", "supports"]
 
 # What span returns; its ``out`` array: [the next ISR's time, the unit concerned].
 SPAN_DONE, SPAN_NOISE, SPAN_QUEUE_FULL, SPAN_BEHIND = range(4)
@@ -71,20 +73,34 @@ _SENSOR_METHODS = ("sensor_pins", "sensor_values", "derivatives", "sensor_body_a
 SENSOR_OFF, SENSOR_STANCE, SENSOR_SUSPENDED = -1, 0, 1
 
 
+#: :func:`span`'s arguments after ``inclusive``, the fields of its :class:`SpanArgs`.
+SPAN_FIELDS = ("s", "mem", "clk", "hw", "noise", "faults", "pinmap", "kind", "x", "packed",
+               "packed_c", "joints", "queue", "supply_t", "supply_gauge", "clock", "fclock",
+               "sensor_mode", "sensor_s", "sensor_mem", "sensor_clk", "sensor_io",
+               "sensor_k", "sensor_noise", "com_map", "masses_inertias", "sensor_pins_k",
+               "dx", "out")
+
+
+@structref.register
+class _SpanArgsType(ArgPackType):
+    pass
+
+
+class SpanArgs(structref.StructRefProxy):
+    """:func:`span`'s arrays (:data:`SPAN_FIELDS`) as one argument
+    (:mod:`lucy_hil.argpack`: the span runs some 4 000 times a simulated second)."""
+
+
+define(SpanArgs, _SpanArgsType, SPAN_FIELDS)
+
+
 @nb.njit(cache=True)
-def span(t_limit_ns: int, inclusive: bool, s: np.ndarray, mem: np.ndarray, clk: np.ndarray,
-         hw: np.ndarray, noise: np.ndarray, faults: np.ndarray, pinmap: np.ndarray, kind: int,
-         x: np.ndarray, packed: np.ndarray, packed_c: np.ndarray, joints: np.ndarray,
-         queue: np.ndarray, supply_t: np.ndarray, supply_gauge: np.ndarray,
-         clock: np.ndarray, fclock: np.ndarray, sensor_mode: int, sensor_s: np.ndarray,
-         sensor_mem: np.ndarray, sensor_clk: np.ndarray, sensor_io: np.ndarray,
-         sensor_k: np.ndarray, sensor_noise: np.ndarray, com_map: np.ndarray,
-         masses_inertias: np.ndarray, sensor_pins_k: np.ndarray, dx: np.ndarray,
-         out: np.ndarray) -> int:
+def span(t_limit_ns: int, inclusive: bool, a: Any) -> int:
     """Every joint unit's ISR, and the sensor unit's, before ``t_limit_ns`` (at it too
     when ``inclusive``), in time order, each as the per-event path runs it
     (:class:`RobotCore`): the plant advanced to the ISR's instant, the pins sampled,
-    the unit's compiled ISR, a joint unit's port to the valve delay line.
+    the unit's compiled ISR, a joint unit's port to the valve delay line. ``a``: a
+    :class:`SpanArgs` of the arrays below.
 
     Joint unit ``k``'s arrays are row ``k`` of ``s``, ``mem``, ``clk``, ``hw``,
     ``noise``, ``faults`` (:meth:`JointUnit.arrays`); its encoder angle is
@@ -98,6 +114,21 @@ def span(t_limit_ns: int, inclusive: bool, s: np.ndarray, mem: np.ndarray, clk: 
     ``com_map``, ``masses_inertias`` and ``sensor_pins_k``: LucyPlant.ground_arrays'),
     the feet's the stance foot's. Returns ``SPAN_*``; ``out`` (:data:`O_NEXT_NS`,
     :data:`O_UNIT`: the sensor unit is ``len(s)``)."""
+    # the pack's arrays borrowed (lucy_hil.argpack): the views and calls per ISR below
+    # count no references
+    s, mem, clk = borrowed(a.s), borrowed(a.mem), borrowed(a.clk)
+    hw, noise, faults = borrowed(a.hw), borrowed(a.noise), borrowed(a.faults)
+    pinmap, x = borrowed(a.pinmap), borrowed(a.x)
+    packed, packed_c = borrowed(a.packed), borrowed(a.packed_c)
+    joints, queue = borrowed(a.joints), borrowed(a.queue)
+    supply_t, supply_gauge = borrowed(a.supply_t), borrowed(a.supply_gauge)
+    clock, fclock = borrowed(a.clock), borrowed(a.fclock)
+    sensor_s, sensor_mem = borrowed(a.sensor_s), borrowed(a.sensor_mem)
+    sensor_clk, sensor_io = borrowed(a.sensor_clk), borrowed(a.sensor_io)
+    sensor_k, sensor_noise = borrowed(a.sensor_k), borrowed(a.sensor_noise)
+    com_map, masses_inertias = borrowed(a.com_map), borrowed(a.masses_inertias)
+    sensor_pins_k, dx, out = borrowed(a.sensor_pins_k), borrowed(a.dx), borrowed(a.out)
+    kind, sensor_mode = a.kind, a.sensor_mode
     n_units = s.shape[0]
     n_map = pinmap.shape[1] - 1
     atm = fclock[FK_ATM_PA]
@@ -179,7 +210,7 @@ class RobotCore:
     """
 
     # span's arguments after ``inclusive``, and the plant's arrays they were built from
-    _args: tuple[Any, ...]
+    _args: SpanArgs
     _args_inputs: tuple[Any, ...]
     _args_x: np.ndarray
     _args_packed: np.ndarray
@@ -228,15 +259,16 @@ class RobotCore:
         mode = SENSOR_STANCE if stance else SENSOR_SUSPENDED
         return (mode, *sensor.arrays(), com_map, masses_inertias, k, np.zeros(STATE_SIZE))
 
-    def _bind_args(self) -> tuple[Any, ...]:
+    def _bind_args(self) -> SpanArgs:
         """:func:`span`'s arguments after ``inclusive`` (built again when the plant
         rebinds an array: its input arrays when a queue grows)."""
         plant = self.plant
         self._args_inputs = plant._inputs
         self._args_x = plant.x
         self._args_packed = plant._packed
-        self._args = (*self._rows, self._pinmap, plant._rk4_kind, plant.x, plant._packed,
-                      plant._packed_c, *plant._inputs, *self._sensor_args, self._out)
+        self._args = SpanArgs(*self._rows, self._pinmap, plant._rk4_kind, plant.x,
+                              plant._packed, plant._packed_c, *plant._inputs,
+                              *self._sensor_args, self._out)
         return self._args
 
     def _rearm(self) -> None:
@@ -264,7 +296,7 @@ class RobotCore:
         while True:
             args = (self._args if plant._inputs is self._args_inputs and plant.x is self._args_x
                     and plant._packed is self._args_packed else self._bind_args())
-            status = span(limit, inclusive, *args)  # type: ignore[call-arg]
+            status = span(limit, inclusive, args)
             self.spans += 1
             if status == SPAN_DONE:
                 break

@@ -40,6 +40,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from lucy_hil.argpack import borrowed
 from plant.integrator import (
     IN_N_IN,
     IN_N_OUT,
@@ -234,6 +235,7 @@ def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarra
     if t_end_ns <= t:
         return
     n = x.shape[0]
+    packed = borrowed(packed)  # the views below count no references (lucy_hil.argpack)
     o_xg, o_xb, o_xv, o_ka, o_st = _dense_offsets(kind)
     xg = packed[o_xg:o_xg + n]
     xb = packed[o_xb:o_xb + n]
@@ -282,7 +284,7 @@ def _integrate(kind: int, x: np.ndarray, packed: np.ndarray, packed_c: np.ndarra
     clock[CK_T_NS] = t_end_ns
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _apply_due(joints: np.ndarray, queue: np.ndarray, supply_t: np.ndarray,
                supply_gauge: np.ndarray, clock: np.ndarray, fclock: np.ndarray,
                packed: np.ndarray) -> None:

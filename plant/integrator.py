@@ -49,6 +49,7 @@ import math
 import numba as nb
 import numpy as np
 
+from lucy_hil.argpack import borrowed
 from lucy_hil.errors import ParameterError
 from plant.joints import (
     G_COS1,
@@ -404,6 +405,20 @@ _STAGE_H = (0.0, 0.5, 0.5, 1.0)
 _WEIGHT = (1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0)
 
 
+@nb.njit(cache=True, inline="always")
+def stage_h(stage: int) -> float:
+    """``_STAGE_H[stage]`` for stage 1..3, and :func:`stage_weight` ``_WEIGHT[stage]``,
+    chosen by comparisons: indexing a tuple by a variable gives a kernel a raise path
+    (IndexError), past which LLVM keeps the reference counts of all its views."""
+    return _STAGE_H[1] if stage < 3 else _STAGE_H[3]
+
+
+@nb.njit(cache=True, inline="always")
+def stage_weight(stage: int) -> float:
+    """``_WEIGHT[stage]`` (:func:`stage_h`)."""
+    return _WEIGHT[0] if stage == 0 or stage == 3 else _WEIGHT[1]
+
+
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
                 packed_c: np.ndarray, out: np.ndarray) -> int:
@@ -417,6 +432,8 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
     ``out``, the joint torques (N m) into packed[PK_TAU:] (:func:`evaluate_into`). This
     one body is the right-hand side (eqs. 1, 4, 9-16) for both.
     """
+    packed = borrowed(packed)  # the views below count no references (lucy_hil.argpack)
+    packed_c = borrowed(packed_c)
     step_ns = int(packed[IN_STEP])
     p_supply_abs = packed[IN_SUPPLY]
     n_in = packed[IN_N_IN:IN_N_OUT]
@@ -466,7 +483,7 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
             xt[i] = x[i]
         for stage in range(4):
             if stage > 0:
-                ch = _STAGE_H[stage] * h
+                ch = stage_h(stage) * h
                 for j in range(N_Q):  # cos, sin of q + ch k_q by angle addition
                     cd, sd = sincos_small(ch * k[j])
                     c[j] = c0[j] * cd - s0[j] * sd
@@ -504,7 +521,7 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
             # ===== end of the right-hand side =========================================
             if evaluate:
                 return 0
-            wgt = _WEIGHT[stage]
+            wgt = stage_weight(stage)
             rec = stage * STATE_SIZE
             if stage == 0:
                 for i in range(STATE_SIZE):

@@ -50,6 +50,7 @@ import math
 import numba as nb
 import numpy as np
 
+from lucy_hil.argpack import borrowed
 from plant.floating import (
     B7,
     B_PHI,
@@ -64,8 +65,6 @@ from plant.floating import (
 )
 from plant.ground import contact_force
 from plant.integrator import (
-    _STAGE_H,
-    _WEIGHT,
     IN_N_IN,
     IN_N_OUT,
     IN_STEP,
@@ -80,6 +79,8 @@ from plant.integrator import (
     joint_rows,
     muscles_into,
     sincos_small,
+    stage_h,
+    stage_weight,
 )
 from plant.mechanics import bias_gravity_into, mass_matrix_into
 from plant.muscle import muscle_constants
@@ -412,6 +413,8 @@ def walking_rk4(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
     """:func:`walking_rk4_packed`, the fall check after each step only when
     ``check_fall`` (a step taken ahead, :func:`plant.inputs.advance`, is checked when the
     plant reaches its end); every step's stages into packed[WP_STAGES:]."""
+    packed = borrowed(packed)  # the views below count no references (lucy_hil.argpack)
+    packed_c = borrowed(packed_c)
     step_ns = int(packed[IN_STEP])
     p_supply_abs = packed[IN_SUPPLY]
     n = x.shape[0]
@@ -446,7 +449,7 @@ def walking_rk4(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
             acc[i] = 0.0
         for stage in range(4):
             if stage > 0:
-                ch = _STAGE_H[stage] * h
+                ch = stage_h(stage) * h
                 for i in range(n):
                     xt[i] = x[i] + ch * k[i]
                 for j in range(N_ANGLES):  # [th_b, phi] + ch k by angle addition
@@ -455,7 +458,7 @@ def walking_rk4(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
                     s[j] = s0[j] * cd + c0[j] * sd
             walking_rhs(stage == 0, xt, packed, B, joints, mv, pv, flags, M, Kg, Kc, inertia,
                         ground, n_in, n_out, p_supply_abs, k, tau, wk, D, contacts)
-            wgt = _WEIGHT[stage]
+            wgt = stage_weight(stage)
             rec = stage * n
             for i in range(n):
                 acc[i] += wgt * k[i]

@@ -154,6 +154,11 @@ def test_gateway_requests_fast_path_equals_run_by_run(populated: tuple[int, ...]
     bus_fast, bus_slow = ParallelBus(fast), ParallelBus(slow, group=False)
     assert isinstance(bus_fast.group, HostGroup) and bus_slow.group is None
     core_fast, core_slow = GatewayCore(retries), GatewayCore(retries)
+    # the requests that write the windows run as one compiled call (serve_seqlocked) on
+    # the group's DPRAMs, step by step on the others: the two compared below
+    for mtype in (MsgType.SETPOINTS, MsgType.CONFIG):
+        assert core_fast._request_args(bus_fast, mtype) is not None
+        assert core_slow._request_args(bus_slow, mtype) is None
     torn = 0
     single_pass_reads = 0  # the words read if no pass were ever repeated
     for n in range(150):
