@@ -293,7 +293,6 @@ class GatewayCore:
         image[1] = flags
         return rtype, image, t
 
-
     def _request_args(self, bus: ParallelBus, mtype: int) -> RequestArgs | None:
         """:func:`serve_seqlocked`'s arguments for requests of ``mtype`` on ``bus`` (built
         once per bus and type), or None when the bus's ports are not one
