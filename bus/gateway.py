@@ -163,8 +163,17 @@ class RequestArgs(structref.StructRefProxy):
     """:func:`serve_seqlocked`'s arrays (:data:`REQUEST_FIELDS`) for one bus and one
     request type that writes the units' windows (:mod:`lucy_hil.argpack`)."""
 
+    def __new__(cls, *values: Any) -> RequestArgs:
+        return _new_request_args(*values)  # type: ignore[no-any-return]
+
 
 define(RequestArgs, _RequestArgsType, REQUEST_FIELDS)
+
+
+@nb.njit(cache=True)
+def _new_request_args(*values: Any) -> Any:
+    """A :class:`RequestArgs`, compiled once and cached (lucy_hil.argpack)."""
+    return RequestArgs(*values)
 
 
 @nb.njit(cache=True)

@@ -90,8 +90,17 @@ class SpanArgs(structref.StructRefProxy):
     """:func:`span`'s arrays (:data:`SPAN_FIELDS`) as one argument
     (:mod:`lucy_hil.argpack`: the span runs some 4 000 times a simulated second)."""
 
+    def __new__(cls, *values: Any) -> SpanArgs:
+        return _new_span_args(*values)  # type: ignore[no-any-return]
+
 
 define(SpanArgs, _SpanArgsType, SPAN_FIELDS)
+
+
+@nb.njit(cache=True)
+def _new_span_args(*values: Any) -> Any:
+    """A :class:`SpanArgs`, compiled once and cached (lucy_hil.argpack)."""
+    return SpanArgs(*values)
 
 
 @nb.njit(cache=True)

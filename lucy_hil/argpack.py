@@ -13,7 +13,11 @@ Packs. Subclass :class:`ArgPackType` (registered with ``structref.register``) an
 :class:`structref.StructRefProxy`, bind them with :func:`define`, build the proxy
 with the values in field order, and read the fields by name in compiled code. A
 field holds the object it was built with: an owner that rebinds an array (a
-queue grown) builds the pack again.
+queue grown) builds the pack again. numba compiles a proxy's constructor afresh in
+every process (half a second each on this project's machines, at every first run):
+give the proxy a ``__new__`` that calls a cached kernel building it
+(``@nb.njit(cache=True) def _new(*values): return Proxy(*values)``), as
+:class:`hil_tests.core.SpanArgs` does.
 
 Borrowed arrays (:func:`borrowed`): numba counts references to an array for every
 view a kernel takes of it and every call it is passed to; in a large kernel LLVM's

@@ -39,3 +39,29 @@ def test_warm_runs_every_configuration(capsys: pytest.CaptureFixture[str]) -> No
         assert f"lucy-hil warm: {name}: " in out
     assert "lucy-hil warm: done in" in out
     assert "compiling kernels" in COMPILING_NOTE
+
+
+_RUN_AND_REPORT = """
+from hil_tests.spec import BenchSpec
+from hil_tests.testbench import Testbench
+from hil_tests.warm import CompileWatch
+
+seen = []
+with CompileWatch(lambda: seen.append(1)):
+    Testbench(BenchSpec(), record=True).run()
+print("compiled" if seen else "cached")
+"""
+
+
+def test_a_second_process_compiles_nothing() -> None:
+    """The paper bench in a new process loads every kernel it runs from the cache (the
+    robot core's and the gateway's structref packs included: numba compiles a proxy's
+    constructor per process unless a cached kernel builds it, lucy_hil.argpack). The
+    first process may compile (and fill the cache); the second must not."""
+    import subprocess
+    import sys
+
+    said = [subprocess.run([sys.executable, "-c", _RUN_AND_REPORT], capture_output=True,
+                           text=True, check=True, timeout=900).stdout.split()[-1]
+            for _ in range(2)]
+    assert said[1] == "cached", said
