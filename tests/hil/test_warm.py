@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numba as nb
 import pytest
 
@@ -58,9 +61,6 @@ def test_a_second_process_compiles_nothing() -> None:
     robot core's and the gateway's structref packs included: numba compiles a proxy's
     constructor per process unless a cached kernel builds it, lucy_hil.argpack). The
     first process may compile (and fill the cache); the second must not."""
-    import subprocess
-    import sys
-
     said = [subprocess.run([sys.executable, "-c", _RUN_AND_REPORT], capture_output=True,
                            text=True, check=True, timeout=900).stdout.split()[-1]
             for _ in range(2)]
