@@ -289,29 +289,36 @@ def _checked(data: bytes, accept: Collection[int]) -> tuple[int, NDArray[np.uint
     detail = int(raw)  # the sequence number, or the block a unit error names
     if code == _OK:
         return detail, image
+    raise _protocol_error(code, detail, data)
+
+
+def _protocol_error(code: int, detail: int, data: bytes) -> BusProtocolError:
+    """The error naming the check ``_frame_kernel`` found failing (``code``, ``detail``)
+    in frame ``data``."""
     n = len(data)
     if code == _E_SHORT:
-        raise LengthError(f"truncated frame: {n} bytes, at least {MIN_FRAME_BYTES}")
+        return LengthError(f"truncated frame: {n} bytes, at least {MIN_FRAME_BYTES}")
     if code == _E_LONG:
-        raise LengthError(f"oversized frame: {n} bytes, at most {MAX_FRAME_BYTES}")
+        return LengthError(f"oversized frame: {n} bytes, at most {MAX_FRAME_BYTES}")
     if code == _E_CRC:
-        raise CrcError(f"CRC-16 mismatch in a {n}-byte frame")
+        return CrcError(f"CRC-16 mismatch in a {n}-byte frame")
     version, mtype = data[0], data[1]
     if code == _E_VERSION:
-        raise VersionError(f"protocol version {version >> 4}.{version & 15}, this side "
-                           f"speaks {params.PROTOCOL_MAJOR}.x")
+        return VersionError(f"protocol version {version >> 4}.{version & 15}, this side "
+                            f"speaks {params.PROTOCOL_MAJOR}.x")
     if code == _E_TYPE:
-        raise MessageTypeError(f"unknown message type 0x{mtype:02X}")
+        return MessageTypeError(f"unknown message type 0x{mtype:02X}")
     name = MsgType(mtype).name
     if code == _E_DIRECTION:
-        raise MessageTypeError(f"{name} is not received on this side")
+        return MessageTypeError(f"{name} is not received on this side")
     lay = LAYOUTS[mtype]
     if code == _E_LENGTH:
-        raise LengthError(f"{name} frame is {lay.size} bytes, got {n}")
+        return LengthError(f"{name} frame is {lay.size} bytes, got {n}")
     if code == _E_BLOCKS:
-        raise LengthError(f"{name} carries {lay.n} blocks, header says {data[6]}")
-    raise UnitError(f"{name} block {detail} names unit {data[int(_T_HEAD_AT[mtype, detail])]}, "
-                    f"expected unit {lay.spec.units[detail]}")
+        return LengthError(f"{name} carries {lay.n} blocks, header says {data[6]}")
+    return UnitError(f"{name} block {detail} names unit "
+                     f"{data[int(_T_HEAD_AT[mtype, detail])]}, expected unit "
+                     f"{lay.spec.units[detail]}")
 
 
 def decode(data: bytes, accept: Collection[int] = _KNOWN_TYPES) -> tuple[int, Message]:
@@ -353,16 +360,12 @@ class CoreDecoder(Decoder):
             return [exc]
 
     def feed_images(self, unit: bytes) -> list[ImageResult]:
-        # decode_image's checks: a good frame straight from the kernel (twice a period),
-        # a bad one again through _checked for the error naming what is wrong
+        # decode_image's checks, one kernel call with the mask kept (twice a period)
         data = bytes(unit)
-        code, seq, image = _frame_kernel(data, self._mask)
+        code, raw, image = _frame_kernel(data, self._mask)
         if code == _OK:
-            return [(int(seq), data[1], image)]
-        try:
-            return [decode_image(data, self.accept)]
-        except BusProtocolError as exc:
-            return [exc]
+            return [(int(raw), data[1], image)]
+        return [_protocol_error(code, int(raw), data)]
 
 
 class CoreFraming(Framing):
