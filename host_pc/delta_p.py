@@ -87,6 +87,20 @@ def _pack_joint(joint: AntagonisticJoint) -> list[float]:
             *(float(mv[k]) for k in (M_A, M_B, M_C, M_ELIN, M_EZERO))]
 
 
+@nb.njit(cache=True, inline="always")
+def eq7_dp(tau_nm: float, pm_pa: float, t1: float, t2: float) -> float:
+    """dp of eq. 7, (tau + pm (t2 - t1)) / (t1 + t2), Pa. Where the joint has no torque
+    authority at its angle (t1 + t2 = 0: neither muscle can pull there, e.g. an angle
+    far outside the joint's range, as a glitching encoder or a robot other than the
+    plan's reports), an infinite dp toward the torque asked, which the clamp saturates
+    (and counts), and 0 when the numerator is 0 too: a host never stops on it."""
+    num = tau_nm + pm_pa * (t2 - t1)
+    den = t1 + t2
+    if den == 0.0:
+        return 0.0 if num == 0.0 else math.copysign(math.inf, num)
+    return num / den
+
+
 @nb.njit(cache=True)
 def _eq7_kernel(theta: np.ndarray, tau: np.ndarray, table: np.ndarray, pm: np.ndarray,
                 dp_lo: np.ndarray, dp_hi: np.ndarray, out: np.ndarray,
@@ -111,7 +125,7 @@ def _eq7_kernel(theta: np.ndarray, tau: np.ndarray, table: np.ndarray, pm: np.nd
         ezero = row[_T_F + 4]
         t1 = l3 * f_scalar(e1, a, b, c, elin, ezero) * de1
         t2 = -l3 * f_scalar(e2, a, b, c, elin, ezero) * de2
-        dp = (tau[i] + pm[i] * (t2 - t1)) / (t1 + t2)
+        dp = eq7_dp(tau[i], pm[i], t1, t2)
         x = dp if (math.isnan(dp) or dp > dp_lo[i]) else dp_lo[i]
         x = x if (math.isnan(x) or x < dp_hi[i]) else dp_hi[i]
         out[0, i] = x
@@ -242,7 +256,7 @@ class DeltaPUnit:
         dp = np.empty(n)
         for i, joint in enumerate(self.joints):
             t1, t2 = joint.torque_functions(float(theta_rad[i]))
-            dp[i] = (tau_nm[i] + self.pm_pa[i] * (t2 - t1)) / (t1 + t2)
+            dp[i] = eq7_dp(float(tau_nm[i]), float(self.pm_pa[i]), t1, t2)
         clamped = np.clip(dp, self._dp_lo, self._dp_hi)
         # A clamp by rounding error alone (a torque exactly at the limit) is no saturation.
         saturated = np.abs(clamped - dp) > _SATURATION_TOLERANCE_PA

@@ -182,3 +182,24 @@ def test_step_image_refuses_what_is_not_a_telemetry_image(plan: SingleSupportPla
         host.step_image(np.zeros(10, np.uint16), 0)
     with pytest.raises(ParameterError, match="TELEMETRY image"):
         host.step_image(np.zeros(101, np.int64), 0)  # type: ignore[arg-type]
+
+
+def test_a_period_at_an_angle_without_torque_authority_saturates(
+        plan: SingleSupportPlan) -> None:
+    """Telemetry putting the hip at 180 deg (no muscle can pull there: eq. 7's t1 + t2 = 0)
+    gives a saturated hip and setpoints that fit, both ways in: the host once stopped with
+    ZeroDivisionError from the compiled period (run against a robot served for another
+    scenario)."""
+    for way in ("image", "objects"):
+        host = HostController(plan, ESTIMATED)
+        for k in range(3):
+            tm = _telemetry(host, k, k)
+            joints = list(tm.joints)
+            joints[2] = JointTelemetry(int(rad_to_counts(np.array([math.pi]))[0]), 0, 0, 0, k)
+            tm = Telemetry(tuple(joints))
+            if way == "image":
+                _words, stats = host.step_image(_image(tm), k)
+            else:
+                _setpoints, stats = host.step(tm, k)
+        assert stats.saturated[2] and not stats.stale[2]
+        assert host.stats.saturation_counts[2] == 3

@@ -3,6 +3,8 @@ of torques at pm, the pm window and the stiffness rule beside it."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -132,3 +134,32 @@ def test_pm_for_tracking_is_the_dead_band_bound() -> None:
     torque_error = joint.torque_nm(theta, pm + dp, pm - dp) - joint.torque_nm(theta, pm, pm)
     assert stiffness > 0 and torque_error / stiffness == pytest.approx(tol, rel=1e-6)
     assert pm_for_tracking(t1, t2, 0.0, 0.0, dp, tol) == np.inf  # no stiffness, no pm
+
+
+class _AnyJoint:
+    """A joint of another type (the unit's per-joint loop, not its compiled kernel)."""
+
+    def __init__(self, joint: object) -> None:
+        self.joint = joint
+
+    def torque_functions(self, theta_rad: float) -> tuple[float, float]:
+        return self.joint.torque_functions(theta_rad)  # type: ignore[attr-defined, no-any-return]
+
+
+@pytest.mark.parametrize("path", ["kernel", "loop"])
+def test_a_joint_without_torque_authority_saturates_instead_of_stopping(path: str) -> None:
+    """At an angle where neither muscle can pull (t1 + t2 = 0: here the hip at 180 deg, as
+    a glitching encoder or a robot other than the plan's reports) eq. 7 divides by zero:
+    the unit saturates toward the torque asked (and counts it), holds pm when nothing is
+    asked, and never raises (a host over a link once stopped with ZeroDivisionError)."""
+    theta = np.array([0.0, 0.5, math.pi, -0.3, 0.5, 0.0])
+    assert sum(JOINTS[2].torque_functions(math.pi)) == 0.0  # the case, not a near one
+    joints = JOINTS if path == "kernel" else [_AnyJoint(j) for j in JOINTS]
+    pm = 2.0e5
+    unit = DeltaPUnit(joints, pm, P_MAX)  # type: ignore[arg-type]
+    dp_lo, dp_hi = dp_limits(pm, P_MAX)
+    for tau_hip, want, sat in ((5.0, dp_hi, True), (-5.0, dp_lo, True), (0.0, 0.0, False)):
+        out = unit.compute(theta, np.array([0.0, 0.0, tau_hip, 0.0, 0.0, 0.0]))
+        assert out.dp_pa[2] == want and bool(out.saturated[2]) is sat
+        assert np.isfinite(out.p1_des_pa).all() and np.isfinite(out.p2_des_pa).all()
+    assert unit.saturation_counts.tolist() == [0, 0, 2, 0, 0, 0]
