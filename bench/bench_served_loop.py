@@ -236,6 +236,9 @@ def main() -> int:
                     "0.5..1 ms at a random phase) instead of running a host")
     ap.add_argument("--no-serve-log", action="store_true",
                     help="serve with --no-log (no run log written while serving)")
+    ap.add_argument("--log-hold", type=float, default=None, metavar="MIB",
+                    help="serve's --log-hold (default: serve's; 0: its log encoded while "
+                    "the host is served)")
     ap.add_argument("--no-cpu-latency-hold", action="store_false", dest="hold_cpu_latency",
                     help="serve and the host without holding the CPUs' wake-up latency at "
                     "0 us (their --no-cpu-latency-hold)")
@@ -263,6 +266,7 @@ def main() -> int:
          # --repeat: until this script stops it (SIGINT), however long the runs take
          "--duration", str(SERVE_UNTIL_STOPPED_S if args.repeat else args.duration + 30),
          *(("--no-log",) if args.no_serve_log else ("--out", str(out / "serve"))),
+         *(() if args.log_hold is None else ("--log-hold", f"{args.log_hold:g}")),
          *(() if args.hold_cpu_latency else ("--no-cpu-latency-hold",)),
          *rt_serve],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)

@@ -450,6 +450,8 @@ def _shipped(name: str) -> object:
 
 
 def _serve_arguments(parser: argparse.ArgumentParser) -> None:
+    from hil_tests.logstream import HOLD_BYTES, HOST_QUIET_NS
+
     parser.add_argument("scenario", metavar="SCENARIO", nargs="?",
                         default=str(_shipped("paper_single_support")),
                         help="scenario TOML file: the robot's parameters, seed and robot-side "
@@ -470,9 +472,29 @@ def _serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-log", action="store_true",
                         help="write no log folder (no run.mcap, no serve.json): serve's "
                         "figures are printed at the end only")
+    parser.add_argument("--log-hold", type=float, metavar="MIB", default=None,
+                        help="while a host is served, the log's writer keeps up to MIB MiB "
+                        "of rows unencoded (a MiB is about half a second of rows) and "
+                        f"encodes them once no request came for {HOST_QUIET_NS // 10**6} "
+                        "ms: its work then does not compete with the real-time pair; 0 "
+                        f"encodes as the rows come (default {HOLD_BYTES >> 20})")
     _can_arguments(parser)
     _live_argument(parser, "paced by the wall clock (the loop only queues the rows)")
     _realtime_arguments(parser, "the serving loop")
+
+
+def _log_hold_bytes(mib: float) -> int:
+    """``--log-hold MIB`` in bytes: 0 up to half this machine's memory (ParameterError)."""
+    import math
+    import os
+
+    from lucy_hil.errors import ParameterError
+
+    half_mib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2 / (1 << 20)
+    if not (math.isfinite(mib) and 0 <= mib <= half_mib):
+        raise ParameterError(f"--log-hold must be a number of MiB in 0..{half_mib:.0f} (half "
+                             f"this machine's memory), got {mib:g}")
+    return int(mib * (1 << 20))
 
 
 @command("serve", "serve the emulated robot (plant, seven units, parallel bus, gateway) "
@@ -482,6 +504,7 @@ def _serve(args: argparse.Namespace) -> int:
     import signal
     import threading
 
+    from hil_tests.logstream import HOLD_BYTES
     from hil_tests.runlog import check_output_dir
     from hil_tests.scenario import load_scenario
     from hil_tests.serve import ServedRobot, check_duration
@@ -492,6 +515,9 @@ def _serve(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, seed=args.seed)
     if args.no_log and args.out is not None:
         raise ParameterError("--no-log and --out exclude each other")
+    if args.no_log and args.log_hold is not None:
+        raise ParameterError("--no-log and --log-hold exclude each other")
+    hold_bytes = HOLD_BYTES if args.log_hold is None else _log_hold_bytes(args.log_hold)
     out = None if args.no_log else (f"out/serve-{scenario.name}" if args.out is None
                                     else args.out)
     if out is not None:
@@ -540,7 +566,8 @@ def _serve(args: argparse.Namespace) -> int:
     try:
         report = robot.serve(args.duration, stop, out, cpu=args.cpu,
                              rt_priority=args.rt_priority, on_ready=ready,
-                             hold_cpu_latency=args.hold_cpu_latency)
+                             hold_cpu_latency=args.hold_cpu_latency,
+                             log_hold_bytes=hold_bytes)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)

@@ -26,6 +26,17 @@ removed by the next run into that folder (:func:`hil_tests.runlog.begin_output`)
 If the helper cannot keep up (a machine with no idle time), up to
 :data:`MAX_BUFFERED_BYTES` wait in the serving process; beyond that whole blocks
 are dropped and counted (:attr:`LogStream.rows_dropped`, in ``serve.json``).
+
+Holding (:meth:`LogStream.hold`): while a host is being served, the helper only
+reads the pipe and keeps what it reads, up to ``hold_bytes`` (:data:`HOLD_BYTES`,
+about two minutes of serve's rows); it encodes them once serve says the host went
+quiet, at the close, or at end-of-file (serve died), and the oldest as they come
+beyond ``hold_bytes``. The records are encoded in the order they came either way,
+so the log's bytes do not depend on when. Why: the helper's encoding, even in the
+idle class, cost the real-time pair on the 2-core development VM (with it, 93-94 %
+of the host's periods saw the reply to their own request, and serve lagged up to
+1.2 ms at p99; with the helper only reading, 99.1-99.5 % and 83 us:
+``bench/bench_served_loop.py --repeat 5``, alternating, 2026-12-25).
 """
 
 from __future__ import annotations
@@ -70,9 +81,16 @@ CLOSE_TIMEOUT_S = 600.0
 READY_TIMEOUT_S = 60.0
 #: Nice value of the helper where SCHED_IDLE is not available: idle time, not the loops'.
 HELPER_NICE = 10
+#: Bytes of records the helper keeps unencoded while a host is served (:meth:`LogStream.hold`):
+#: 128 s of serve's rows (a row is 1 KiB, 2000 a second).
+HOLD_BYTES = 256 << 20
+#: Serve holds the log while a request came within this much virtual time (a host is
+#: being served): longer than a host's own planned pauses (the host_miss scenario's
+#: 50 ms), shorter than the stand's return (the units' 10 ms safe timeout + 200 ms).
+HOST_QUIET_NS = 150_000_000
 
 _HEADER = struct.Struct("<BI")
-_ROWS, _EVENTS, _FRAMES, _CLOSE = 1, 2, 3, 9
+_ROWS, _EVENTS, _FRAMES, _HOLD, _CLOSE = 1, 2, 3, 4, 9
 
 
 class LogStream:
@@ -87,10 +105,14 @@ class LogStream:
     def __init__(self, log_path: str | Path, joint_names: Sequence[str], *,
                  groups: Sequence[str], metadata: dict[str, str],
                  candump: tuple[str | Path, str] | None = None,
-                 scene: tuple[BodyParams, str] | None = None) -> None:
+                 scene: tuple[BodyParams, str] | None = None,
+                 hold_bytes: int = HOLD_BYTES) -> None:
+        if not isinstance(hold_bytes, int) or hold_bytes < 0:
+            raise ParameterError(f"the run log's hold must be a whole number of bytes >= 0, "
+                                 f"got {hold_bytes!r}")
         argv = [sys.executable, "-m", "hil_tests.logstream", str(log_path),
                 "--joints", ",".join(joint_names), "--groups", ",".join(groups),
-                "--metadata", json.dumps(metadata)]
+                "--metadata", json.dumps(metadata), "--hold-bytes", str(hold_bytes)]
         if scene is not None:  # our own child reads it: a pickle of plain dataclasses
             argv += ["--scene", base64.b64encode(pickle.dumps(scene)).decode()]
         if candump is not None:
@@ -111,6 +133,8 @@ class LogStream:
         #: Rows sent to the helper, and rows dropped because it fell too far behind.
         self.rows_sent = 0
         self.rows_dropped = 0
+        #: Whether the helper was last told to hold (:meth:`hold`).
+        self.holding = False
         #: Why the helper stopped early (None while it runs).
         self.failure: str | None = None
 
@@ -163,6 +187,20 @@ class LogStream:
         self._queue(_ROWS, struct.pack("<I", n), np.ascontiguousarray(t, np.int64).data,
                     np.ascontiguousarray(buf, np.float64).data)
         self.rows_sent += n
+
+    @property
+    def queued_bytes(self) -> int:
+        """Bytes of records waiting in this process for the pipe to take them."""
+        return self._held
+
+    def hold(self, on: bool) -> None:
+        """Tell the helper to keep what comes unencoded (``on``: a host is being served)
+        or to encode what it holds and what comes (module docstring, "Holding"); a
+        record goes only when this changes."""
+        on = bool(on)
+        if on != self.holding and self.failure is None:
+            self.holding = on
+            self._queue(_HOLD, b"\x01" if on else b"\x00")
 
     def pump(self, limit: int = PUMP_BYTES) -> None:
         """Hand the pipe what it takes now (at most ``limit`` bytes); never blocks."""
@@ -287,6 +325,7 @@ def helper_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--candump", default=None)
     ap.add_argument("--interface", default="can0")
     ap.add_argument("--scene", default=None)
+    ap.add_argument("--hold-bytes", type=int, default=HOLD_BYTES)
     args = ap.parse_args(argv)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)  # serve decides when the log ends
@@ -309,6 +348,28 @@ def helper_main(argv: Sequence[str] | None = None) -> int:
     stdin = sys.stdin.buffer
     events: list[RunEvent] = []
     rows = 0
+
+    def write(kind: int, payload: bytes) -> int:
+        """Encode one record; the rows it held."""
+        nonlocal events
+        if kind == _EVENTS:
+            events += [RunEvent(t, k, src, detail) for t, k, src, detail in
+                       json.loads(payload)]
+        elif kind == _FRAMES and trace is not None:
+            for rec in json.loads(payload):
+                trace.write(*_frame(rec))
+        elif kind == _ROWS:
+            (n,) = struct.unpack_from("<I", payload)
+            t = np.frombuffer(payload, np.int64, n, 4)
+            buf = np.frombuffer(payload, np.float64, n * ROW_WIDTH, 4 + 8 * n)
+            log.write_rows(block_arrays(buf.reshape(n, ROW_WIDTH), t), events=events)
+            events = []
+            return n
+        return 0
+
+    held: deque[tuple[int, bytes]] = deque()  # records kept while holding, oldest first
+    held_bytes = held_max = rows_while_held = 0
+    holding = False
     try:
         while True:
             head = _read_exact(stdin, _HEADER.size)
@@ -320,23 +381,28 @@ def helper_main(argv: Sequence[str] | None = None) -> int:
                 break
             if kind == _CLOSE:
                 break
-            if kind == _EVENTS:
-                events += [RunEvent(t, k, src, detail) for t, k, src, detail in
-                           json.loads(payload)]
-            elif kind == _FRAMES and trace is not None:
-                for rec in json.loads(payload):
-                    trace.write(*_frame(rec))
-            elif kind == _ROWS:
-                (n,) = struct.unpack_from("<I", payload)
-                t = np.frombuffer(payload, np.int64, n, 4)
-                buf = np.frombuffer(payload, np.float64, n * ROW_WIDTH, 4 + 8 * n)
-                log.write_rows(block_arrays(buf.reshape(n, ROW_WIDTH), t), events=events)
-                events = []
+            if kind == _HOLD:
+                holding = payload == b"\x01"
+            else:
+                held.append((kind, payload))
+                held_bytes += length
+                held_max = max(held_max, held_bytes)
+            # encode what is held: all of it unless holding, else the oldest beyond the bound
+            while held and (not holding or held_bytes > args.hold_bytes):
+                kind, payload = held.popleft()
+                held_bytes -= len(payload)
+                n = write(kind, payload)
                 rows += n
+                rows_while_held += n if holding else 0
+        for kind, payload in held:  # the close, or serve died: everything held
+            rows += write(kind, payload)
+        held.clear()
         if events:  # after the last rows
             log.write_rows(block_arrays(np.zeros((0, ROW_WIDTH)), np.zeros(0, np.int64)),
                            events=events)
-        result: dict[str, Any] = {"log_sha256": log.close(), "rows": rows}
+        result: dict[str, Any] = {"log_sha256": log.close(), "rows": rows,
+                                  "held_max_bytes": held_max,
+                                  "rows_encoded_while_holding": rows_while_held}
         if trace is not None:
             result["candump_sha256"] = trace.close()
     except BaseException:

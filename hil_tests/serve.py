@@ -57,7 +57,9 @@ Logs (``out_dir``): ``run.mcap`` with the units' and the plant's signals (no
 ``/host`` channel) stamped in virtual ns since serve started; ``bus.log`` (candump) for
 CAN; ``serve.json`` with :meth:`ServeReport.as_dict`. The log and the trace are
 streamed while serving (:mod:`hil_tests.logstream`: a helper process writes them;
-the serving process holds one block of rows), each file atomic
+the serving process holds one block of rows; while a host is served the helper only
+keeps what it reads, and encodes it once no request came for
+:data:`~hil_tests.logstream.HOST_QUIET_NS`: ``log_hold_bytes``), each file atomic
 (:mod:`hil_tests.runlog`): a Ctrl-C leaves complete files, a killed serve a
 complete log up to its death (or, if the helper died too, the previous files).
 The folder is marked in progress meanwhile (:func:`hil_tests.runlog.begin_output`).
@@ -84,7 +86,7 @@ from bus.parallel_bus import ParallelBus
 from bus.ports import wait_fds_of
 from bus.scheme import open_robot_end, pair_link, parse_url, robot_forms
 from hil_tests.faults import RobotFaultTarget
-from hil_tests.logstream import LogStream
+from hil_tests.logstream import HOLD_BYTES, HOST_QUIET_NS, LogStream
 from hil_tests.recorder import ROW_WIDTH, RunEvent
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
 from hil_tests.results import CANDUMP_NAME, fault_events
@@ -280,6 +282,10 @@ class ServeReport:
     refused_connections: int = 0
     #: Rows of the log the writer fell too far behind to take (logstream).
     log_rows_dropped: int = 0
+    #: The most bytes of rows the log's writer held while a host was served, and the rows
+    #: it had to encode meanwhile because its hold was full (logstream, "Holding").
+    log_held_max_bytes: int = 0
+    log_rows_encoded_while_holding: int = 0
     t_release_ns: int | None = None
     releases_ns: list[int] = field(default_factory=list)
     restands_ns: list[int] = field(default_factory=list)
@@ -332,6 +338,8 @@ class ServeReport:
                        "lost_units": self.lost_units,
                        "refused_connections": self.refused_connections},
             "log_rows_dropped": self.log_rows_dropped,
+            "log_held_max_bytes": self.log_held_max_bytes,
+            "log_rows_encoded_while_holding": self.log_rows_encoded_while_holding,
             "release_s": None if self.t_release_ns is None else self.t_release_ns * 1e-9,
             "releases_s": [t * 1e-9 for t in self.releases_ns],
             "restands_s": [t * 1e-9 for t in self.restands_ns],
@@ -380,6 +388,9 @@ class ServeReport:
             lines.append("safe-state entries: none")
         if self.log_rows_dropped:
             lines.append(f"log: {self.log_rows_dropped} rows dropped (the writer fell behind)")
+        if self.log_rows_encoded_while_holding:
+            lines.append(f"log: {self.log_rows_encoded_while_holding} rows encoded while a "
+                         f"host was served (the writer's hold was full: --log-hold)")
         lines += [f"fault: {f}" for f in self.faults] + [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
@@ -509,6 +520,8 @@ class ServedRobot(RobotFaultTarget):
         if log is not None:
             for buf, ts in blocks:
                 log.rows(buf, ts, self._new_events(), self._new_frames())
+            last = self._last_request_ns
+            log.hold(last is not None and t - last < HOST_QUIET_NS)
             log.pump()
 
     def _new_events(self) -> list[RunEvent]:
@@ -537,7 +550,8 @@ class ServedRobot(RobotFaultTarget):
               clock_ns: Callable[[], int] = time.monotonic_ns, *, cpu: int | None = None,
               rt_priority: int | None = None,
               on_ready: Callable[[], None] | None = None,
-              hold_cpu_latency: bool = True) -> ServeReport:
+              hold_cpu_latency: bool = True,
+              log_hold_bytes: int = HOLD_BYTES) -> ServeReport:
         """Serve until ``stop`` is set, ``duration_s`` of wall time passed, or Ctrl-C;
         then close the port, finish the logs and return the report.
 
@@ -545,6 +559,8 @@ class ServedRobot(RobotFaultTarget):
         (:func:`host_pc.realtime.apply_realtime`; what was applied is in the notes).
         ``hold_cpu_latency``: hold the CPUs' wake-up latency at 0 us while serving, when
         permitted (:func:`host_pc.realtime.hold_cpu_wake_latency`).
+        ``log_hold_bytes``: how much of the log its writer may keep unencoded while a
+        host is served (:meth:`hil_tests.logstream.LogStream.hold`; 0: encode as it comes).
         ``on_ready`` is called when the robot is about to answer (the log's writer
         started, the real-time settings applied): ``lucy-hil serve`` prints the host
         URL there, so a host that connects at once is served at once.
@@ -565,7 +581,8 @@ class ServedRobot(RobotFaultTarget):
                               "side": "robot (lucy-hil serve)", "link": self.url},
                     candump=None if trace is None else
                     (out / CANDUMP_NAME, self.port.medium.trace_name or "can0"),
-                    scene=(self.spec.plant.body, self.spec.configuration))
+                    scene=(self.spec.plant.body, self.spec.configuration),
+                    hold_bytes=log_hold_bytes)
                 self._log.wait_ready()
             except BaseException:  # nothing served: the port closed, the folder as it was
                 self.port.close()
@@ -702,6 +719,8 @@ class ServedRobot(RobotFaultTarget):
                 r.notes.append(str(exc))
             else:
                 r.files.append(log.log_path)
+                r.log_held_max_bytes = int(written.get("held_max_bytes", 0))
+                r.log_rows_encoded_while_holding = int(written.get("rows_encoded_while_holding", 0))
                 if log.candump_path is not None and "candump_sha256" in written:
                     r.files.append(log.candump_path)
             r.log_rows_dropped = log.rows_dropped

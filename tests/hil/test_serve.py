@@ -34,6 +34,7 @@ from bus.link import open_link
 from bus.scheme import open_robot_end
 from hil_tests.host_run import HostRunResult, identify, run_host_over_link
 from hil_tests.pytest_plugin import SCENARIOS
+from hil_tests.recorder import ROW_WIDTH
 from hil_tests.results import CANDUMP_NAME
 from hil_tests.runner import run_scenario
 from hil_tests.scenario import load_scenario
@@ -288,6 +289,10 @@ def test_serve_reports_its_statistics(pty_session: dict[str, Any]) -> None:
     setup = next(n for n in st["notes"] if n.startswith("affinity:"))
     assert setup.split("; ")[-1].startswith(held), setup
     assert pty_session["host"].summary["realtime"]["setup"]["cpu_latency"].startswith(held)
+    # the log's writer held the rows while the hosts were served (at least a block of
+    # 500 rows) and encoded none of them meanwhile: its hold never filled
+    assert st["log_held_max_bytes"] >= 500 * 8 * (ROW_WIDTH + 1)
+    assert st["log_rows_encoded_while_holding"] == 0
 
 
 def test_units_go_safe_when_the_host_is_killed(pty_session: dict[str, Any]) -> None:

@@ -28,7 +28,7 @@ from hil_tests.recorder import ROW_WIDTH
 from hil_tests.runlog import IN_PROGRESS_NAME, MANIFEST_NAME
 from hil_tests.scenario import load_scenario
 from hil_tests.serve import LAG_BIN_EDGES_NS, LagStats, ServedRobot, ServeReport, ServeSession
-from lucy_hil.errors import LinkError
+from lucy_hil.errors import LinkError, ParameterError
 from tests.hil.test_serve import (
     START_TIMEOUT_S,
     _cli,
@@ -222,12 +222,12 @@ def test_paper_scenario_passes_over_tcp_like_the_in_process_run(
     assert setup.endswith("; not requested"), setup
 
 
-def test_the_streamed_log_is_the_log_written_at_once(tmp_path: Path) -> None:
-    """The helper writes block by block what write_run_log writes in one go: the same
-    bytes, events and safe-state changes across block edges included."""
-    from hil_tests.logstream import LogStream
-    from hil_tests.recorder import FAULT_EVENT, SIGNALS, Recorder, RunEvent
-    from hil_tests.runlog import sha256_file, write_run_log
+@pytest.fixture(scope="module")
+def link_loss_log(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """A run's arrays and events (one more between two rows), and the sha256 of the log
+    write_run_log writes of them in one go."""
+    from hil_tests.recorder import FAULT_EVENT, RunEvent
+    from hil_tests.runlog import write_run_log
     from hil_tests.runner import run_scenario
 
     run = run_scenario(load_scenario(SCENARIOS / "fault_link_loss_50ms.toml"), None,
@@ -236,15 +236,28 @@ def test_the_streamed_log_is_the_log_written_at_once(tmp_path: Path) -> None:
     events = [*run.recorder.events, RunEvent(int(arrays["t_ns"][300]) + 1, FAULT_EVENT,
                                              "serve", {"text": "between two rows"})]
     meta = {"scenario": "x", "seed": "1"}
-    want = write_run_log(tmp_path / "once.mcap", arrays, names, events=events,
-                         groups=("units", "plant"), metadata=meta)
-    rec = Recorder(names, capacity=97)  # block edges everywhere
-    stream = LogStream(tmp_path / "streamed.mcap", names, groups=("units", "plant"),
-                       metadata=meta)
+    sha = write_run_log(tmp_path_factory.mktemp("once") / "once.mcap", arrays, names,
+                        events=events, groups=("units", "plant"), metadata=meta)
+    return {"arrays": arrays, "names": names, "events": events, "meta": meta, "sha": sha}
+
+
+def _open_stream(path: Path, log: dict[str, Any], **options: Any) -> Any:
+    from hil_tests.logstream import LogStream
+
+    stream = LogStream(path, log["names"], groups=("units", "plant"), metadata=log["meta"],
+                       **options)
     stream.wait_ready()
-    # the helper runs in idle time only: the serving loop and the host come first
-    assert os.sched_getscheduler(stream.proc.pid) == os.SCHED_IDLE
-    pending = sorted(events, key=lambda e: e.t_ns)
+    return stream
+
+
+def _feed(stream: Any, log: dict[str, Any]) -> None:
+    """Every row of ``log`` to ``stream`` in blocks of 97 rows (block edges everywhere),
+    each block's events with it, the rest after the last row."""
+    from hil_tests.recorder import SIGNALS, Recorder
+
+    arrays = log["arrays"]
+    rec = Recorder(log["names"], capacity=97)
+    pending = sorted(log["events"], key=lambda e: e.t_ns)
     t_all = arrays["t_ns"]
     for i, t in enumerate(t_all):
         rec.record(int(t), **{s.name: arrays[s.name][i] for s in SIGNALS if s.name in arrays})
@@ -255,9 +268,91 @@ def test_the_streamed_log_is_the_log_written_at_once(tmp_path: Path) -> None:
             stream.pump()
     if pending:
         stream.rows(np.zeros((0, ROW_WIDTH)), np.zeros(0, np.int64), pending)
+
+
+def _drain(stream: Any) -> None:
+    """Pump until the pipe took everything queued."""
+    deadline = time.monotonic() + 30.0
+    while stream.queued_bytes and time.monotonic() < deadline:
+        stream.pump()
+        time.sleep(0.001)
+    assert stream.queued_bytes == 0
+
+
+def _part_size(path: Path, stream: Any) -> int:
+    """Size of the log the helper is writing (its AtomicFile's part file)."""
+    return (path.with_name(f".{path.name}.{stream.proc.pid}.part")).stat().st_size
+
+
+def _grows(path: Path, stream: Any, size: int, timeout_s: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if _part_size(path, stream) > size:
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_the_streamed_log_is_the_log_written_at_once(tmp_path: Path,
+                                                     link_loss_log: dict[str, Any]) -> None:
+    """The helper writes block by block what write_run_log writes in one go: the same
+    bytes, events and safe-state changes across block edges included."""
+    from hil_tests.runlog import sha256_file
+
+    stream = _open_stream(tmp_path / "streamed.mcap", link_loss_log)
+    # the helper runs in idle time only: the serving loop and the host come first
+    assert os.sched_getscheduler(stream.proc.pid) == os.SCHED_IDLE
+    _feed(stream, link_loss_log)
     got = stream.close()
-    assert got["rows"] == len(t_all)
-    assert got["log_sha256"] == want == sha256_file(tmp_path / "streamed.mcap")
+    assert got["rows"] == len(link_loss_log["arrays"]["t_ns"])
+    assert got["log_sha256"] == link_loss_log["sha"] == sha256_file(tmp_path / "streamed.mcap")
+
+
+def test_a_held_log_is_encoded_once_let_go_to_the_same_bytes(
+        tmp_path: Path, link_loss_log: dict[str, Any]) -> None:
+    """While held (serve is serving a host) the helper encodes nothing of what it reads;
+    let go, it encodes it all: the same bytes as a log written as the rows came. A
+    stream told not to hold (hold_bytes 0), fed alongside, grows meanwhile: the check
+    could fail."""
+    rows = len(link_loss_log["arrays"]["t_ns"])
+    held_path, free_path = tmp_path / "held.mcap", tmp_path / "free.mcap"
+    held = _open_stream(held_path, link_loss_log)
+    free = _open_stream(free_path, link_loss_log, hold_bytes=0)
+    sizes = {}
+    for path, stream in ((held_path, held), (free_path, free)):
+        sizes[path] = _part_size(path, stream)
+        stream.hold(True)
+        _feed(stream, link_loss_log)
+        _drain(stream)
+    assert _grows(free_path, free, sizes[free_path])  # encoding as it reads
+    time.sleep(0.3)  # the held helper has had the same time and more
+    assert _part_size(held_path, held) == sizes[held_path]
+    held.hold(False)
+    _drain(held)
+    assert _grows(held_path, held, sizes[held_path])  # let go: it encodes
+    got, free_got = held.close(), free.close()
+    assert got["log_sha256"] == free_got["log_sha256"] == link_loss_log["sha"]
+    assert got["rows"] == free_got["rows"] == rows
+    assert got["rows_encoded_while_holding"] == 0
+    assert got["held_max_bytes"] >= rows * 8 * (ROW_WIDTH + 1)
+    assert free_got["rows_encoded_while_holding"] == rows and free_got["held_max_bytes"] > 0
+
+
+def test_a_full_hold_encodes_its_oldest_rows_and_the_log_is_the_same(
+        tmp_path: Path, link_loss_log: dict[str, Any]) -> None:
+    """Beyond hold_bytes the helper encodes the oldest records as new ones come, so its
+    memory stays bounded; the log's bytes are the same, the count says how many."""
+    rows = len(link_loss_log["arrays"]["t_ns"])
+    block_bytes = 97 * 8 * (ROW_WIDTH + 1)
+    stream = _open_stream(tmp_path / "bounded.mcap", link_loss_log, hold_bytes=3 * block_bytes)
+    stream.hold(True)
+    _feed(stream, link_loss_log)
+    got = stream.close()
+    assert got["log_sha256"] == link_loss_log["sha"]
+    assert 0 < got["rows_encoded_while_holding"] < rows
+    assert got["held_max_bytes"] <= 4 * block_bytes + 4096  # the bound, one record over
+    with pytest.raises(ParameterError, match="whole number of bytes"):
+        _open_stream(tmp_path / "bad.mcap", link_loss_log, hold_bytes=-1)
 
 
 # --- a stall of serve does not look like a dead host to the units --------------------------
