@@ -35,6 +35,7 @@ the other wrote before, :class:`bus.medium.SettledPort`).
 
 from __future__ import annotations
 
+import os
 import select
 import time
 from collections.abc import Callable
@@ -52,6 +53,9 @@ from bus.medium import Clock, Medium, MediumBytePort, SettledPort
 from bus.ports import BytePort, fileno_of, open_pty
 from bus.scheme import LinkPair, LinkScheme, RobotEnd, no_options
 from lucy_hil.errors import LinkError
+
+#: Most bytes one direct read of a pyserial port's descriptor takes (a reply is ~130).
+RAW_READ_BYTES = 1 << 16
 
 
 def _flag(name: str, raw: str) -> bool:
@@ -165,6 +169,13 @@ class SerialLink(Link):
         self.bits_per_byte = bits_per_byte
         self._timeout_s: float | None = getattr(port, "timeout", 0.0)
         self._fd = fileno_of(port)
+        #: pyserial's own POSIX port: its non-blocking descriptor read and written
+        #: directly (pyserial's read and write cost ~10 us each in Python per call, and
+        #: the host makes three a period); any other port (a medium's fault wrapper, a
+        #: pyserial URL) goes through its methods.
+        self._raw_fd = self._fd if (type(port).__module__ == "serial.serialposix"
+                                    and self._fd is not None
+                                    and not os.get_blocking(self._fd)) else None
         # pyserial's socket:// says 1 when anything is waiting, not how much: read a chunk
         self._read_at_least = 1 << 16 if type(port).__module__.endswith("protocol_socket") \
             else 0
@@ -248,6 +259,17 @@ class SerialLink(Link):
         self.stats.bytes_sent += len(cobs_framing.DELIMITER)
 
     def _write_unit(self, unit: bytes) -> None:
+        raw = self._raw_fd
+        if raw is not None:
+            try:
+                n = os.write(raw, unit)
+            except (BlockingIOError, InterruptedError):
+                n = 0
+            except OSError as exc:
+                raise LinkError(f"{self.url}: link lost: {exc}{self.LOST_HINT}") from None
+            if n == len(unit):
+                return
+            unit = unit[n:]  # the rest as pyserial writes it: waiting, with its timeout
         try:
             self.port.write(unit)
         except serial.SerialTimeoutException:
@@ -255,7 +277,32 @@ class SerialLink(Link):
         except serial.SerialException as exc:
             raise LinkError(f"{self.url}: link lost: {exc}{self.LOST_HINT}") from None
 
+    def _read_raw(self, fd: int, ready: bool = False) -> bytes | None:
+        """What the descriptor holds now (None: nothing), as pyserial's read gives it: a
+        port in raw mode reads 0 bytes when nothing waits; after ``select`` said it is
+        ``ready``, 0 bytes is a device gone (pyserial's "device reports readiness to
+        read but returned no data")."""
+        try:
+            data = os.read(fd, RAW_READ_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as exc:
+            raise LinkError(f"{self.url}: link lost: {exc}{self.LOST_HINT}") from None
+        if data:
+            return data
+        if ready:
+            raise LinkError(f"{self.url}: link lost: the device was ready to read but "
+                            f"returned no data (disconnected){self.LOST_HINT}")
+        return None
+
     def _read_unit(self, timeout_ns: int) -> bytes | None:
+        raw = self._raw_fd
+        if raw is not None:
+            data = self._read_raw(raw)
+            if data is not None or timeout_ns <= 0:
+                return data
+            ready, _, _ = select.select([raw], [], [], timeout_ns / 1e9)
+            return self._read_raw(raw, True) if ready else None
         port = self.port
         chunk = self._read_at_least
         try:

@@ -178,6 +178,26 @@ def test_serial_over_a_pty_with_the_serial_gateway() -> None:
         master.close()
 
 
+def test_a_serial_device_whose_other_end_closes_is_a_lost_link() -> None:
+    """A host on a pyserial device reads and writes its descriptor directly (pyserial's
+    own read and write cost ~10 us each a call); nothing waiting reads as nothing, and
+    the robot's end closing (a pty's master: EIO) is "link lost", reading or writing."""
+    path, master = _pty_pair()
+    with open_link(f"serial://{path}?baud=6000000") as link:
+        assert isinstance(link, SerialLink) and link._raw_fd is not None  # the direct path
+        assert link.recv_all_images() == [] and link.recv(0.01) is None
+        gw = SerialGateway(master)
+        robot = FakeRobot()
+        link.attach_driver(lambda: (gw.poll(time.monotonic_ns(), robot.bus), robot.isr_all()))
+        assert link.identify().units[6].kind == 2  # a whole exchange on the direct path
+        link.attach_driver(None)
+        master.close()
+        with pytest.raises(LinkError, match="link lost"):
+            link.recv(0.05)
+        with pytest.raises(LinkError, match="link lost"):
+            link.send(setpoints([(1, 0, 2000, 0)] * 6))
+
+
 def _can_link(channel: str, fd: bool) -> tuple[CanLink, can.BusABC, CanGateway]:
     rate = 1000 if fd else 100
     with warnings.catch_warnings():
