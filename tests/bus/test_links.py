@@ -188,7 +188,12 @@ def test_a_serial_device_whose_other_end_closes_is_a_lost_link() -> None:
         assert link.recv_all_images() == [] and link.recv(0.01) is None
         gw = SerialGateway(master)
         robot = FakeRobot()
-        link.attach_driver(lambda: (gw.poll(time.monotonic_ns(), robot.bus), robot.isr_all()))
+
+        def serve() -> None:
+            gw.poll(time.monotonic_ns(), robot.bus)
+            robot.isr_all()
+
+        link.attach_driver(serve)
         assert link.identify().units[6].kind == 2  # a whole exchange on the direct path
         link.attach_driver(None)
         master.close()
