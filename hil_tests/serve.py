@@ -87,7 +87,7 @@ from bus.ports import wait_fds_of
 from bus.scheme import open_robot_end, pair_link, parse_url, robot_forms
 from hil_tests.faults import RobotFaultTarget
 from hil_tests.logstream import HOLD_BYTES, HOST_QUIET_NS, LogStream
-from hil_tests.recorder import ROW_WIDTH, RunEvent
+from hil_tests.recorder import ROW_WIDTH, RunEvent, block_arrays
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
 from hil_tests.results import CANDUMP_NAME, fault_events
 from hil_tests.robot import PERIOD_NS, EmulatedRobot
@@ -434,6 +434,16 @@ class ServedRobot(RobotFaultTarget):
                                       units=self._unit_signals,
                                       plant=signal_rows(plant))
         self._plant_group = self.recording.plant_group(plant)
+        # The recording's own kernels (the units' words captured, the plant's row written,
+        # a block's signals computed) load now, from a throwaway recording of one row:
+        # warm_up's robot records nothing, and after a change of the code they compiled
+        # at the first row served (1.5 s on this VM, inside the first host's session).
+        warm = RunRecording(scenario.joint_names, capacity=1,
+                            units=UnitSignals(self.robot.units, self.robot.sensor),
+                            plant=signal_rows(plant))
+        warm.row(0, NAN_HOST, {}, warm.plant_group(plant)())
+        for buf, ts in warm.recorder.take_full(partial=True):
+            block_arrays(buf, ts)
         self._names = [*self.robot.plant.joint_names, "sensor"]
         self._safe = np.zeros(regmap.N_UNITS, bool)
         self._last_request_ns: int | None = None

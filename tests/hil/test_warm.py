@@ -65,3 +65,37 @@ def test_a_second_process_compiles_nothing() -> None:
                            text=True, check=True, timeout=900).stdout.split()[-1]
             for _ in range(2)]
     assert said[1] == "cached", said
+
+
+_SERVE_LOADS = """
+import gc
+from numba.core.dispatcher import Dispatcher
+from hil_tests.robot import PERIOD_NS
+from hil_tests.scenario import load_scenario
+from hil_tests.serve import ServedRobot
+from hil_tests.pytest_plugin import SCENARIOS
+
+def kernels():
+    return {(d.py_func.__module__, d.py_func.__qualname__): len(d.signatures)
+            for d in gc.get_objects() if isinstance(d, Dispatcher) and d.signatures}
+
+robot = ServedRobot(load_scenario(SCENARIOS / "paper_single_support.toml"), "serial://pty")
+try:
+    built = kernels()
+    for k in range(1, 1201):  # 0.6 s on the stand: rows, a block of the log, the probes
+        robot.sched.run_until(k * PERIOD_NS)
+    new = sorted(f"{m}.{q}" for (m, q), n in kernels().items() if built.get((m, q)) != n)
+finally:
+    robot.port.close()
+print("new:" + ",".join(new))
+"""
+
+
+def test_serving_loads_no_kernel_its_construction_did_not() -> None:
+    """A served robot loads (or, after a change of the code, compiles) every kernel it
+    runs while it is being built, before it answers: the recording's too (they once
+    compiled at the first row served, 1.5 s inside the first host's session, and that
+    host's robot fell off). A process of its own, so that no earlier test loaded them."""
+    out = subprocess.run([sys.executable, "-c", _SERVE_LOADS], capture_output=True,
+                         text=True, check=True, timeout=900).stdout.split()[-1]
+    assert out == "new:", out
