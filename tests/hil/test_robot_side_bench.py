@@ -92,3 +92,18 @@ def test_a_failed_served_run_names_the_criteria_it_failed() -> None:
             {"name": "no_safe_state", "passed": False}, {"name": "tracking", "passed": False}]
     assert sl._failed({"criteria": crit}) == "  failed: no_safe_state, tracking"
     assert sl._failed({"criteria": crit[:1]}) == ""
+
+
+def test_the_stand_stalls_bench_runs_with_and_without_the_log_writer() -> None:
+    """bench_stand_stalls.py: serve's robot on its stand with its log writer encoding
+    every row, and without it; the last line as documented."""
+    import re
+    import subprocess
+
+    for extra, rows in (((), "log: 601 rows written by the writer"), (("--no-log",), None)):
+        out = subprocess.run([sys.executable, str(BENCH / "bench_stand_stalls.py"),
+                              "--periods", "600", *extra], capture_output=True, text=True,
+                             check=True, timeout=600).stdout.splitlines()
+        assert re.fullmatch(r"periods over 2 ms: \d+ of 599; longest [\d.]+ ms; p50 [\d.]+ us; "
+                            r"p99 [\d.]+ us", out[-1]), out
+        assert (rows in out) if rows else not any(line.startswith("log:") for line in out)
