@@ -70,14 +70,16 @@ HOST_REALTIME: dict[str, Any] = ({"cpu": _CPUS[1], "rt_priority": RT_PRIORITY}
 #: The real-time run is not deterministic: which ISR slot a setpoint lands in, the
 #: periods a VM stall takes from either process, vary from run to run. The paper
 #: scenario over the pty (pty_session) must pass the paper's criteria, within the
-#: tolerances above of the in-process run, in one of PAPER_ATTEMPTS runs; only when no
-#: run kept real time (kept_real_time: a process stalled for STALL_MS or more) on a
-#: busy machine (1-min load average at least the CPU count) is it skipped, with its
-#: figures; on a machine that is not busy, not keeping real time fails. One run, no
-#: retry, is issue 11's aim; it is not there yet: pinned and SCHED_FIFO, as here,
-#: `bench/bench_served_loop.py --repeat 20 --cpu-pair 0,1` passed 19 of 20 (and a
-#: single run failed once in this suite on a quiet machine), so a lone run would fail
-#: CI about one time in twenty. Other sessions (TCP, an own controller) take as many.
+#: tolerances above of the in-process run, in its one run where both loops run pinned
+#: and SCHED_FIFO (the host's set-up says so; serve asks for the same with the same
+#: rights): no retry, issue 11's aim. With serve's log held while a host is served,
+#: `bench/bench_served_loop.py --repeat 20 --cpu-pair 0,1` passed 40 of 40 in two
+#: series (99.4 %, 99.6 % fresh, 2026-12-25). Where the system refuses them (both fall
+#: back, unpinned: 19 of 20 in each of three series), in one of PAPER_ATTEMPTS runs.
+#: Only when no run kept real time (kept_real_time: a process stalled for STALL_MS or
+#: more) on a busy machine (1-min load average at least the CPU count) is it skipped,
+#: with its figures; on a machine that is not busy, not keeping real time fails.
+#: Other sessions (TCP, an own controller) take up to MAX_ATTEMPTS runs.
 MAX_ATTEMPTS = 3
 PAPER_ATTEMPTS = MAX_ATTEMPTS
 #: A run kept real time when at most this share of its periods were skipped and no
@@ -153,23 +155,32 @@ def _cli(*args: str) -> subprocess.Popen[bytes]:
                             cwd=Path(__file__).parents[2])
 
 
-def host_attempts(url: str, scenario: Path, out: Path,
-                  attempts_max: int) -> list[HostRunResult]:
+def realtime_applied(summary: dict[str, Any]) -> bool:
+    """Whether a host run's loop ran pinned and SCHED_FIFO (its set-up's sentences)."""
+    setup = summary["realtime"]["setup"]
+    return setup["affinity"].startswith("pinned") and setup["scheduler"].startswith("SCHED_FIFO")
+
+
+def host_attempts(url: str, scenario: Path, out: Path, attempts_max: int, *,
+                  retry_when_realtime: bool = True) -> list[HostRunResult]:
     """The host in real time over ``url`` on ``scenario`` until a run passes, at most
-    ``attempts_max`` runs, the robot back on its stand between them (``out/host<k>``)."""
+    ``attempts_max`` runs, the robot back on its stand between them (``out/host<k>``);
+    ``retry_when_realtime`` False: no second run after one that ran pinned and
+    SCHED_FIFO (:func:`realtime_applied`)."""
     attempts: list[HostRunResult] = []
     while len(attempts) < attempts_max:
         if attempts:
             time.sleep(RESTAND_WAIT_S)  # the robot goes back on its stand
         attempts.append(run_host_over_link(load_scenario(scenario), out / f"host{len(attempts)}",
                                            url=url, **HOST_REALTIME))
-        if attempts[-1].passed:
+        if attempts[-1].passed or (not retry_when_realtime
+                                   and realtime_applied(attempts[-1].summary)):
             break
     return attempts
 
 
 def two_process_session(out: Path, link: str, *, faults: bool = True,
-                        attempts_max: int = MAX_ATTEMPTS,
+                        attempts_max: int = MAX_ATTEMPTS, retry_when_realtime: bool = True,
                         serve_args: tuple[str, ...] = ()) -> dict[str, Any]:
     """``lucy-hil serve --link LINK [serve_args]`` in a subprocess and the host in this
     process: the paper scenario up to ``attempts_max`` times (until one passes), then
@@ -183,7 +194,8 @@ def two_process_session(out: Path, link: str, *, faults: bool = True,
         url = line.split("host URL:")[1].strip()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", BusLoadWarning)  # CAN FD at 10 Mbit/s: > 70 %
-            attempts = host_attempts(url, PAPER, out, attempts_max)
+            attempts = host_attempts(url, PAPER, out, attempts_max,
+                                     retry_when_realtime=retry_when_realtime)
             load = os.getloadavg()[0]  # how busy the machine was over the paper runs
             time.sleep(RESTAND_WAIT_S)
             if faults:
@@ -215,7 +227,7 @@ def two_process_session(out: Path, link: str, *, faults: bool = True,
 @pytest.fixture(scope="module")
 def pty_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return two_process_session(tmp_path_factory.mktemp("serve_pty"), "serial://pty",
-                               attempts_max=PAPER_ATTEMPTS)
+                               attempts_max=PAPER_ATTEMPTS, retry_when_realtime=False)
 
 
 def assert_paper_passes_like_in_process(session: dict[str, Any]) -> None:
@@ -358,6 +370,12 @@ def test_serve_log_is_valid_after_sigint(pty_session: dict[str, Any]) -> None:
 
 def test_paper_scenario_passes_over_the_pty_like_the_in_process_run(
         pty_session: dict[str, Any]) -> None:
+    """In one run, no retry, where both loops ran pinned and SCHED_FIFO (PAPER_ATTEMPTS)."""
+    attempts = pty_session["attempts"]
+    if realtime_applied(attempts[0].summary):
+        assert len(attempts) == 1
+        setup = next(n for n in pty_session["serve"]["notes"] if n.startswith("affinity:"))
+        assert "pinned to CPU" in setup and "SCHED_FIFO priority" in setup, setup
     assert_paper_passes_like_in_process(pty_session)
 
 
