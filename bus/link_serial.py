@@ -54,7 +54,8 @@ from bus.ports import BytePort, fileno_of, open_pty
 from bus.scheme import LinkPair, LinkScheme, RobotEnd, no_options
 from lucy_hil.errors import LinkError
 
-#: Most bytes one direct read of a pyserial port's descriptor takes (a reply is ~130).
+#: Most bytes one direct read of a pyserial port's descriptor takes (a TELEMETRY reply is
+#: some 220).
 RAW_READ_BYTES = 1 << 16
 
 

@@ -33,10 +33,10 @@ about two minutes of serve's rows); it encodes them once serve says the host wen
 quiet, at the close, or at end-of-file (serve died), and the oldest as they come
 beyond ``hold_bytes``. The records are encoded in the order they came either way,
 so the log's bytes do not depend on when. Why: the helper's encoding, even in the
-idle class, cost the real-time pair on the 2-core development VM (with it, 93-94 %
-of the host's periods saw the reply to their own request, and serve lagged up to
-1.2 ms at p99; with the helper only reading, 99.1-99.5 % and 83 us:
-``bench/bench_served_loop.py --repeat 5``, alternating, 2026-12-25).
+idle class, cost the real-time pair on the 2-core development VM: with it, 94.4-96.2 %
+of the host's periods saw the reply to their own request, held 98.6-99.6 %
+(``bench/bench_served_loop.py --repeat 6`` against ``--log-hold 0``, alternating,
+2026-12-25; docs/testbench.md, "Speed").
 """
 
 from __future__ import annotations
@@ -386,7 +386,8 @@ def helper_main(argv: Sequence[str] | None = None) -> int:
             else:
                 held.append((kind, payload))
                 held_bytes += length
-                held_max = max(held_max, held_bytes)
+                if holding:
+                    held_max = max(held_max, held_bytes)
             # encode what is held: all of it unless holding, else the oldest beyond the bound
             while held and (not holding or held_bytes > args.hold_bytes):
                 kind, payload = held.popleft()

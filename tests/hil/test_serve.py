@@ -301,9 +301,9 @@ def test_serve_reports_its_statistics(pty_session: dict[str, Any]) -> None:
     setup = next(n for n in st["notes"] if n.startswith("affinity:"))
     assert setup.split("; ")[-1].startswith(held), setup
     assert pty_session["host"].summary["realtime"]["setup"]["cpu_latency"].startswith(held)
-    # the log's writer held the rows while the hosts were served (at least a block of
-    # 500 rows) and encoded none of them meanwhile: its hold never filled
-    assert st["log_held_max_bytes"] >= 500 * 8 * (ROW_WIDTH + 1)
+    # the log's writer held the rows while the hosts were served (the paper run's 1 160
+    # rows: two full blocks of 500 at least) and encoded none of them meanwhile
+    assert st["log_held_max_bytes"] >= 2 * 500 * 8 * (ROW_WIDTH + 1)
     assert st["log_rows_encoded_while_holding"] == 0
 
 
