@@ -13,6 +13,8 @@ in the idle class: what made serve hold its log while a host is served
 
     .venv/bin/python bench/bench_stand_stalls.py [--periods 4000] [--no-log]
 
+The line before the last gives the periods whose row completes a block of the log
+(every 500th: its signals computed, the next buffer made, the block queued).
 Last line: ``periods over 2 ms: K of N; longest X ms; p50 Y us; p99 Z us``.
 """
 
@@ -31,7 +33,7 @@ from hil_tests.logstream import LogStream  # noqa: E402
 from hil_tests.pytest_plugin import SCENARIOS  # noqa: E402
 from hil_tests.robot import PERIOD_NS  # noqa: E402
 from hil_tests.scenario import load_scenario  # noqa: E402
-from hil_tests.serve import ServedRobot  # noqa: E402
+from hil_tests.serve import RECORDER_BLOCK_ROWS, ServedRobot  # noqa: E402
 
 #: A period longer than this is a stall (the units' safe timeout is 10 ms).
 STALL_NS = 2_000_000
@@ -62,7 +64,12 @@ def main() -> int:
             t0 = time.perf_counter_ns()
             robot.sched.run_until(k * PERIOD_NS)
             took.append(time.perf_counter_ns() - t0)
-        took = took[1:]  # the first period's one-off work
+        # the periods whose row completes a block of the log (its signals computed, the
+        # next buffer made, the block queued for the writer), the first period's one-off
+        # work left out
+        block_ends = sorted(took[k - 1] for k in range(RECORDER_BLOCK_ROWS, len(took) + 1,
+                                                       RECORDER_BLOCK_ROWS))
+        took = took[1:]
         if robot._log is not None:  # the rest of the rows, as serve hands them at its end
             for buf, ts in robot.recording.recorder.take_full(partial=True):
                 robot._log.rows(buf, ts)
@@ -75,6 +82,10 @@ def main() -> int:
     n = len(ordered)
     print(f"log writer: {'none' if args.no_log else 'encoding as the rows come'}; "
           f"stalls (ms): {', '.join(f'{t / 1e6:.1f}' for t in stalls[:12]) or 'none'}")
+    if block_ends:
+        print(f"periods that complete a block of {RECORDER_BLOCK_ROWS} rows: "
+              f"{len(block_ends)}, p50 {block_ends[len(block_ends) // 2] / 1e3:.0f} us, "
+              f"longest {block_ends[-1] / 1e3:.0f} us")
     print(f"periods over {STALL_NS / 1e6:g} ms: {len(stalls)} of {n}; longest "
           f"{ordered[-1] / 1e6:.1f} ms; p50 {ordered[n // 2] / 1e3:.1f} us; p99 "
           f"{ordered[n * 99 // 100] / 1e3:.1f} us")

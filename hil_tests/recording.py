@@ -238,10 +238,11 @@ class UnitSignals:
         row[_STATUS] = [u.status for u in self._all]
 
     def fill(self, rows: NDArray[np.float64], t_ns: NDArray[np.int64]) -> None:
-        """The raw words of :meth:`capture` as pressures (Pa) and the safe flags, in place."""
-        words = rows[:, _P_LO:_P_LO + 24].astype(np.int64).reshape(len(rows), -1, 4)
-        rows[:, _P_DES], rows[:, _P_MEAS] = _pressures_pa(words)
-        rows[:, _SAFE] = _safe(rows[:, _STATUS].astype(np.int64))
+        """The raw words of :meth:`capture` as pressures (Pa) and the safe flags, in place
+        (one compiled pass over the block, :func:`_fill_rows`: serve fills a block of 500
+        rows every quarter second inside its wall-clock loop, and numpy's dozen passes
+        over strided columns took 240 us of it)."""
+        _fill_rows(rows, _P_LO, _STATUS_LO, _SAFE_LO, len(self._all), regmap.ST_SAFE)
 
     def safe(self) -> NDArray[np.bool_]:
         """Which units are in their safe state now (the ``safe`` signal, at once)."""
@@ -271,13 +272,51 @@ def _capture_words(mems: tuple[NDArray[np.int64], ...], states: tuple[NDArray[np
         row[status_lo + u] = states[u][status_ix[u]]
 
 
+@nb.njit(cache=True, inline="always")
+def _word_pa(word: float) -> float:
+    """A telemetry pressure word (int16 mbar, as its 16 bits) in Pa: exact, whole mbar
+    times 100."""
+    mbar = ((np.int64(word) + 0x8000) & 0xFFFF) - 0x8000  # int16 two's complement
+    return float(mbar) * regmap.PA_PER_MBAR
+
+
+@nb.njit(cache=True)
+def _pressures_into(words: NDArray[np.int64], p_des: NDArray[np.float64],
+                    p_meas: NDArray[np.float64]) -> None:
+    """:func:`_pressures_pa` for one set of words (6, 4) into two (12,) arrays."""
+    for k in range(words.shape[0]):
+        for i in range(2):
+            p_meas[2 * k + i] = _word_pa(words[k, i])
+            p_des[2 * k + i] = _word_pa(words[k, 2 + i])
+
+
 def _pressures_pa(words: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Desired and measured muscle pressures (Pa, (..., 12), muscle ``2*k + i``) from
-    the joint units' telemetry words p1, p2, p1_des, p2_des ((..., 6, 4), int16 mbar)."""
-    mbar = ((words + 0x8000) & 0xFFFF) - 0x8000  # int16 two's complement
-    lead = words.shape[:-2]
-    pa = mbar.astype(np.float64) * regmap.PA_PER_MBAR  # exact: whole mbar times 100
-    return pa[..., 2:].reshape(*lead, -1), pa[..., :2].reshape(*lead, -1)
+    """Desired and measured muscle pressures (Pa, (12,), muscle ``2*k + i``) from the
+    joint units' telemetry words p1, p2, p1_des, p2_des ((6, 4), int16 mbar)."""
+    p_des = np.empty(2 * len(words))
+    p_meas = np.empty(2 * len(words))
+    _pressures_into(words, p_des, p_meas)
+    return p_des, p_meas
+
+
+@nb.njit(cache=True)
+def _fill_rows(rows: NDArray[np.float64], p_lo: int, status_lo: int, safe_lo: int,
+               n_units: int, st_safe: int) -> None:
+    """:meth:`UnitSignals.fill`: per row, the joint units' raw words (columns ``p_lo ..
+    p_lo + 24``, four per unit: p1, p2, p1_des, p2_des) become the desired pressures
+    (Pa, the first 12 of those columns) and the measured ones (the next 12), as
+    :func:`_pressures_pa`; each unit's status word (``status_lo + u``) its safe flag
+    (``safe_lo + u``: 1.0 in its safe state, else 0.0)."""
+    words = np.empty(24)
+    for r in range(rows.shape[0]):
+        for j in range(24):
+            words[j] = rows[r, p_lo + j]
+        for k in range(6):
+            for i in range(2):
+                rows[r, p_lo + 12 + 2 * k + i] = _word_pa(words[4 * k + i])
+                rows[r, p_lo + 2 * k + i] = _word_pa(words[4 * k + 2 + i])
+        for u in range(n_units):
+            rows[r, safe_lo + u] = 1.0 if np.int64(rows[r, status_lo + u]) & st_safe else 0.0
 
 
 def _safe(status: NDArray[np.int64]) -> NDArray[np.bool_]:
@@ -291,8 +330,9 @@ assert isinstance(_P_DES, slice) and isinstance(_P_MEAS, slice)
 if _P_DES.stop != _P_MEAS.start:  # UnitSignals.capture's 24 columns
     raise ImportError("hil_tests.recorder: p_des_pa and p_meas_pa are no longer side by side")
 _P_LO = int(_P_DES.start)
-assert isinstance(_STATUS, slice)
+assert isinstance(_STATUS, slice) and isinstance(_SAFE, slice)
 _STATUS_LO = int(_STATUS.start)
+_SAFE_LO = int(_SAFE.start)
 
 
 class TelemetrySignals:

@@ -203,3 +203,32 @@ def test_units_capture_compiled_and_in_numpy_write_the_same_row() -> None:
     bench.on_period = on_period
     bench.run_until(int(0.3e9))
     assert len(statuses) > 3  # the status words did change along the run
+
+
+def test_the_compiled_fill_is_the_numpy_formulas_bit_for_bit() -> None:
+    """UnitSignals.fill (one compiled pass, hil_tests.recording._fill_rows) against the
+    formulas it replaced, numpy on the whole block: every 16-bit pressure word (negative
+    ones, the int16 edges), statuses with and without ST_SAFE, in all of a block's rows;
+    the columns fill does not own untouched."""
+    from bus import regmap
+    from hil_tests.recorder import ROW_SLOTS, ROW_WIDTH
+
+    rng = np.random.default_rng(11)
+    n = 700
+    rows = rng.normal(size=(n, ROW_WIDTH))
+    des, meas = ROW_SLOTS["p_des_pa"], ROW_SLOTS["p_meas_pa"]
+    status, safe = ROW_SLOTS["unit_status"], ROW_SLOTS["safe"]
+    lo = des.start
+    words = rng.integers(0, 1 << 16, size=(n, 24))
+    words[:4, :] = [0, 0x7FFF, 0x8000, 0xFFFF] * 6  # the int16 edges
+    rows[:, lo:lo + 24] = words
+    rows[:, status] = rng.integers(0, 1 << 16, size=(n, status.stop - status.start))
+    want = rows.copy()
+    w = want[:, lo:lo + 24].astype(np.int64).reshape(n, -1, 4)
+    pa = ((((w + 0x8000) & 0xFFFF) - 0x8000).astype(np.float64) * regmap.PA_PER_MBAR)
+    want[:, des], want[:, meas] = pa[..., 2:].reshape(n, -1), pa[..., :2].reshape(n, -1)
+    want[:, safe] = (want[:, status].astype(np.int64) & regmap.ST_SAFE) != 0
+    bench = Testbench(BenchSpec(duration_s=0.001), record=False)
+    UnitSignals(bench.units, bench.sensor).fill(rows, np.zeros(n, np.int64))
+    assert rows.tobytes() == want.tobytes()
+    assert 0 < want[:, safe].sum() < want[:, safe].size  # both kinds of status seen
