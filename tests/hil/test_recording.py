@@ -218,6 +218,7 @@ def test_the_compiled_fill_is_the_numpy_formulas_bit_for_bit() -> None:
     rows = rng.normal(size=(n, ROW_WIDTH))
     des, meas = ROW_SLOTS["p_des_pa"], ROW_SLOTS["p_meas_pa"]
     status, safe = ROW_SLOTS["unit_status"], ROW_SLOTS["safe"]
+    assert isinstance(des, slice) and isinstance(status, slice)
     lo = des.start
     words = rng.integers(0, 1 << 16, size=(n, 24))
     words[:4, :] = [0, 0x7FFF, 0x8000, 0xFFFF] * 6  # the int16 edges
