@@ -75,7 +75,7 @@ HOST_REALTIME: dict[str, Any] = ({"cpu": _CPUS[1], "rt_priority": RT_PRIORITY}
 #: rights): no retry, issue 11's aim. With serve's log held while a host is served,
 #: `bench/bench_served_loop.py --repeat 20 --cpu-pair 0,1` passed 40 of 40 in two
 #: series (99.4 %, 99.6 % fresh, 2026-12-25). Where the system refuses them (both fall
-#: back, unpinned: 19 of 20 in each of three series), in one of PAPER_ATTEMPTS runs.
+#: back, unpinned: 19 of 20 in each of four series), in one of PAPER_ATTEMPTS runs.
 #: Only when no run kept real time (kept_real_time: a process stalled for STALL_MS or
 #: more) on a busy machine (1-min load average at least the CPU count) is it skipped,
 #: with its figures; on a machine that is not busy, not keeping real time fails.
