@@ -197,6 +197,38 @@ def test_a_killed_serve_leaves_a_complete_readable_log(tmp_path: Path) -> None:
     assert not (out / "serve.json").exists()
 
 
+def test_a_serve_killed_while_serving_a_host_leaves_the_held_rows_in_its_log(
+        tmp_path: Path) -> None:
+    """SIGKILL while a host is served: the writer holds the session's rows unencoded
+    (logstream, "Holding"), reads end-of-file and encodes them: the log is complete and
+    reaches into the session, up to the last block serve had handed over."""
+    out = tmp_path / "serve"
+    serve = _cli("serve", str(PAPER), "--link", "serial://pty", "--duration", "60",
+                 "--out", str(out))
+    run_s = 0.45  # the host's time before the kill: at least one block (0.25 s) inside it
+    try:
+        _, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
+        url = line.split("host URL:")[1].strip()
+        timer = threading.Timer(run_s, lambda: os.kill(serve.pid, signal.SIGKILL))
+        with pytest.raises(LinkError):  # the robot's end went away under the host
+            run_host_over_link(load_scenario(PAPER), None, url=url, on_start=timer.start)
+        timer.join()
+    finally:
+        _stop(serve, signal.SIGKILL)
+    log = out / "run.mcap"
+    deadline = time.monotonic() + 60
+    while not log.exists() and time.monotonic() < deadline:
+        time.sleep(0.2)  # the writer completes the file with what it held and read
+    with open(log, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None
+        (release,) = [m.log_time for _, _, m in reader.iter_messages(topics=["/events"])
+                      if json.loads(m.data)["kind"] == "release"]
+        last = max(m.log_time for _, _, m in reader.iter_messages(topics=["/plant"]))
+    assert last >= release + int((run_s - 0.25 - 0.05) * 1e9)
+    assert (out / IN_PROGRESS_NAME).exists() and not (out / "serve.json").exists()
+
+
 # --- two processes over TCP -------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def tcp_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
