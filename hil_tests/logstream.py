@@ -129,7 +129,7 @@ class LogStream:
             pass
         os.set_blocking(self._fd, False)
         self._out: deque[memoryview] = deque()
-        self._held = 0
+        self._queued = 0
         #: Rows sent to the helper, and rows dropped because it fell too far behind.
         self.rows_sent = 0
         self.rows_dropped = 0
@@ -164,7 +164,7 @@ class LogStream:
         length = sum(v.nbytes for v in views)
         self._out.append(memoryview(_HEADER.pack(kind, length)))
         self._out.extend(views)
-        self._held += _HEADER.size + length
+        self._queued += _HEADER.size + length
 
     def rows(self, buf: NDArray[np.float64], t: NDArray[np.int64],
              events: Sequence[RunEvent] = (),
@@ -175,7 +175,7 @@ class LogStream:
         if self.failure is not None:
             return
         n = len(t)
-        if self._held > MAX_BUFFERED_BYTES:
+        if self._queued > MAX_BUFFERED_BYTES:
             self.rows_dropped += n
             return
         if events:
@@ -191,7 +191,7 @@ class LogStream:
     @property
     def queued_bytes(self) -> int:
         """Bytes of records waiting in this process for the pipe to take them."""
-        return self._held
+        return self._queued
 
     def hold(self, on: bool) -> None:
         """Tell the helper to keep what comes unencoded (``on``: a host is being served)
@@ -215,7 +215,7 @@ class LogStream:
                 self._failed(exc)
                 return
             limit -= n
-            self._held -= n
+            self._queued -= n
             if n == len(head):
                 out.popleft()
             else:
@@ -224,7 +224,7 @@ class LogStream:
     def _failed(self, exc: BaseException) -> None:
         self.failure = f"the run log's writer stopped ({exc}): {self._stderr_tail()}"
         self._out.clear()
-        self._held = 0
+        self._queued = 0
 
     def _stderr_tail(self) -> str:
         try:
