@@ -109,8 +109,12 @@ F_ATTACHED, F_FROZEN = 0, 1
 J_Q1, J_B1, J_Q2, J_B2 = range(4)
 J_GEOM = 4
 JOINT_WIDTH = J_GEOM + GEOMETRY_WIDTH
-#: Per muscle, at a step's first stage: eps0, 1 / eps0, ln eps0 (:func:`log_near`).
-LN_CACHE_SIZE = 3 * N_MUSCLES
+#: :func:`muscles_into`'s scratch, per muscle: at a step's first stage eps0, 1 / eps0 and
+#: ln eps0 (kept for the step's later stages, :func:`log_near`); at every stage its
+#: contraction eps, d(eps)/d(theta), its joint's rate and its torque term.
+MS_EPS0, MS_INV_EPS0, MS_LN_EPS0, MS_EPS, MS_DEPS, MS_RATE, MS_TORQUE = (
+    k * N_MUSCLES for k in range(7))
+MUSCLE_SCRATCH_SIZE = 7 * N_MUSCLES
 
 #: |d| up to which :func:`sincos_small` uses its series to d^10 / d^9 (truncation
 #: < 1e-19 relative), and up to which the short series to d^4 / d^5 (truncation
@@ -197,7 +201,7 @@ def chamber(eps: float, ln_eps: float, deps: float, rate: float, p: float, m: fl
 def muscles_into(first: bool, c: np.ndarray, s: np.ndarray, rates: np.ndarray, moving: bool,
                  joints: np.ndarray, mv: tuple[float, ...], pv: tuple[float, ...],
                  n_in: np.ndarray, n_out: np.ndarray, p_supply_abs: float, attached: float,
-                 x: np.ndarray, out: np.ndarray, tau: np.ndarray, ln_cache: np.ndarray) -> None:
+                 x: np.ndarray, out: np.ndarray, tau: np.ndarray, scratch: np.ndarray) -> None:
     """The six joints' muscles and chambers (eqs. 1, 4, 12-16): pressure and air-mass
     derivatives, the per-muscle and total supply / exhaust flows into ``out`` (at their
     state indices), joint torques (N m) into ``tau``.
@@ -205,13 +209,16 @@ def muscles_into(first: bool, c: np.ndarray, s: np.ndarray, rates: np.ndarray, m
     ``c``, ``s``, ``rates``: cos, sin and rates of the coordinates the joint rows
     (:func:`joint_rows`, flat in ``joints``) refer to; ``moving`` False holds the
     joints still (their rates count as 0). ``x`` holds the pressures and air masses at
-    their state indices. ``first``: ln eps from libm, kept in ``ln_cache``
-    (:data:`LN_CACHE_SIZE`) for the later stages of the step, which find it from there
-    (:func:`log_near`).
+    their state indices. ``scratch``: :data:`MUSCLE_SCRATCH_SIZE` values (``MS_*``);
+    ``first``: ln eps from libm, kept there for the later stages of the step, which
+    find it from there (:func:`log_near`).
+
+    Two passes: every joint's contractions (their square roots and divisions do not
+    wait for one another), then every muscle's chamber; the same operations on the
+    same values as one pass joint by joint (the sums in the same order), about 1.2x
+    faster (bench/bench_plant.py).
     """
     lm = mv[M_L]
-    supply = 0.0
-    exhaust = 0.0
     for kj in range(N_Q):
         row = JOINT_WIDTH * kj
         # e^{i theta} = e^{i b1 q_j1} (e^{i b2 q_j2}); the offset is in the geometry
@@ -233,28 +240,39 @@ def muscles_into(first: bool, c: np.ndarray, s: np.ndarray, rates: np.ndarray, m
                                         joints[gi + G_COS2], joints[gi + G_SIN2],
                                         joints[gi + G_D], joints[gi + G_R], joints[gi + G_ROD],
                                         lm)
+        m1 = 2 * kj
+        scratch[MS_EPS + m1] = e1
+        scratch[MS_EPS + m1 + 1] = e2
+        scratch[MS_DEPS + m1] = de1
+        scratch[MS_DEPS + m1 + 1] = de2
+        scratch[MS_RATE + m1] = rate
+        scratch[MS_RATE + m1 + 1] = rate
+    supply = 0.0
+    exhaust = 0.0
+    for mi in range(N_MUSCLES):  # muscle 2k + i: joint k, muscle i
+        eps = scratch[MS_EPS + mi]
+        if first:
+            ln_eps = math.log(eps)
+            scratch[MS_EPS0 + mi] = eps
+            scratch[MS_INV_EPS0 + mi] = 1.0 / eps
+            scratch[MS_LN_EPS0 + mi] = ln_eps
+        else:
+            ln_eps = log_near(eps, scratch[MS_EPS0 + mi], scratch[MS_INV_EPS0 + mi],
+                              scratch[MS_LN_EPS0 + mi])
+        dp, dm, m_in, m_ex, t_i = chamber(eps, ln_eps, scratch[MS_DEPS + mi],
+                                          scratch[MS_RATE + mi], x[12 + mi], x[24 + mi],
+                                          n_in[mi], n_out[mi], p_supply_abs, mv, pv)
+        out[12 + mi] = dp
+        out[24 + mi] = dm
+        out[38 + mi] = m_in
+        out[50 + mi] = m_ex
+        supply += m_in
+        exhaust += m_ex
+        scratch[MS_TORQUE + mi] = t_i
+    for kj in range(N_Q):
         torque = 0.0
-        for i in range(2):
-            mi = 2 * kj + i
-            eps = e1 if i == 0 else e2
-            deps = de1 if i == 0 else de2
-            if first:
-                ln_eps = math.log(eps)
-                ln_cache[mi] = eps
-                ln_cache[N_MUSCLES + mi] = 1.0 / eps
-                ln_cache[2 * N_MUSCLES + mi] = ln_eps
-            else:
-                ln_eps = log_near(eps, ln_cache[mi], ln_cache[N_MUSCLES + mi],
-                                  ln_cache[2 * N_MUSCLES + mi])
-            dp, dm, m_in, m_ex, t_i = chamber(eps, ln_eps, deps, rate, x[12 + mi], x[24 + mi],
-                                              n_in[mi], n_out[mi], p_supply_abs, mv, pv)
-            out[12 + mi] = dp
-            out[24 + mi] = dm
-            out[38 + mi] = m_in
-            out[50 + mi] = m_ex
-            supply += m_in
-            exhaust += m_ex
-            torque += t_i
+        torque += scratch[MS_TORQUE + 2 * kj]
+        torque += scratch[MS_TORQUE + 2 * kj + 1]
         tau[kj] = attached * torque
     out[IX_SUPPLY] = supply
     out[IX_EXHAUST] = exhaust
@@ -331,7 +349,7 @@ PK_D = PK_TAU + N_Q  # D(q), then its factors
 PK_RW = PK_D + N_Q * N_Q  # B^T tau - C w - G, then w_dot
 PK_BIAS = PK_RW + N_Q
 PK_GRAV = PK_BIAS + N_Q
-PK_LN = PK_GRAV + N_Q
+PK_MUSCLES = PK_GRAV + N_Q  # muscles_into's scratch
 
 
 def dense_blocks(start: int, n: int) -> tuple[int, int, int, int, int, int]:
@@ -343,7 +361,7 @@ def dense_blocks(start: int, n: int) -> tuple[int, int, int, int, int, int]:
     return start, start + n, start + 2 * n, start + 3 * n, start + 7 * n, start + 11 * n
 
 
-PK_XG, PK_XB, PK_XV, PK_KA, PK_STAGES, PACKED_SIZE = dense_blocks(PK_LN + LN_CACHE_SIZE,
+PK_XG, PK_XB, PK_XV, PK_KA, PK_STAGES, PACKED_SIZE = dense_blocks(PK_MUSCLES + MUSCLE_SCRATCH_SIZE,
                                                                   STATE_SIZE)
 PKC_M = 0
 PKC_KG = N_Q * N_Q
@@ -464,8 +482,8 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
     D = packed[PK_D:PK_RW]
     rw = packed[PK_RW:PK_BIAS]
     bias = packed[PK_BIAS:PK_GRAV]
-    grav = packed[PK_GRAV:PK_LN]
-    ln_cache = packed[PK_LN:PK_XG]
+    grav = packed[PK_GRAV:PK_MUSCLES]
+    muscle_scratch = packed[PK_MUSCLES:PK_XG]
     stages = packed[PK_STAGES:PACKED_SIZE]
     steps = 0
     t = t_ns
@@ -498,7 +516,7 @@ def rk4_advance(x: np.ndarray, t_ns: int, t_end_ns: int, packed: np.ndarray,
                 ldl_factor(N_Q, D)
                 bias_gravity_flat(N_Q, m_re, m_im, kg_re, kg_im, g, c, s, wt, bias, grav)
             muscles_into(stage == 0, c, s, wt, not frozen, joints, mv, pv, n_in, n_out,
-                         p_supply_abs, attached, xt, k, tau, ln_cache)
+                         p_supply_abs, attached, xt, k, tau, muscle_scratch)
             if frozen:
                 for j in range(N_Q):
                     k[j] = 0.0

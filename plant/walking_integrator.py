@@ -71,7 +71,7 @@ from plant.integrator import (
     IN_SUPPLY,
     INPUTS_SIZE,
     JOINT_WIDTH,
-    LN_CACHE_SIZE,
+    MUSCLE_SCRATCH_SIZE,
     MUSCLE_WIDTH,
     PNEUMATIC_WIDTH,
     STATE_SIZE,
@@ -124,10 +124,10 @@ WP_FALL_ANGLE = WP_FALL_LEN + 3
 WP_HOLD = WP_FALL_ANGLE + 1
 WP_FORCE = WP_HOLD + 1  # f_x N, f_y N, height above the hip along the upper body m
 WP_FALL = WP_FORCE + 3  # written by the kernel: code, t_ns
-WP_LN = WP_FALL + 2  # scratch: plant.integrator.muscles_into's ln eps cache
+WP_MUSCLES = WP_FALL + 2  # plant.integrator.muscles_into's scratch (MUSCLE_SCRATCH_SIZE)
 # The RK4's continuous extension (plant.integrator.dense_blocks)
 WP_XG, WP_XB, WP_XV, WP_KA, WP_STAGES, WALKING_PACKED_SIZE = dense_blocks(
-    WP_LN + LN_CACHE_SIZE, WALKING_STATE_SIZE)
+    WP_MUSCLES + MUSCLE_SCRATCH_SIZE, WALKING_STATE_SIZE)
 WPC_M = 0
 WPC_KG = WPC_M + N_ANGLES * N_ANGLES
 WPC_KC = WPC_KG + N_ANGLES
@@ -163,7 +163,7 @@ def pack_walking_model(mech: FloatingMechanics, params: PlantParams, geom: np.nd
         [gr.stiffness_n_per_m, gr.dissipation_s_per_m, gr.friction_coefficient,
          gr.tangential_stiffness_n_per_m, gr.tangential_damping_n_s_per_m],
         mech.fall_lengths_m, [gr.fall_body_angle_rad], [float(HOLD_FREE)], [0.0, 0.0, 0.0],
-        [float(FALL_NONE), 0.0], np.zeros(LN_CACHE_SIZE),
+        [float(FALL_NONE), 0.0], np.zeros(MUSCLE_SCRATCH_SIZE),
         np.zeros(WALKING_PACKED_SIZE - WP_XG)])
     packed_c = np.concatenate([mech.M.ravel(), mech.Kg, mech.K_contact.ravel()])
     assert packed.shape == (WALKING_PACKED_SIZE,)
@@ -305,7 +305,7 @@ def walking_rhs(first: bool, x: np.ndarray, packed: np.ndarray, B: np.ndarray,
     # angles are B_PHI phi, still unless the robot is free (braced: locked)
     muscles_into(first, c[1:], s[1:], x[6:12], flags[1] == 0.0 and hold == HOLD_FREE, joints,
                  mv, pv, n_in, n_out, p_supply_abs, flags[0], x, out, tau,
-                 packed[WP_LN:WALKING_PACKED_SIZE])
+                 packed[WP_MUSCLES:WP_XG])
     shear_rate = out[WX_SHEAR:WX_SHEAR + N_CONTACTS]
     out[WX_EXTERNAL] = 0.0
     if hold == HOLD_PINNED:  # nothing moves
