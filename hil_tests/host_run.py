@@ -125,6 +125,10 @@ class _TapLink:
         self.link = link
         self.last: Any = None
         self._first = first
+        #: ``first`` as the word image :meth:`recv_latest_image` hands out, made here:
+        #: built from the message in period 0 it cost that period 10-60 us of Python.
+        self._first_frame = first
+        self._first_image = _image_frame(first) if isinstance(first, Frame) else None
         #: Sequence number of the first request sent through it (period 0's).
         self.first_seq: int | None = None
         #: Sequence number of the newest request sent through it.
@@ -169,9 +173,8 @@ class _TapLink:
     def recv_latest_image(self) -> Any:
         last = self._took(self.link.recv_all_images())
         if isinstance(last, Frame):  # the start-up's reply, handed out at period 0
-            spec = messages.spec_of(last.msg)
-            last = ImageFrame(last.seq, int(spec.mtype),
-                              np.array(spec.image(last.msg), np.uint16), last.t_ns)
+            last = (self._first_image if last is self._first_frame and self._first_image
+                    is not None else _image_frame(last))
             self.last = last
         return last
 
@@ -248,6 +251,13 @@ _SETPOINTS_SPEC = messages.SPECS[messages.MsgType.SETPOINTS]
 _SETPOINT_FLAG_WORDS = tuple(first + names.index("SP_FLAGS") for (_head, first, _end), names
                              in zip(_SETPOINTS_SPEC.image_slices[:-1],
                                     _SETPOINTS_SPEC.names[:-1], strict=True))
+
+
+def _image_frame(frame: Frame) -> ImageFrame:
+    """The :class:`ImageFrame` of a message's :class:`Frame` (its words)."""
+    spec = messages.spec_of(frame.msg)
+    return ImageFrame(frame.seq, int(spec.mtype), np.array(spec.image(frame.msg), np.uint16),
+                      frame.t_ns)
 
 
 def _joints_up(frame: Any) -> bool:

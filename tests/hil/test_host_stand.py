@@ -88,3 +88,42 @@ def test_a_config_request_keeps_the_last_setpoints_flags() -> None:
     tap._sent(13)  # a CONFIG after run setpoints
     got = _classify(tap, [_reply(11, 100), _reply(13, 101), _reply(14, 101), _reply(15, 102)])
     assert got == [True, True, True, False]
+
+
+class _Silent:
+    """A link end on which nothing arrives."""
+
+    def recv_all_images(self) -> list[Any]:
+        return []
+
+    def recv_all(self) -> list[Any]:
+        return []
+
+
+def _startup_reply() -> messages.Frame:
+    joints = tuple(messages.JointTelemetry(angle=100 + k, p1_mbar=2000 + k, tick=5)
+                   for k in range(regmap.N_JOINT_UNITS))
+    msg = messages.Telemetry(7, 0, (0,) * regmap.N_UNITS, joints,
+                             messages.SensorTelemetry(tick=5))
+    return messages.Frame(7, msg, 123)
+
+
+def test_period_0_gets_the_start_up_reply_as_the_image_made_before_the_loop() -> None:
+    # period 0 (nothing newer arrived) is handed the start-up's last reply: its word
+    # image is built when the tap is made, not in period 0's real-time budget
+    first = _startup_reply()
+    tap = _TapLink(_Silent(), first)  # type: ignore[arg-type]
+    made = tap._first_image
+    got = tap.recv_latest_image()
+    assert got is made
+    assert isinstance(got, ImageFrame) and got.seq == 7 and got.t_ns == 123
+    assert got.mtype == int(messages.MsgType.TELEMETRY)
+    assert np.array_equal(got.image, np.array(_TM.image(first.msg), np.uint16))
+    assert tap.recv_latest_image() is None  # handed out once
+
+
+def test_a_controller_on_messages_gets_the_start_up_reply_as_its_frame() -> None:
+    first = _startup_reply()
+    tap = _TapLink(_Silent(), first)  # type: ignore[arg-type]
+    assert tap.recv_latest() is first
+    assert tap.recv_latest() is None
