@@ -14,7 +14,8 @@ like cyclictest), and how far the served robot fell behind the wall clock.
 its own duration N times against one serve (the robot back on its stand in between)
 and prints, per run, whether its criteria passed, the ZMP range, the worst tracking
 error, the deadline misses and the share of periods whose telemetry did not answer
-the period's own request (*stale*: an older reply or none); then the stale share over
+the period's own request (*stale*: an older reply or none), and the host's work in its
+first periods against its median (the first run on cold caches); then the stale share over
 all runs and, as the last line, ``served paper runs passed: K of N``. ``--rtt N`` times N
 request -> reply exchanges instead of a host, then the same exchanges between two
 bare processes on a pty once serve has stopped: the floor this machine's pty and
@@ -81,6 +82,21 @@ SERVE_UNTIL_STOPPED_S = 86_400.0
 BUSY_LOOP = "while True:\n    pass\n"
 
 
+#: The host periods :func:`_first_periods` shows one by one.
+FIRST_PERIODS = 6
+
+
+def _first_periods(compute_ns: Any) -> str:
+    """The host's work time in the loop's first periods it ran and the median of the
+    rest, us: the first periods run on caches cold from the start-up."""
+    import numpy as np
+
+    us = np.asarray(compute_ns) / 1e3
+    first = ", ".join(f"{v:.0f}" for v in us[:FIRST_PERIODS])
+    rest = f"{np.median(us[FIRST_PERIODS:]):.0f}" if us.size > FIRST_PERIODS else "-"
+    return f"host work in its first periods run (us): {first}; median of the rest {rest}"
+
+
 def _failed(summary: dict[str, Any]) -> str:
     """``"  failed: NAME, ..."`` naming the criteria a run failed (empty when none)."""
     names = sorted({c["name"] for c in summary["criteria"] if not c.get("passed", True)})
@@ -95,11 +111,12 @@ def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) ->
     for i in range(n):
         time.sleep(0.5)  # the units' safe timeout and serve's restand (200 ms)
         try:
-            s = run_host_over_link(load_scenario(path, link=url), out / f"host{i}",
-                                   **rt_host).summary
+            result = run_host_over_link(load_scenario(path, link=url), out / f"host{i}",
+                                        **rt_host)
         except LucyHilError as exc:  # e.g. serve too far behind to answer the identify
             print(f"run {i + 1}: FAIL  {exc}", flush=True)
             continue
+        s = result.summary
         passed += bool(s["passed"])
         replies = s["realtime"]["replies"]
         stale.append(replies["stale_share"])
@@ -113,6 +130,7 @@ def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) ->
               f"({rt['periods_skipped']} periods skipped) of {rt['periods_run']}  periods "
               f"without telemetry {s['link']['periods_without_telemetry']}  stale fraction "
               f"{rt['replies']['stale_share']:.4f}{_failed(s)}", flush=True)
+        print(f"  {_first_periods(result.loop.compute_ns)}", flush=True)
     share = stale_periods / max(judged_periods, 1)
     if stale:
         print(f"stale fraction per run: {min(stale):.4f}..{max(stale):.4f}; over the "

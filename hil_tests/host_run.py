@@ -55,6 +55,7 @@ from hil_tests.runlog import begin_output, end_output, write_run_log
 from hil_tests.scenario import Scenario
 from hil_tests.scene import RobotScene
 from hil_tests.spec import (
+    HOST_LATENCY_NS,
     JOINT_NAMES,
     PERIOD_NS,
     BenchSpec,
@@ -353,6 +354,10 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     target = _HostFaults(spec)
     notes = [note for fault in scenario.timed_faults()
              if (note := fault.schedule(target)) is not None]
+    if scenario.host_latency_ns != HOST_LATENCY_NS:
+        notes.append(f"[host] latency_us = {scenario.host_latency_ns / 1e3:g} models the "
+                     "in-process bench's host: over a link the host's own compute and "
+                     "transfer time is what counts (realtime.compute_us)")
     if out_dir is not None:  # writable, and marked in progress, before the robot is asked
         notes += begin_output(out_dir, f"lucy-hil run {scenario.name} --link {url}")
     skip = target.skip

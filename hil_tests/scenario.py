@@ -33,12 +33,13 @@ from bus.link import DEFAULT_URL, check_url
 from firmware_py.params import ControlParams, CpuParams, ki_q12, kp_q8
 from hil_tests.faults import FAULTS, CrystalError, Fault, read_fault
 from hil_tests.recorder import unit_names
-from hil_tests.spec import CONFIGURATIONS, JOINT_NAMES, PLANT_OF
+from hil_tests.spec import CONFIGURATIONS, HOST_LATENCY_NS, JOINT_NAMES, PERIOD_NS, PLANT_OF
 from hil_tests.summary import Criterion, check_signal_path
 from hil_tests.tables import (
     MAX_DURATION_S,
     NS_PER_MS,
     NS_PER_S,
+    NS_PER_US,
     Context,
     Problems,
     Table,
@@ -168,6 +169,9 @@ class Scenario:
     controller: str = DEFAULT_CONTROLLER
     #: Steps of a walk on the ground (configuration "ground"; None: the default).
     steps: int | None = None
+    #: ``[host] latency_us``: the in-process bench's host latency, from a period's start
+    #: to its setpoints leaving, ns (hil_tests.spec.BenchSpec.host_latency_ns).
+    host_latency_ns: int = HOST_LATENCY_NS
 
     @property
     def plant_model(self) -> str:
@@ -479,18 +483,23 @@ def _read_plant(t: Table) -> PlantSettings | None:
                          model)
 
 
-def _read_host(t: Table) -> str | None:
+def _read_host(t: Table) -> tuple[str | None, int | None]:
     """``[host] controller``: a factory named ``package.module:factory`` or
-    ``path/to/file.py:factory`` (host_pc.port), checked by loading it."""
+    ``path/to/file.py:factory`` (host_pc.port), checked by loading it; ``latency_us``:
+    the in-process bench's host latency (ns returned), shorter than a host period so
+    that a period's setpoints leave before the next period reads."""
+    latency = t.number("latency_us", HOST_LATENCY_NS / NS_PER_US, lo=0.0,
+                       hi=PERIOD_NS / NS_PER_US, hi_open=True)
+    latency_ns = None if latency is None else round(latency * NS_PER_US)
     name = t.string("controller", DEFAULT_CONTROLLER, what=" (package.module:factory)")
     if name is None:
-        return None
+        return None, latency_ns
     try:
         load_controller(name)
     except ParameterError as exc:
         t.problems.add(t.key("controller"), str(exc).removeprefix(f"controller {name!r}: "))
-        return None
-    return str(name)
+        return None, latency_ns
+    return str(name), latency_ns
 
 
 def _read_model_errors(t: Table) -> ModelErrors | None:
@@ -568,7 +577,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>", *,
     control = _read_control(t)
     t.done()
     t = section("host")
-    controller = _read_host(t)
+    controller, host_latency_ns = _read_host(t)
     t.done()
     faults = [read_fault(raw, f"faults[{i}].", ctx) for i, raw in enumerate(fault_tables)]
     names: set[str] = set()
@@ -580,7 +589,8 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>", *,
     problems.raise_if_any()
     assert (name is not None and configuration is not None and seed_v is not None
             and model_errors is not None and plant is not None and gait is not None
-            and pm is not None and control is not None and controller is not None)
+            and pm is not None and control is not None and controller is not None
+            and host_latency_ns is not None)
     auto = tuple(p is None for p in pm)
     scenario = Scenario(
         name=name, description=description, source=source, configuration=configuration,
@@ -588,7 +598,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>", *,
         plant=plant, gait=gait, pm_pa=tuple(pm_default if p is None else p for p in pm),
         cycles=cycles, control=control, faults=tuple(f for f in faults if f is not None),
         criteria=tuple(c for c in criteria if c is not None), pm_auto=auto,
-        controller=controller, steps=steps)
+        controller=controller, steps=steps, host_latency_ns=host_latency_ns)
     _check_builds(scenario, problems)
     problems.raise_if_any()
     if any(auto):

@@ -55,6 +55,9 @@ def model_configuration(configuration: str) -> str:
 
 #: The host period and the units' ISR period, ns (2 kHz, paper §3).
 PERIOD_NS = 500_000
+#: The in-process bench's host latency by default (scenario ``[host] latency_us``): from
+#: the start of a host period (its telemetry read) to its setpoints leaving, ns.
+HOST_LATENCY_NS = 100_000
 #: Start-up hold before the release (configuration, first telemetry, reset).
 PREROLL_NS = 5_000_000
 
@@ -76,7 +79,7 @@ class BenchSpec:
     duration_s: float | None = None  # default: the trajectory's duration
     link_url: str = "emu://"
     #: Host compute + transfer latency modelled between its read and its send, ns.
-    host_latency_ns: int = 100_000
+    host_latency_ns: int = HOST_LATENCY_NS
     #: Crystal error per unit (7 values, ppm), e.g. a unit 100 ppm off.
     crystal_ppm: tuple[float, ...] = (0.0,) * regmap.N_UNITS
     host: HostConfig | None = None
@@ -101,7 +104,8 @@ def spec_from_scenario(scenario: Scenario, controller: str | None = None) -> Ben
                      crystal_ppm=scenario.crystal_ppm(), host=scenario.host_config(),
                      plant_model=scenario.plant_model,
                      controller=controller or scenario.controller,
-                     steps=scenario.steps or GROUND_STEPS)
+                     steps=scenario.steps or GROUND_STEPS,
+                     host_latency_ns=scenario.host_latency_ns)
 
 
 def estimated_params(spec: BenchSpec) -> PlantParams:

@@ -20,6 +20,7 @@ from lucy_hil.errors import ScenarioError
 
 NS_PER_S = 1_000_000_000
 NS_PER_MS = 1_000_000
+NS_PER_US = 1_000
 #: Longest run a scenario may ask for, s.
 MAX_DURATION_S = 600.0
 

@@ -94,6 +94,15 @@ def test_a_failed_served_run_names_the_criteria_it_failed() -> None:
     assert sl._failed({"criteria": crit[:1]}) == ""
 
 
+def test_a_served_run_shows_its_first_periods_against_the_rest() -> None:
+    sl = _load("bench_served_loop")
+    work_ns = [250_000, 180_000, 90_000, 60_000, 50_000, 45_000, 40_000, 30_000, 38_000]
+    assert sl._first_periods(work_ns) == (
+        "host work in its first periods run (us): 250, 180, 90, 60, 50, 45; "
+        "median of the rest 38")
+    assert sl._first_periods(work_ns[:3]).endswith("250, 180, 90; median of the rest -")
+
+
 def test_the_stand_stalls_bench_runs_with_and_without_the_log_writer() -> None:
     """bench_stand_stalls.py: serve's robot on its stand with its log writer encoding
     every row, and without it; the last line as documented."""

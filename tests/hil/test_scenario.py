@@ -30,6 +30,7 @@ from hil_tests.scenario import (
     loads_scenario,
     shipped_scenarios,
 )
+from hil_tests.spec import HOST_LATENCY_NS, spec_from_scenario
 from hil_tests.tables import split_unit
 from host_pc.errors import GaitInfeasibleError
 from host_pc.gait import SUSPENDED_GAIT, GaitParameters
@@ -535,3 +536,18 @@ def test_planner_refusals_become_the_key_that_helps() -> None:
                                   parameter=parameter)
         assert infeasible_key(exc) == key
         assert str(s.gait_error(exc)) == f"t.toml: {key}: stance_knee needs more"
+
+
+def test_host_latency_is_microseconds_shorter_than_a_period() -> None:
+    assert load().host_latency_ns == HOST_LATENCY_NS
+    s = load("[host]\nlatency_us = 312.5\n")
+    assert s.host_latency_ns == 312_500
+    assert spec_from_scenario(s).host_latency_ns == 312_500
+    assert load("[host]\nlatency_us = 0\n").host_latency_ns == 0
+    msg = error("[host]\nlatency_us = 500\n")
+    assert "host.latency_us: 500 is out of range; allowed: >= 0 and < 500 microseconds" in msg
+    assert "host.latency_us: -1 is out of range" in error("[host]\nlatency_us = -1\n")
+    assert "host.latency_us: must be a number of microseconds" in error(
+        "[host]\nlatency_us = 'soon'\n")
+    assert "host.latency_ms: wrong unit (milliseconds): this key is latency_us" in error(
+        "[host]\nlatency_ms = 0.1\n")
