@@ -18,7 +18,11 @@ Workloads (CPU time of each run, in its own process):
   robot side alone), ms per replay;
 * ``closed_loop``: the paper scenario's whole stack with the recording
   (``bench_closed_loop.py``'s plain run), ms per run;
-* ``walk_ground``: the same for ``hil_tests/scenarios/walk_ground.toml``.
+* ``walk_ground``: the same for ``hil_tests/scenarios/walk_ground.toml``;
+* ``plant``: ``bench_plant.py``'s timed plant calls (1 s of single support, every
+  muscle switching), ms per run;
+* ``rk4``: the plant's RK4 alone, 20 000 steps (1 s) from its initial state with
+  the valves closed, in one compiled call, ms per run.
 
 Each tree is warmed first (its kernels compiled or loaded from its own caches; a
 fresh worktree compiles, a minute or two). Last line: ``same-time ratio (other /
@@ -68,6 +72,31 @@ for i in range(int(sys.argv[1]) + 1):
     c0 = time.process_time()
     tb.run()
     tb.recording.recorder.flush()
+    if i:
+        out.append((time.process_time() - c0) * 1e3)
+print(json.dumps(out))
+""",
+    "plant": """
+import json, sys, time
+sys.path.insert(0, "bench")
+import bench_plant as b
+out = []
+for i in range(int(sys.argv[1]) + 1):
+    cpu = b.run_plant(1.0)[2]
+    if i:
+        out.append(cpu * 1e3)
+print(json.dumps(out))
+""",
+    "rk4": """
+import json, sys, time
+from plant.integrator import rk4_advance_packed
+from plant.plant import LucyPlant
+p = LucyPlant()
+out = []
+for i in range(int(sys.argv[1]) + 1):
+    x = p.x.copy()
+    c0 = time.process_time()
+    rk4_advance_packed(x, 0, 20_000 * p._step_ns, p._packed, p._packed_c)
     if i:
         out.append((time.process_time() - c0) * 1e3)
 print(json.dumps(out))

@@ -215,8 +215,9 @@ def muscles_into(first: bool, c: np.ndarray, s: np.ndarray, rates: np.ndarray, m
 
     Two passes: every joint's contractions (their square roots and divisions do not
     wait for one another), then every muscle's chamber; the same operations on the
-    same values as one pass joint by joint (the sums in the same order), about 1.2x
-    faster (bench/bench_plant.py).
+    same values as one pass joint by joint (the sums in the same order), and the RK4
+    1.24-1.29x faster (``bench/bench_same_time.py --workload rk4`` against the one
+    pass, commit 534a967).
     """
     lm = mv[M_L]
     for kj in range(N_Q):
