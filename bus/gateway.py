@@ -216,6 +216,10 @@ class GatewayCore:
         # serve_seqlocked's arguments per request type, for the bus they were built on
         self._fast_bus: ParallelBus | None = None
         self._fast: dict[int, RequestArgs] = {}
+        #: Called with ``(request type, request image, reply image)`` after each request
+        #: served (None: nobody asks): ``lucy-hil serve`` judges its stand by the reply
+        #: it sends, as the host will.
+        self.on_reply: Callable[[int, Any, Any], None] | None = None
 
     def handle(self, frame: Frame, bus: ParallelBus, t_ns: int,
                endpoint: Endpoint) -> tuple[MsgType, list[int], int]:
@@ -300,6 +304,8 @@ class GatewayCore:
         if bus.stats.bus_errors != errors0:
             flags |= GW_BUS_ERROR
         image[1] = flags
+        if self.on_reply is not None:
+            self.on_reply(mtype, request, image)
         return rtype, image, t
 
     def _request_args(self, bus: ParallelBus, mtype: int) -> RequestArgs | None:

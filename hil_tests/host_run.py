@@ -138,9 +138,10 @@ class _TapLink:
         #: (``previous_request``), an older one (``older``), or none came (``none``).
         self.replies = {"previous_request": 0, "older": 0, "none": 0}
         #: The sensor tick of the first reply to a request from period 0 on that left
-        #: every joint unit's setpoint at run flags, showing every joint unit running:
-        #: serve let the stand go once it had served that request, so that reply, and any
-        #: later one carrying its sample, was measured on it.
+        #: every joint unit's setpoint at run flags, showing every joint unit running and
+        #: a sound sensor block (:func:`stand_lets_go`): serve let the stand go once it
+        #: had served that request, so that reply, and any later one carrying its sample,
+        #: was measured on it.
         self._release_tick: int | None = None
         #: Per request sequence number: whether it left every joint unit's setpoint at
         #: run flags (``regmap.RUN_SETPOINT_MASK``; a CONFIG leaves the last SETPOINTS').
@@ -158,7 +159,7 @@ class _TapLink:
             for f in frames:
                 ack, tick = _ack_tick(f)
                 if (ack is not None and (ack - self.first_seq) % (1 << 16) < 1 << 15
-                        and self._run_request[ack & 0xFFFF] and _joints_up(f)):
+                        and self._run_request[ack & 0xFFFF] and _lets_go(f)):
                     self._release_tick = tick
                     break
         self.last = frames[-1] if frames else None
@@ -200,7 +201,7 @@ class _TapLink:
     def send_image(self, mtype: messages.MsgType, image: Any) -> int:
         run = None
         if self._release_tick is None and mtype == messages.MsgType.SETPOINTS:
-            run = all(regmap.run_setpoint(int(image[i])) for i in _SETPOINT_FLAG_WORDS)
+            run = run_request(image)
         return self._sent(self.link.send_image(mtype, image), run)
 
     def classify(self, previous_seq: int | None) -> None:
@@ -221,10 +222,11 @@ class _TapLink:
         """Whether a reply was measured while the stand held the robot. ``serve`` lets
         go once it has served a request from period 0 on that left every joint unit's
         setpoint at run flags (``regmap.RUN_SETPOINT_MASK``: a request still resetting a
-        unit's faults does not count) with every joint unit running
-        (``regmap.UP_STATUS_MASK``), after that request's reply was read: so a reply is
-        the stand's until the first reply to such a request showing every joint unit
-        running, that reply included, and later ones carrying its sensor sample (the
+        unit's faults does not count) whose reply shows every joint unit running
+        (``regmap.UP_STATUS_MASK``) and the sensor unit's block read whole
+        (:func:`stand_lets_go`: serve judges the reply it sends, the host the same reply),
+        after that reply was read: so a reply is the stand's until the first such reply,
+        that reply included, and later ones carrying its sensor sample (the
         sensor unit had not sampled again: a lagging robot served later requests at the
         same instant). Usually that is period 0's reply; a unit that enables only after
         period 0's request was served (the start-up's setpoints reached it late) moves
@@ -261,15 +263,35 @@ def _image_frame(frame: Frame) -> ImageFrame:
                       frame.t_ns)
 
 
-def _joints_up(frame: Any) -> bool:
-    """Whether a TELEMETRY reply (a :class:`Frame` or an :class:`ImageFrame`) shows
-    every joint unit running (:func:`bus.regmap.unit_up`)."""
+#: Image index of the sensor unit's block head (unit, BS_* status) in a TELEMETRY reply.
+_SENSOR_HEAD_WORD = _TELEMETRY_SPEC.image_slices[-1][0]
+
+
+def stand_lets_go(image: Any) -> bool:
+    """Whether a TELEMETRY reply's word image, answering a request at run flags, is
+    the one ``serve``'s stand lets go at (the host over a link reads the same rule,
+    :meth:`_TapLink.on_stand`): every joint unit running (:func:`bus.regmap.unit_up`)
+    and the sensor unit's block a sound read, present and not torn (a torn block
+    holds the last good copy: its tick, an older sample, would date the release too
+    early and the stand's next samples would count as the free robot's)."""
+    sensor = int(image[_SENSOR_HEAD_WORD]) >> 8
+    return (bool(sensor & messages.BS_PRESENT) and not sensor & messages.BS_TORN
+            and all(regmap.unit_up(int(image[i])) for i in _JOINT_STATUS_WORDS))
+
+
+def run_request(image: Any) -> bool:
+    """Whether a SETPOINTS request's word image leaves every joint unit's setpoint at
+    run flags (:data:`bus.regmap.RUN_SETPOINT_MASK`)."""
+    return all(regmap.run_setpoint(int(image[i])) for i in _SETPOINT_FLAG_WORDS)
+
+
+def _lets_go(frame: Any) -> bool:
+    """:func:`stand_lets_go` of a TELEMETRY reply, a :class:`Frame` or an
+    :class:`ImageFrame` (False for anything else)."""
     if isinstance(frame, ImageFrame):
-        return (frame.mtype == messages.MsgType.TELEMETRY
-                and all(regmap.unit_up(int(frame.image[i])) for i in _JOINT_STATUS_WORDS))
+        return frame.mtype == messages.MsgType.TELEMETRY and stand_lets_go(frame.image)
     msg = getattr(frame, "msg", None)
-    return isinstance(msg, messages.Telemetry) and all(
-        regmap.unit_up(j.status) for j in msg.joints)
+    return isinstance(msg, messages.Telemetry) and stand_lets_go(_TELEMETRY_SPEC.image(msg))
 
 
 def _ack_tick(frame: Any) -> tuple[int | None, int | None]:

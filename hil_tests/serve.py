@@ -23,7 +23,9 @@ Where the robot answers (``--link``):
 =====================================  ==================================================
 
 The stand releases the robot when the first setpoints that enable all six
-joint units without asking for a reset reach them: the host's start-up
+joint units without asking for a reset reach them and their reply shows every
+joint unit running and a whole sensor block (:func:`hil_tests.host_run.stand_lets_go`,
+judged on the reply sent: the host judges the same reply): the host's start-up
 (:mod:`host_pc.startup`) sends SPF_RESET_FAULTS until every unit runs, so
 these are its period 0, the trajectory's start (``hil_tests.host_run``).
 When every joint unit has been in its safe state for :data:`RESTAND_AFTER_NS`
@@ -82,10 +84,12 @@ import numpy as np
 
 from bus import regmap
 from bus.medium import Medium
+from bus.messages import MsgType
 from bus.parallel_bus import ParallelBus
 from bus.ports import wait_fds_of
 from bus.scheme import open_robot_end, pair_link, parse_url, robot_forms
 from hil_tests.faults import RobotFaultTarget
+from hil_tests.host_run import run_request, stand_lets_go
 from hil_tests.logstream import HOLD_BYTES, HOST_QUIET_NS, LogStream
 from hil_tests.recorder import ROW_WIDTH, RunEvent, block_arrays
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
@@ -444,6 +448,9 @@ class ServedRobot(RobotFaultTarget):
         warm.row(0, NAN_HOST, {}, warm.plant_group(plant)())
         for buf, ts in warm.recorder.take_full(partial=True):
             block_arrays(buf, ts)
+        #: A reply served since the last poll that lets the stand go (:meth:`_judge`).
+        self._lets_go = False
+        self.port.gateway.core.on_reply = self._judge
         self._names = [*self.robot.plant.joint_names, "sensor"]
         self._safe = np.zeros(regmap.N_UNITS, bool)
         self._last_request_ns: int | None = None
@@ -484,11 +491,11 @@ class ServedRobot(RobotFaultTarget):
         if served:
             self._last_request_ns = t
             robot = self.robot
-            # the stand lets go after a request at run flags with every joint unit up
-            # (module docstring; the host over a link reads the same rule)
-            if robot.t_release_ns is None and all(
-                    regmap.run_setpoint(u.dpram.peek(regmap.SP_FLAGS)) and regmap.unit_up(u.status)
-                    for u in robot.units):
+            # the stand lets go after a request at run flags whose reply showed every
+            # joint unit up and a sound sensor block (module docstring; the host over a
+            # link reads the same rule from the same reply: hil_tests.host_run)
+            lets_go, self._lets_go = self._lets_go, False
+            if robot.t_release_ns is None and lets_go:
                 robot.t_release_ns = t
                 self.report.releases_ns.append(t)
                 session = ServeSession(t)
@@ -497,6 +504,14 @@ class ServedRobot(RobotFaultTarget):
                 self._stand_events.append(RunEvent(t, "release", "stand"))
                 self.sched.at(t, robot.release, PRIO_FAULT)
         return served
+
+    def _judge(self, mtype: int, request: Any, reply: Any) -> None:
+        """A request served (``GatewayCore.on_reply``): whether its reply lets the stand
+        go (:func:`hil_tests.host_run.stand_lets_go`, a SETPOINTS request at run
+        flags); :meth:`_poll` lets go after serving it."""
+        if (self.robot.t_release_ns is None and mtype == MsgType.SETPOINTS
+                and run_request(request) and stand_lets_go(reply)):
+            self._lets_go = True
 
     def _probe(self, t: int) -> None:
         """Once per period: safe-state entries, the stand, one row of the log (the

@@ -9,17 +9,26 @@ import numpy as np
 
 from bus import messages, regmap
 from bus.messages import ImageFrame
-from hil_tests.host_run import _JOINT_STATUS_WORDS, _SENSOR_TICK_WORD, _TapLink
+from hil_tests.host_run import (
+    _JOINT_STATUS_WORDS,
+    _SENSOR_HEAD_WORD,
+    _SENSOR_TICK_WORD,
+    _TapLink,
+    stand_lets_go,
+)
 
 _TM = messages.SPECS[messages.MsgType.TELEMETRY]
 
 
-def _reply(ack: int, tick: int, down: tuple[int, ...] = ()) -> ImageFrame:
+def _reply(ack: int, tick: int, down: tuple[int, ...] = (), torn: bool = False) -> ImageFrame:
     """A TELEMETRY reply to request ``ack`` with the sensor's ``tick``; the joint units
-    in ``down`` not running (reset), the others enabled."""
+    in ``down`` not running (reset), the others enabled; the sensor block read fresh,
+    or ``torn`` (its words the last good copy)."""
     image = np.zeros(_TM.image_len, np.uint16)
     image[0] = ack
     image[_SENSOR_TICK_WORD] = tick
+    sensor_bs = messages.BS_PRESENT | (messages.BS_TORN if torn else messages.BS_FRESH)
+    image[_SENSOR_HEAD_WORD] = regmap.SENSOR_UNIT_INDEX | sensor_bs << 8
     for u, i in enumerate(_JOINT_STATUS_WORDS):
         image[i] = regmap.ST_RESET if u in down else regmap.ST_ENABLED
     return ImageFrame(ack, int(messages.MsgType.TELEMETRY), image, 0)
@@ -51,6 +60,30 @@ def test_a_unit_that_enables_late_moves_the_release_to_a_later_request() -> None
     got = _classify(tap, [_reply(10, 100, down=(2,)), _reply(11, 101), _reply(12, 101),
                           _reply(13, 102), _reply(14, 103)])
     assert got == [True, True, True, False, False]
+
+
+def test_a_torn_sensor_block_does_not_date_the_release() -> None:
+    # serve, behind after a stall, served requests 10 and 11 at one instant with the
+    # sensor block torn: their tick (100) is the last good copy, older than the sensor's
+    # samples up to the release. Serve lets go only at a sound reply (12's, tick 104,
+    # read when the sensor had sampled on the stand four times more): so 12's and 13's
+    # sample (104) are the stand's, and 14's (105) is the free robot's. Counting 12's as
+    # free had put the stand's ZMP (-6.3 cm) into 1 run in 7 of the paper's criteria.
+    tap = _tap(10)
+    got = _classify(tap, [_reply(10, 100, torn=True), _reply(11, 100, torn=True),
+                          _reply(12, 104), _reply(13, 104), _reply(14, 105)])
+    assert got == [True, True, True, True, False]
+
+
+def test_serve_and_the_host_judge_the_release_by_one_rule() -> None:
+    """hil_tests.serve lets go at a reply :func:`stand_lets_go` accepts; the host finds
+    its release by the same function (the test above): the two cannot disagree."""
+    assert stand_lets_go(_reply(1, 7).image)
+    assert not stand_lets_go(_reply(1, 7, torn=True).image)
+    assert not stand_lets_go(_reply(1, 7, down=(3,)).image)
+    absent = _reply(1, 7).image.copy()
+    absent[_SENSOR_HEAD_WORD] = regmap.SENSOR_UNIT_INDEX  # no BS_PRESENT: a bus error
+    assert not stand_lets_go(absent)
 
 
 def test_every_unit_running_at_period_0_releases_there() -> None:
