@@ -175,8 +175,7 @@ class _TapLink:
     def recv_latest_image(self) -> Any:
         last = self._took(self.link.recv_all_images())
         if isinstance(last, Frame):  # the start-up's reply, handed out at period 0
-            last = (self._first_image if last is self._first_frame and self._first_image
-                    is not None else _image_frame(last))
+            last = self._first_image if last is self._first_frame else _image_frame(last)
             self.last = last
         return last
 

@@ -307,14 +307,11 @@ def _fill_rows(rows: NDArray[np.float64], p_lo: int, status_lo: int, safe_lo: in
     (Pa, the first 12 of those columns) and the measured ones (the next 12), as
     :func:`_pressures_pa`; each unit's status word (``status_lo + u``) its safe flag
     (``safe_lo + u``: 1.0 in its safe state, else 0.0)."""
-    words = np.empty(24)
+    words = np.empty((6, 4), np.int64)
     for r in range(rows.shape[0]):
         for j in range(24):
-            words[j] = rows[r, p_lo + j]
-        for k in range(6):
-            for i in range(2):
-                rows[r, p_lo + 12 + 2 * k + i] = _word_pa(words[4 * k + i])
-                rows[r, p_lo + 2 * k + i] = _word_pa(words[4 * k + 2 + i])
+            words[j // 4, j % 4] = np.int64(rows[r, p_lo + j])
+        _pressures_into(words, rows[r, p_lo:p_lo + 12], rows[r, p_lo + 12:p_lo + 24])
         for u in range(n_units):
             rows[r, safe_lo + u] = 1.0 if np.int64(rows[r, status_lo + u]) & st_safe else 0.0
 

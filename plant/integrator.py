@@ -111,7 +111,8 @@ J_GEOM = 4
 JOINT_WIDTH = J_GEOM + GEOMETRY_WIDTH
 #: :func:`muscles_into`'s scratch, per muscle: at a step's first stage eps0, 1 / eps0 and
 #: ln eps0 (kept for the step's later stages, :func:`log_near`); at every stage its
-#: contraction eps, d(eps)/d(theta), its joint's rate and its torque term.
+#: contraction eps, d(eps)/d(theta) (1/rad), its joint's rate (rad/s) and its torque
+#: term p dV/dtheta (N m).
 MS_EPS0, MS_INV_EPS0, MS_LN_EPS0, MS_EPS, MS_DEPS, MS_RATE, MS_TORQUE = (
     k * N_MUSCLES for k in range(7))
 MUSCLE_SCRATCH_SIZE = 7 * N_MUSCLES
