@@ -12,6 +12,9 @@ import pytest
 
 from tests.bus.conftest import VCAN0_SKIP
 
+#: On the wall clock: run alone, after the parallel part of `./dev test` (pyproject).
+pytestmark = pytest.mark.realtime
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

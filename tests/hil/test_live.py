@@ -38,6 +38,9 @@ from hil_tests.testbench import Testbench
 from plant.mechanics import Mechanics
 from plant.params import BodyParams
 
+#: On the wall clock: run alone, after the parallel part of `./dev test` (pyproject).
+pytestmark = pytest.mark.realtime
+
 PAPER = SCENARIOS / "paper_single_support.toml"
 AIR = SCENARIOS / "air_walk.toml"
 #: Foxglove's WebSocket subprotocol (foxglove-sdk's server speaks it).

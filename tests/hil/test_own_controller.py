@@ -88,6 +88,7 @@ def test_a_module_that_fails_to_import_says_why(tmp_path: Path) -> None:
         make_controller(f"{incomplete}:make", None)  # type: ignore[arg-type]
 
 
+@pytest.mark.realtime
 def test_the_example_runs_unchanged_over_a_pty_against_serve(tmp_path: Path) -> None:
     """Real time, two processes: serve on a pty, the example controller as the host
     (up to MAX_ATTEMPTS tries, as tests/hil/test_serve.py: a VM stall can cost a run)."""

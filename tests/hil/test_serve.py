@@ -41,6 +41,9 @@ from hil_tests.scenario import load_scenario
 from hil_tests.serve import ServedRobot
 from lucy_hil.errors import LinkError
 
+#: On the wall clock: run alone, after the parallel part of `./dev test` (pyproject).
+pytestmark = pytest.mark.realtime
+
 PAPER = SCENARIOS / "paper_single_support.toml"
 HOST_MISS = SCENARIOS / "fault_host_miss_100.toml"
 DBC = Path(__file__).parents[2] / "bus" / "lucy.dbc"

@@ -38,6 +38,9 @@ from tests.hil.test_serve import (
     two_process_session,
 )
 
+#: On the wall clock: run alone, after the parallel part of `./dev test` (pyproject).
+pytestmark = pytest.mark.realtime
+
 PAPER = SCENARIOS / "paper_single_support.toml"
 
 

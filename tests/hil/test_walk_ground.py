@@ -134,6 +134,7 @@ def _served_plant(mcap: Path, t0_s: float, t1_s: float) -> tuple[list[float], li
     return hip, fallen
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_walk_ground_passes_over_a_pty_against_serve(tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:

@@ -16,6 +16,9 @@ from host_pc.realtime import (
 )
 from lucy_hil.errors import ParameterError
 
+#: On the wall clock: run alone, after the parallel part of `./dev test` (pyproject).
+pytestmark = pytest.mark.realtime
+
 
 class FakeClock:
     """Time moves only when the loop sleeps or its work runs (plus 1 ns per read)."""
