@@ -352,6 +352,7 @@ def _served_robot(out: Path, tail: str) -> str:
     lag["share_up_to_100us"] = round(sum(v for k, v in hist.items() if k <= 100) / total, 4)
     lag["share_from_1ms"] = round(hist.get(1000, 0) / total, 5)
     return "served robot: " + json.dumps({"real_time_factor": s["real_time_factor"],
+                                          "cpu_share": s.get("cpu_share"),
                                           "lag_us": lag,
                                           "requests_served": s.get("requests_served"),
                                           "on_arrival": s.get("requests_on_arrival"),

@@ -43,9 +43,11 @@ connector where link faults act. The scenario's faults schedule themselves
 :class:`~hil_tests.faults.FaultTarget` (robot and medium; no host).
 
 Waiting: between events the loop waits on the port's descriptor (``select``,
-up to the next robot event), and a request is served the moment it arrives:
-the robot is run up to that instant and the gateway takes it there; the
-125 us poll then stands aside (it serves ports without a descriptor: CAN). The
+up to the next robot event, which it lets wait :data:`GATHER_NS` so that several
+run at once), and a request is served the moment it arrives: the robot is run up
+to that instant and the gateway takes it there; the 125 us poll then stands aside
+(it serves ports without a descriptor, CAN, where the loop waits for the next
+event itself). The
 end of a reply the kernel took in part goes out when the port is writable. A
 batch of events covers at most one period of virtual time, so the lag is
 sampled at least once a period even while the loop catches up after a stall;
@@ -135,6 +137,13 @@ MAX_BATCH_NS = PERIOD_NS
 #: all of them once it has caught up - which, after a stall of 10 ms, would be after
 #: the units had timed out (safe state) although the host never stopped sending.
 CATCH_UP_LAG_NS = PERIOD_NS
+#: Waiting on the port's descriptor, the loop lets the robot's events gather this long
+#: before it runs them (module docstring, "Waiting"): a request runs them first when it
+#: arrives anyway, so the host sees the same robot, and the loop wakes a third as often
+#: (not at every ISR and 125 us poll): over 20 served paper runs 118 962 batches instead
+#: of 328 173, and serve took 17 % of a core instead of 29 % (450 us: 16 %;
+#: `bench/bench_served_loop.py --repeat 20`, its `cpu_share`, 2026-12-25).
+GATHER_NS = PERIOD_NS // 2
 
 
 def serve_schemes() -> str:
@@ -261,7 +270,10 @@ class ServeReport:
     host_url: str
     virtual_ns: int = 0
     wall_ns: int = 0
-    #: Every batch's lag (wall time minus the virtual time of its first event).
+    #: CPU time the serving loop's thread took over :attr:`wall_ns` (the log's writer is
+    #: another process), ns.
+    cpu_ns: int = 0
+    #: Every batch's lag (wall time minus when its first event was meant to run).
     lag: LagStats = field(default_factory=LagStats)
     host_sessions: list[ServeSession] = field(default_factory=list)
     requests_served: int = 0
@@ -311,6 +323,11 @@ class ServeReport:
         return self.lag.max_ns / 1e3 if self.lag.n else None
 
     @property
+    def cpu_share(self) -> float | None:
+        """The serving loop's share of one core while it served."""
+        return self.cpu_ns / self.wall_ns if self.wall_ns else None
+
+    @property
     def real_time_factor(self) -> float | None:
         """Virtual time over wall time (1.0: kept up; below: fell behind)."""
         return self.virtual_ns / self.wall_ns if self.wall_ns else None
@@ -330,6 +347,7 @@ class ServeReport:
             "link": self.link, "host_url": self.host_url, "stopped_by": self.stopped_by,
             "virtual_time_s": self.virtual_ns * 1e-9, "wall_time_s": self.wall_ns * 1e-9,
             "real_time_factor": self.real_time_factor,
+            "cpu_share": self.cpu_share,
             "periods": self.virtual_ns // PERIOD_NS,
             "lag_us": {**self.lag.as_dict(), "histogram": self.lag.histogram_us()},
             "requests_served": self.requests_served,
@@ -358,7 +376,8 @@ class ServeReport:
         lines = [
             f"served {d['virtual_time_s']:.3f} s of robot time in {d['wall_time_s']:.3f} s "
             f"of wall time ({d['periods']} periods, real-time factor "
-            f"{(self.real_time_factor or 0):.3f}); stopped by {self.stopped_by}",
+            f"{(self.real_time_factor or 0):.3f}, {(self.cpu_share or 0):.0%} of a core); "
+            f"stopped by {self.stopped_by}",
             f"lag behind real time: p50 {_us(lag['p50'])}, p99 {_us(lag['p99'])}, max "
             f"{_us(lag['max'])}; {lag['batches_later_than_period']} of {self.batches} "
             f"batches more than one period late",
@@ -626,6 +645,7 @@ class ServedRobot(RobotFaultTarget):
         if on_ready is not None:
             on_ready()
         t0 = clock_ns()
+        cpu0 = time.thread_time_ns()
         try:
             self._loop(t0, end_ns, stop, clock_ns)
             if not report.stopped_by:  # a signal handler may have named itself
@@ -635,6 +655,7 @@ class ServedRobot(RobotFaultTarget):
             report.stopped_by = "Ctrl-C"
         finally:
             report.wall_ns = clock_ns() - t0
+            report.cpu_ns = time.thread_time_ns() - cpu0
             report.virtual_ns = self.sched.now_ns
             gc.unfreeze()
             restore_setup()
@@ -655,8 +676,14 @@ class ServedRobot(RobotFaultTarget):
                 if end_ns is not None and now >= end_ns:
                     now = end_ns
                 nxt = sched.next_event_ns()
-                if nxt is not None and nxt <= now:
-                    self._batch(now, nxt)
+                if nxt is not None and self._on_arrival:
+                    due = nxt + GATHER_NS
+                    if due <= now:
+                        self._batch(now, nxt, due)
+                        continue
+                    nxt = due
+                elif nxt is not None and nxt <= now:
+                    self._batch(now, nxt, nxt)
                     continue
                 self._behind = False
                 if end_ns is not None and now >= end_ns:
@@ -680,11 +707,13 @@ class ServedRobot(RobotFaultTarget):
         finally:
             self._on_arrival = False
 
-    def _batch(self, now: int, nxt: int) -> None:
-        """Run the events due from ``nxt`` on, at most one period of them, the wall clock
-        at ``now``; the lag sampled. More than :data:`CATCH_UP_LAG_NS` behind, the
-        gateway's 125 us poll serves what arrived meanwhile."""
-        lag = now - nxt
+    def _batch(self, now: int, nxt: int, due: int) -> None:
+        """Run the events from ``nxt`` on, at most one period of them, the wall clock at
+        ``now``; the lag sampled: how late the loop is against ``due``, when it meant to
+        run them (``nxt``, or :data:`GATHER_NS` later while it waits on the port's
+        descriptor). More than :data:`CATCH_UP_LAG_NS` late, the gateway's 125 us poll
+        serves what arrived meanwhile."""
+        lag = now - due
         self.report.lag.add(lag)
         self._lag_now.add(lag)
         self._behind = lag > CATCH_UP_LAG_NS
@@ -700,7 +729,7 @@ class ServedRobot(RobotFaultTarget):
             nxt = sched.next_event_ns()
             if nxt is None or nxt > now:
                 break
-            self._batch(now, nxt)
+            self._batch(now, nxt, min(now, nxt + GATHER_NS))
         self._behind = False
         if now > sched.now_ns:
             sched.run_until(now)

@@ -27,7 +27,15 @@ from hil_tests.pytest_plugin import SCENARIOS
 from hil_tests.recorder import ROW_WIDTH
 from hil_tests.runlog import IN_PROGRESS_NAME, MANIFEST_NAME
 from hil_tests.scenario import load_scenario
-from hil_tests.serve import LAG_BIN_EDGES_NS, LagStats, ServedRobot, ServeReport, ServeSession
+from hil_tests.serve import (
+    GATHER_NS,
+    LAG_BIN_EDGES_NS,
+    LagStats,
+    ServedRobot,
+    ServeReport,
+    ServeSession,
+)
+from hil_tests.spec import PERIOD_NS
 from lucy_hil.errors import LinkError, ParameterError
 from tests.hil.test_serve import (
     START_TIMEOUT_S,
@@ -154,6 +162,23 @@ def test_a_second_tcp_host_is_refused_in_one_line_while_the_first_runs() -> None
         report = served.finish()
     assert report.refused_connections == 1
     assert report.as_dict()["frames"]["refused_connections"] == 1
+
+
+def test_waiting_on_the_port_the_robots_events_gather() -> None:
+    """With a descriptor to wait on, the loop runs the robot's events in batches at most
+    every GATHER_NS (plus catching up after a stall, a period at a time), not at each ISR
+    and 125 us poll (some 14 wake-ups a period): at most 4 batches per period of wall
+    time; its CPU share is reported."""
+    served = _Served("serial://pty", None)
+    time.sleep(0.4)
+    report = served.finish()
+    assert GATHER_NS >= PERIOD_NS // 4
+    periods = report.wall_ns / PERIOD_NS
+    assert report.batches <= 4 * periods, (report.batches, periods)
+    assert report.virtual_ns > 0.5 * report.wall_ns  # it did serve on the wall clock
+    share = report.as_dict()["cpu_share"]
+    assert share is not None and 0 < share <= 1.05
+    assert "of a core" in report.format()
 
 
 def test_serve_streams_its_log_and_holds_no_rows(tmp_path: Path) -> None:

@@ -118,8 +118,14 @@ def test_the_walk_is_robust_to_round_off(walk: RunResult, tmp_path: Path) -> Non
 
 # --- over a pty against lucy-hil serve (tests/hil/test_serve.py's machinery) -----------------
 #: Attempts of the real-time walk (test_serve.py runs the paper's 0.58 s up to 3 times;
-#: a walk is 10.6 s and serve's log of it takes tens of seconds to write).
-WALK_ATTEMPTS = 2
+#: a walk is 10.6 s and serve's log of it takes tens of seconds to write). Unpinned, a
+#: served walk fell in 4 of 24 runs on the development VM (`bench/bench_served_loop.py
+#: --scenario walk_ground --repeat 6`, four series, 2026-12-25: 5 of 6 each, whether serve
+#: gathered its events or not), so two attempts both fell in some 3 % of test runs, three
+#: in some 0.5 %.
+WALK_ATTEMPTS = 3
+
+
 def _served_plant(mcap: Path, t0_s: float, t1_s: float) -> tuple[list[float], list[float]]:
     """serve's recording of the robot between ``t0_s`` and ``t1_s`` (its virtual time):
     the hip's x and the fall flag, per row."""
