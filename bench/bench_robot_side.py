@@ -16,9 +16,10 @@ recorded host frames.
 
 The replay must reproduce the in-process run's robot: the plant's state and
 every unit's state at the end are compared bit for bit (printed; a mismatch
-is an error, exit status 1). Each round replays twice, alternately: with the
+is an error, exit status 1). Each round replays three times, alternately: with the
 robot core (the units and the plant in one compiled span, what serve runs)
-and with an event per ISR (``compiled_core=False``), for the ratio.
+and with an event per ISR (``compiled_core=False``), and with every FX2 IN
+microframe a turn (``lazy_turns`` off), for the ratios.
 
     .venv/bin/python bench/bench_robot_side.py [--repeat N]
 
@@ -73,7 +74,7 @@ class Replay:
     """The robot side of ``spec`` behind the ``emu://`` FX2 gateway, fed ``frames``."""
 
     def __init__(self, spec: BenchSpec, frames: HostFrames, t_end_ns: int,
-                 compiled_core: bool = True) -> None:
+                 compiled_core: bool = True, lazy_in: bool = True) -> None:
         self.sched = sched = Scheduler()
         self.t_end_ns = t_end_ns
         self.pair = pair_link("emu://", lambda: sched.now_ns)
@@ -83,6 +84,8 @@ class Replay:
         self.robot = EmulatedRobot(spec, sched, plan_trajectory(spec).sample(0),
                                    self.pair.poll, t_release_ns=PREROLL_NS,
                                    compiled_core=compiled_core, sparse=gateway)
+        if not lazy_in:  # every FX2 IN microframe a turn (bus.fx2.Fx2Gateway.lazy_turns)
+            gateway.lazy_turns(None)  # type: ignore[attr-defined]
         self.replies = 0
         def submit(unit: bytes) -> Callable[[int], None]:
             return lambda _t: channel.host_submit(unit)
@@ -90,11 +93,11 @@ class Replay:
         for t, unit in frames:
             sched.at(t, submit(unit), PRIO_HOST)
         plant = self.robot.plant
-        host_in = channel.host_in
+        take = channel.host_take
 
         def period(t: int) -> None:  # the host's turn: its replies taken, the plant probed
-            self.replies += len(host_in)
-            host_in.clear()
+            while take() is not None:
+                self.replies += 1
             plant.advance_to(t)
 
         sched.every(PREROLL_NS, PERIOD_NS, period, PRIO_HOST)
@@ -145,31 +148,41 @@ def main() -> None:
           f"{tb.duration_ns * 1e-9 / tb.wall_s:.2f})")
     Replay(spec, frames, t_end).run()  # warm-ups
     Replay(spec, frames, t_end, compiled_core=False).run()
-    factors, cpu_factors, per_event = [], [], []
+    factors, cpu_factors, per_event, eager_in = [], [], [], []
+    variants = {"core": (True, True), "an event per ISR": (False, True),
+                "every IN turn run": (True, False)}
     for _ in range(max(1, args.repeat)):
-        # alternately: the robot core (units and plant in one compiled span), and an
-        # event per ISR (the per-event path, for the ratio); both must give the same robot
-        for core in (True, False):
-            replay = Replay(spec, frames, t_end, compiled_core=core)
+        # alternately: the robot core (units and plant in one compiled span), an event
+        # per ISR (the per-event path), and the core with every FX2 IN microframe a turn
+        # (for the ratios); all must give the same robot
+        for name, (core, lazy) in variants.items():
+            replay = Replay(spec, frames, t_end, compiled_core=core, lazy_in=lazy)
             wall, cpu = replay.run()
             differs = same_robot(tb.robot, replay.robot)
             if differs:
-                print(f"replay ({'core' if core else 'an event per ISR'}) differs from the "
-                      f"in-process run: {', '.join(differs)}")
+                print(f"replay ({name}) differs from the in-process run: {', '.join(differs)}")
                 sys.exit(1)
-            if core:
+            if name == "core":
                 factors.append(sim_s / wall)
                 cpu_factors.append(sim_s / cpu)
                 events = replay.sched.events_run
-            else:
+            elif name == "an event per ISR":
                 per_event.append(sim_s / cpu)
                 events_per_isr = replay.sched.events_run
-    print(f"replay: {events} scheduler events ({events_per_isr} with an event per ISR), "
-          f"{replay.replies} replies; plant and every unit bit-identical to the in-process "
-          f"run, with the core and without")
+            else:
+                eager_in.append(sim_s / cpu)
+                events_eager_in = replay.sched.events_run
+    print(f"replay: {events} scheduler events ({events_per_isr} with an event per ISR, "
+          f"{events_eager_in} with every IN turn run), {replay.replies} replies; plant and "
+          f"every unit bit-identical to the in-process run in each")
     print(f"an event per ISR instead of the core (compiled_core=False), alternately, on CPU "
           f"time: {min(per_event):.2f}..{max(per_event):.2f}, median "
           f"{statistics.median(per_event):.2f}")
+    gain = statistics.median(cpu_factors) / statistics.median(eager_in)
+    print(f"every FX2 IN microframe a turn (lazy_turns off), alternately, on CPU time: "
+          f"{min(eager_in):.2f}..{max(eager_in):.2f}, median {statistics.median(eager_in):.2f}"
+          f"; the core's median over it {gain:.3f}, best over best "
+          f"{max(cpu_factors) / max(eager_in):.3f}")
     replay = Replay(spec, frames, t_end)
     replay.run()
     steps = replay.robot.plant.steps  # type: ignore[attr-defined]

@@ -22,9 +22,12 @@ Modelled as the FX2 sees it (docs/protocol.md, "FX2 timing"):
 :class:`Fx2Channel` is the cable, the host controller and the endpoint FIFOs;
 :class:`Fx2Gateway` is the FX2 firmware. A testbench calls
 :meth:`Fx2Gateway.microframe` every 125 us of virtual time with the parallel
-bus; the host's :class:`bus.link_emu.EmuLink` submits and collects transfers
-through the same channel. No threads, no wall clock: the same calls give the
-same bytes at the same virtual times.
+bus (or only those :meth:`Fx2Gateway.next_turn_ns` names; with
+:meth:`Fx2Gateway.lazy_turns` not those that only hand the host a reply, which
+:meth:`Fx2Channel.settle` does when someone looks); the host's
+:class:`bus.link_emu.EmuLink` submits and collects transfers through the same
+channel. No threads, no wall clock: the same calls give the same bytes at the
+same virtual times.
 
 The parallel-bus word cycles of one request are carried out during the
 microframe call that starts them, stamped with their virtual times (which run
@@ -130,14 +133,20 @@ class Fx2Channel:
 
     def __init__(self, timing: Fx2Timing | None = None) -> None:
         self.timing = timing or Fx2Timing()
-        self.stats = Fx2Stats()
+        self._stats = Fx2Stats()
+        #: Whether the microframe at a time has passed for whoever looks now (None: every
+        #: microframe runs as a turn). Given (:meth:`Fx2Gateway.lazy_turns`), a turn
+        #: whose only work is handing the host a ready IN packet need not run: whoever
+        #: looks next (:meth:`host_take`, :attr:`stats`, the next microframe, a fault
+        #: hook being set) has it done first, at its microframe (:meth:`settle`).
+        self.past: Callable[[int], bool] | None = None
         #: Virtual time of the newest microframe the gateway ran (a testbench runs only
         #: those with something to do: :meth:`Fx2Gateway.next_turn_ns`).
         self.now_ns = 0
         #: Virtual time of the first microframe (None before it): ``stats.microframes``
         #: counts every microframe from it, the idle ones nobody ran included.
         self.first_ns: int | None = None
-        self.fault: FaultHook | None = None
+        self._fault: FaultHook | None = None
         #: Called after the host queues a transfer (:meth:`host_submit`): a testbench
         #: that runs only the microframes with something to do schedules the next one.
         self.on_submit: Callable[[], None] | None = None
@@ -146,6 +155,74 @@ class Fx2Channel:
         self.ep_out: deque[tuple[bytes, int]] = deque()  # EP2: (packet, arrival t_ns)
         self.ep_in: deque[tuple[bytes, int, int]] = deque()  # EP6: (packet, ready, t_request)
         self._host_asm = TransferAssembler()
+
+    @property
+    def stats(self) -> Fx2Stats:
+        """The USB counters, with every IN packet due by now moved (:meth:`settle`)."""
+        self.settle()
+        return self._stats
+
+    @property
+    def fault(self) -> FaultHook | None:
+        return self._fault
+
+    @fault.setter
+    def fault(self, hook: FaultHook | None) -> None:
+        """A new hook sees the packets from now on: those due before went without it
+        (:meth:`settle`); with one, every IN microframe runs as a turn again (the hook
+        sees each packet at its turn, in time order with the rest of the run)."""
+        self.settle()
+        self._fault = hook
+        if hook is not None and self.ep_in and self.past is not None and self.on_submit:
+            self.on_submit()  # a turn for the IN packet nobody scheduled
+
+    def settle(self, before_ns: int | None = None) -> None:
+        """Move the IN packets whose microframes have passed (:attr:`past`; or those
+        before ``before_ns``) to the host, each at its microframe, as the turns nobody
+        ran would have: the same packets at the same times, the same counters."""
+        past, ep_in = self.past, self.ep_in
+        if past is None:
+            return
+        mf = params.MICROFRAME_NS
+        while ep_in:
+            t = self.now_ns + max(1, -(-(ep_in[0][1] - self.now_ns) // mf)) * mf
+            if (t >= before_ns) if before_ns is not None else not past(t):
+                return
+            self._tick(t)
+            self._move_in(t)
+
+    def _tick(self, t_ns: int) -> None:
+        """The clock and the microframe count at the microframe at ``t_ns``."""
+        self.now_ns = t_ns
+        if self.first_ns is None:
+            self.first_ns = t_ns
+        self._stats.microframes = (t_ns - self.first_ns) // params.MICROFRAME_NS + 1
+
+    def _move_in(self, t_ns: int) -> None:
+        """The IN half of the microframe at ``t_ns``: the ready EP6 packets, as many as
+        a microframe moves, through the fault hook to the host."""
+        ep_in, st, fault = self.ep_in, self._stats, self._fault
+        budget = self.timing.packets_per_microframe
+        while ep_in and budget and ep_in[0][1] <= t_ns:
+            pkt, _ready, t_req = ep_in.popleft()
+            budget -= 1
+            if fault is not None:
+                altered = fault("in", pkt, t_ns)
+                if altered is None:
+                    st.lost_packets += 1
+                    continue
+                pkt = altered
+            st.in_packets += 1
+            if not pkt:
+                st.in_zlps += 1
+            done = self._host_asm.push(pkt)
+            if done is not None:
+                self.host_in.append((done, t_ns))
+                st.transfers_to_host += 1
+                rt = t_ns - t_req
+                st.last_round_trip_ns = rt
+                if rt > st.max_round_trip_ns:
+                    st.max_round_trip_ns = rt
 
     # --- host side ------------------------------------------------------------------------
     def host_submit(self, transfer: bytes) -> None:
@@ -156,6 +233,8 @@ class Fx2Channel:
 
     def host_take(self) -> tuple[bytes, int] | None:
         """The oldest IN transfer the host has received, with its arrival time."""
+        if self.ep_in:
+            self.settle()
         return self.host_in.popleft() if self.host_in else None
 
     # --- FX2 side -------------------------------------------------------------------------
@@ -194,39 +273,19 @@ class Fx2Gateway:
         """One 125 us microframe at virtual time ``t_ns``: move IN and OUT packets,
         and let the CPU take the next complete OUT transfer."""
         ch = self.channel
-        st = ch.stats
-        ch.now_ns = t_ns
-        if ch.first_ns is None:
-            ch.first_ns = t_ns
-        st.microframes = (t_ns - ch.first_ns) // params.MICROFRAME_NS + 1
         ep_in = ch.ep_in
+        if ep_in and ch.past is not None:
+            ch.settle(t_ns)  # the IN turns before this one nobody ran
+        ch._tick(t_ns)
         if not ch.host_out and not ch.ep_out and (not ep_in or ep_in[0][1] > t_ns):
             # nothing due: no OUT packet to move or take, no IN packet ready yet (two
             # microframes in four at 2 kHz: those while a reply waits for the 8051)
             return
+        if ep_in:
+            ch._move_in(t_ns)
+        st = ch._stats
         tm = ch.timing
-        fault = ch.fault
-        budget = tm.packets_per_microframe
-        while ep_in and budget and ep_in[0][1] <= t_ns:
-            pkt, _ready, t_req = ep_in.popleft()
-            budget -= 1
-            if fault is not None:
-                altered = fault("in", pkt, t_ns)
-                if altered is None:
-                    st.lost_packets += 1
-                    continue
-                pkt = altered
-            st.in_packets += 1
-            if not pkt:
-                st.in_zlps += 1
-            done = ch._host_asm.push(pkt)
-            if done is not None:
-                ch.host_in.append((done, t_ns))
-                st.transfers_to_host += 1
-                rt = t_ns - t_req
-                st.last_round_trip_ns = rt
-                if rt > st.max_round_trip_ns:
-                    st.max_round_trip_ns = rt
+        fault = ch._fault
         budget = tm.packets_per_microframe
         host_out = ch.host_out
         while host_out and budget:
@@ -262,13 +321,24 @@ class Fx2Gateway:
         mf = params.MICROFRAME_NS
         if ch.host_out or ch.ep_out:
             return t_ns + mf
-        if ch.ep_in:  # the first microframe at or after the reply is ready
+        if ch.ep_in and (ch.past is None or ch._fault is not None):
+            # the first microframe at or after the reply is ready (with lazy_turns and no
+            # fault hook, whoever looks next moves it: Fx2Channel.settle)
             return t_ns + max(1, -(-(ch.ep_in[0][1] - t_ns) // mf)) * mf
         return None
 
     def on_input(self, hook: Callable[[], None] | None) -> None:
         """Call ``hook()`` whenever the host queues a transfer (None: stop)."""
         self.channel.on_submit = hook
+
+    def lazy_turns(self, past: Callable[[int], bool] | None) -> None:
+        """Leave out the turns that only hand the host a ready IN packet: ``past(t)``
+        says whether the microframe at ``t`` has passed for whoever looks now (the
+        testbench: before the scheduler's instant, or at it with the gateway's turns
+        there run), and :meth:`next_turn_ns` no longer names such turns
+        (:meth:`Fx2Channel.settle`). None: every turn with work runs."""
+        self.channel.settle()
+        self.channel.past = past
 
     def poll(self, t_ns: int, bus: ParallelBus) -> int:
         """The gateway's turn (:class:`bus.gateway.Gateway`): one :meth:`microframe`;
@@ -280,12 +350,13 @@ class Fx2Gateway:
     def send_unit(self, transfer: bytes) -> None:
         """Put a raw IN transfer at the host as if it had just crossed the cable
         (conformance tests of the host's decoder)."""
+        self.channel.settle()
         self.channel.host_in.append((transfer, self.channel.now_ns))
 
     def _process(self, transfer: bytes, t_request: int, t_ns: int, bus: ParallelBus) -> None:
         ch = self.channel
         tm = ch.timing
-        st = ch.stats
+        st = ch._stats
         st.transfers_to_fx2 += 1
         t = t_ns + tm.frame_cost_ns(len(transfer))
         for frame in self.endpoint.feed_images(transfer, t):

@@ -366,6 +366,10 @@ class SparseTurns(Protocol):
     def on_input(self, hook: Callable[[], None] | None) -> None:
         """Call ``hook()`` when input arrives (the host queued a request)."""
 
+    def lazy_turns(self, past: Callable[[int], bool] | None) -> None:
+        """Leave out the turns whose only work the host's next look can do, given
+        ``past(t)``: whether the turn at ``t`` has passed for whoever looks now."""
+
 
 class RobotGateway:
     """A gateway on a byte or frame transport: an :class:`Endpoint` (role robot)

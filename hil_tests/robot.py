@@ -144,9 +144,11 @@ class EmulatedRobot:
         """The gateway's turns on the microframe grid, only those with anything to
         do: after each, the next one it names (``next_turn_ns``), and when the host
         queues a request (``on_input``) the first microframe that has not run yet.
-        Every microframe left out would have returned at once, so the bytes are
-        the same as with a turn every microframe (``tests/hil/test_core.py``); the
-        robot core's spans between them join."""
+        Every microframe left out would have returned at once, or only handed the
+        host a reply, which whoever looks next has done first (``lazy_turns``: the
+        FX2's IN packets), so the bytes are the same as with a turn every microframe
+        (``tests/hil/test_core.py``); the robot core's spans between them join: one
+        span a period instead of two."""
         s, bus, poll = self.sched, self.bus, self.poll
         next_turn = gateway.next_turn_ns
         pending: list[EventHandle | None] = [None]
@@ -170,7 +172,12 @@ class EmulatedRobot:
                 handle.cancel()
             pending[0] = s.at(t, turn, PRIO_BUS)
 
+        def past(t: int) -> bool:  # the turn at t ran, or would have run, before now
+            now = s.now_ns
+            return t < now or (t == now and not s.still_to_run(PRIO_BUS))
+
         gateway.on_input(wake)
+        gateway.lazy_turns(past)
         pending[0] = s.at(0, turn, PRIO_BUS)
 
     def _chain(self, unit: JointUnit | SensorUnit,

@@ -160,3 +160,81 @@ def test_open_link_emu_and_its_gateway() -> None:
         reply = link.exchange(golden.SETPOINTS, timeout_s=0.01)
         assert isinstance(reply.msg, Telemetry)
         assert reply.t_ns == MF + fx2.budget_ns()["round_trip_ns"]
+
+
+# --- lazy turns: the IN microframe nobody runs, done by whoever looks next ---------------------
+class _Clock:
+    """``past(t)`` for the lazy turns: microframes up to ``now`` have passed."""
+
+    def __init__(self) -> None:
+        self.now = 0
+
+    def past(self, t: int) -> bool:
+        return t <= self.now
+
+
+def _served_once(lazy: bool) -> tuple[EmuLink, FakeRobot, _Clock, int | None]:
+    """One request through the FX2 at the first microframe; the next turn it names."""
+    link, robot = _emu()
+    clock = _Clock()
+    if lazy:
+        link.gateway.lazy_turns(clock.past)
+    link.send(setpoints([(1, 0, 2000, 0)] * 6))
+    link.gateway.microframe(MF, robot.bus)
+    clock.now = MF
+    return link, robot, clock, link.gateway.next_turn_ns(MF)
+
+
+def test_a_lazy_reply_reaches_the_host_at_its_microframe_when_it_looks() -> None:
+    """With lazy turns the IN microframe is not named; a look once it has passed takes
+    the reply stamped at that microframe, with the counters of the turn that ran."""
+    eager, eager_robot, _, t_in = _served_once(lazy=False)
+    assert t_in is not None and t_in > MF
+    assert eager.channel.host_take() is None  # not before its microframe
+    eager.gateway.microframe(t_in, eager_robot.bus)
+    want = eager.channel.host_take()
+    assert want is not None and want[1] == t_in
+    link, _robot, clock, t_next = _served_once(lazy=True)
+    assert t_next is None  # nothing for a turn to do but hand the host the reply
+    clock.now = t_in - 1
+    assert link.channel.host_take() is None  # its microframe has not passed
+    assert link.channel.stats.transfers_to_host == 0
+    clock.now = t_in
+    assert link.channel.stats.as_dict() == eager.channel.stats.as_dict()  # settled
+    assert link.channel.now_ns == t_in
+    assert link.channel.host_take() == want
+
+
+def test_a_microframe_settles_the_lazy_in_turns_before_it() -> None:
+    """The next OUT turn first hands over what the lazy IN turns before it would have:
+    the reply keeps its own microframe's stamp."""
+    _eager, _, _, t_in = _served_once(lazy=False)
+    link, robot, clock, t_next = _served_once(lazy=True)
+    assert t_next is None and t_in is not None
+    link.send(setpoints([(1, 1, 2000, 0)] * 6))
+    t_out = t_in + 4 * MF
+    clock.now = t_out - 1  # nobody looked since; the IN microframe passed long ago
+    link.gateway.microframe(t_out, robot.bus)
+    assert [t for _, t in link.channel.host_in] == [t_in]
+
+
+def test_a_fault_hook_set_while_a_lazy_reply_waits_sees_it_at_its_turn() -> None:
+    """A hook set before a lazy reply's microframe sees the packet there: the setter asks
+    for a turn (``on_submit``), and with a hook the IN turns are named again."""
+    link, robot, clock, _ = _served_once(lazy=True)
+    asked: list[int] = []
+    link.channel.on_submit = lambda: asked.append(clock.now)
+    seen: list[tuple[str, int]] = []
+
+    def hook(direction: str, packet: bytes, t_ns: int) -> bytes | None:
+        seen.append((direction, t_ns))
+        return None  # lost
+
+    link.channel.fault = hook
+    assert asked == [MF]
+    t_in = link.gateway.next_turn_ns(MF)
+    assert t_in is not None and t_in > MF
+    link.gateway.microframe(t_in, robot.bus)
+    clock.now = t_in
+    assert seen == [("in", t_in)]
+    assert link.channel.host_take() is None and link.channel.stats.lost_packets == 1
