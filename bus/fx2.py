@@ -198,6 +198,13 @@ class Fx2Channel:
             self.first_ns = t_ns
         self._stats.microframes = (t_ns - self.first_ns) // params.MICROFRAME_NS + 1
 
+    def _cross(self, fault: FaultHook, direction: str, pkt: bytes, t_ns: int) -> bytes | None:
+        """A packet through the fault hook: what arrives, or None (counted as lost)."""
+        altered = fault(direction, pkt, t_ns)
+        if altered is None:
+            self._stats.lost_packets += 1
+        return altered
+
     def _move_in(self, t_ns: int) -> None:
         """The IN half of the microframe at ``t_ns``: the ready EP6 packets, as many as
         a microframe moves, through the fault hook to the host."""
@@ -207,11 +214,10 @@ class Fx2Channel:
             pkt, _ready, t_req = ep_in.popleft()
             budget -= 1
             if fault is not None:
-                altered = fault("in", pkt, t_ns)
-                if altered is None:
-                    st.lost_packets += 1
+                got = self._cross(fault, "in", pkt, t_ns)
+                if got is None:
                     continue
-                pkt = altered
+                pkt = got
             st.in_packets += 1
             if not pkt:
                 st.in_zlps += 1
@@ -295,11 +301,10 @@ class Fx2Gateway:
             pkt = host_out.popleft()
             budget -= 1
             if fault is not None:
-                altered = fault("out", pkt, t_ns)
-                if altered is None:
-                    st.lost_packets += 1
+                got = ch._cross(fault, "out", pkt, t_ns)
+                if got is None:
                     continue
-                pkt = altered
+                pkt = got
             st.out_packets += 1
             if not pkt:
                 st.out_zlps += 1
