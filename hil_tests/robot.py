@@ -147,8 +147,7 @@ class EmulatedRobot:
         Every microframe left out would have returned at once, or only handed the
         host a reply, which whoever looks next has done first (``lazy_turns``: the
         FX2's IN packets), so the bytes are the same as with a turn every microframe
-        (``tests/hil/test_core.py``); the robot core's spans between them join: one
-        span a period instead of two."""
+        (``tests/hil/test_core.py``); the robot core's spans between them join."""
         s, bus, poll = self.sched, self.bus, self.poll
         next_turn = gateway.next_turn_ns
         pending: list[EventHandle | None] = [None]

@@ -676,8 +676,8 @@ class ServedRobot(RobotFaultTarget):
                 if end_ns is not None and now >= end_ns:
                     now = end_ns
                 nxt = sched.next_event_ns()
-                if nxt is not None and self._on_arrival:
-                    due = nxt + GATHER_NS
+                if nxt is not None and self._on_arrival and (end_ns is None or now < end_ns):
+                    due = nxt + GATHER_NS  # (at the end: every event up to it, at once)
                     if due <= now:
                         self._batch(now, nxt, due)
                         continue

@@ -167,15 +167,14 @@ def test_a_second_tcp_host_is_refused_in_one_line_while_the_first_runs() -> None
 def test_waiting_on_the_port_the_robots_events_gather() -> None:
     """With a descriptor to wait on, the loop runs the robot's events in batches at most
     every GATHER_NS (plus catching up after a stall, a period at a time), not at each ISR
-    and 125 us poll (some 14 wake-ups a period): at most 4 batches per period of wall
-    time; its CPU share is reported."""
-    served = _Served("serial://pty", None)
-    time.sleep(0.4)
-    report = served.finish()
+    and 125 us poll (some 10 wake-ups a period with no host): at most 4 batches per
+    period of wall time; its CPU share is reported; at its end every event up to it ran
+    (none left to gather)."""
+    report = ServedRobot(load_scenario(PAPER), "serial://pty").serve(0.4)
     assert GATHER_NS >= PERIOD_NS // 4
     periods = report.wall_ns / PERIOD_NS
     assert report.batches <= 4 * periods, (report.batches, periods)
-    assert report.virtual_ns > 0.5 * report.wall_ns  # it did serve on the wall clock
+    assert report.virtual_ns == 400_000_000 and report.stopped_by == "duration"
     share = report.as_dict()["cpu_share"]
     assert share is not None and 0 < share <= 1.05
     assert "of a core" in report.format()
