@@ -14,9 +14,12 @@ like cyclictest), and how far the served robot fell behind the wall clock.
 its own duration N times against one serve (the robot back on its stand in between)
 and prints, per run, whether its criteria passed, the ZMP range, the worst tracking
 error, the deadline misses and the share of periods whose telemetry did not answer
-the period's own request (*stale*: an older reply or none), and the host's work in its
-first periods against its median (the first run on cold caches); then the stale share over
-all runs and, as the last line, ``served paper runs passed: K of N``. ``--rtt N`` times N
+the period's own request (*stale*: an older reply or none), the host's work in its
+first periods against its median (the first run on cold caches) and the host periods
+skipped in the first 50 ms after the release (the start transient: the runs that failed
+on their ZMP had skipped 4-17 there, those that passed mostly none); then the stale
+share over all runs, those early skips of the runs that passed and failed, and, as the
+last line, ``served paper runs passed: K of N``. ``--rtt N`` times N
 request -> reply exchanges instead of a host, then the same exchanges between two
 bare processes on a pty once serve has stopped: the floor this machine's pty and
 wake-ups set. ``--load`` starts
@@ -97,6 +100,20 @@ def _first_periods(compute_ns: Any) -> str:
     return f"host work in its first periods run (us): {first}; median of the rest {rest}"
 
 
+#: The start transient after the release: host periods skipped in it are counted apart.
+EARLY_NS = 50_000_000
+
+
+def _early_skips(t_ns: Any, period_ns: int = 500_000) -> int:
+    """Host periods skipped in the first :data:`EARLY_NS` after the release: the gaps
+    between the recorded rows' times (ns since the release, one row per period run)."""
+    import numpy as np
+
+    t = np.asarray(t_ns, dtype=np.int64)
+    t = t[(t >= 0) & (t <= EARLY_NS)]
+    return int((np.diff(t) // period_ns - 1).clip(min=0).sum()) if t.size > 1 else 0
+
+
 def _failed(summary: dict[str, Any]) -> str:
     """``"  failed: NAME, ..."`` naming the criteria a run failed (empty when none)."""
     names = sorted({c["name"] for c in summary["criteria"] if not c.get("passed", True)})
@@ -108,6 +125,7 @@ def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) ->
     passed = 0
     stale: list[float] = []
     stale_periods = judged_periods = 0
+    early: dict[bool, list[int]] = {True: [], False: []}
     for i in range(n):
         time.sleep(0.5)  # the units' safe timeout and serve's restand (200 ms)
         try:
@@ -130,8 +148,13 @@ def _repeat(path: Path, url: str, n: int, out: Path, rt_host: dict[str, Any]) ->
               f"({rt['periods_skipped']} periods skipped) of {rt['periods_run']}  periods "
               f"without telemetry {s['link']['periods_without_telemetry']}  stale fraction "
               f"{rt['replies']['stale_share']:.4f}{_failed(s)}", flush=True)
-        print(f"  {_first_periods(result.loop.compute_ns)}", flush=True)
+        skips = _early_skips(result.arrays["t_ns"])
+        early[bool(s["passed"])].append(skips)
+        print(f"  {_first_periods(result.loop.compute_ns)}; host periods skipped in the "
+              f"first {EARLY_NS // 1_000_000} ms after the release: {skips}", flush=True)
     share = stale_periods / max(judged_periods, 1)
+    print(f"host periods skipped in the first {EARLY_NS // 1_000_000} ms after the release, "
+          f"per run: passed {sorted(early[True])}, failed {sorted(early[False])}")
     if stale:
         print(f"stale fraction per run: {min(stale):.4f}..{max(stale):.4f}; over the "
               f"{len(stale)} runs that ran: {stale_periods} of {judged_periods} periods = "

@@ -103,6 +103,16 @@ def test_a_served_run_shows_its_first_periods_against_the_rest() -> None:
     assert sl._first_periods(work_ns[:3]).endswith("250, 180, 90; median of the rest -")
 
 
+def test_a_served_run_counts_the_host_periods_skipped_early() -> None:
+    """The gaps between the rows' times in the first 50 ms after the release, in periods;
+    start-up rows (negative times) and later gaps left out."""
+    sl = _load("bench_served_loop")
+    p = 500_000
+    t = [-p, 0, p, 4 * p, 5 * p, 7 * p, sl.EARLY_NS, sl.EARLY_NS + 5 * p]
+    assert sl._early_skips(t) == 2 + 1 + (sl.EARLY_NS - 7 * p) // p - 1
+    assert sl._early_skips([0, p, 2 * p]) == 0 and sl._early_skips([0]) == 0
+
+
 def test_the_stand_stalls_bench_runs_with_and_without_the_log_writer() -> None:
     """bench_stand_stalls.py: serve's robot on its stand with its log writer encoding
     every row, and without it; the last line as documented."""
