@@ -85,7 +85,7 @@ class Replay:
                                    self.pair.poll, t_release_ns=PREROLL_NS,
                                    compiled_core=compiled_core, sparse=gateway)
         if not lazy_in:  # every FX2 IN microframe a turn (bus.fx2.Fx2Gateway.lazy_turns)
-            gateway.lazy_turns(None)  # type: ignore[attr-defined]
+            gateway.lazy_turns(None)
         self.replies = 0
         def submit(unit: bytes) -> Callable[[int], None]:
             return lambda _t: channel.host_submit(unit)

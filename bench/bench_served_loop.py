@@ -104,14 +104,16 @@ def _first_periods(compute_ns: Any) -> str:
 EARLY_NS = 50_000_000
 
 
-def _early_skips(t_ns: Any, period_ns: int = 500_000) -> int:
+def _early_skips(t_ns: Any) -> int:
     """Host periods skipped in the first :data:`EARLY_NS` after the release: the gaps
     between the recorded rows' times (ns since the release, one row per period run)."""
     import numpy as np
 
+    from hil_tests.spec import PERIOD_NS
+
     t = np.asarray(t_ns, dtype=np.int64)
     t = t[(t >= 0) & (t <= EARLY_NS)]
-    return int((np.diff(t) // period_ns - 1).clip(min=0).sum()) if t.size > 1 else 0
+    return int((np.diff(t) // PERIOD_NS - 1).clip(min=0).sum()) if t.size > 1 else 0
 
 
 def _failed(summary: dict[str, Any]) -> str:

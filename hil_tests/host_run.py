@@ -66,6 +66,7 @@ from hil_tests.spec import (
     stand_angles_rad,
     startup_config,
 )
+from hil_tests.stand import TELEMETRY_SPEC, run_request, stand_lets_go
 from hil_tests.summary import build_summary, evaluate_criteria, write_summary
 from host_pc.cycle import telemetry_from_angles
 from host_pc.link_io import LinkCycle, setpoints_message
@@ -236,23 +237,9 @@ class _TapLink:
         return tick == self._release_tick
 
 
-_TELEMETRY_SPEC = messages.SPECS[messages.MsgType.TELEMETRY]
 #: Image index of the sensor unit's TM_TICK in a TELEMETRY reply.
-_SENSOR_TICK_WORD = (_TELEMETRY_SPEC.image_slices[-1][1]
-                     + _TELEMETRY_SPEC.names[-1].index("TM_TICK"))
-
-
-#: Image indices of the joint units' TM_STATUS in a TELEMETRY reply.
-_JOINT_STATUS_WORDS = tuple(first + names.index("TM_STATUS") for (_head, first, _end), names
-                            in zip(_TELEMETRY_SPEC.image_slices[:-1],
-                                   _TELEMETRY_SPEC.names[:-1], strict=True))
-
-
-_SETPOINTS_SPEC = messages.SPECS[messages.MsgType.SETPOINTS]
-#: Image indices of the joint units' SP_FLAGS in a SETPOINTS request.
-_SETPOINT_FLAG_WORDS = tuple(first + names.index("SP_FLAGS") for (_head, first, _end), names
-                             in zip(_SETPOINTS_SPEC.image_slices[:-1],
-                                    _SETPOINTS_SPEC.names[:-1], strict=True))
+_SENSOR_TICK_WORD = (TELEMETRY_SPEC.image_slices[-1][1]
+                     + TELEMETRY_SPEC.names[-1].index("TM_TICK"))
 
 
 def _image_frame(frame: Frame) -> ImageFrame:
@@ -262,35 +249,13 @@ def _image_frame(frame: Frame) -> ImageFrame:
                       frame.t_ns)
 
 
-#: Image index of the sensor unit's block head (unit, BS_* status) in a TELEMETRY reply.
-_SENSOR_HEAD_WORD = _TELEMETRY_SPEC.image_slices[-1][0]
-
-
-def stand_lets_go(image: Any) -> bool:
-    """Whether a TELEMETRY reply's word image, answering a request at run flags, is
-    the one ``serve``'s stand lets go at (the host over a link reads the same rule,
-    :meth:`_TapLink.on_stand`): every joint unit running (:func:`bus.regmap.unit_up`)
-    and the sensor unit's block a sound read, present and not torn (a torn block
-    holds the last good copy: its tick, an older sample, would date the release too
-    early and the stand's next samples would count as the free robot's)."""
-    sensor = int(image[_SENSOR_HEAD_WORD]) >> 8
-    return (bool(sensor & messages.BS_PRESENT) and not sensor & messages.BS_TORN
-            and all(regmap.unit_up(int(image[i])) for i in _JOINT_STATUS_WORDS))
-
-
-def run_request(image: Any) -> bool:
-    """Whether a SETPOINTS request's word image leaves every joint unit's setpoint at
-    run flags (:data:`bus.regmap.RUN_SETPOINT_MASK`)."""
-    return all(regmap.run_setpoint(int(image[i])) for i in _SETPOINT_FLAG_WORDS)
-
-
 def _lets_go(frame: Any) -> bool:
     """:func:`stand_lets_go` of a TELEMETRY reply, a :class:`Frame` or an
     :class:`ImageFrame` (False for anything else)."""
     if isinstance(frame, ImageFrame):
         return frame.mtype == messages.MsgType.TELEMETRY and stand_lets_go(frame.image)
     msg = getattr(frame, "msg", None)
-    return isinstance(msg, messages.Telemetry) and stand_lets_go(_TELEMETRY_SPEC.image(msg))
+    return isinstance(msg, messages.Telemetry) and stand_lets_go(TELEMETRY_SPEC.image(msg))
 
 
 def _ack_tick(frame: Any) -> tuple[int | None, int | None]:

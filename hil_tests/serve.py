@@ -24,7 +24,7 @@ Where the robot answers (``--link``):
 
 The stand releases the robot when the first setpoints that enable all six
 joint units without asking for a reset reach them and their reply shows every
-joint unit running and a whole sensor block (:func:`hil_tests.host_run.stand_lets_go`,
+joint unit running and a whole sensor block (:func:`hil_tests.stand.stand_lets_go`,
 judged on the reply sent: the host judges the same reply): the host's start-up
 (:mod:`host_pc.startup`) sends SPF_RESET_FAULTS until every unit runs, so
 these are its period 0, the trajectory's start (``hil_tests.host_run``).
@@ -91,7 +91,6 @@ from bus.parallel_bus import ParallelBus
 from bus.ports import wait_fds_of
 from bus.scheme import open_robot_end, pair_link, parse_url, robot_forms
 from hil_tests.faults import RobotFaultTarget
-from hil_tests.host_run import run_request, stand_lets_go
 from hil_tests.logstream import HOLD_BYTES, HOST_QUIET_NS, LogStream
 from hil_tests.recorder import ROW_WIDTH, RunEvent, block_arrays
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
@@ -107,6 +106,7 @@ from hil_tests.spec import (
     spec_from_scenario,
     startup_config,
 )
+from hil_tests.stand import run_request, stand_lets_go
 from host_pc.delta_p import DeltaPUnit
 from host_pc.realtime import HISTOGRAM_MAX_US, apply_realtime, histogram_dict
 from host_pc.startup import stand_setpoints
@@ -512,7 +512,7 @@ class ServedRobot(RobotFaultTarget):
             robot = self.robot
             # the stand lets go after a request at run flags whose reply showed every
             # joint unit up and a sound sensor block (module docstring; the host over a
-            # link reads the same rule from the same reply: hil_tests.host_run)
+            # link reads the same rule from the same reply: hil_tests.stand)
             lets_go, self._lets_go = self._lets_go, False
             if robot.t_release_ns is None and lets_go:
                 robot.t_release_ns = t
@@ -526,7 +526,7 @@ class ServedRobot(RobotFaultTarget):
 
     def _judge(self, mtype: int, request: Any, reply: Any) -> None:
         """A request served (``GatewayCore.on_reply``): whether its reply lets the stand
-        go (:func:`hil_tests.host_run.stand_lets_go`, a SETPOINTS request at run
+        go (:func:`hil_tests.stand.stand_lets_go`, a SETPOINTS request at run
         flags); :meth:`_poll` lets go after serving it."""
         if (self.robot.t_release_ns is None and mtype == MsgType.SETPOINTS
                 and run_request(request) and stand_lets_go(reply)):

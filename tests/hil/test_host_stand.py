@@ -9,13 +9,8 @@ import numpy as np
 
 from bus import messages, regmap
 from bus.messages import ImageFrame
-from hil_tests.host_run import (
-    _JOINT_STATUS_WORDS,
-    _SENSOR_HEAD_WORD,
-    _SENSOR_TICK_WORD,
-    _TapLink,
-    stand_lets_go,
-)
+from hil_tests.host_run import _SENSOR_TICK_WORD, _TapLink
+from hil_tests.stand import JOINT_STATUS_WORDS, SENSOR_HEAD_WORD, stand_lets_go
 
 _TM = messages.SPECS[messages.MsgType.TELEMETRY]
 
@@ -28,8 +23,8 @@ def _reply(ack: int, tick: int, down: tuple[int, ...] = (), torn: bool = False) 
     image[0] = ack
     image[_SENSOR_TICK_WORD] = tick
     sensor_bs = messages.BS_PRESENT | (messages.BS_TORN if torn else messages.BS_FRESH)
-    image[_SENSOR_HEAD_WORD] = regmap.SENSOR_UNIT_INDEX | sensor_bs << 8
-    for u, i in enumerate(_JOINT_STATUS_WORDS):
+    image[SENSOR_HEAD_WORD] = regmap.SENSOR_UNIT_INDEX | sensor_bs << 8
+    for u, i in enumerate(JOINT_STATUS_WORDS):
         image[i] = regmap.ST_RESET if u in down else regmap.ST_ENABLED
     return ImageFrame(ack, int(messages.MsgType.TELEMETRY), image, 0)
 
@@ -82,7 +77,7 @@ def test_serve_and_the_host_judge_the_release_by_one_rule() -> None:
     assert not stand_lets_go(_reply(1, 7, torn=True).image)
     assert not stand_lets_go(_reply(1, 7, down=(3,)).image)
     absent = _reply(1, 7).image.copy()
-    absent[_SENSOR_HEAD_WORD] = regmap.SENSOR_UNIT_INDEX  # no BS_PRESENT: a bus error
+    absent[SENSOR_HEAD_WORD] = regmap.SENSOR_UNIT_INDEX  # no BS_PRESENT: a bus error
     assert not stand_lets_go(absent)
 
 

@@ -107,7 +107,8 @@ def test_a_served_run_counts_the_host_periods_skipped_early() -> None:
     """The gaps between the rows' times in the first 50 ms after the release, in periods;
     start-up rows (negative times) and later gaps left out."""
     sl = _load("bench_served_loop")
-    p = 500_000
+    from hil_tests.spec import PERIOD_NS as p
+
     t = [-p, 0, p, 4 * p, 5 * p, 7 * p, sl.EARLY_NS, sl.EARLY_NS + 5 * p]
     assert sl._early_skips(t) == 2 + 1 + (sl.EARLY_NS - 7 * p) // p - 1
     assert sl._early_skips([0, p, 2 * p]) == 0 and sl._early_skips([0]) == 0
