@@ -29,8 +29,10 @@ import statistics
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
+from hil_tests.spec import PERIOD_NS
 from hil_tests.testbench import BenchSpec, Testbench
 
 
@@ -55,8 +57,11 @@ SENSOR = "sensor-unit ISR"
 PLANT = "plant: RK4, valve delay line (advance_to)"
 PINS = "plant pins, valve commands, sensor values"
 RECORD = "recording (signals, rows)"
+KERNELS = "compiled kernels (numba calls, dispatch included)"
 #: The breakdown's order.
 ORDER = (HOST, LINK, GATEWAY, CORE, UNITS, SENSOR, PLANT, PINS, RECORD)
+#: The packages whose modules' compiled kernels :func:`instrumented` times.
+PACKAGES = ("bus", "firmware_py", "hil_tests", "host_pc", "lucy_hil", "plant")
 
 
 def _entry_points() -> list[tuple[Any, str, str]]:
@@ -134,22 +139,114 @@ class Meter:
         return timed
 
 
+def _kernels() -> list[tuple[Any, str]]:
+    """``(module, name)`` of every compiled kernel (a numba dispatcher) a module of
+    :data:`PACKAGES` binds at its top level: those Python calls (a kernel calling
+    another inside compiled code is not a Python call and is not seen)."""
+    import sys
+
+    from numba.core.registry import CPUDispatcher
+
+    return [(mod, name) for mod_name, mod in list(sys.modules.items())
+            if mod is not None and mod_name.split(".")[0] in PACKAGES
+            for name, obj in list(vars(mod).items()) if isinstance(obj, CPUDispatcher)]
+
+
 @contextmanager
-def instrumented(meter: Meter) -> Iterator[None]:
+def instrumented(meter: Meter, kernels: bool = False) -> Iterator[None]:
     """Every entry point of :func:`_entry_points` timed by ``meter`` (the classes
-    patched for the duration; benches built inside bind the timed methods)."""
+    patched for the duration; benches built inside bind the timed methods).
+    ``kernels``: instead, every compiled kernel called from Python (:func:`_kernels`,
+    under :data:`KERNELS`; the modules patched)."""
     saved: list[tuple[Any, str, Any]] = []
-    for cls, name, label in _entry_points():
-        fn = cls.__dict__.get(name)
+    for owner, name, label in (((mod, name, KERNELS) for mod, name in _kernels()) if kernels
+                               else _entry_points()):
+        fn = owner.__dict__.get(name)
         if fn is None:
             continue
-        saved.append((cls, name, fn))
-        setattr(cls, name, meter.wrap(label, fn))
+        saved.append((owner, name, fn))
+        setattr(owner, name, meter.wrap(label, fn))
     try:
         yield
     finally:
-        for cls, name, fn in saved:
-            setattr(cls, name, fn)
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+
+
+def kernel_time_s(run: Callable[[], Any]) -> tuple[float, int]:
+    """``run()`` with every compiled kernel called from Python timed
+    (:func:`instrumented` ``kernels=True``): their own wall time (their dispatch
+    included; the timer's own share of each timed call, measured on an empty function,
+    taken off), s, and the calls. Wall time: the thread's CPU clock is a system call
+    on a VM, whose cost and disturbance (a microsecond, caches and predictors) would
+    swamp a kernel's."""
+    meter = Meter()
+    with instrumented(meter, kernels=True):
+        run()
+    calls = meter.calls.get(KERNELS, 0)
+    return max(0.0, meter.own.get(KERNELS, 0.0) - calls * timer_window_s()), calls
+
+
+def timer_window_s(clock: Callable[[], float] = time.perf_counter, n: int = 200_000) -> float:
+    """The part of a timed call's cost that falls inside its own timing on ``clock``
+    (an empty function's own time per call), s."""
+    meter = Meter(clock)
+    timed = meter.wrap("x", lambda: None)
+    for _ in range(n):
+        timed()
+    return meter.own["x"] / n
+
+
+def print_kernel_floor(own_s: float, calls: int, sim_s: float, periods: int) -> None:
+    """:func:`kernel_time_s`' figures: the compiled share, and the real-time factor
+    with every line of Python glue gone (the kernels alone)."""
+    print(f"compiled kernels alone (numba, their dispatch included; timed in a run of "
+          f"their own): {own_s / sim_s * 1e3:.1f} ms per simulated s, "
+          f"{calls / periods:.1f} calls per host period: without any Python between them at most "
+          f"{sim_s / own_s:.1f}x real time")
+
+
+def python_calls(run: Callable[[], Any]) -> tuple[int, int, dict[str, int]]:
+    """``run()`` under :func:`sys.setprofile`: the Python function calls it made, the
+    calls of built-in (C) functions, and the Python calls per top-level package (or
+    file, outside the project). A count, not a time: the same on every machine for
+    the same code and versions, the Python glue's size."""
+    import sys
+    from collections import Counter
+
+    per: Counter[str] = Counter()
+    c_calls = 0
+
+    def profile(frame: Any, event: str, _arg: Any) -> None:
+        nonlocal c_calls
+        if event == "call":
+            per[frame.f_code.co_filename] += 1
+        elif event == "c_call":
+            c_calls += 1
+
+    sys.setprofile(profile)
+    try:
+        run()
+    finally:
+        sys.setprofile(None)
+    root = str(Path(__file__).resolve().parents[1]) + "/"
+    grouped: Counter[str] = Counter()
+    for filename, n in per.items():
+        if filename.startswith(root) and "/.venv/" not in filename:
+            grouped[filename[len(root):].split("/")[0]] += n
+        else:
+            grouped["numpy" if "/numpy/" in filename else "numba" if "/numba/" in filename
+                    else "other (standard library, ...)"] += n
+    return sum(per.values()), c_calls, dict(grouped)
+
+
+def print_python_calls(calls: tuple[int, int, dict[str, int]], periods: int) -> None:
+    """:func:`python_calls`' figures per host period."""
+    total, c_calls, per = calls
+    print(f"Python function calls per host period: {total / periods:.1f} (and "
+          f"{c_calls / periods:.1f} calls of built-in functions); by package: " + ", ".join(
+              f"{name} {n / periods:.1f}" for name, n in sorted(per.items(),
+                                                                key=lambda kv: -kv[1])))
 
 
 def timer_cost_s(n: int = 200_000) -> float:
@@ -225,6 +322,10 @@ def main() -> None:
     with instrumented(meter):
         tb = build(args.scenario)
         wall = run(tb)
+    counted = build(args.scenario)
+    calls = python_calls(lambda: run(counted))
+    timed = build(args.scenario)
+    kernels = kernel_time_s(lambda: run(timed))
     name = tb.scenario.name if tb.scenario is not None else "paper single support"
     print(f"{name}: {sim_s:.3f} s simulated, {events} scheduler events "
           f"({events / sim_s:.0f} per simulated s), {steps / sim_s:.0f} RK4 steps per "
@@ -232,6 +333,8 @@ def main() -> None:
     print_breakdown(meter, wall, sim_s, f"breakdown from an instrumented run "
                     f"({wall:.2f} s wall, real-time factor {sim_s / wall:.2f} with "
                     f"the timers)")
+    print_python_calls(calls, counted.duration_ns // PERIOD_NS)
+    print_kernel_floor(*kernels, sim_s, counted.duration_ns // PERIOD_NS)
     lo, hi = min(factors), max(factors)
     print(f"plain runs: {len(factors)}, real-time factor {lo:.2f}..{hi:.2f} "
           f"(each {', '.join(f'{f:.2f}' for f in factors)})")

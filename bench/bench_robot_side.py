@@ -48,7 +48,15 @@ from hil_tests.spec import PERIOD_NS, PREROLL_NS, BenchSpec, plan_trajectory
 from hil_tests.testbench import Testbench
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_closed_loop import Meter, instrumented, print_breakdown  # noqa: E402
+from bench_closed_loop import (  # noqa: E402
+    Meter,
+    instrumented,
+    kernel_time_s,
+    print_breakdown,
+    print_kernel_floor,
+    print_python_calls,
+    python_calls,
+)
 
 #: ``(t_ns, transfer)`` of every unit the host wrote, in order.
 HostFrames = list[tuple[int, bytes]]
@@ -200,6 +208,9 @@ def main() -> None:
         wall, _cpu = replay.run()
     print_breakdown(meter, wall, sim_s, f"breakdown from an instrumented replay ({wall:.2f} s "
                     f"wall, real-time factor {sim_s / wall:.2f} with the timers)")
+    periods = (t_end - PREROLL_NS) // PERIOD_NS
+    print_python_calls(python_calls(Replay(spec, frames, t_end).run), periods)
+    print_kernel_floor(*kernel_time_s(Replay(spec, frames, t_end).run), sim_s, periods)
     print(f"replays: {len(factors)}, real-time factor {min(factors):.2f}..{max(factors):.2f} "
           f"(each {', '.join(f'{f:.2f}' for f in factors)})")
     print(f"on CPU time (this process's, the machine's other load left out): "

@@ -68,6 +68,8 @@ class CobsDecoder(Decoder):
                 break
             piece = unit[start:end]
             start = end + 1
+            if unit[start:start + 1] == DELIMITER:  # a run of delimiters (idle fill, a
+                start = len(unit) - len(unit[start:].lstrip(DELIMITER))  # flood): at once
             if self._discarding:
                 self._discarding = False
                 buf.clear()

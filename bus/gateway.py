@@ -396,10 +396,16 @@ class RobotGateway:
             self.requests_served += 1
         return out
 
+    #: Most units one :meth:`poll` reads: a peer flooding the medium cannot hold the
+    #: robot's clock (what is left waits for the next poll, a period's traffic is a few
+    #: units).
+    POLL_UNITS = 16
+
     def poll(self, t_ns: int, bus: ParallelBus) -> int:
-        """Serve everything received so far; returns the number of requests served."""
+        """Serve what was received so far, at most :data:`POLL_UNITS` units; returns the
+        number of requests served."""
         served0 = self.requests_served
-        while True:
+        for _ in range(self.POLL_UNITS):
             unit = self._read_unit()
             if unit is None:
                 break
@@ -434,12 +440,22 @@ class SerialGateway(RobotGateway):
 
         super().__init__(CobsFraming(), core)
         self.port = port
+        self._connections = getattr(port, "connections", None)
+
+    #: Most bytes one unit read from the stream holds (:data:`RobotGateway.POLL_UNITS` of
+    #: them a poll; a period's requests are a few hundred bytes).
+    UNIT_BYTES = 4096
 
     def _read_unit(self) -> bytes | None:
-        n = self.port.in_waiting
+        port = self.port
+        n = port.in_waiting
+        connections = getattr(port, "connections", None)
+        if connections != self._connections:  # a new host (TCP): the last one's
+            self._connections = connections  # unfinished frame is not the start of its own
+            self.endpoint.reset_decoder()
         if not n:
             return None
-        data: bytes = self.port.read(n)
+        data: bytes = port.read(min(n, self.UNIT_BYTES))
         return data or None
 
     def _write_unit(self, unit: bytes) -> None:

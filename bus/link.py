@@ -298,6 +298,9 @@ class Link(ABC):
             self._ready.extend(self.endpoint.feed(unit, self._unit_t_ns()))
             if self._ready:
                 return self._ready.popleft()
+            if remaining <= 0 and timeout_s > 0:  # bytes keep coming, none a reply: the
+                self.stats.timeouts += 1  # deadline holds all the same (a flooding peer)
+                return None
 
     def recv_all(self) -> list[Frame]:
         """Every reply already received, without waiting."""

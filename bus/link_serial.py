@@ -160,7 +160,7 @@ class SerialLink(Link):
     TARGET_HELP = ("a device path (/dev/ttyUSB0, COM3) or a pyserial URL (loop://, "
                    "socket://HOST:PORT, rfc2217://HOST:PORT)")
     #: Added to a "link lost" message.
-    LOST_HINT = ""
+    LOST_HINT = " (the robot's end went away: lucy-hil serve stopped, or the device is gone)"
 
     def __init__(self, url: str, port: BytePort, baud: int,
                  rate_hz: int = params.RATE_HZ, bits_per_byte: float = 10.0) -> None:

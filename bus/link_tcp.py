@@ -49,8 +49,8 @@ class TcpLink(SerialLink):
     scheme = "tcp"
     URL_PARAMS = {**RATE_PARAM}
     TARGET_HELP = "HOST:PORT (a robot served with `lucy-hil serve --link tcp://:PORT`)"
-    LOST_HINT = (" (lucy-hil serve takes one host at a time and closes a second one's "
-                 "connection: is another host connected?)")
+    LOST_HINT = (" (the robot's end closed the connection: lucy-hil serve stopped, or it "
+                 "serves another host: it takes one host at a time)")
 
     @classmethod
     def check(cls, u: LinkUrl) -> LoadReport:

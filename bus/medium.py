@@ -161,6 +161,11 @@ class MediumBytePort:
     def fileno(self) -> int:
         return int(self.port.fileno())  # type: ignore[attr-defined]
 
+    @property
+    def connections(self) -> int | None:
+        """The port's host connections so far (a TCP server's; None for a line)."""
+        return getattr(self.port, "connections", None)
+
     def wait_fds(self) -> list[int]:
         return wait_fds_of(self.port)
 

@@ -250,6 +250,7 @@ class TcpServerPort(_WholeWrites):
             self.connections += 1
             self._heard_ns = time.monotonic_ns()
             self._rest = b""  # the end of a reply meant for the previous host
+            self._buf.clear()  # and what it sent but nobody read: not the newcomer's
 
     def _drop(self) -> None:
         if self.conn is not None:
@@ -264,9 +265,12 @@ class TcpServerPort(_WholeWrites):
         if conn is not None:
             if self._rest:
                 self.flush_rest()
-            try:
-                data = conn.recv(65536)
-                if data:
+            try:  # what the gateway has not read yet bounds what is taken in (a flood
+                # waits in the kernel and slows its sender: TCP's flow control)
+                data = conn.recv(65536) if len(self._buf) < 65536 else None
+                if data is None:
+                    pass
+                elif data:
                     self._buf += data
                     self._heard_ns = time.monotonic_ns()
                 else:

@@ -9,6 +9,7 @@ command exits with status 2, never with a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
@@ -26,6 +27,8 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+#: lucy-hil itself failed (an unexpected exception: a bug; its traceback is printed).
+EXIT_INTERNAL = 3
 #: What a progress line says while numba compiles (hil_tests.warm.CompileWatch).
 COMPILING_NOTE = "compiling kernels… (once; `lucy-hil warm` does it ahead)"
 
@@ -81,11 +84,25 @@ def _conformance(args: argparse.Namespace) -> int:
 
     import pytest
 
-    from hil_tests.conformance.harness import check_robot_url
+    from hil_tests.conformance.harness import (
+        ExternalRobot,
+        check_robot_url,
+        make_robot,
+        robot_kind,
+    )
+    from lucy_hil.errors import LinkError
 
+    _check_output_files(args, None)
     links = args.links or ["emu://"]
     for url in links:  # a bad URL, parameter or bus load is a LinkError: exit 2
         check_robot_url(url, args.robot)
+    for url in links:  # and a robot that is not there, or does not answer, one line too
+        if robot_kind(url, args.robot) is ExternalRobot:  # (not a test error each)
+            try:
+                make_robot(url, args.robot).close()
+            except LucyHilError as exc:
+                raise LinkError(f"{url}: no robot answers there, nothing to test: {exc}") \
+                    from None
     argv = [str(Path(__file__).parent / "conformance"), "-p", "no:cacheprovider",
             "--robot", args.robot, "-q" if args.quiet else "-v"]
     for url in links:
@@ -105,6 +122,26 @@ def _conformance(args: argparse.Namespace) -> int:
 def _junit_argument(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument("--junitxml", metavar="FILE", default=None,
                         help=f"also write JUnit XML to FILE: {what}")
+
+
+def _check_output_files(args: argparse.Namespace, out: str | None,
+                        reads: Sequence[object] = (), owned: Sequence[object] = ()) -> None:
+    """--junitxml and --can-trace checked before anything runs
+    (:func:`hil_tests.runlog.check_output_file`): writable, not a file the command reads
+    or writes itself, not the same file twice."""
+    from pathlib import Path
+
+    from hil_tests.runlog import check_output_file
+    from lucy_hil.errors import ParameterError
+
+    given = [(flag, value) for flag, value in (("--junitxml", getattr(args, "junitxml", None)),
+                                               ("--can-trace", getattr(args, "can_trace", None)))
+             if value is not None]
+    for flag, value in given:
+        check_output_file(value, flag, reads=[str(r) for r in reads], out_dir=out,
+                          owned=[str(o) for o in owned])
+    if len(given) == 2 and Path(given[0][1]).resolve() == Path(given[1][1]).resolve():
+        raise ParameterError(f"--junitxml and --can-trace name the same file {given[0][1]}")
 
 
 def _realtime_arguments(parser: argparse.ArgumentParser, who: str) -> None:
@@ -220,6 +257,7 @@ def _run(args: argparse.Namespace) -> int:
 
         load_controller(args.controller)  # a bad name is one line, before anything runs
     out = f"out/{scenario.name}" if args.out is None else args.out
+    _check_output_files(args, out, _files_read(args, scenario))
     over_link = needs_external_robot(scenario.link)
     if over_link:
         if args.can_trace or args.listeners or args.live is not None:
@@ -245,6 +283,17 @@ def _run(args: argparse.Namespace) -> int:
         raise
 
 
+def _files_read(args: argparse.Namespace, scenario: Scenario) -> list[object]:
+    """The files a run reads: its scenario and a controller's own file."""
+    from host_pc.port import factory_file
+
+    files: list[object] = [scenario.source]
+    controller = args.controller or scenario.controller
+    if controller:
+        files += [f for f in [factory_file(controller)] if f is not None]
+    return files
+
+
 def _run_in_folder(scenario: Scenario, out: str, args: argparse.Namespace,
                    over_link: bool) -> int:
     import time
@@ -267,6 +316,9 @@ def _run_in_folder(scenario: Scenario, out: str, args: argparse.Namespace,
     def progress(t_ns: int, end_ns: int) -> None:
         bar.total = end_ns // 1_000_000
         bar.update(t_ns // 1_000_000 - bar.n)
+        if t_ns >= end_ns:  # simulated; what follows takes seconds on a long run
+            bar.set_description_str(f"{scenario.name}: writing the log, summary"
+                                    + ("" if args.no_plots else " and figures"))
 
     compile_s = [0.0]
 
@@ -340,19 +392,23 @@ def _warn_past_the_gait(bench: Any) -> None:
           f"sample{tail}", file=sys.stderr, flush=True)
 def _load_with_settings(args: argparse.Namespace) -> Scenario:
     """``run``'s scenario: the file, its ``--set`` changes, then --seed/--duration/--link."""
-    from pathlib import Path
-
-    from hil_tests.scenario import load_scenario, parse_scenario, read_scenario_file
+    from hil_tests.scenario import find_scenario, load_scenario, parse_scenario, read_scenario_file
     from hil_tests.sweep import apply_setting
+    from lucy_hil.errors import ParameterError
 
     if not args.settings:
         return load_scenario(args.scenario, seed=args.seed, duration_s=args.duration,
                              link=args.link)
-    data = read_scenario_file(args.scenario)
+    keys = [text.partition("=")[0].strip() for text in args.settings]
+    twice = sorted({k for k in keys if k and keys.count(k) > 1})
+    if twice:  # which one was meant? (a later one would silently win)
+        raise ParameterError(f"--set {twice[0]} given more than once; give each key once")
+    path = find_scenario(args.scenario)
+    data = read_scenario_file(path)
     for text in args.settings:
         data = apply_setting(data, text)
-    return parse_scenario(data, str(Path(args.scenario)), seed=args.seed,
-                          duration_s=args.duration, link=args.link)
+    return parse_scenario(data, str(path), seed=args.seed, duration_s=args.duration,
+                          link=args.link)
 
 
 def _write_run_junit(args: argparse.Namespace, summary: dict[str, Any]) -> None:
@@ -430,12 +486,21 @@ def _digest(args: argparse.Namespace) -> int:
     import tempfile
 
     from hil_tests.digest import fingerprint_json
+    from hil_tests.host_run import needs_external_robot
     from hil_tests.runner import run_scenario
     from hil_tests.scenario import load_scenario
+    from lucy_hil.errors import ParameterError
 
     scenarios = [load_scenario(name) for name in args.scenarios]  # bad names: one line
-    print(fingerprint_json())
-    for scenario in scenarios:
+    for scenario in scenarios:  # all checked before the first row is printed
+        if needs_external_robot(scenario.link):
+            raise ParameterError(f"{scenario.source}: its link {scenario.link} needs a robot "
+                                 "outside this process; digest runs each scenario emulated "
+                                 "in process (set link = \"emu://\")")
+    print(fingerprint_json(), flush=True)
+    for k, scenario in enumerate(scenarios, 1):
+        print(f"lucy-hil digest: running {scenario.name} ({k} of {len(scenarios)})...",
+              file=sys.stderr, flush=True)
         with tempfile.TemporaryDirectory(prefix="lucy-digest-") as tmp:
             s = run_scenario(scenario, tmp, plots=False).summary
         print(f"| `{scenario.name}` | `{s['data_sha256']}` | `{s['log_sha256'][:16]}…` |",
@@ -522,10 +587,13 @@ def _serve(args: argparse.Namespace) -> int:
                                     else args.out)
     if out is not None:
         check_output_dir(out)  # before the warm-up; marked in progress when serving starts
+    _check_output_files(args, out, [scenario.source])
     listeners = _can_outputs(args, args.link)
     with _compile_notice("serve"):  # the warm-up calls every kernel once
         robot = ServedRobot(scenario, args.link, bind=args.bind)
     port = robot.port
+    robot.on_problem = lambda text: print(f"lucy-hil serve: error: {text}", file=sys.stderr,
+                                          flush=True)
     if listeners:
         from hil_tests.listeners import attach_listener
 
@@ -582,6 +650,10 @@ def _serve(args: argparse.Namespace) -> int:
     print(report.format(), flush=True)
     if report.files:
         print(f"lucy-hil serve: wrote {', '.join(str(f) for f in report.files)}", flush=True)
+    if report.log_failure is not None:  # nothing lost silently: the log is not whole
+        print(f"lucy-hil serve: error: the run log is incomplete: {report.log_failure}",
+              file=sys.stderr, flush=True)
+        return EXIT_FAILED
     return EXIT_OK
 
 
@@ -622,19 +694,47 @@ def _sweep_arguments(parser: argparse.ArgumentParser) -> None:
          "workers or a Dask cluster: DIR/cases/*/summary.json, results.csv, report.html; exit "
          "0 when every case passes, 1 when one fails, 2 on bad input", _sweep_arguments)
 def _sweep(args: argparse.Namespace) -> int:
+    import signal
+
+    def terminated(signum: int, frame: object) -> None:  # CI's cancel, `timeout`: as Ctrl-C
+        raise KeyboardInterrupt
+
+    # the workers stopped and what finished kept, as on Ctrl-C
+    previous = signal.signal(signal.SIGTERM, terminated)
+    try:
+        return _sweep_run(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _sweep_run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
     from tqdm import tqdm
 
-    from hil_tests.sweep import CaseRecord, finished_cases, plan_sweep, run_sweep
+    from hil_tests.runlog import check_output_dir
+    from hil_tests.sweep import (
+        CASES_DIR,
+        CaseRecord,
+        check_sweep_folder,
+        finished_cases,
+        plan_sweep,
+        run_sweep,
+    )
 
     if args.workers is not None and args.workers < 1:
         raise LucyHilError(f"--workers {args.workers}: must be 1 or more")
+    if args.dask is not None and not args.dask.strip():
+        raise LucyHilError("--dask must name a scheduler (tcp://HOST:PORT) or local, got an "
+                           "empty string")
     plan = plan_sweep(args.scenario, args.vary, samples=args.samples, sampler=args.sampler,
                       seed=args.seed, duration_s=args.duration, link=args.link,
                       plots=args.plots, logs=args.logs)
-    out = args.out or f"out/sweep-{plan.name}"
+    out = args.out if args.out is not None else f"out/sweep-{plan.name}"
+    check_output_dir(out)  # before anything runs: writable, no file in the way
+    check_sweep_folder(plan, out)  # no finished case of another plan lost
+    _check_output_files(args, out, [plan.scenario_path], owned=[Path(out) / CASES_DIR])
     engine = "dask" if args.dask else "local"
     how = (f"{plan.sampler} sample" if plan.samples is not None else "grid") + (
         f" of {', '.join(plan.keys)}" if plan.keys else "")
@@ -737,23 +837,94 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _ReaderMayLeave:
+    """A standard stream whose reader may go away (``lucy-hil run ... | head -1``): what
+    is written after that is dropped (its descriptor then points at /dev/null, so the
+    interpreter's last flush does not fail either) and the command goes on, its files
+    written and its exit status its own."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self.gone = False
+
+    def write(self, text: str) -> int:
+        if not self.gone:
+            try:
+                return int(self.stream.write(text))
+            except BrokenPipeError:
+                self._left()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.gone:
+            try:
+                self.stream.flush()
+            except BrokenPipeError:
+                self._left()
+
+    def _left(self) -> None:
+        self.gone = True
+        try:
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, self.stream.fileno())
+            os.close(null)
+        except (OSError, ValueError, AttributeError):  # no descriptor (a test's capture)
+            pass
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.stream, name)
+
+
+def _one_line_warning(message: Warning | str, category: type[Warning], filename: str,
+                      lineno: int, file: Any = None, line: str | None = None) -> None:
+    """A warning as one line, ``lucy-hil: warning: ...`` (not Python's two lines with
+    the source line that raised it)."""
+    print(f"lucy-hil: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command line; the exit status: 0 passed, 1 a criterion failed, 2 bad input
+    (or an environment that cannot be used: a file that cannot be written), 3 lucy-hil
+    itself failed (a bug: its traceback is printed), 130 interrupted."""
+    import warnings
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _ReaderMayLeave(sys.stdout), _ReaderMayLeave(sys.stderr)  # type: ignore[assignment]
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warning
     try:
         return int(args.run(args))
     except LucyHilError as exc:
         print(f"lucy-hil {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except BrokenPipeError:  # output piped into e.g. `head`
-        sys.stderr.close()
-        return EXIT_OK
+    except OSError as exc:  # the machine's, not the input's: a full disk, a lost device
+        print(f"lucy-hil {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"lucy-hil {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception:  # noqa: BLE001 - a bug: said as one, not as a failed criterion
+        import traceback
+
+        traceback.print_exc()
+        mine = (" or the controller given with --controller (it runs inside)"
+                if getattr(args, "controller", None) else "")
+        print(f"lucy-hil {args.command}: internal error: lucy-hil itself failed{mine} (not a "
+              "criterion; the traceback above says where; please report it)", file=sys.stderr)
+        return EXIT_INTERNAL
+    finally:
+        for s in (sys.stdout, sys.stderr):
+            try:
+                s.flush()
+            except BrokenPipeError:  # pragma: no cover - _ReaderMayLeave takes it
+                pass
+        sys.stdout, sys.stderr = streams
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

@@ -172,9 +172,10 @@ class LogStream:
         """Queue one block of rows (the recorder's row buffer and times, handed over: not
         copied, not to be changed after) with the events and CAN frames
         ``(t_ns, can.Message)`` of its time (events go before the rows of their instant)."""
-        if self.failure is not None:
-            return
         n = len(t)
+        if self.failure is not None:  # the writer is gone: these rows are lost, counted
+            self.rows_dropped += n
+            return
         if self._queued > MAX_BUFFERED_BYTES:
             self.rows_dropped += n
             return

@@ -52,6 +52,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import tempfile
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -169,30 +170,121 @@ def _process_start(pid: int) -> str | None:
     return stat.rpartition(")")[2].split()[19]
 
 
+#: The files a run, ``serve`` or a sweep writes into its output folder by these names
+#: (besides its figures, ``*.png``): another output given the same name would replace
+#: one of them (:func:`check_output_file`).
+RUN_OUTPUT_NAMES = frozenset({"summary.json", "run.mcap", "bus.log", "serve.json",
+                              "sweep.json", "results.csv", "report.html", IN_PROGRESS_NAME,
+                              MANIFEST_NAME})
+#: Suffixes of the files the commands write into their output folders: a folder of
+#: such a name there stands where a file goes (:func:`check_output_dir`).
+OUTPUT_SUFFIXES = (".json", ".mcap", ".png", ".csv", ".html", ".log", ".xml")
+
+
 def check_output_dir(path: str | Path, option: str = "--out") -> Path:
     """``path`` as a folder this process can write (created when missing); one
     :class:`ParameterError` line naming the problem otherwise: an empty name, a
-    file (or a file on the way), a place that cannot be created or written, a
-    folder another live lucy-hil process is writing."""
+    file (or a file on the way), a place that cannot be created or written, a name
+    too long, a folder where an output file goes (``run.mcap/``), a folder another
+    live lucy-hil process is writing."""
     if str(path).strip() == "":
         raise ParameterError(f"{option} must name a folder, got an empty string")
     p = Path(path)
-    for parent in [p, *p.parents]:
-        if parent.exists() and not parent.is_dir():
-            what = "is a file, not a folder" if parent == p else f"is under {parent}, a file"
-            raise ParameterError(f"{option} {path}: {what}")
     try:
+        for parent in [p, *p.parents]:
+            if parent.is_symlink() and not parent.exists():
+                raise ParameterError(f"{option} {path}: {parent} is a symbolic link to "
+                                     "nothing (its target is missing, or a loop)")
+            if parent.exists() and not parent.is_dir():
+                what = "is a file, not a folder" if parent == p else f"is under {parent}, a file"
+                raise ParameterError(f"{option} {path}: {what}")
         p.mkdir(parents=True, exist_ok=True)
+        in_the_way = sorted(q.name for q in p.iterdir()
+                            if q.suffix in OUTPUT_SUFFIXES and q.is_dir())
     except OSError as exc:
         raise ParameterError(f"{option} {path}: cannot create the folder: "
                              f"{exc.strerror or exc}") from None
     if not os.access(p, os.W_OK | os.X_OK):
         raise ParameterError(f"{option} {path}: the folder is not writable")
+    if in_the_way:
+        raise ParameterError(f"{option} {path}: {in_the_way[0]} there is a folder, where an "
+                             "output file goes; move it away or give another " + option)
     mark, pid = _read_mark(p)
     if pid not in (-1, os.getpid()) and _pid_alive(pid, mark.get("process_start")):
         raise ParameterError(f"{option} {path}: another lucy-hil process (pid {pid}: "
                              f"{mark.get('what', '?')}) is writing this folder; give "
                              f"another {option}")
+    helpers = mark.get("helpers") if pid != os.getpid() else None
+    for helper in helpers if isinstance(helpers, list) else []:
+        try:  # a killed serve's log writer finishes its file: it still writes here
+            hpid, started = int(helper["pid"]), helper.get("process_start")
+        except (KeyError, TypeError, ValueError):
+            continue
+        if _pid_alive(hpid, started):
+            raise ParameterError(f"{option} {path}: the log writer (pid {hpid}) of an "
+                                 f"earlier {mark.get('what', 'run')} (pid {pid}, gone) is "
+                                 f"still finishing its files here; wait for it or give "
+                                 f"another {option}")
+    return p
+
+
+def add_output_helper(path: str | Path, pid: int) -> None:
+    """Name process ``pid`` in ``path``'s in-progress mark (this process's) as writing
+    into the folder too (serve's log writer, which outlives a killed serve to finish
+    the log): :func:`check_output_dir` refuses the folder while it lives."""
+    marker = Path(path) / IN_PROGRESS_NAME
+    mark, owner = _read_mark(Path(path))
+    if owner != os.getpid():
+        return
+    helpers = mark.get("helpers")
+    mark["helpers"] = [*(helpers if isinstance(helpers, list) else []),
+                       {"pid": pid, "process_start": _process_start(pid)}]
+    with atomic_output(marker) as f:
+        f.write(json.dumps(mark, indent=1).encode())
+
+
+def check_output_file(path: str | Path, option: str, *, reads: Iterable[str | Path] = (),
+                      out_dir: str | Path | None = None,
+                      owned: Iterable[str | Path] = ()) -> Path:
+    """``path`` as a file this process can write when its command ends (its folder made
+    then), checked before anything runs; one :class:`ParameterError` line otherwise:
+    an empty name, a folder or a device, a place under a file or where nothing can be
+    created, a name too long, a file the command ``reads`` (the scenario), or a file
+    the command writes into its output folder ``out_dir`` (:data:`RUN_OUTPUT_NAMES`, a
+    figure) or into a folder it ``owned`` (a sweep's cases)."""
+    if str(path).strip() == "":
+        raise ParameterError(f"{option} must name a file, got an empty string")
+    p = Path(path)
+    try:
+        if p.is_dir():
+            raise ParameterError(f"{option} {path}: is a folder, not a file")
+        if p.exists() and not p.is_file():
+            raise ParameterError(f"{option} {path}: not a regular file (a device, FIFO or "
+                                 "socket)")
+        resolved = p.resolve()
+        for d in resolved.parents:  # the first that exists must take a new file
+            if not d.exists():
+                continue
+            if not d.is_dir():
+                raise ParameterError(f"{option} {path}: is under {d}, a file")
+            with tempfile.TemporaryFile(dir=d):
+                pass
+            break
+        same = [q for q in reads if Path(q).resolve() == resolved]
+    except OSError as exc:
+        raise ParameterError(f"{option} {path}: cannot write there: "
+                             f"{exc.strerror or exc}") from None
+    if same:
+        raise ParameterError(f"{option} {path}: is {same[0]}, which this command reads; "
+                             "give another file")
+    for folder in owned:
+        if Path(folder).resolve() in resolved.parents:
+            raise ParameterError(f"{option} {path}: is in {folder}, which the command "
+                                 "writes itself; give another file")
+    if (out_dir is not None and resolved.parent == Path(out_dir).resolve()
+            and (p.name in RUN_OUTPUT_NAMES or p.suffix == ".png")):
+        raise ParameterError(f"{option} {path}: the command writes its own {p.name} into "
+                             f"{out_dir}; give another name")
     return p
 
 
@@ -211,7 +303,10 @@ def begin_output(path: str | Path, what: str, option: str = "--out") -> list[str
     the notes to tell the user. Again from the same process: only the clean-up. The
     folders it creates are named in the mark (:func:`abandon_output` removes them
     again when nothing was written)."""
-    created = [str(d) for d in [Path(path), *Path(path).parents] if not d.exists()]
+    try:
+        created = [str(d) for d in [Path(path), *Path(path).parents] if not d.exists()]
+    except OSError:  # a name too long: check_output_dir says so
+        created = []
     p = check_output_dir(path, option)
     notes: list[str] = []
     marker = p / IN_PROGRESS_NAME
@@ -652,16 +747,21 @@ def write_run_log(path: str | Path, arrays: Mapping[str, NDArray[Any]],
     writes one); ``scene``: the robot's 3D scene (:mod:`hil_tests.scene`).
     """
     series = series or {}
-    with RunLogWriter(path, joint_names, metadata=metadata, series_topics=list(series),
-                      groups=groups, scene=scene) as log:
-        log.write_rows(arrays, events=events)
-        # Series after the rows: a reader orders by log time (make_reader(...,
-        # log_time_order=True), Foxglove always does); keeping them apart keeps
-        # each topic's messages contiguous in the chunks.
-        for topic, samples in series.items():
-            for t_ns, values in samples:
-                log.write_series(topic, t_ns, values)
-        return log.close()
+    try:
+        with RunLogWriter(path, joint_names, metadata=metadata, series_topics=list(series),
+                          groups=groups, scene=scene) as log:
+            log.write_rows(arrays, events=events)
+            # Series after the rows: a reader orders by log time (make_reader(...,
+            # log_time_order=True), Foxglove always does); keeping them apart keeps
+            # each topic's messages contiguous in the chunks.
+            for topic, samples in series.items():
+                for t_ns, values in samples:
+                    log.write_series(topic, t_ns, values)
+            return log.close()
+    except RuntimeError as exc:  # foxglove's writer reports a failed write as its own
+        if "I/O error" not in str(exc):
+            raise
+        raise OSError(f"cannot write {path}: {exc}") from None
 
 
 # --- candump ---------------------------------------------------------------------------------

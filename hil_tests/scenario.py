@@ -540,7 +540,8 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>", *,
     description = top.string("description", "")
     configuration = top.string("configuration", choices=CONFIGURATIONS)
     seed_v = top.number("seed", lo=0, hi=2**63 - 1, integer=True, unit="")
-    duration = top.number("duration_s", None, lo=0.0, hi=MAX_DURATION_S, lo_open=True)
+    # at least one host period: a shorter run has no period to judge
+    duration = top.number("duration_s", None, lo=PERIOD_NS / NS_PER_S, hi=MAX_DURATION_S)
     link_v = top.string("link", DEFAULT_URL, what=" (a link URL such as emu://)")
     _check_link(link_v, top.key("link"), problems)
 
@@ -650,9 +651,10 @@ def load_scenario(path: str | Path, *, seed: int | None = None, duration_s: floa
 
 def read_scenario_file(path: str | Path) -> dict[str, Any]:
     """A scenario file's TOML as a dict, not yet validated (:func:`parse_scenario` does
-    that; ``lucy-hil sweep`` changes keys in between). A ScenarioError names the file
-    when it cannot be read or is not TOML."""
-    p = Path(path)
+    that; ``lucy-hil sweep`` and ``run --set`` change keys in between). ``path`` may name
+    a shipped scenario (:func:`find_scenario`). A ScenarioError names the file when it
+    cannot be read or is not TOML."""
+    p = find_scenario(path)
     try:
         st = p.stat()
         if stat.S_ISDIR(st.st_mode):
@@ -675,6 +677,9 @@ def read_scenario_file(path: str | Path) -> dict[str, Any]:
         raise ScenarioError(f"{p}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib's parser recurses into nested arrays and tables
+        raise ScenarioError(f"{p}: not a scenario file: nested deeper than TOML's parser "
+                            "goes") from None
 
 
 def loads_scenario(text: str, source: str = "<string>", **overrides: Any) -> Scenario:
@@ -702,6 +707,9 @@ def find_scenario(name: str | Path) -> Path:
     """The scenario file ``name`` names: a path to a file, or else the name of a shipped
     scenario (``paper_single_support``, with or without ``.toml``), wherever the package
     is installed. :class:`ScenarioError` listing the shipped names when it is neither."""
+    if str(name).strip() == "":
+        raise ScenarioError("SCENARIO must name a scenario file or a shipped scenario, got an "
+                            "empty string")
     p = Path(name)
     if p.exists() or p.parent != Path("."):
         return p

@@ -96,7 +96,13 @@ from hil_tests.recorder import ROW_WIDTH, RunEvent, block_arrays
 from hil_tests.recording import NAN_HOST, RunRecording, UnitSignals
 from hil_tests.results import CANDUMP_NAME, fault_events
 from hil_tests.robot import PERIOD_NS, EmulatedRobot
-from hil_tests.runlog import abandon_output, atomic_output, begin_output, end_output
+from hil_tests.runlog import (
+    abandon_output,
+    add_output_helper,
+    atomic_output,
+    begin_output,
+    end_output,
+)
 from hil_tests.scenario import Scenario
 from hil_tests.scheduler import PRIO_FAULT, PRIO_HOST, PRIO_PROBE, Scheduler
 from hil_tests.spec import (
@@ -298,6 +304,8 @@ class ServeReport:
     refused_connections: int = 0
     #: Rows of the log the writer fell too far behind to take (logstream).
     log_rows_dropped: int = 0
+    #: Why the run log is incomplete (its writer stopped early), or None.
+    log_failure: str | None = None
     #: The most bytes of rows the log's writer held while a host was served, and the rows
     #: it had to encode meanwhile because its hold was full (logstream, "Holding").
     log_held_max_bytes: int = 0
@@ -360,6 +368,7 @@ class ServeReport:
                        "lost_units": self.lost_units,
                        "refused_connections": self.refused_connections},
             "log_rows_dropped": self.log_rows_dropped,
+            "log_failure": self.log_failure,
             "log_held_max_bytes": self.log_held_max_bytes,
             "log_rows_encoded_while_holding": self.log_rows_encoded_while_holding,
             "release_s": None if self.t_release_ns is None else self.t_release_ns * 1e-9,
@@ -477,6 +486,8 @@ class ServedRobot(RobotFaultTarget):
         #: The lag of the stretch being served (a host session's, or between hosts).
         self._lag_now = LagStats()
         self._log: LogStream | None = None
+        #: Told at once what goes wrong while serving (the command line prints it).
+        self.on_problem: Callable[[str], None] = lambda text: None
         self._events_sent = 0  # fault events already handed to the log
         self._stand_events: list[RunEvent] = []  # releases and restands not yet handed
         sched.every(0, PERIOD_NS, self._probe, PRIO_PROBE)
@@ -567,6 +578,11 @@ class ServedRobot(RobotFaultTarget):
             last = self._last_request_ns
             log.hold(last is not None and t - last < HOST_QUIET_NS)
             log.pump()
+            if log.failure is not None and self.report.log_failure is None:
+                self.report.log_failure = log.failure  # said now, not only at the end
+                self.on_problem(f"{log.failure}; serving on without a log from "
+                                f"{t * 1e-9:.3f} s (the rows from there are counted as "
+                                "dropped)")
 
     def _new_events(self) -> list[RunEvent]:
         """The releases, restands and faults since the last block (for the log)."""
@@ -627,6 +643,9 @@ class ServedRobot(RobotFaultTarget):
                     (out / CANDUMP_NAME, self.port.medium.trace_name or "can0"),
                     scene=(self.spec.plant.body, self.spec.configuration),
                     hold_bytes=log_hold_bytes)
+                # the writer outlives a killed serve to finish the log: the folder is
+                # its too until it is done (hil_tests.runlog.check_output_dir)
+                add_output_helper(out, self._log.proc.pid)
                 self._log.wait_ready()
             except BaseException:  # nothing served: the port closed, the folder as it was
                 self.port.close()
@@ -771,6 +790,7 @@ class ServedRobot(RobotFaultTarget):
                 written = log.close()
             except ParameterError as exc:  # the writer failed: say so, keep serve.json
                 r.notes.append(str(exc))
+                r.log_failure = r.log_failure or str(exc)
             else:
                 r.files.append(log.log_path)
                 r.log_held_max_bytes = int(written.get("held_max_bytes", 0))

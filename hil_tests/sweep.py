@@ -53,6 +53,7 @@ import re
 import shlex
 import shutil
 import signal
+import socket
 import tempfile
 import time
 import tomllib
@@ -64,7 +65,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from hil_tests.scenario import Scenario, parse_scenario, read_scenario_file
+from hil_tests.scenario import Scenario, find_scenario, parse_scenario, read_scenario_file
 from hil_tests.verdicts import criterion_results, exact_text
 from host_pc.port import factory_file
 from lucy_hil import __version__
@@ -283,6 +284,9 @@ def parse_vary(text: str, base: Mapping[str, Any]) -> Vary:
     if steps < 2:
         raise ParameterError(f"--vary {text}: STEPS must be 2 or more (for one value write "
                              f"{key}=VALUE)")
+    if steps > MAX_CASES:  # refused before its values are made (1e9 of them would not fit)
+        raise ParameterError(f"--vary {text}: {steps} steps make more than {MAX_CASES} "
+                             "cases")
     if integer:
         span = int(hi) - int(lo)
         if span % (steps - 1):
@@ -459,8 +463,8 @@ def plan_sweep(scenario_path: str | Path, vary: Sequence[str] = (), *,
                duration_s: float | None = None, link: str | None = None,
                plots: bool = False, logs: bool = False) -> SweepPlan:
     """Plan and validate a sweep; every problem raises a LucyHilError (exit 2)."""
-    source = str(Path(scenario_path))
-    base = read_scenario_file(scenario_path)
+    source = str(find_scenario(scenario_path))  # a path, or a shipped scenario's name
+    base = read_scenario_file(source)
     scenario = parse_scenario(base, source, duration_s=duration_s, link=link)
     if sampler not in SAMPLERS:
         raise ParameterError(f"--sampler {sampler!r}: choose {', '.join(SAMPLERS)}")
@@ -471,9 +475,14 @@ def plan_sweep(scenario_path: str | Path, vary: Sequence[str] = (), *,
     sweep_seed = scenario.seed if seed is None else seed
     varies = tuple(parse_vary(v, base) for v in vary)
     keys = [v.key for v in varies]
-    dup = sorted({k for k in keys if keys.count(k) > 1})
-    if dup:
-        raise ParameterError(f"--vary names {', '.join(dup)} more than once")
+    for i, a in enumerate(varies):  # by the parsed path: faults[00] is faults[0]
+        for b in varies[i + 1:]:
+            shorter = min(len(a.path), len(b.path))
+            if tuple(a.path[:shorter]) == tuple(b.path[:shorter]):
+                what = ("more than once" if len(a.path) == len(b.path)
+                        else "and a key inside it")
+                raise ParameterError(f"--vary names {a.key} {what} ({b.text}): which value "
+                                     "would a case take?")
     if samples is None:
         uniform = [v.text for v in varies if v.levels is None]
         if uniform:
@@ -609,9 +618,31 @@ class Engine(Protocol):
     def close(self, cancel: bool = False) -> None: ...
 
 
-def _ignore_sigint() -> None:
-    """Pool workers leave Ctrl-C to the client, which stops them."""
+def _worker_start(client_pid: int) -> None:
+    """A pool worker leaves Ctrl-C to the client, which stops it; and ends when the
+    client is gone (killed outright: SIGKILL leaves it no time to stop its workers,
+    which would otherwise finish their case and wait on a queue nobody reads, for
+    ever). Its parent is the forkserver, not the client: a thread looks for the client
+    every :data:`CLIENT_CHECK_S`."""
+    import threading
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while True:
+            time.sleep(CLIENT_CHECK_S)
+            try:
+                os.kill(client_pid, 0)
+            except ProcessLookupError:
+                os._exit(1)
+            except PermissionError:  # pragma: no cover - a pid reused by another user
+                os._exit(1)
+
+    threading.Thread(target=watch, name="lucy-hil client watch", daemon=True).start()
+
+
+#: How often a pool worker looks whether its client still lives, s.
+CLIENT_CHECK_S = 1.0
 
 
 def default_workers() -> int:
@@ -633,19 +664,50 @@ class LocalPool:
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["hil_tests.sweep", "hil_tests.runner"])
         self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
-                                         initializer=_ignore_sigint)
+                                         initializer=_worker_start, initargs=(os.getpid(),))
 
     def run(self, tasks: Sequence[CaseTask]) -> Iterator[CaseOutcome]:
         from concurrent.futures import as_completed
+        from concurrent.futures.process import BrokenProcessPool
 
-        for f in as_completed([self._pool.submit(run_case, t) for t in tasks]):
-            yield f.result()
+        try:
+            for f in as_completed([self._pool.submit(run_case, t) for t in tasks]):
+                yield f.result()
+        except BrokenProcessPool:
+            raise ParameterError("a worker process died (killed, or out of memory?); the "
+                                 "cases that finished are kept: run the same command again "
+                                 "to resume") from None
 
     def close(self, cancel: bool = False) -> None:
         if cancel:  # Ctrl-C: the cases in flight are dropped (rerun resumes)
             for p in list(getattr(self._pool, "_processes", {}).values()):
                 p.terminate()
         self._pool.shutdown(wait=True, cancel_futures=cancel)
+
+
+#: How long :func:`check_dask_address` waits for a scheduler's port to take a connection, s.
+DASK_CONNECT_TIMEOUT_S = 2.0
+
+
+def check_dask_address(address: str) -> None:
+    """``--dask`` names a scheduler: ``tcp://HOST:PORT`` (or tls://, ucx://, inproc://),
+    a port in 1..65535, and a TCP one that takes a connection within
+    :data:`DASK_CONNECT_TIMEOUT_S` (refused at once is one line, not a 10 s timeout)."""
+    m = re.match(r"^(tcp|tls|ucx|inproc)://(.*)$", address)
+    if m is None:
+        raise ParameterError(f"--dask {address!r}: give the scheduler's address, "
+                             "tcp://HOST:8786, or local")
+    if m.group(1) != "tcp":
+        return
+    host, sep, port_text = m.group(2).rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        raise ParameterError(f"--dask {address!r}: write tcp://HOST:PORT, PORT 1..65535")
+    try:
+        socket.create_connection((host, int(port_text)), timeout=DASK_CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise ParameterError(f"--dask {address}: cannot reach the Dask scheduler "
+                             f"({exc.strerror or exc})") from None
 
 
 class DaskEngine:
@@ -672,14 +734,15 @@ class DaskEngine:
             if workers is not None:
                 raise ParameterError("--workers applies to the local pool and --dask local; "
                                      "a Dask cluster has the workers it has")
-            if not re.match(r"^(tcp|tls|ucx|inproc)://", address):
-                raise ParameterError(f"--dask {address!r}: give the scheduler's address, "
-                                     "tcp://HOST:8786, or local")
+            check_dask_address(address)
             try:
                 self._client = distributed.Client(address, timeout=10)
             except (OSError, TimeoutError) as exc:
                 raise ParameterError(f"--dask {address}: cannot reach the Dask scheduler "
                                      f"({exc})") from None
+            except Exception as exc:  # noqa: BLE001 - something answered, not a scheduler
+                raise ParameterError(f"--dask {address}: what answers there is not a Dask "
+                                     f"scheduler ({type(exc).__name__}: {exc})") from None
         self.workers = max(1, sum(w.get("nthreads", 1) for w in
                                   self._client.scheduler_info()["workers"].values()))
         self._futures: list[Any] = []
@@ -749,10 +812,48 @@ def read_case(folder: Path) -> CaseRecord | None:
     try:
         meta = json.loads((folder / CASE_JSON).read_text())
         summary = None if meta["error"] else json.loads((folder / SUMMARY_JSON).read_text())
-    except (OSError, ValueError, KeyError):
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
         return None
+    shapes = ((meta.get("id"), str), (meta.get("values"), dict), (meta.get("seed"), int),
+              (meta.get("hash"), str), (meta.get("command"), str))
+    if (not all(isinstance(v, t) for v, t in shapes)
+            or not isinstance(meta.get("error"), str | None)
+            or (summary is not None and not (isinstance(summary, dict)
+                                             and isinstance(summary.get("passed"), bool)
+                                             and isinstance(summary.get("criteria"), list)))):
+        return None  # not what a case writes (edited, corrupted): run again
     return CaseRecord(meta["id"], meta["values"], meta["seed"], meta["hash"], meta["command"],
                       summary, meta["error"])
+
+
+def check_sweep_folder(plan: SweepPlan, out: str | Path) -> None:
+    """``out`` may take ``plan``: not a folder of other cases than a sweep's (a ``cases``
+    folder without ``sweep.json``), and no finished case of another plan there that this
+    one would delete or replace (an id it has not, or the same id with other values): a
+    finished case is never lost silently. The same cases of an earlier code version
+    are run again (their hash differs, their values not)."""
+    p = Path(out)
+    folder = p / CASES_DIR
+    if not folder.is_dir():
+        return
+    if not (p / SWEEP_JSON).exists():
+        raise ParameterError(f"--out {out}: holds a {CASES_DIR}/ folder but no {SWEEP_JSON}: "
+                             "not a sweep's folder; give another --out")
+    by_id = {c.id: c for c in plan.cases}
+    other: list[str] = []
+    for d in sorted(folder.iterdir()):
+        rec = read_case(d) if d.is_dir() and not d.name.startswith(".") else None
+        if rec is None:
+            continue
+        case = by_id.get(rec.id)
+        if (case is None or canonical_json(case.values) != canonical_json(rec.values)
+                or case.seed != rec.seed):
+            other.append(rec.id)
+    if other:
+        raise ParameterError(
+            f"--out {out}: holds {len(other)} finished case(s) of another plan (first: "
+            f"{other[0]}) that this sweep would delete or replace; give another --out, or "
+            f"remove {folder} to start afresh")
 
 
 def plan_json(plan: SweepPlan, out: str | Path) -> dict[str, Any]:

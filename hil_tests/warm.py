@@ -30,6 +30,9 @@ WARM_SCENARIOS = ("paper_single_support", "walk_ground")
 #: Virtual time each runs: past the host's start-up and the release, a few periods of
 #: every unit's ISR, the host cycle and the plant's integrator.
 WARM_DURATION_S = 0.03
+#: While kernels compile, :func:`warm_kernels` reports at most this often, s (at the end
+#: of a kernel's compilation: one kernel may take tens of seconds).
+PROGRESS_EVERY_S = 5.0
 
 
 class CompileWatch:
@@ -93,7 +96,18 @@ def warm_kernels(report: Callable[[str], None] = lambda line: None) -> float:
     total = 0.0
     for name in WARM_SCENARIOS:
         start = time.perf_counter()
-        with CompileWatch() as watch:
+        said = [start, 0]  # when the last line was reported, kernels compiled so far
+
+        def compiled(_seconds: float, name: str = name, said: list[float] = said,
+                     start: float = start) -> None:
+            said[1] += 1
+            now = time.perf_counter()
+            if now - said[0] >= PROGRESS_EVERY_S:  # a cold cache takes minutes: say so
+                said[0] = now
+                report(f"{name}: compiling... {said[1]:.0f} kernels so far, "
+                       f"{now - start:.0f} s")
+
+        with CompileWatch(on_end=compiled) as watch:
             run_scenario(load_scenario(name, duration_s=WARM_DURATION_S), None, plots=False)
         total += watch.seconds
         report(f"{name}: compiled in {watch.seconds:.1f} s "

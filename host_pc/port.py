@@ -163,7 +163,15 @@ def load_factory(name: str, what: str = "controller",
 def make_controller(name: str, context: HostContext) -> HostPort:
     """The controller ``name`` makes for ``context``, checked against :class:`HostPort`."""
     factory = load_controller(name)
-    host = factory(context)
+    try:
+        host = factory(context)
+    except Exception as exc:  # noqa: BLE001 - the user's code: said where, as one line
+        tb = exc.__traceback__
+        while tb is not None and tb.tb_next is not None:
+            tb = tb.tb_next
+        where = f" at {tb.tb_frame.f_code.co_filename}:{tb.tb_lineno}" if tb is not None else ""
+        raise ParameterError(f"controller {name!r}: the factory raised {type(exc).__name__}"
+                             f"{where}: {exc}") from None
     missing = [m for m in ("configure", "hold_setpoints", "step", "pending_config",
                            "measured_angles_rad", "stats") if not hasattr(host, m)]
     if missing:

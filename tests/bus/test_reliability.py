@@ -16,6 +16,7 @@ from bus import golden
 from bus.cobs_framing import CobsDecoder, CobsFraming
 from bus.endpoint import SeqTracker
 from bus.link import open_link
+from bus.load import LoadReport
 from bus.messages import REQUEST_TYPES
 from bus.ports import FdPort, TcpServerPort, open_pty
 from bus.stats import LinkStats
@@ -243,3 +244,107 @@ def test_a_second_host_on_the_same_serial_device_is_refused() -> None:
 def test_socket_url_with_a_bad_port_is_one_line() -> None:
     with pytest.raises(LinkError, match="PORT must be 1..65535"):
         open_link("serial://socket://127.0.0.1:99999")
+
+
+# --- a flooding or departing peer --------------------------------------------------------------
+def test_a_half_frame_of_a_departed_tcp_host_is_not_the_next_one_s() -> None:
+    """A TCP client that sends half a frame and disconnects: the next host's first frame
+    is served (the gateway forgets the partial frame when a new connection comes; other
+    tools than lucy-hil's host send no leading delimiter)."""
+    from bus import regmap
+    from bus.dpram import DPRAM
+    from bus.gateway import SerialGateway
+    from bus.parallel_bus import ParallelBus
+
+    port = TcpServerPort("127.0.0.1", 0)
+    gateway = SerialGateway(port)
+    bus = ParallelBus([DPRAM() for _ in range(regmap.N_UNITS)])
+    first = socket.create_connection(port.address, timeout=2.0)
+    try:
+        first.sendall(SETPOINTS_UNIT[:9])  # no delimiter: a frame cut short
+        _poll_until(port, lambda: len(port._buf) >= 9)
+        gateway.poll(0, bus)
+        first.close()
+        _poll_until(port, lambda: port.conn is None)
+        second = socket.create_connection(port.address, timeout=2.0)
+        try:
+            ident = CobsFraming().encode(golden.IDENT_REQUEST, 1)[0]
+            second.sendall(ident)  # its frame as a bare COBS frame, no leading 0x00
+            _poll_until(port, lambda: port.connections == 2 and len(port._buf) >= len(ident))
+            assert gateway.poll(0, bus) == 1
+            assert gateway.stats.crc_errors == 0
+        finally:
+            second.close()
+    finally:
+        port.close()
+
+
+def test_a_flood_cannot_hold_the_gateway() -> None:
+    """Bytes arriving faster than they are decoded: one poll reads a bounded amount
+    (the robot's clock runs on; the rest waits in the kernel, which slows the sender),
+    and the port holds a bounded amount in memory."""
+    from bus import regmap
+    from bus.gateway import RobotGateway, SerialGateway
+    from bus.parallel_bus import ParallelBus
+
+    port = TcpServerPort("127.0.0.1", 0)
+    gateway = SerialGateway(port)
+    read = port.read
+    taken: list[int] = []
+
+    def counted(n: int) -> bytes:
+        data = read(n)
+        taken.append(len(data))
+        return data
+
+    port.read = counted  # type: ignore[method-assign]
+    sock = socket.create_connection(port.address, timeout=2.0)
+    try:
+        sock.setblocking(False)
+        try:
+            for _ in range(256):  # until the kernel's buffers are full
+                sock.send(b"\x01\x02" * 32768)  # no delimiter: never a frame
+        except BlockingIOError:
+            pass
+        _poll_until(port, lambda: len(port._buf) > 0)
+        for _ in range(3):
+            taken.clear()
+            gateway.poll(0, ParallelBus([None] * regmap.N_UNITS))
+            assert 0 < sum(taken) <= RobotGateway.POLL_UNITS * SerialGateway.UNIT_BYTES
+            assert len(port._buf) <= 2 * 65536
+        assert port.in_waiting > 0  # the flood is still there, for the next polls
+    finally:
+        sock.close()
+        port.close()
+
+
+def test_a_receive_times_out_while_bytes_keep_coming() -> None:
+    """A peer that floods idle fill (0x00) or garbage: ``recv``'s deadline holds (it
+    used to return only when a read came back empty)."""
+    from bus.link import Link
+    from bus.stats import LinkStats
+
+    class Flooding(Link):
+        def __init__(self) -> None:
+            super().__init__("flood://", CobsFraming())
+
+        def _write_unit(self, unit: object) -> None:
+            pass
+
+        def _read_unit(self, timeout_ns: int) -> bytes:
+            return b"\x00" * 4096  # always something, never a frame
+
+        @classmethod
+        def from_url(cls, u: object) -> Flooding:  # pragma: no cover - not opened by URL
+            raise NotImplementedError
+
+        @classmethod
+        def check(cls, u: object) -> LoadReport:  # pragma: no cover
+            raise NotImplementedError
+
+    link = Flooding()
+    t0 = time.monotonic()
+    assert link.recv(0.05) is None
+    assert time.monotonic() - t0 < 2.0
+    assert link.stats.timeouts == 1
+    assert isinstance(link.stats, LinkStats)

@@ -75,3 +75,30 @@ def test_files_an_earlier_run_wrote_and_this_one_did_not_are_removed(tmp_path: P
     end_output(out, [out / "summary.json", out / "run.mcap"])
     assert sorted(p.name for p in out.iterdir()) == [MANIFEST_NAME, "notes.txt", "run.mcap",
                                                      "summary.json"]
+
+
+def test_a_killed_serve_s_log_writer_keeps_the_folder_until_it_is_done(tmp_path: Path) -> None:
+    """serve's log writer outlives a killed serve to finish the log: the next command
+    into the folder is refused while it lives (it would rename its file over the new
+    run's), and accepted once it is gone."""
+    import pytest
+
+    from hil_tests.runlog import add_output_helper, check_output_dir
+    from lucy_hil.errors import ParameterError
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # a pid whose process is gone: the killed serve
+    writer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        begin_output(tmp_path, "lucy-hil serve (a test's)")
+        add_output_helper(tmp_path, writer.pid)
+        mark = json.loads((tmp_path / IN_PROGRESS_NAME).read_text())
+        assert [h["pid"] for h in mark["helpers"]] == [writer.pid]
+        mark["pid"] = gone.pid  # as the killed serve left it
+        (tmp_path / IN_PROGRESS_NAME).write_text(json.dumps(mark))
+        with pytest.raises(ParameterError, match=f"log writer \\(pid {writer.pid}\\)"):
+            check_output_dir(tmp_path)
+    finally:
+        writer.kill()
+        writer.wait()
+    assert check_output_dir(tmp_path) == tmp_path  # the writer is done: the folder is free

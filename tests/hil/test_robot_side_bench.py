@@ -127,3 +127,42 @@ def test_the_stand_stalls_bench_runs_with_and_without_the_log_writer() -> None:
         assert re.fullmatch(r"periods over 2 ms: \d+ of 599; longest [\d.]+ ms; p50 [\d.]+ us; "
                             r"p99 [\d.]+ us", out[-1]), out
         assert (rows in out) if rows else not any(line.startswith("log:") for line in out)
+
+
+def test_python_calls_counts_the_calls_by_package() -> None:
+    """The Python glue's size: each Python function call once, by its package; the
+    built-in calls apart."""
+    cl = _load("bench_closed_loop")
+    from bus.stats import LinkStats
+    from host_pc.link_io import link_error_count  # a project function (package host_pc)
+
+    stats = LinkStats()
+
+    def two_project_calls() -> None:
+        link_error_count(stats)
+        link_error_count(stats)
+        len("x")
+
+    total, c_calls, per = cl.python_calls(two_project_calls)
+    assert per.get("host_pc", 0) == 2
+    assert per.get("tests", 0) == 1  # the function run itself, this file's package
+    assert total == sum(per.values())
+    assert c_calls >= 1  # len
+    again = cl.python_calls(two_project_calls)
+    assert again == (total, c_calls, per)  # a count: the same every time
+
+
+def test_kernels_are_timed_and_restored() -> None:
+    """``instrumented(kernels=True)`` wraps every compiled kernel a project module binds
+    (what is called from Python), counts them, and puts them back."""
+    cl = _load("bench_closed_loop")
+    from hil_tests import core
+
+    span = core.span
+    meter = cl.Meter()
+    with cl.instrumented(meter, kernels=True):
+        assert core.span is not span
+        from hil_tests.testbench import Testbench
+        Testbench(BenchSpec(duration_s=0.01), record=False).run()
+    assert core.span is span
+    assert meter.calls[cl.KERNELS] > 20  # spans, framing, the gateway, the host cycle

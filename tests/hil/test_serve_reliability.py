@@ -470,3 +470,25 @@ def test_requests_sent_during_a_stall_of_serve_reach_the_units_as_it_catches_up(
             return
     raise AssertionError(f"units went safe in each of {STALL_ATTEMPTS} runs (s after the "
                          f"release, unit): {seen}")
+
+
+def test_a_log_writer_that_dies_is_said_at_once_and_its_rows_counted(tmp_path: Path) -> None:
+    """The log's writer killed while serve runs: serve says so when it notices (not only
+    in a note at the end), counts every row from there as dropped, and its report says
+    the log is incomplete (the command line then exits 1)."""
+    out = tmp_path / "serve"
+    served = _Served("serial://pty", out)
+    said: list[str] = []
+    served.robot.on_problem = said.append
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while served.robot.sched.now_ns < 500_000_000 and time.monotonic() < deadline:
+        time.sleep(0.05)  # serving (its writer started and ready) for 0.5 s
+    log = served.robot._log
+    assert log is not None and served.robot.sched.now_ns >= 500_000_000
+    os.kill(log.proc.pid, signal.SIGKILL)
+    time.sleep(2.0)  # some blocks of rows after it died
+    report = served.finish()
+    assert len(said) == 1 and "writer stopped" in said[0], said
+    assert report.log_failure is not None and "writer stopped" in report.log_failure
+    assert report.log_rows_dropped >= 500  # at least one 0.25 s block after it died
+    assert json.loads((out / "serve.json").read_text())["log_failure"] == report.log_failure

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -165,6 +166,12 @@ def test_every_case_is_validated_before_any_runs() -> None:
         plan_sweep(PAPER, ["model_errors.mass=-0.1:0.1"])
     with pytest.raises(ParameterError, match="more than once"):
         plan_sweep(PAPER, ["seed=1,2", "seed=3"])
+    with pytest.raises(ParameterError, match="more than once"):  # the same path, spelt apart
+        plan_sweep(LINK_LOSS, ["faults[0].at_s=0.1,0.2", "faults[00].at_s=0.15"])
+    with pytest.raises(ParameterError, match="1000000000 steps make more than"):
+        plan_sweep(PAPER, ["model_errors.mass=-0.1:0.1:1000000000"])  # at once, no memory
+    with pytest.raises(ParameterError, match="and a key inside it"):
+        plan_sweep(PAPER, ["model_errors.mass=-0.1,0.0", "model_errors={mass=0.02}"])
     with pytest.raises(LucyHilError, match=r"faults has 1 entry: faults\[0\]"):
         plan_sweep(LINK_LOSS, ["faults[1].at_s=0.1"])
 
@@ -223,3 +230,78 @@ def test_an_index_into_what_the_scenario_lacks_names_it() -> None:
         plan_sweep(PAPER, ["faults[0].at_s=0.1"])
     with pytest.raises(LucyHilError, match=r"gait.pm_bar is a value, not a table"):
         plan_sweep(PAPER, ["gait.pm_bar.stance_knee=1.8,2.2"])
+
+
+def _finished(out: Path, case_id: str, values: dict[str, object], seed: int,
+              summary: object = None) -> Path:
+    """A case folder as a finished case leaves it (case.json and summary.json)."""
+    import json
+
+    d = out / "cases" / case_id
+    d.mkdir(parents=True)
+    (d / "case.json").write_text(json.dumps({"id": case_id, "values": values, "seed": seed,
+                                             "hash": "h", "command": "c", "error": None}))
+    (d / "summary.json").write_text(json.dumps(
+        {"passed": True, "criteria": []} if summary is None else summary))
+    return d
+
+
+def test_a_folder_of_another_plan_s_finished_cases_is_refused(tmp_path: Path) -> None:
+    """Never silently lost: a finished case this plan would delete (an id it has not)
+    or replace (its id with other values) refuses the folder; the same cases (an
+    earlier code version's hash) are taken, and so is a folder without cases."""
+    from hil_tests.sweep import check_sweep_folder, plan_sweep
+
+    paper = SCENARIO_DIR / "paper_single_support.toml"
+    plan = plan_sweep(paper, ["model_errors.mass=0.1,0.2"], duration_s=0.01)
+    check_sweep_folder(plan, tmp_path / "new")  # nothing there
+    out = tmp_path / "s"
+    (out / "cases").mkdir(parents=True)
+    with pytest.raises(ParameterError, match="no sweep.json: not a sweep's folder"):
+        check_sweep_folder(plan, out)  # someone's own folder of cases
+    (out / "sweep.json").write_text("{}")
+    first = plan.cases[0]
+    _finished(out, first.id, first.values, first.seed)
+    check_sweep_folder(plan, out)  # the same case: kept or run again
+    other = _finished(out, "0007", {"model_errors.mass": 0.3}, 1)
+    with pytest.raises(ParameterError, match="1 finished case\\(s\\) of another plan "
+                                             "\\(first: 0007\\)"):
+        check_sweep_folder(plan, out)
+    import shutil
+
+    shutil.rmtree(other)
+    shutil.rmtree(out / "cases" / first.id)
+    _finished(out, first.id, {"model_errors.mass": 0.15}, first.seed)  # same id, other value
+    with pytest.raises(ParameterError, match="another plan"):
+        check_sweep_folder(plan, out)
+
+
+@pytest.mark.parametrize("summary", [{}, [], {"passed": "yes", "criteria": []},
+                                     {"passed": True, "criteria": 5}])
+def test_a_case_whose_summary_is_not_a_case_s_runs_again(tmp_path: Path,
+                                                        summary: object) -> None:
+    """An edited or corrupted case summary is not a finished case (it once stopped every
+    resume with a KeyError)."""
+    from hil_tests.sweep import read_case
+
+    good = _finished(tmp_path / "a", "0000", {"k": 1}, 1)
+    assert read_case(good) is not None
+    assert read_case(_finished(tmp_path / "b", "0000", {"k": 1}, 1, summary)) is None
+
+
+@pytest.mark.parametrize(("address", "says"), [
+    ("tcp://127.0.0.1:abc", "write tcp://HOST:PORT, PORT 1..65535"),
+    ("tcp://127.0.0.1:99999", "write tcp://HOST:PORT, PORT 1..65535"),
+    ("tcp://", "write tcp://HOST:PORT"),
+    ("http://x:1", "give the scheduler's address"),
+    ("tcp://127.0.0.1:1", "cannot reach the Dask scheduler"),
+])
+def test_a_dask_address_is_checked_before_connecting(address: str, says: str) -> None:
+    import time
+
+    from hil_tests.sweep import check_dask_address
+
+    t0 = time.monotonic()
+    with pytest.raises(ParameterError, match=re.escape(says)):
+        check_dask_address(address)
+    assert time.monotonic() - t0 < 5.0  # refused at once, not after a client's timeout

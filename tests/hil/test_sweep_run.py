@@ -257,3 +257,55 @@ def test_plots_and_logs_when_asked_and_the_log_is_the_digested_one(short: Path,
     assert summary["seed"] == 3
     assert hashlib.sha256((case / "run.mcap").read_bytes()).hexdigest() == summary["log_sha256"]
     assert len(list(case.glob("fig*.png"))) == 7
+
+
+def test_sigterm_stops_a_sweep_as_ctrl_c_does(short: Path, tmp_path: Path) -> None:
+    """CI's cancel and `timeout` send SIGTERM: the workers are stopped, what finished is
+    kept and said (it once left the workers running and exited -15 in silence)."""
+    args = [sys.executable, "-m", "hil_tests.cli", "sweep", str(short), *VARY,
+            "--workers", "1", "--out", str(tmp_path)]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob("cases/*/case.json")) and proc.poll() is None:
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out + err
+    assert "Traceback" not in err and "rerun the same command to resume" in err
+
+
+def test_a_pool_worker_ends_with_its_client() -> None:
+    """A client killed outright (SIGKILL) cannot stop its workers: each ends by itself
+    once the client is gone (hil_tests.sweep._worker_start)."""
+    client = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.5)"])
+    worker = subprocess.Popen([sys.executable, "-c",
+                               "import time; from hil_tests.sweep import _worker_start; "
+                               f"_worker_start({client.pid}); time.sleep(60)"])
+    try:
+        client.wait()
+        assert worker.wait(timeout=20) == 1  # gone within a check or two, not after 60 s
+    finally:
+        worker.kill()
+
+
+def test_a_worker_that_dies_is_one_line_not_a_traceback() -> None:
+    """A local worker killed mid-sweep breaks the pool: one line saying what is kept and
+    how to resume (exit 2), not concurrent.futures' traceback."""
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    from hil_tests.sweep import LocalPool
+    from lucy_hil.errors import ParameterError
+
+    class Broken:
+        def submit(self, fn: object, task: object) -> Future[object]:
+            f: Future[object] = Future()
+            f.set_exception(BrokenProcessPool("a child process terminated abruptly"))
+            return f
+
+    pool = LocalPool.__new__(LocalPool)
+    pool._pool = Broken()  # type: ignore[assignment]
+    with pytest.raises(ParameterError, match="a worker process died .* run the same "
+                                             "command again to resume"):
+        list(pool.run(["a task"]))  # type: ignore[list-item]

@@ -99,3 +99,27 @@ def test_serving_loads_no_kernel_its_construction_did_not() -> None:
     out = subprocess.run([sys.executable, "-c", _SERVE_LOADS], capture_output=True,
                          text=True, check=True, timeout=900).stdout.split()[-1]
     assert out == "new:", out
+
+
+def test_warm_says_it_is_compiling_while_it_compiles(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A cold cache takes minutes: warm_kernels reports the kernels compiled so far (here
+    at every one: the interval set to 0) instead of staying silent."""
+    import hil_tests.runner
+    import hil_tests.warm as warm
+
+    def compiles_two(*args: object, **kwargs: object) -> None:
+        for k in range(2):
+            @nb.njit(cache=False)
+            def f(x: float, k: int = k) -> float:
+                return x + k
+
+            f(1.0)
+
+    monkeypatch.setattr(warm, "PROGRESS_EVERY_S", 0.0)
+    monkeypatch.setattr(hil_tests.runner, "run_scenario", compiles_two)
+    lines: list[str] = []
+    assert warm.warm_kernels(lines.append) > 0
+    name = WARM_SCENARIOS[0]
+    assert [line.rpartition(",")[0] for line in lines[:2]] == [
+        f"{name}: compiling... 1 kernels so far", f"{name}: compiling... 2 kernels so far"]
+    assert lines[2].startswith(f"{name}: compiled in ")
