@@ -16,6 +16,10 @@ bus, six joint units and the sensor unit, the plant) on the virtual clock:
 
     .venv/bin/python bench/bench_closed_loop.py [--scenario FILE] [--repeat N]
 
+``--perf-control FIFO``: only plain runs (``--repeat`` of them, built first) between
+``enable`` and ``disable`` written to FIFO, Linux ``perf``'s control FIFO
+(``bench_robot_side.py``'s module doc has the commands).
+
 Last line: ``closed-loop real-time factor: X`` (the median of the plain runs,
 simulated s after the release per wall s; a run's wall time includes computing
 its recording's deferred signals, :func:`run`). The lines before give the same on
@@ -198,12 +202,12 @@ def timer_window_s(clock: Callable[[], float] = time.perf_counter, n: int = 200_
 
 
 def print_kernel_floor(own_s: float, calls: int, sim_s: float, periods: int) -> None:
-    """:func:`kernel_time_s`' figures: the compiled share, and the real-time factor
-    with every line of Python glue gone (the kernels alone)."""
-    print(f"compiled kernels alone (numba, their dispatch included; timed in a run of "
-          f"their own): {own_s / sim_s * 1e3:.1f} ms per simulated s, "
-          f"{calls / periods:.1f} calls per host period: without any Python between them at most "
-          f"{sim_s / own_s:.1f}x real time")
+    """:func:`kernel_time_s`' figures: the compiled kernels' share with their dispatch
+    (numba's typing, unboxing and boxing of each call's arguments and results)."""
+    print(f"compiled kernels with their dispatch, each Python call to one timed (in a run "
+          f"of their own; the timing disturbs what follows it: an upper bound): "
+          f"{own_s / sim_s * 1e3:.1f} ms per simulated s, {calls / periods:.1f} calls per "
+          f"host period")
 
 
 def python_calls(run: Callable[[], Any]) -> tuple[int, int, dict[str, int]]:
@@ -292,9 +296,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default=None, help="scenario TOML (default: paper §5)")
     parser.add_argument("--repeat", type=int, default=3, help="plain runs (default 3)")
+    parser.add_argument("--perf-control", metavar="FIFO", default=None,
+                        help="only plain runs, between 'enable' and 'disable' written to FIFO "
+                        "(perf record --control)")
     args = parser.parse_args()
 
     run(build(args.scenario))  # warm-up: compiled kernels loaded, caches filled
+    if args.perf_control is not None:
+        benches = [build(args.scenario) for _ in range(max(1, args.repeat))]
+        with open(args.perf_control, "w") as ctl:
+            ctl.write("enable\n")
+            ctl.flush()
+            wall = sum(run(tb) for tb in benches)
+            ctl.write("disable\n")
+        print(f"{len(benches)} runs in the window: real-time factor "
+              f"{sum(tb.duration_ns for tb in benches) * 1e-9 / wall:.2f}")
+        return
     factors, cpu_factors, every = [], [], []
     for _ in range(max(1, args.repeat)):
         tb = build(args.scenario)

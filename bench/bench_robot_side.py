@@ -23,6 +23,18 @@ microframe a turn (``lazy_turns`` off), for the ratios.
 
     .venv/bin/python bench/bench_robot_side.py [--repeat N]
 
+``--perf-control FIFO``: only replays (``--repeat`` of them, built first), with
+``enable`` written to FIFO before them and ``disable`` after: Linux ``perf``'s
+control FIFO, so a profile holds the replays alone (not the recording, the replays'
+construction or the other variants)::
+
+    mkfifo /tmp/ctl /tmp/ack
+    perf record -F 4000 -D -1 --control fifo:/tmp/ctl,/tmp/ack -o /tmp/perf.data \
+        .venv/bin/python bench/bench_robot_side.py --repeat 16 --perf-control /tmp/ctl
+    perf report -i /tmp/perf.data --no-children --sort dso --stdio
+
+(compiled code shows as ``[JIT]``, the interpreter as ``libpython``).
+
 Last line: ``robot-side real-time factor: X`` (simulated s, start-up
 included, per wall s; the median of the replays); the line before gives the
 same on the process's CPU time.
@@ -142,14 +154,36 @@ def rk4_floor_s(plant: Any, steps: int) -> float:
     return (time.process_time() - c0) * steps / done
 
 
+def perf_window(spec: BenchSpec, frames: HostFrames, t_end: int, n: int, fifo: str) -> None:
+    """``n`` replays (built first, one run before as a warm-up) between ``enable`` and
+    ``disable`` written to ``fifo``: a profiler's window on the replays alone."""
+    Replay(spec, frames, t_end).run()
+    replays = [Replay(spec, frames, t_end) for _ in range(n)]
+    with open(fifo, "w") as ctl:
+        ctl.write("enable\n")
+        ctl.flush()
+        t0 = time.perf_counter()
+        for replay in replays:
+            replay.run()
+        wall = time.perf_counter() - t0
+        ctl.write("disable\n")
+    print(f"{n} replays in the window: real-time factor {n * t_end * 1e-9 / wall:.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=3, help="timed replays (default 3)")
+    parser.add_argument("--perf-control", metavar="FIFO", default=None,
+                        help="only replays, between 'enable' and 'disable' written to FIFO "
+                        "(perf record --control; module doc)")
     args = parser.parse_args()
 
     spec = BenchSpec()
     frames, tb = record_host_frames(spec)
     t_end = tb.sched.now_ns
+    if args.perf_control is not None:
+        perf_window(spec, frames, t_end, max(1, args.repeat), args.perf_control)
+        return
     sim_s = t_end * 1e-9
     print(f"recorded {len(frames)} host transfers over {sim_s:.3f} s simulated "
           f"(in-process run: {tb.wall_s:.2f} s wall, real-time factor "

@@ -790,8 +790,9 @@ def _sweep_run(args: argparse.Namespace) -> int:
     from hil_tests.report import worst_cases
 
     for rec, crit, margin in worst_cases(result.records)[:3]:
+        which = "failed criterion" if rec.passed is False else "closest criterion"
         verdict = "FAIL" if rec.passed is False else "pass"
-        print(f"  {verdict} case {rec.id}: closest criterion {crit} (margin {margin:.4g}): "
+        print(f"  {verdict} case {rec.id}: {which} {crit} (margin {margin:.4g}): "
               f"{rec.command}")
     for rec in result.invalid[:3]:
         print(f"  invalid case {rec.id}: {rec.error}")

@@ -98,7 +98,9 @@ def _criteria(records: Sequence[CaseRecord]) -> list[_Criterion]:
 def worst_cases(records: Sequence[CaseRecord], criteria: Sequence[_Criterion] | None = None,
                 ) -> list[tuple[CaseRecord, str, float]]:
     """Cases from the worst: failed first (most failing criteria), then by the smallest
-    relative margin over the criteria whose margin varies; ``(record, criterion, margin)``."""
+    relative margin over the criteria whose margin varies; ``(record, criterion,
+    margin)``, the criterion of a failed case one it failed (margin nan for a
+    criterion without one, a boolean's)."""
     criteria = _criteria(records) if criteria is None else criteria
     ranking = [c for c in criteria if c.varies] or list(criteria)
     scored = []
@@ -111,9 +113,14 @@ def worst_cases(records: Sequence[CaseRecord], criteria: Sequence[_Criterion] | 
             m, rm = r.margin, r.relative_margin
             if m is not None and rm is not None:
                 rel.append((rm, name, m))
-        n_failed = sum(1 for c in criteria if rec.id in c.per_case
-                       and c.per_case[rec.id].passed is False)
+        failed = [(c.name, c.per_case[rec.id]) for c in criteria if rec.id in c.per_case
+                  and c.per_case[rec.id].passed is False]
+        n_failed = len(failed)
         worst = min(rel) if rel else (math.inf, "", math.nan)
+        if failed:  # a failed case is named by a criterion it failed, not a passing one
+            by_margin = [(r.relative_margin, name, r.margin) for name, r in failed
+                         if r.margin is not None and r.relative_margin is not None]
+            worst = min(by_margin) if by_margin else (-math.inf, failed[0][0], math.nan)
         scored.append(((-n_failed, worst[0], rec.id), rec, worst[1], worst[2]))
     scored.sort(key=lambda s: s[0])
     return [(rec, name, m) for _, rec, name, m in scored]

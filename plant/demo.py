@@ -24,8 +24,9 @@ PRINT_EVERY_NS = 50_000_000
 
 def run_demo(duration_s: float = 0.5, pressure_bar: float = 2.0) -> int:
     """Run the demo and print it; returns the exit code."""
-    if not 0.0 < duration_s <= 60.0:
-        raise ParameterError(f"--duration must be in (0, 60] s, got {duration_s}")
+    if not PRINT_EVERY_NS * 1e-9 <= duration_s <= 60.0:  # one printed step at least
+        raise ParameterError(f"--duration must be in [{PRINT_EVERY_NS * 1e-9:g}, 60] s, "
+                             f"got {duration_s}")
     if not 0.0 <= pressure_bar <= 3.5:
         raise ParameterError(f"--pressure-bar must be within 0..3.5 bar gauge, got {pressure_bar}")
     plant = LucyPlant(joint_angles_rad=np.radians(DEMO_POSE_DEG),
@@ -43,6 +44,7 @@ def run_demo(duration_s: float = 0.5, pressure_bar: float = 2.0) -> int:
     end_ns = int(round(duration_s * 1e9))
     start = time.perf_counter()
     t = 0
+    said_fallen = False
     while True:
         out = plant.outputs()
         angles = " ".join(f"{a:6.1f}" for a in np.degrees(out.joint_angles_rad))
@@ -51,6 +53,9 @@ def run_demo(duration_s: float = 0.5, pressure_bar: float = 2.0) -> int:
         off_foot = not -body.foot_heel_m <= out.cop_x_m <= body.foot_toe_m
         warn = "  ZMP off the foot: Lucy would tip" if off_foot else ""
         warn += "  foot pulled up (Fy < 0)" if out.ground_force_n[1] < 0 else ""
+        if not said_fallen and np.abs(out.joint_angles_rad).max() > np.pi:
+            said_fallen = True  # no joint stops in the model: what follows is no robot
+            warn += "  a joint past half a turn: Lucy has fallen (the model has no joint stops)"
         print(f"{t * 1e-9:6.3f} | {angles}       | {p[2]:5.3f} / {p[3]:5.3f}    | "
               f"{out.cop_x_m * 100:7.2f}  | {out.ground_force_n[1]:6.1f}{warn}")
         if t >= end_ns:

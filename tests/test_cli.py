@@ -48,6 +48,14 @@ def test_plant_demo_runs(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["plant-demo", "--duration", "0.1"]) == 0
     out = capsys.readouterr().out
     assert "stance_knee" in out and "air mass change with closed valves: 0.000e+00 kg" in out
+    assert "has fallen" not in out  # 0.1 s: still standing
+
+
+def test_plant_demo_says_when_lucy_has_fallen(capsys: pytest.CaptureFixture[str]) -> None:
+    """Held by fixed pressures she tips over within a second and a half; past half a turn
+    the model (no joint stops) is no robot: said once."""
+    assert main(["plant-demo", "--duration", "2"]) == 0
+    assert capsys.readouterr().out.count("a joint past half a turn: Lucy has fallen") == 1
 
 
 # --- bad input: the table in docs/testbench.md, "Bad input on the command line" ------------

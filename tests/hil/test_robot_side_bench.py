@@ -166,3 +166,14 @@ def test_kernels_are_timed_and_restored() -> None:
         Testbench(BenchSpec(duration_s=0.01), record=False).run()
     assert core.span is span
     assert meter.calls[cl.KERNELS] > 20  # spans, framing, the gateway, the host cycle
+
+
+def test_the_perf_window_holds_the_replays_alone(tmp_path: Path) -> None:
+    """``--perf-control FIFO``: 'enable' before the replays and 'disable' after them, as
+    perf's control FIFO takes them (a file stands in for the FIFO here)."""
+    rs = _load("bench_robot_side")
+    spec = BenchSpec(duration_s=0.03)
+    frames, tb = rs.record_host_frames(spec)
+    ctl = tmp_path / "ctl"
+    rs.perf_window(spec, frames, tb.sched.now_ns, 2, str(ctl))
+    assert ctl.read_text() == "enable\ndisable\n"

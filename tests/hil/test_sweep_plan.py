@@ -305,3 +305,24 @@ def test_a_dask_address_is_checked_before_connecting(address: str, says: str) ->
     with pytest.raises(ParameterError, match=re.escape(says)):
         check_dask_address(address)
     assert time.monotonic() - t0 < 5.0  # refused at once, not after a client's timeout
+
+
+def test_a_failed_case_is_named_by_a_criterion_it_failed() -> None:
+    """The sweep's worst cases: a case that failed a criterion without a margin (a
+    boolean) is named by it, not by a passing criterion at margin 0."""
+    from hil_tests.report import worst_cases
+    from hil_tests.sweep import CaseRecord
+
+    def case(case_id: str, duration_ok: bool, crc: int) -> CaseRecord:
+        criteria = [
+            {"name": "no_crc_errors", "signal": "link.crc_errors", "value": crc,
+             "limit": {"max": 0}, "passed": crc <= 0},
+            {"name": "duration", "signal": "ran_to_the_end", "value": duration_ok,
+             "limit": {"equals": True}, "passed": duration_ok},
+        ]
+        return CaseRecord(case_id, {}, 1, "h", "c",
+                          {"passed": duration_ok and crc <= 0, "criteria": criteria}, None)
+
+    ranked = worst_cases([case("0000", True, 0), case("0001", False, 0)])
+    assert [(rec.id, name) for rec, name, _ in ranked][0] == ("0001", "duration")
+    assert math.isnan(ranked[0][2])  # a boolean has no margin

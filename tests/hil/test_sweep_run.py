@@ -111,15 +111,7 @@ def test_ctrl_c_stops_cleanly_and_the_same_command_resumes(short: Path, pool_swe
                                                            tmp_path: Path) -> None:
     args = [sys.executable, "-m", "hil_tests.cli", "sweep", str(short), *VARY,
             "--workers", "1", "--out", str(tmp_path)]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while len(list(tmp_path.glob("cases/*/case.json"))) < 2 and proc.poll() is None:
-        assert time.monotonic() < deadline
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, out + err
-    assert "Traceback" not in err and "rerun the same command to resume" in err
+    _stopped_after(args, tmp_path, 2, signal.SIGINT)
     kept = len(list(tmp_path.glob("cases/*/case.json")))
     assert 2 <= kept < 6 and not (tmp_path / "results.csv").exists()
     assert not list(tmp_path.glob("cases/.*"))  # no half-written case folder
@@ -139,6 +131,7 @@ def test_a_failing_case_exits_1_names_it_and_its_command_reproduces_it(short: Pa
               "--out", str(out), "--junitxml", str(out / "junit.xml"))
     assert res.returncode == 1, res.stdout + res.stderr
     assert "1 of 2 cases pass (50.0 %), 1 fail" in res.stdout
+    assert "FAIL case 0000: failed criterion tracking " in res.stdout  # not a passing one
     rows = _rows(out)
     assert [r["tracking.passed"] for r in rows] == ["false", "true"]
     cases = list(next(iter(JUnitXml.fromfile(str(out / "junit.xml")))))
@@ -262,16 +255,21 @@ def test_plots_and_logs_when_asked_and_the_log_is_the_digested_one(short: Path,
 def test_sigterm_stops_a_sweep_as_ctrl_c_does(short: Path, tmp_path: Path) -> None:
     """CI's cancel and `timeout` send SIGTERM: the workers are stopped, what finished is
     kept and said (it once left the workers running and exited -15 in silence)."""
-    args = [sys.executable, "-m", "hil_tests.cli", "sweep", str(short), *VARY,
-            "--workers", "1", "--out", str(tmp_path)]
+    _stopped_after([sys.executable, "-m", "hil_tests.cli", "sweep", str(short), *VARY,
+                    "--workers", "1", "--out", str(tmp_path)], tmp_path, 1, signal.SIGTERM)
+
+
+def _stopped_after(args: list[str], out: Path, cases: int, sig: signal.Signals) -> None:
+    """Start the sweep ``args``, send it ``sig`` once ``cases`` cases have finished in
+    ``out``: it stops as Ctrl-C stops it (exit 130, what is kept said)."""
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while not list(tmp_path.glob("cases/*/case.json")) and proc.poll() is None:
+    while len(list(out.glob("cases/*/case.json"))) < cases and proc.poll() is None:
         assert time.monotonic() < deadline
         time.sleep(0.02)
-    proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, out + err
+    proc.send_signal(sig)
+    stdout, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stdout + err
     assert "Traceback" not in err and "rerun the same command to resume" in err
 
 
