@@ -245,8 +245,8 @@ def _run_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 @command("run", "run a scenario: emulated robot + host stack, summary.json, MCAP log, "
-         "figures; exit 0 when every criterion passes, 1 when one fails, 2 on bad input",
-         _run_arguments)
+         "figures; exit 0 when every criterion passes, 1 when one fails, 2 on bad input, 3 "
+         "when lucy-hil itself fails", _run_arguments)
 def _run(args: argparse.Namespace) -> int:
     from hil_tests.host_run import needs_external_robot
     from hil_tests.runlog import abandon_output, begin_output
@@ -692,7 +692,8 @@ def _sweep_arguments(parser: argparse.ArgumentParser) -> None:
 
 @command("sweep", "run a scenario over a grid or a Monte Carlo sample of its keys on local "
          "workers or a Dask cluster: DIR/cases/*/summary.json, results.csv, report.html; exit "
-         "0 when every case passes, 1 when one fails, 2 on bad input", _sweep_arguments)
+         "0 when every case passes, 1 when one fails, 2 on bad input, 3 when lucy-hil itself "
+         "fails", _sweep_arguments)
 def _sweep(args: argparse.Namespace) -> int:
     import signal
 
