@@ -720,6 +720,7 @@ def _sweep_run(args: argparse.Namespace) -> int:
         CaseRecord,
         check_sweep_folder,
         finished_cases,
+        lock_sweep_folder,
         plan_sweep,
         run_sweep,
     )
@@ -734,6 +735,7 @@ def _sweep_run(args: argparse.Namespace) -> int:
                       plots=args.plots, logs=args.logs)
     out = args.out if args.out is not None else f"out/sweep-{plan.name}"
     check_output_dir(out)  # before anything runs: writable, no file in the way
+    lock = lock_sweep_folder(out)  # noqa: F841 - held until this function returns
     check_sweep_folder(plan, out)  # no finished case of another plan lost
     _check_output_files(args, out, [plan.scenario_path], owned=[Path(out) / CASES_DIR])
     engine = "dask" if args.dask else "local"

@@ -61,7 +61,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Protocol
+from typing import IO, Any, Protocol
 
 import numpy as np
 
@@ -824,6 +824,32 @@ def read_case(folder: Path) -> CaseRecord | None:
         return None  # not what a case writes (edited, corrupted): run again
     return CaseRecord(meta["id"], meta["values"], meta["seed"], meta["hash"], meta["command"],
                       summary, meta["error"])
+
+
+#: The lock a sweep holds on its folder while it runs (``flock``: released when the
+#: process ends, however it ends).
+SWEEP_LOCK = ".lucy-hil-sweep.lock"
+
+
+def lock_sweep_folder(out: str | Path) -> IO[str]:
+    """Hold ``out`` for this sweep: a second sweep into it while this one runs is refused
+    (ParameterError) instead of both overwriting each other's cases. Keep the returned
+    file open while the sweep runs; closing it (or the process ending) lets go."""
+    import fcntl
+
+    f = open(Path(out) / SWEEP_LOCK, "a+")  # noqa: SIM115 - held open by the caller
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        who = f.read().strip() or "a live process"
+        f.close()
+        raise ParameterError(f"--out {out}: another lucy-hil sweep ({who}) is running into "
+                             "this folder; give another --out") from None
+    f.truncate(0)
+    f.write(f"pid {os.getpid()}")
+    f.flush()
+    return f
 
 
 def check_sweep_folder(plan: SweepPlan, out: str | Path) -> None:

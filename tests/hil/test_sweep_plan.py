@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import re
 import sys
 from pathlib import Path
@@ -326,3 +327,18 @@ def test_a_failed_case_is_named_by_a_criterion_it_failed() -> None:
     ranked = worst_cases([case("0000", True, 0), case("0001", False, 0)])
     assert [(rec.id, name) for rec, name, _ in ranked][0] == ("0001", "duration")
     assert math.isnan(ranked[0][2])  # a boolean has no margin
+
+
+def test_a_second_sweep_into_a_running_one_s_folder_is_refused(tmp_path: Path) -> None:
+    """Two sweeps into one --out once both ran every case over each other's: the folder
+    is held (flock) while one runs, and let go when it ends."""
+    from hil_tests.sweep import lock_sweep_folder
+
+    first = lock_sweep_folder(tmp_path)
+    try:
+        with pytest.raises(ParameterError, match=f"another lucy-hil sweep \\(pid "
+                                                 f"{os.getpid()}\\) is running into"):
+            lock_sweep_folder(tmp_path)
+    finally:
+        first.close()
+    lock_sweep_folder(tmp_path).close()  # free again
