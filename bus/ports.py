@@ -194,6 +194,11 @@ def open_pty(url: str, keep_slave: bool = False) -> PtyPair:
     return PtyPair(FdPort(master), path, slave if keep_slave else None)
 
 
+#: Most bytes a :class:`TcpServerPort` takes in ahead of its gateway's reads (and reads
+#: at once).
+TCP_HELD_BYTES = 1 << 16
+
+
 class TcpServerPort(_WholeWrites):
     """A listening TCP socket as a :class:`BytePort` for a serial gateway: it serves
     one host connection at a time (``tcp://HOST:PORT``, pyserial ``socket://``).
@@ -265,20 +270,20 @@ class TcpServerPort(_WholeWrites):
         if conn is not None:
             if self._rest:
                 self.flush_rest()
-            try:  # what the gateway has not read yet bounds what is taken in (a flood
-                # waits in the kernel and slows its sender: TCP's flow control)
-                data = conn.recv(65536) if len(self._buf) < 65536 else None
-                if data is None:
+            # what the gateway has not read yet bounds what is taken in (a flood waits in
+            # the kernel and slows its sender: TCP's flow control)
+            if len(self._buf) < TCP_HELD_BYTES:
+                try:
+                    data = conn.recv(TCP_HELD_BYTES)
+                    if data:
+                        self._buf += data
+                        self._heard_ns = time.monotonic_ns()
+                    else:
+                        self._drop()  # the host hung up
+                except (BlockingIOError, InterruptedError):
                     pass
-                elif data:
-                    self._buf += data
-                    self._heard_ns = time.monotonic_ns()
-                else:
-                    self._drop()  # the host hung up
-            except (BlockingIOError, InterruptedError):
-                pass
-            except OSError:  # reset by the host
-                self._drop()
+                except OSError:  # reset by the host
+                    self._drop()
         return len(self._buf)
 
     def read(self, n: int) -> bytes:

@@ -18,7 +18,7 @@ from bus.endpoint import SeqTracker
 from bus.link import open_link
 from bus.load import LoadReport
 from bus.messages import REQUEST_TYPES
-from bus.ports import FdPort, TcpServerPort, open_pty
+from bus.ports import TCP_HELD_BYTES, FdPort, TcpServerPort, open_pty
 from bus.stats import LinkStats
 from hil_tests.conformance.harness import PairedRobot
 from lucy_hil.errors import LinkError
@@ -311,7 +311,7 @@ def test_a_flood_cannot_hold_the_gateway() -> None:
             taken.clear()
             gateway.poll(0, ParallelBus([None] * regmap.N_UNITS))
             assert 0 < sum(taken) <= RobotGateway.POLL_UNITS * SerialGateway.UNIT_BYTES
-            assert len(port._buf) <= 2 * 65536
+            assert len(port._buf) <= 2 * TCP_HELD_BYTES
         assert port.in_waiting > 0  # the flood is still there, for the next polls
     finally:
         sock.close()
@@ -331,7 +331,11 @@ def test_a_receive_times_out_while_bytes_keep_coming() -> None:
         def _write_unit(self, unit: object) -> None:
             pass
 
+        reads = 0
+
         def _read_unit(self, timeout_ns: int) -> bytes:
+            self.reads += 1  # a receive that never returns fails here, not hangs
+            assert self.reads < 1_000_000, "recv kept reading past its deadline"
             return b"\x00" * 4096  # always something, never a frame
 
         @classmethod
