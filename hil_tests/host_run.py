@@ -405,7 +405,7 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
         ident = identify(link)
         angles0 = stand_angles_rad(context.trajectory, context.estimated)
         cfg = startup_config(spec, angles0)
-        _warm_up(spec, context, angles0, link)
+        rewarm = _warm_up(spec, context, angles0, link)
         started = start_up(link, host, cfg, stand_angles_rad=angles0,
                            joint_names=spec_joint_names(spec), period_ns=PERIOD_NS)
         tap = _TapLink(link, started.reply)
@@ -431,6 +431,7 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
                             hold_cpu_latency=hold_cpu_latency)
         if on_start is not None:
             on_start()
+        rewarm()
         report = loop.run(work, duration_ns)
         rows[:] = [(k, telemetry_message(f), tau, a, st) for k, f, tau, a, st in rows]
         return ident, report, link.stats, {"replies": dict(tap.replies),
@@ -448,16 +449,21 @@ def spec_joint_names(spec: BenchSpec) -> tuple[str, ...]:
 
 
 def _warm_up(spec: BenchSpec, context: HostContext, angles0: np.ndarray,
-             link: Link | None = None) -> None:
+             link: Link | None = None) -> Callable[[], None]:
     """Run a second controller of the same factory through its first periods on
-    made-up telemetry (the stand's angles, as from a running robot) and throw it
-    away: every first call (lazy set-up, numba kernels loaded from their cache)
-    happens here, not in the real-time loop (a 3 ms first period made it skip six).
+    made-up telemetry (the stand's angles, as from a running robot) and keep it aside:
+    every first call (lazy set-up, numba kernels loaded from their cache) happens here,
+    not in the real-time loop (a 3 ms first period made it skip six).
     Both of the loop's paths: messages (:meth:`HostPort.step`) and word images
     (``step_image``, which the loop runs over a link), and ``link``'s framing on
     word images (a TELEMETRY reply decoded and a SETPOINTS request encoded by
     throwaway endpoints of the same framing: the link itself is not touched). The
     identify and start-up exchanges warm the link's message paths.
+
+    Returns a function that runs the trial's word-image periods again (:data:`REWARM_PERIODS`
+    of them, about 0.1 ms), called just before the loop: the start-up's exchanges
+    between this warm-up and period 0 wait on the robot, and period 0 ran 3-4x the
+    median of the periods after it on the caches they left.
     """
     trial = make_controller(controller_of(spec), context)
     trial.step(None, 0)
@@ -467,22 +473,34 @@ def _warm_up(spec: BenchSpec, context: HostContext, angles0: np.ndarray,
     trial.pending_config()
     step_image = getattr(trial, "step_image", None)
     if step_image is None or link is None:
-        return
+        return lambda: None
     tm_spec = messages.SPECS[messages.MsgType.TELEMETRY]
     counts = [int(c) & 0xFFFF for c in rad_to_counts(np.asarray(angles0, float))]
     framing = link.endpoint.framing
     robot_end, host_end = Endpoint(framing, "robot"), Endpoint(framing, "host")
-    for k in range(4, 7):
-        msg = messages.Telemetry(0, 0, (0,) * regmap.N_UNITS,
-                                 tuple(messages.JointTelemetry(angle=c, tick=k) for c in counts),
-                                 messages.SensorTelemetry(tick=k))
-        image = np.array(tm_spec.image(msg), np.uint16)
-        _seq, units = robot_end.encode_image(messages.MsgType.TELEMETRY, image)
-        for unit in units:
-            host_end.feed_images(unit, 0)
-        out, _stats = step_image(image, k, 0)
-        host_end.encode_image(messages.MsgType.SETPOINTS, out)
-    trial.pending_config()
+    periods = iter(range(4, 1 << 62))
+
+    def image_periods(n: int) -> None:
+        for _ in range(n):
+            k = next(periods)
+            msg = messages.Telemetry(0, 0, (0,) * regmap.N_UNITS,
+                                     tuple(messages.JointTelemetry(angle=c, tick=k & 0xFFFF)
+                                           for c in counts),
+                                     messages.SensorTelemetry(tick=k & 0xFFFF))
+            image = np.array(tm_spec.image(msg), np.uint16)
+            _seq, units = robot_end.encode_image(messages.MsgType.TELEMETRY, image)
+            for unit in units:
+                host_end.feed_images(unit, 0)
+            out, _stats = step_image(image, k, 0)
+            host_end.encode_image(messages.MsgType.SETPOINTS, out)
+        trial.pending_config()
+
+    image_periods(3)
+    return lambda: image_periods(REWARM_PERIODS)
+
+
+#: The trial controller's word-image periods run again just before the loop (_warm_up).
+REWARM_PERIODS = 3
 
 
 def _recording(scenario: Scenario, spec: BenchSpec, context: HostContext,

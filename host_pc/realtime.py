@@ -63,9 +63,11 @@ def set_timer_slack(slack_ns: int = TIMER_SLACK_NS) -> tuple[str, Callable[[], N
     saying what happened and a function restoring the old value (a no-op elsewhere)."""
     try:
         import ctypes
-        import ctypes.util
 
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        # the process's own symbols (libc's among them): ctypes.util.find_library would run
+        # ldconfig in a child process, and the fork leaves every page of this one
+        # copy-on-write, each to fault at its first write in the loop's first periods
+        libc = ctypes.CDLL(None, use_errno=True)
         old = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
         if old < 0 or libc.prctl(PR_SET_TIMERSLACK, int(slack_ns), 0, 0, 0) != 0:
             raise OSError(ctypes.get_errno(), "prctl(PR_SET_TIMERSLACK) failed")

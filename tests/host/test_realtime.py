@@ -11,8 +11,10 @@ import pytest
 from host_pc.realtime import (
     CPU_DMA_LATENCY_PATH,
     HISTOGRAM_MAX_US,
+    TIMER_SLACK_NS,
     RealTimeLoop,
     hold_cpu_wake_latency,
+    set_timer_slack,
 )
 from lucy_hil.errors import ParameterError
 
@@ -120,3 +122,26 @@ def test_impossible_real_time_requests_are_refused_up_front() -> None:
     with pytest.raises(ParameterError, match="may run on CPUs"):
         check_realtime_request(max(os.sched_getaffinity(0)) + 1, None)
     check_realtime_request(min(os.sched_getaffinity(0)), 50)  # possible: no error
+
+
+def test_the_timer_slack_is_set_without_a_child_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A fork before the loop leaves every page of the host copy-on-write, each to fault
+    at its first write in the loop's first periods (ctypes.util.find_library runs ldconfig
+    in a child): the slack is set through the process's own symbols."""
+    import subprocess
+
+    def no_child(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError("a child process was started to set the timer slack")
+
+    monkeypatch.setattr(subprocess.Popen, "__init__", no_child)
+    monkeypatch.setattr(os, "fork", no_child)
+    slack = Path("/proc/self/timerslack_ns")
+    before = int(slack.read_text()) if slack.exists() else None
+    sentence, restore = set_timer_slack(TIMER_SLACK_NS)
+    assert sentence.startswith(f"timer slack {TIMER_SLACK_NS / 1e3:g} us"), sentence
+    if before is not None:
+        assert int(slack.read_text()) == TIMER_SLACK_NS
+        restore()
+        assert int(slack.read_text()) == before
+    else:
+        restore()
