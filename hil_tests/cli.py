@@ -420,19 +420,26 @@ def _write_run_junit(args: argparse.Namespace, summary: dict[str, Any]) -> None:
 
 def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
     """``run --link URL`` with a robot on the other end: the host in real time."""
-    from hil_tests.host_run import run_host_over_link
+    from hil_tests.host_run import HostRunResult, run_host_over_link
     from hil_tests.scenario import Scenario
     from hil_tests.summary import format_summary
+    from lucy_hil.errors import LinkLostError
 
     assert isinstance(scenario, Scenario)
     print(f"lucy-hil run: host in real time over {scenario.link}; identifying the robot...",
           flush=True)
+    lost: LinkLostError | None = None
     with _compile_notice("run"):
-        result = run_host_over_link(
-            scenario, out, cpu=args.cpu, rt_priority=args.rt_priority,
-            controller=args.controller, hold_cpu_latency=args.hold_cpu_latency,
-            on_start=lambda: print("lucy-hil run: robot identified, configured; real-time "
-                                   "loop started", flush=True))
+        try:
+            result = run_host_over_link(
+                scenario, out, cpu=args.cpu, rt_priority=args.rt_priority,
+                controller=args.controller, hold_cpu_latency=args.hold_cpu_latency,
+                on_start=lambda: print("lucy-hil run: robot identified, configured; "
+                                       "real-time loop started", flush=True))
+        except LinkLostError as exc:  # the run's files are written: the summary says so
+            lost = exc
+            assert isinstance(exc.result, HostRunResult)
+            result = exc.result
     print(format_summary(result.summary))
     rt = result.summary["realtime"]
     lat = rt["latency_us"]
@@ -444,6 +451,9 @@ def _run_over_link(scenario: object, out: str, args: argparse.Namespace) -> int:
         print("not observable from the host (not judged): " + ", ".join(sorted(set(not_judged))))
     print(f"wrote {', '.join(str(f) for f in result.files)}")
     _write_run_junit(args, result.summary)
+    if lost is not None:
+        print(f"lucy-hil run: error: {lost}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     return EXIT_OK if result.passed else EXIT_FAILED
 
 

@@ -71,10 +71,13 @@ from hil_tests.summary import build_summary, evaluate_criteria, write_summary
 from host_pc.cycle import telemetry_from_angles
 from host_pc.link_io import LinkCycle, setpoints_message
 from host_pc.port import HostContext, HostPort, make_controller
-from host_pc.realtime import LoopReport, RealTimeLoop, histogram_dict
+from host_pc.realtime import STOP, LoopReport, RealTimeLoop, histogram_dict
 from host_pc.startup import start_up
 from host_pc.state import rad_to_counts
-from lucy_hil.errors import LinkError, WallTimeoutError
+from lucy_hil.errors import LinkError, LinkLostError, WallTimeoutError
+
+#: The run log's event where the link was lost in the middle of a run (LinkLostError).
+LINK_LOST_EVENT = "link_lost"
 
 #: How long the host waits for the robot's identity, s.
 IDENTIFY_TIMEOUT_S = 0.5
@@ -365,6 +368,9 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     arrays, recorder = _recording(scenario, spec, context, rows)
     for t_ev, text in target.events:
         recorder.event(t_ev, FAULT_EVENT, "host", text=text)
+    lost = session["link_lost"]
+    if lost is not None:
+        recorder.event(lost[0] * PERIOD_NS, LINK_LOST_EVENT, "host", text=lost[1])
     files: list[Path] = []
     sha = ""
     if out_dir is not None:
@@ -376,14 +382,24 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
                             metadata={"scenario": scenario.name, "seed": str(scenario.seed),
                                       "side": "host (real time over a link)", "link": url})
         files.append(log)
+    ran_ns = duration_ns if lost is None else lost[0] * PERIOD_NS  # the loop's course
     summary = _summary(scenario, spec, host, arrays, recorder, rows, report, link_stats, url,
-                       sha, missed, duration_ns, session)
+                       sha, missed, ran_ns, session)
     summary["notes"] = notes
+    if lost is not None:  # the run did not run its course: it cannot pass
+        summary["realtime"]["link_lost"] = {"period": lost[0], "t_s": lost[0] * PERIOD_NS / 1e9,
+                                            "error": lost[1]}
+        summary["passed"] = False
     if out_dir is not None:
         write_summary(Path(out_dir) / "summary.json", summary)
         files.append(Path(out_dir) / "summary.json")
         end_output(out_dir, files)
-    return HostRunResult(summary, arrays, report, ident, files)
+    result = HostRunResult(summary, arrays, report, ident, files)
+    if lost is not None:
+        kept = f"; the {len(rows)} periods before it are kept" if rows else ""
+        raise LinkLostError(f"{lost[1]} (in period {lost[0]}, {lost[0] * PERIOD_NS / 1e9:.3f} s "
+                            f"into the loop){kept}", result)
+    return result
 
 
 def fault_missed_periods(rows: Sequence[Row], skip: set[int]) -> int:
@@ -416,16 +432,23 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
             angles = host.measured_angles_rad()
             return None if angles is None else np.array(angles, float)
 
-        def work(k: int) -> None:
+        lost: list[tuple[int, str]] = []  # (period, why) when the link went away
+
+        def work(k: int) -> object:
             if k in skip:
                 rows.append((k, None, None, observed(), False))
-                return
+                return None
             previous = tap.last_seq
-            stats = cycle(k)  # re-homing configuration included
+            try:
+                stats = cycle(k)  # re-homing configuration included
+            except LinkError as exc:  # the periods before it are kept (LinkLostError)
+                lost.append((k, str(exc)))
+                return STOP
             tap.classify(previous)
             frame = tap.last  # its message is made after the loop
             rows.append((k, frame, stats.tau_nm if stats is not None else None, observed(),
                          tap.on_stand(frame)))
+            return None
 
         loop = RealTimeLoop(PERIOD_NS, cpu=cpu, rt_priority=rt_priority, pause_gc=False,
                             hold_cpu_latency=hold_cpu_latency)
@@ -435,7 +458,8 @@ def _host_session(url: str, spec: BenchSpec, context: HostContext, host: HostPor
         report = loop.run(work, duration_ns)
         rows[:] = [(k, telemetry_message(f), tau, a, st) for k, f, tau, a, st in rows]
         return ident, report, link.stats, {"replies": dict(tap.replies),
-                                           "identify_attempts": link.identify_attempts}
+                                           "identify_attempts": link.identify_attempts,
+                                           "link_lost": lost[0] if lost else None}
 
 
 #: (period, telemetry, torques, joint angles, telemetry measured while the stand held the

@@ -735,6 +735,10 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     """A plain-text report of a summary for the terminal."""
     s = summary
     verdict = "PASSED" if s["passed"] else "FAILED"
+    lost = (s.get("realtime") or {}).get("link_lost")
+    if lost:  # a run over a link that lost it mid-run (hil_tests.host_run.LinkLostError)
+        verdict += (f" (the link was lost {lost['t_s']:.3f} s into the loop, in period "
+                    f"{lost['period']}: the figures are of the periods before)")
     lines = [f"scenario {s['scenario']} ({s['configuration']}), seed {s['seed']}: {verdict}",
              f"sim {_fmt(s['sim_time_s'], '.3f')} s, wall {_fmt(s['wall_time_s'], '.2f')} s, "
              f"real-time factor {_fmt(s['real_time_factor'], '.2f')}; single support "

@@ -50,6 +50,9 @@ HISTOGRAM_MAX_US = 1000
 #: deadline misses and skipped periods; as many runs passed).
 SPIN_NS = 60_000
 
+#: What a loop's work returns to end the loop after its period (:meth:`RealTimeLoop.run`).
+STOP = object()
+
 #: ``prctl(PR_SET_TIMERSLACK, ...)``: how late the kernel may wake a sleeping thread.
 PR_SET_TIMERSLACK = 29
 PR_GET_TIMERSLACK = 30
@@ -217,7 +220,9 @@ class RealTimeLoop:
         self._sleep = sleep_s
 
     def run(self, work: Callable[[int], object], duration_ns: int) -> LoopReport:
-        """Run for ``duration_ns`` of wall time (``duration_ns // period_ns`` periods)."""
+        """Run for ``duration_ns`` of wall time (``duration_ns // period_ns`` periods),
+        or until ``work`` returns :data:`STOP` (the report covers the periods run, that
+        one included)."""
         n = int(duration_ns // self.period_ns)
         if n <= 0:
             raise ParameterError(f"duration_ns {duration_ns} is shorter than one period")
@@ -239,11 +244,13 @@ class RealTimeLoop:
                 now = clock()
                 while now < deadline:
                     now = clock()
-                work(k)
+                stop = work(k) is STOP
                 end = clock()
                 lat[ran] = now - deadline
                 comp[ran] = end - now
                 ran += 1
+                if stop:
+                    break
                 if end > deadline + period:
                     misses += 1
                     k_next = (end - start) // period + 1

@@ -26,6 +26,15 @@ class LinkError(LucyHilError):
     """A link cannot be opened, is lost, or was given a bad URL."""
 
 
+class LinkLostError(LinkError):
+    """The link was lost in the middle of a run; what was measured before is kept:
+    ``result`` (a :class:`hil_tests.host_run.HostRunResult`, its files written)."""
+
+    def __init__(self, message: str, result: object) -> None:
+        super().__init__(message)
+        self.result = result
+
+
 class ScenarioError(LucyHilError):
     """A scenario file is invalid (names the file, the key and what is allowed)."""
 

@@ -22,7 +22,7 @@ from bus import golden
 from bus.cobs_framing import CobsDecoder, CobsFraming
 from bus.link import open_link
 from bus.messages import REPLY_TYPES, IdentRequest, Telemetry
-from hil_tests.host_run import run_host_over_link
+from hil_tests.host_run import LINK_LOST_EVENT, HostRunResult, run_host_over_link
 from hil_tests.pytest_plugin import SCENARIOS
 from hil_tests.recorder import ROW_WIDTH
 from hil_tests.runlog import IN_PROGRESS_NAME, MANIFEST_NAME
@@ -36,7 +36,7 @@ from hil_tests.serve import (
     ServeSession,
 )
 from hil_tests.spec import PERIOD_NS
-from lucy_hil.errors import LinkError, ParameterError
+from lucy_hil.errors import LinkError, LinkLostError, ParameterError
 from tests.hil.test_serve import (
     START_TIMEOUT_S,
     _cli,
@@ -237,11 +237,26 @@ def test_a_serve_killed_while_serving_a_host_leaves_the_held_rows_in_its_log(
         _, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
         url = line.split("host URL:")[1].strip()
         timer = threading.Timer(run_s, lambda: os.kill(serve.pid, signal.SIGKILL))
-        with pytest.raises(LinkError):  # the robot's end went away under the host
-            run_host_over_link(load_scenario(PAPER), None, url=url, on_start=timer.start)
+        with pytest.raises(LinkLostError) as lost:  # the robot's end went away under the host
+            run_host_over_link(load_scenario(PAPER), tmp_path / "host", url=url,
+                               on_start=timer.start)
         timer.join()
     finally:
         _stop(serve, signal.SIGKILL)
+    # the host kept what it measured before the loss: its files, a summary that fails
+    kept = lost.value.result
+    assert isinstance(kept, HostRunResult) and not kept.passed
+    on_disk = json.loads((tmp_path / "host" / "summary.json").read_text())
+    link_lost = on_disk["realtime"]["link_lost"]
+    assert on_disk["passed"] is False and "link lost" in link_lost["error"]
+    assert 0.1 < link_lost["t_s"] < run_s + 0.5
+    assert on_disk["sim_time_s"] == pytest.approx(link_lost["t_s"])
+    assert on_disk["realtime"]["periods_run"] >= 0.1 / (PERIOD_NS * 1e-9)
+    assert not (tmp_path / "host" / IN_PROGRESS_NAME).exists()
+    with open(tmp_path / "host" / "run.mcap", "rb") as f:
+        events = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(
+            topics=["/events"])]
+    assert [e["kind"] for e in events].count(LINK_LOST_EVENT) == 1
     log = out / "run.mcap"
     deadline = time.monotonic() + 60
     while not log.exists() and time.monotonic() < deadline:
@@ -254,6 +269,40 @@ def test_a_serve_killed_while_serving_a_host_leaves_the_held_rows_in_its_log(
         last = max(m.log_time for _, _, m in reader.iter_messages(topics=["/plant"]))
     assert last >= release + int((run_s - 0.25 - 0.05) * 1e9)
     assert (out / IN_PROGRESS_NAME).exists() and not (out / "serve.json").exists()
+
+
+def test_run_that_loses_its_link_keeps_its_files_and_says_so(tmp_path: Path) -> None:
+    """``lucy-hil run --link`` whose robot goes away mid-run: exit 2 with one error line
+    saying what is kept, the summary of the periods before (FAILED, the loss said), its
+    log and JUnit file written, no in-progress mark left."""
+    serve = _cli("serve", str(PAPER), "--link", "serial://pty", "--duration", "60",
+                 "--no-log")
+    try:
+        _, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
+        url = line.split("host URL:")[1].strip()
+        out, junit = tmp_path / "host", tmp_path / "junit.xml"
+        host = _cli("run", str(PAPER), "--link", url, "--out", str(out), "--no-plots",
+                    "--junitxml", str(junit))
+        try:
+            _read_until(host, "real-time loop started", START_TIMEOUT_S)
+            time.sleep(0.2)
+            _stop(serve, signal.SIGKILL)
+            text = host.communicate(timeout=60)[0].decode(errors="replace")
+        finally:
+            if host.poll() is None:
+                _stop(host, signal.SIGKILL)
+    finally:
+        if serve.poll() is None:
+            _stop(serve, signal.SIGKILL)
+    assert host.returncode == 2, text
+    assert "Traceback" not in text
+    (error,) = [ln for ln in text.splitlines() if ln.startswith("lucy-hil run: error:")]
+    assert "link lost" in error and "periods before it are kept" in error, error
+    assert "FAILED (the link was lost" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["passed"] is False and summary["realtime"]["link_lost"]["period"] > 0
+    assert (out / "run.mcap").stat().st_size > 0 and junit.stat().st_size > 0
+    assert not (out / IN_PROGRESS_NAME).exists()
 
 
 # --- two processes over TCP -------------------------------------------------------------------

@@ -11,6 +11,7 @@ import pytest
 from host_pc.realtime import (
     CPU_DMA_LATENCY_PATH,
     HISTOGRAM_MAX_US,
+    STOP,
     TIMER_SLACK_NS,
     RealTimeLoop,
     hold_cpu_wake_latency,
@@ -55,6 +56,25 @@ def test_deadline_misses_and_skipped_periods_are_counted() -> None:
     assert report.latency_ns.max() < 1_000
     assert int(report.histogram.sum()) == report.periods_run
     assert len(report.histogram) == HISTOGRAM_MAX_US + 1
+
+
+def test_work_returning_stop_ends_the_loop_after_its_period() -> None:
+    """A host whose link went away ends its loop there; the report covers what ran."""
+    fake = FakeClock()
+    seen: list[int] = []
+
+    def work(k: int) -> object:
+        seen.append(k)
+        fake.now += 1_200_000 if k == 3 else 100_000  # a miss before the stop
+        return STOP if k == 8 else None
+
+    loop = RealTimeLoop(period_ns=500_000, spin_ns=100_000, pause_gc=False,
+                        clock_ns=fake.clock, sleep_s=fake.sleep)
+    report = loop.run(work, 20 * 500_000)
+    assert seen == [0, 1, 2, 3, 6, 7, 8]
+    assert report.periods_run == 7 == len(report.compute_ns) == len(report.latency_ns)
+    assert report.deadline_misses == 1 and report.periods_skipped == 2
+    assert int(report.histogram.sum()) == 7
 
 
 def test_short_real_run_reports_its_setup() -> None:
