@@ -364,11 +364,14 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
     finally:
         if gc_was_enabled:
             gc.enable()
+    lost = session["link_lost"]
+    if lost is not None and not any(row[1] is not None for row in rows):
+        raise LinkError(f"{lost[1]} (in period {lost[0]}, before any telemetry: nothing to "
+                        "keep)")
     missed = fault_missed_periods(rows, skip)
     arrays, recorder = _recording(scenario, spec, context, rows)
     for t_ev, text in target.events:
         recorder.event(t_ev, FAULT_EVENT, "host", text=text)
-    lost = session["link_lost"]
     if lost is not None:
         recorder.event(lost[0] * PERIOD_NS, LINK_LOST_EVENT, "host", text=lost[1])
     files: list[Path] = []
@@ -396,9 +399,9 @@ def run_host_over_link(scenario: Scenario, out_dir: str | Path | None = None, *,
         end_output(out_dir, files)
     result = HostRunResult(summary, arrays, report, ident, files)
     if lost is not None:
-        kept = f"; the {len(rows)} periods before it are kept" if rows else ""
+        kept = "the period" if len(rows) == 1 else f"the {len(rows)} periods"
         raise LinkLostError(f"{lost[1]} (in period {lost[0]}, {lost[0] * PERIOD_NS / 1e9:.3f} s "
-                            f"into the loop){kept}", result)
+                            f"into the loop); kept: {kept} before it", result)
     return result
 
 

@@ -297,12 +297,50 @@ def test_run_that_loses_its_link_keeps_its_files_and_says_so(tmp_path: Path) -> 
     assert host.returncode == 2, text
     assert "Traceback" not in text
     (error,) = [ln for ln in text.splitlines() if ln.startswith("lucy-hil run: error:")]
-    assert "link lost" in error and "periods before it are kept" in error, error
+    assert "link lost" in error and "kept: the " in error and "periods before it" in error, error
     assert "FAILED (the link was lost" in text
     summary = json.loads((out / "summary.json").read_text())
     assert summary["passed"] is False and summary["realtime"]["link_lost"]["period"] > 0
     assert (out / "run.mcap").stat().st_size > 0 and junit.stat().st_size > 0
     assert not (out / IN_PROGRESS_NAME).exists()
+
+
+def test_a_link_lost_in_period_0_keeps_nothing_and_in_period_1_keeps_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The host's link failing in its loop's period 0 (no telemetry yet) is a plain
+    LinkError, nothing written; in period 1 the one period before it is kept."""
+    from host_pc import link_io
+
+    serve = _cli("serve", str(PAPER), "--link", "serial://pty", "--duration", "60",
+                 "--no-log")
+    real = link_io.LinkCycle.__call__
+    try:
+        _, line = _read_until(serve, "host URL:", START_TIMEOUT_S)
+        url = line.split("host URL:")[1].strip()
+        for at in (0, 1):
+            def lose(self: link_io.LinkCycle, k: int, at: int = at) -> object:
+                if k >= at:
+                    raise LinkError("the cable came out")
+                return real(self, k)
+
+            monkeypatch.setattr(link_io.LinkCycle, "__call__", lose)
+            time.sleep(0.5)  # serve puts the robot back on its stand
+            out = tmp_path / f"at{at}"
+            with pytest.raises(LinkError) as raised:
+                run_host_over_link(load_scenario(PAPER), out, url=url)
+            if at == 0:
+                assert not isinstance(raised.value, LinkLostError)
+                assert "nothing to keep" in str(raised.value)
+                assert not (out / "summary.json").exists()
+            else:
+                assert isinstance(raised.value, LinkLostError)
+                assert "kept: the period before it" in str(raised.value)
+                summary = json.loads((out / "summary.json").read_text())
+                assert summary["realtime"]["link_lost"]["period"] == 1
+                assert summary["realtime"]["periods_run"] == 2  # the period lost included
+                assert summary["passed"] is False
+    finally:
+        _stop(serve, signal.SIGKILL)
 
 
 # --- two processes over TCP -------------------------------------------------------------------
