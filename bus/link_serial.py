@@ -35,8 +35,11 @@ the other wrote before, :class:`bus.medium.SettledPort`).
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import os
 import select
+import termios
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -296,11 +299,28 @@ class SerialLink(Link):
                             f"returned no data (disconnected){self.LOST_HINT}")
         return None
 
+    def _waiting(self, fd: int) -> bool:
+        """Whether the descriptor's line discipline holds bytes (``FIONREAD``): a look
+        that never waits. A read (or ``select``) of a tty whose line discipline is empty
+        first waits for the kernel worker that moves in what the other side wrote; on the
+        busy 2-core VM a host period's read waited 1.7-2.6 ms there for that worker to
+        get a CPU (``perf trace --duration``), the period's deadline with it. What the
+        worker has not moved yet is read at the next look."""
+        try:
+            buf = fcntl.ioctl(fd, termios.FIONREAD, _INT_BYTES)
+        except OSError as exc:
+            if exc.errno == errno.EIO:  # the other side of a pty closed
+                raise LinkError(f"{self.url}: link lost: {exc}{self.LOST_HINT}") from None
+            return True  # no count here (not a tty): the read says
+        return buf != _INT_BYTES
+
     def _read_unit(self, timeout_ns: int) -> bytes | None:
         raw = self._raw_fd
         if raw is not None:
+            if timeout_ns <= 0:  # the loop's look: never a wait
+                return self._read_raw(raw) if self._waiting(raw) else None
             data = self._read_raw(raw)
-            if data is not None or timeout_ns <= 0:
+            if data is not None:
                 return data
             ready, _, _ = select.select([raw], [], [], timeout_ns / 1e9)
             return self._read_raw(raw, True) if ready else None
@@ -331,6 +351,9 @@ class SerialLink(Link):
     def _close(self) -> None:
         self.port.close()
 
+
+#: ``FIONREAD``'s argument and its answer when nothing waits (an int of zero bytes).
+_INT_BYTES = b"\0\0\0\0"
 
 #: pyserial URL schemes whose target is HOST:PORT.
 _HOST_PORT_URLS = ("socket://", "rfc2217://")

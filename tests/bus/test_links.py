@@ -203,6 +203,38 @@ def test_a_serial_device_whose_other_end_closes_is_a_lost_link() -> None:
             link.send(setpoints([(1, 0, 2000, 0)] * 6))
 
 
+def test_the_loop_s_look_at_a_serial_device_reads_only_what_waits(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The host's look each period (no timeout) asks the line discipline what it holds
+    (FIONREAD) and reads only then: a read of an empty tty first waits for the kernel's
+    worker moving in what the other side wrote (ms on a busy machine). Bytes waiting are
+    read; the other end closing is still "link lost"."""
+    import bus.link_serial as link_serial
+
+    path, master = _pty_pair()
+    with open_link(f"serial://{path}?baud=6000000") as link:
+        assert isinstance(link, SerialLink) and link._raw_fd is not None
+        raw, real_read, reads = link._raw_fd, os.read, []
+
+        def counted(fd: int, n: int) -> bytes:
+            if fd == raw:
+                reads.append(n)
+            return real_read(fd, n)
+
+        monkeypatch.setattr(link_serial.os, "read", counted)
+        for _ in range(5):
+            assert link.recv_all_images() == []
+        assert reads == []  # nothing waited: never a read
+        master.write(b"\x03\x01\x02\x00")  # a frame too short: read, then refused
+        deadline = time.monotonic() + 2.0
+        while not reads and time.monotonic() < deadline:
+            assert link.recv_all_images() == []
+        assert reads and link.stats.decode_errors == 1
+        master.close()
+        with pytest.raises(LinkError, match="link lost"):
+            link.recv_all_images()
+
+
 def _can_link(channel: str, fd: bool) -> tuple[CanLink, can.BusABC, CanGateway]:
     rate = 1000 if fd else 100
     with warnings.catch_warnings():
