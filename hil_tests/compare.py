@@ -26,13 +26,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import stat
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hil_tests.files import read_regular_file
 from hil_tests.runlog import IN_PROGRESS_NAME
 from hil_tests.summary import SCHEMA_VERSION, SUMMARY_SCHEMA
 from hil_tests.sweep import (
@@ -145,36 +145,6 @@ def _refuse(path: Path, what: str, problems: Sequence[str]) -> None:
                              + (f" (and {more} more)" if more > 0 else ""))
 
 
-def _file_kind(mode: int) -> str:
-    for is_kind, kind in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"),
-                          (stat.S_ISCHR, "a character device"),
-                          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
-        if is_kind(mode):
-            return kind
-    return "a special file"
-
-
-def read_bytes(path: Path) -> bytes:
-    """A regular file's bytes; one ParameterError line otherwise (missing, unreadable,
-    a folder, a FIFO, a device: stat first, so that a FIFO is never opened and no read
-    blocks)."""
-    try:
-        mode = path.stat().st_mode
-    except OSError as exc:
-        raise ParameterError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if not stat.S_ISREG(mode):
-        raise ParameterError(f"{path}: {_file_kind(mode)}, not a regular file")
-    try:  # O_NONBLOCK: a FIFO put in its place since the stat does not block the open
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-        with open(fd, "rb") as f:
-            mode = os.fstat(f.fileno()).st_mode
-            if not stat.S_ISREG(mode):
-                raise ParameterError(f"{path}: {_file_kind(mode)}, not a regular file")
-            return f.read()
-    except OSError as exc:
-        raise ParameterError(f"{path}: cannot read: {exc.strerror or exc}") from None
-
-
 def _depth_problem(x: Any) -> str | None:
     """Why the JSON value ``x`` is too deep, or holds an integer no float can hold (the
     figures are floats), or None; iterative, so that it cannot overflow the stack."""
@@ -192,10 +162,11 @@ def _depth_problem(x: Any) -> str | None:
 
 
 def read_json(path: Path, what: str) -> dict[str, Any]:
-    """The JSON object in the regular file ``path`` (:func:`read_bytes`); one
-    ParameterError line naming ``path`` otherwise, ``what`` saying what was expected
+    """The JSON object in the regular file ``path``
+    (:func:`hil_tests.files.read_regular_file`); one ParameterError line naming ``path``
+    otherwise, ``what`` saying what was expected
     ("run summary")."""
-    data = read_bytes(path)
+    data = read_regular_file(path)
     try:
         x = json.loads(data)
     except RecursionError:
@@ -415,7 +386,7 @@ def results_sha256(folder: Path) -> str:
     path = folder / RESULTS_CSV
     if not os.path.lexists(path):
         return ""
-    data = read_bytes(path)
+    data = read_regular_file(path)
     if not data.strip():
         raise ParameterError(f"{path}: empty; a sweep's results.csv has a header and a row "
                              f"per case")

@@ -65,6 +65,7 @@ from typing import IO, Any, Protocol
 
 import numpy as np
 
+from hil_tests.files import read_regular_file
 from hil_tests.scenario import Scenario, find_scenario, parse_scenario, read_scenario_file
 from hil_tests.verdicts import criterion_results, exact_text
 from host_pc.port import factory_file
@@ -809,10 +810,11 @@ def write_case(out: Path, plan: SweepPlan, case: Case, outcome: CaseOutcome) -> 
 
 def read_case(folder: Path) -> CaseRecord | None:
     """A finished case folder's record (None when unfinished or unreadable)."""
-    try:
-        meta = json.loads((folder / CASE_JSON).read_text())
-        summary = None if meta["error"] else json.loads((folder / SUMMARY_JSON).read_text())
-    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+    try:  # regular files only: a FIFO in a case's place never blocks a resume
+        meta = json.loads(read_regular_file(folder / CASE_JSON))
+        summary = (None if meta["error"]
+                   else json.loads(read_regular_file(folder / SUMMARY_JSON)))
+    except (ParameterError, ValueError, KeyError, TypeError, RecursionError):
         return None
     shapes = ((meta.get("id"), str), (meta.get("values"), dict), (meta.get("seed"), int),
               (meta.get("hash"), str), (meta.get("command"), str))
@@ -1105,14 +1107,21 @@ def write_results(result: SweepResult) -> list[Path]:
 def load_sweep(folder: str | Path) -> tuple[dict[str, Any], list[CaseRecord]]:
     """A sweep's output folder read back: sweep.json and its finished cases, in order."""
     folder = Path(folder)
+    if not os.path.lexists(folder / SWEEP_JSON):
+        raise ParameterError(f"{folder}: no {SWEEP_JSON}; not a sweep's output folder")
+    data = read_regular_file(folder / SWEEP_JSON)  # a FIFO there never blocks
     try:
-        meta = json.loads((folder / SWEEP_JSON).read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"{folder}: no {SWEEP_JSON}; not a sweep's output folder") from None
-    except ValueError as exc:
+        meta = json.loads(data)
+    except (ValueError, RecursionError) as exc:
         raise ParameterError(f"{folder / SWEEP_JSON}: not valid JSON: {exc}") from None
+    cases = meta.get("cases", []) if isinstance(meta, dict) else None
+    if not (isinstance(cases, list) and all(
+            isinstance(c, dict) and isinstance(c.get("id"), str)
+            and isinstance(c.get("hash"), str) for c in cases)):
+        raise ParameterError(f"{folder / SWEEP_JSON}: not a sweep's {SWEEP_JSON} (its cases "
+                             "are not a list of id and hash)")
     records = []
-    for c in meta.get("cases", []):
+    for c in cases:
         rec = read_case(folder / CASES_DIR / c["id"])
         if rec is not None and rec.hash == c["hash"]:
             records.append(rec)

@@ -290,6 +290,47 @@ def test_a_case_whose_summary_is_not_a_case_s_runs_again(tmp_path: Path,
     assert read_case(_finished(tmp_path / "b", "0000", {"k": 1}, 1, summary)) is None
 
 
+@pytest.mark.parametrize("name", ["case.json", "summary.json"])
+def test_a_fifo_in_a_case_s_place_runs_the_case_again_without_blocking(
+        tmp_path: Path, name: str) -> None:
+    """A FIFO where a case's file was is never opened for reading (that blocks until
+    someone writes it, and a resume waited forever): the case is not finished."""
+    import os
+    import threading
+
+    from hil_tests.sweep import read_case
+
+    d = _finished(tmp_path, "0000", {"k": 1}, 1)
+    (d / name).unlink()
+    os.mkfifo(d / name)
+    got: list[object] = []
+    reader = threading.Thread(target=lambda: got.append(read_case(d)), daemon=True)
+    reader.start()
+    reader.join(timeout=10)
+    assert not reader.is_alive(), "read_case blocked on a FIFO"
+    assert got == [None]
+
+
+@pytest.mark.parametrize(("content", "says"), [
+    (None, "a FIFO, not a regular file"),
+    ("[1, 2]", "not a sweep's sweep.json"),
+    ('{"cases": [{"id": 7}]}', "not a sweep's sweep.json"),
+    ("{", "not valid JSON"),
+])
+def test_a_sweep_json_that_is_not_one_is_one_line(tmp_path: Path, content: str | None,
+                                                  says: str) -> None:
+    import os
+
+    from hil_tests.sweep import load_sweep
+
+    if content is None:
+        os.mkfifo(tmp_path / "sweep.json")  # never opened for reading: no block
+    else:
+        (tmp_path / "sweep.json").write_text(content)
+    with pytest.raises(ParameterError, match=says):
+        load_sweep(tmp_path)
+
+
 @pytest.mark.parametrize(("address", "says"), [
     ("tcp://127.0.0.1:abc", "write tcp://HOST:PORT, PORT 1..65535"),
     ("tcp://127.0.0.1:99999", "write tcp://HOST:PORT, PORT 1..65535"),
