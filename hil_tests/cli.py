@@ -727,8 +727,10 @@ def _sweep_run(args: argparse.Namespace) -> int:
     from hil_tests.runlog import check_output_dir
     from hil_tests.sweep import (
         CASES_DIR,
+        MAX_WORKERS_PER_CORE,
         CaseRecord,
         check_sweep_folder,
+        default_workers,
         finished_cases,
         lock_sweep_folder,
         plan_sweep,
@@ -737,6 +739,11 @@ def _sweep_run(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise LucyHilError(f"--workers {args.workers}: must be 1 or more")
+    most = MAX_WORKERS_PER_CORE * default_workers()
+    if args.workers is not None and args.workers > most:
+        raise LucyHilError(f"--workers {args.workers}: at most {most} here "
+                           f"({MAX_WORKERS_PER_CORE} per core; each worker is a process "
+                           "holding the whole simulation)")
     if args.dask is not None and not args.dask.strip():
         raise LucyHilError("--dask must name a scheduler (tcp://HOST:PORT) or local, got an "
                            "empty string")

@@ -221,7 +221,8 @@ def apply_setting(data: Mapping[str, Any], text: str, flag: str = "--set") -> di
 
 
 # --- specs ----------------------------------------------------------------------------------
-_NUMBER = r"[+-]?(?:\d[\d_]*(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
+#: A number as TOML and Python write it: an underscore only between two digits ("1_000").
+_NUMBER = r"[+-]?(?:\d(?:_?\d)*(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
 _RANGE_RE = re.compile(rf"^({_NUMBER}):({_NUMBER})(?::(\d+))?$")
 
 
@@ -644,6 +645,11 @@ def _worker_start(client_pid: int) -> None:
 
 #: How often a pool worker looks whether its client still lives, s.
 CLIENT_CHECK_S = 1.0
+
+
+#: ``--workers`` beyond this many per core is refused (each is a process holding the
+#: simulation: 100 000 of them were accepted and would have been started).
+MAX_WORKERS_PER_CORE = 4
 
 
 def default_workers() -> int:

@@ -82,6 +82,12 @@ def test_specs_ranges_grids_lists_and_integers() -> None:
                       ("x=1,,2", "empty value")]:
         with pytest.raises(ParameterError, match=what):
             parse_vary(bad, base)
+    # an underscore only between digits, as TOML and Python write numbers: "1_" is no range
+    assert parse_vary("seed=1_0:2_0:2", base).levels == (10, 20)
+    for bad in ("seed=1_:5:5", "seed=1__0:20", "seed=_1:5"):
+        assert parse_vary(bad, base).levels == (bad.split("=", 1)[1],)  # a string: refused
+    with pytest.raises(ScenarioError, match="must be an integer"):
+        plan_sweep(PAPER, ["seed=1_:5:5"], duration_s=0.01)
 
 
 def test_grid_is_the_product_first_vary_slowest() -> None:
