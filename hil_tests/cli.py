@@ -747,9 +747,20 @@ def _sweep_run(args: argparse.Namespace) -> int:
     if args.dask is not None and not args.dask.strip():
         raise LucyHilError("--dask must name a scheduler (tcp://HOST:PORT) or local, got an "
                            "empty string")
-    plan = plan_sweep(args.scenario, args.vary, samples=args.samples, sampler=args.sampler,
-                      seed=args.seed, duration_s=args.duration, link=args.link,
-                      plots=args.plots, logs=args.logs)
+    # checking each case takes a planner's run where pm_bar = "auto": said after 2 s
+    checking = tqdm(total=None, unit="case", desc="checking the cases", delay=2.0,
+                    leave=False, file=sys.stderr, mininterval=0.5)
+
+    def checked(done: int, total: int) -> None:
+        checking.total = total
+        checking.update(done - checking.n)
+
+    try:
+        plan = plan_sweep(args.scenario, args.vary, samples=args.samples,
+                          sampler=args.sampler, seed=args.seed, duration_s=args.duration,
+                          link=args.link, plots=args.plots, logs=args.logs, progress=checked)
+    finally:
+        checking.close()
     out = args.out if args.out is not None else f"out/sweep-{plan.name}"
     check_output_dir(out)  # before anything runs: writable, no file in the way
     lock = lock_sweep_folder(out)  # noqa: F841 - held until this function returns

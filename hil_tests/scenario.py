@@ -20,6 +20,7 @@ the objects they build are validated by those classes at load time too.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import stat
@@ -611,18 +612,35 @@ def _choose_pm(s: Scenario) -> Scenario:
     """``pm_bar = "auto"``: the planner's lowest pm per joint for this gait, on the
     host's model (``GaitPlanner.resolve_pm``); a gait no pm holds is refused here,
     naming the key that helps."""
-    planner = GaitPlanner(s.estimated_params())
     try:
-        if s.configuration == "ground":
-            plan: Any = GroundPlanner(s.estimated_params(), planner).plan(
-                s.gait, s.steps or GROUND_STEPS, s.plan_request())
-        elif s.configuration == "single_support":
-            plan = planner.single_support(s.gait, s.plan_request())
-        else:
-            plan = planner.suspended(s.gait, s.cycles or 2, s.plan_request())
+        pm_pa = planned_pm(s.configuration, s.estimated_params(), s.gait, s.plan_request(),
+                           s.cycles, s.steps)
     except GaitInfeasibleError as exc:
         raise s.gait_error(exc) from None
-    return replace(s, pm_pa=plan.pm.pm_pa)
+    return replace(s, pm_pa=pm_pa)
+
+
+#: How many ``pm_bar = "auto"`` plans :func:`planned_pm` keeps (a sweep's distinct ones).
+PM_PLANS_KEPT = 256
+
+
+@functools.lru_cache(maxsize=PM_PLANS_KEPT)
+def planned_pm(configuration: str, params: PlantParams, gait: Any, request: Any,
+               cycles: int | None, steps: int | None) -> tuple[float, ...]:
+    """The planner's pm per joint (Pa) for this gait on the host's model ``params``: all it
+    depends on is in the arguments (frozen, hashable), so the same plan is made once per
+    process. A sweep's cases that differ only in what the plan does not see (the seed,
+    faults, the true plant) are planned once; about 1.4 s each on the development VM
+    (``paper_auto_pm``), in the client that validates them and in each worker.
+    GaitInfeasibleError when no pm holds the gait (not kept: it is made again)."""
+    planner = GaitPlanner(params)
+    if configuration == "ground":
+        plan: Any = GroundPlanner(params, planner).plan(gait, steps or GROUND_STEPS, request)
+    elif configuration == "single_support":
+        plan = planner.single_support(gait, request)
+    else:
+        plan = planner.suspended(gait, cycles or 2, request)
+    return tuple(plan.pm.pm_pa)
 
 
 def _check_builds(s: Scenario, problems: Problems) -> None:

@@ -463,8 +463,11 @@ def canonical_json(x: Any) -> str:
 def plan_sweep(scenario_path: str | Path, vary: Sequence[str] = (), *,
                samples: int | None = None, sampler: str = "lhs", seed: int | None = None,
                duration_s: float | None = None, link: str | None = None,
-               plots: bool = False, logs: bool = False) -> SweepPlan:
-    """Plan and validate a sweep; every problem raises a LucyHilError (exit 2)."""
+               plots: bool = False, logs: bool = False,
+               progress: Callable[[int, int], None] | None = None) -> SweepPlan:
+    """Plan and validate a sweep; every problem raises a LucyHilError (exit 2).
+    ``progress(done, total)`` after each case is checked (a case with ``pm_bar = "auto"``
+    runs the gait planner: about a second each that differs in what the plan sees)."""
     source = str(find_scenario(scenario_path))  # a path, or a shipped scenario's name
     base = read_scenario_file(source)
     scenario = parse_scenario(base, source, duration_s=duration_s, link=link)
@@ -519,6 +522,8 @@ def plan_sweep(scenario_path: str | Path, vary: Sequence[str] = (), *,
         except ScenarioError as exc:
             label = ", ".join(f"{k}={toml_text(x)}" for k, x in values.items())
             problems.setdefault(str(exc), []).append(f"case {case_id} ({label})")
+            if progress is not None:
+                progress(i + 1, len(rows))
             continue
         host = data.get("host")
         controller = controller_source(host.get("controller") if isinstance(host, dict)
@@ -529,6 +534,8 @@ def plan_sweep(scenario_path: str | Path, vary: Sequence[str] = (), *,
             **({"controller_source": controller} if controller else {})}).encode()).hexdigest()
         task = CaseTask(case_id, digest, data, source, duration_s, link, plots, logs)
         cases.append(Case(i, values, int(case_seed_v), task))
+        if progress is not None:
+            progress(i + 1, len(rows))
     if problems:
         lines = [f"{len(rows) - len(cases)} of {len(rows)} cases are invalid:"]
         for msg, where in list(problems.items())[:MAX_PROBLEMS_SHOWN]:

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil_tests.scenario import SCENARIO_DIR, read_scenario_file
+from hil_tests.scenario import SCENARIO_DIR, load_scenario, read_scenario_file
 from hil_tests.sweep import (
     ENGINES,
     case_seed,
@@ -389,3 +389,26 @@ def test_a_second_sweep_into_a_running_one_s_folder_is_refused(tmp_path: Path) -
     finally:
         first.close()
     lock_sweep_folder(tmp_path).close()  # free again
+
+
+def test_auto_pm_is_planned_once_for_cases_the_plan_does_not_tell_apart() -> None:
+    """pm_bar = "auto": cases that differ only in what the gait planner does not see (the
+    seed) share one plan; another host model (a model error) is planned anew; a kept plan
+    is the planner's own answer."""
+    from hil_tests.scenario import planned_pm
+
+    planned_pm.cache_clear()
+    done: list[tuple[int, int]] = []
+    plan = plan_sweep(SCENARIO_DIR / "paper_auto_pm.toml", ["seed=1:4:4"], duration_s=0.01,
+                      progress=lambda i, n: done.append((i, n)))
+    assert done == [(1, 4), (2, 4), (3, 4), (4, 4)]  # each case checked, said as it goes
+    assert len(plan.cases) == 4 and planned_pm.cache_info().misses == 1
+    other_models = ["model_errors.mass=0.11,0.13"]
+    plan_sweep(SCENARIO_DIR / "paper_auto_pm.toml", other_models, duration_s=0.01)
+    assert planned_pm.cache_info().misses == 3  # two other host models: planned anew
+    plan_sweep(SCENARIO_DIR / "paper_auto_pm.toml", other_models, duration_s=0.01)
+    assert planned_pm.cache_info().misses == 3  # and kept
+    s = load_scenario(SCENARIO_DIR / "paper_auto_pm.toml")
+    args = (s.configuration, s.estimated_params(), s.gait, s.plan_request(), s.cycles,
+            s.steps)
+    assert planned_pm(*args) == planned_pm.__wrapped__(*args) == s.pm_pa
