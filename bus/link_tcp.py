@@ -27,12 +27,19 @@ from lucy_hil.errors import LinkError
 #: Default listen address of the robot end: loopback only.
 DEFAULT_BIND = "127.0.0.1"
 _LOOPBACK = ("127.0.0.1", "localhost", "::1")
+#: The loopback address a host on this machine reaches a wildcard listener on.
+_WILDCARD_REACH = {"0.0.0.0": "127.0.0.1", "::": "::1"}
 
 
 def _host_port(u: LinkUrl, listening: bool) -> tuple[str, int]:
+    """``(HOST, PORT)`` of ``tcp://HOST:PORT``; an IPv6 HOST is written in brackets
+    (``tcp://[::1]:5555``) and returned with them."""
     host, sep, port_text = u.target.rpartition(":")
     if not sep or "/" in u.target:
         raise LinkError(f"{u.url!r}: the TCP form is tcp://HOST:PORT (serve: tcp://:PORT)")
+    if ":" in host and not (host.startswith("[") and host.endswith("]")):
+        raise LinkError(f"{u.url!r}: write an IPv6 address in brackets: "
+                        f"tcp://[{host}]:{port_text}")
     try:
         port = int(port_text)
         if not (0 if listening else 1) <= port <= 65535:
@@ -101,8 +108,11 @@ def _robot(u: LinkUrl, clock: Clock, options: dict[str, Any]) -> RobotEnd:
              else f"--bind {bind}" if address in _LOOPBACK
              else f"--bind {bind}: reachable from other machines")
     medium = Medium(clock, "tcp", "serial frames")
-    return RobotEnd("tcp", f"TCP {host}:{number} ({scope})",
-                    f"tcp://{'127.0.0.1' if host == '0.0.0.0' else host}:{number}",
+    # what a host on this machine connects to: loopback for a wildcard, IPv6 in brackets
+    reach = _WILDCARD_REACH.get(host, host)
+    shown = f"[{reach}]" if ":" in reach else reach
+    return RobotEnd("tcp", f"TCP {f'[{host}]' if ':' in host else host}:{number} ({scope})",
+                    f"tcp://{shown}:{number}",
                     SerialGateway(MediumBytePort(port, medium)), medium, _close=port.close)
 
 

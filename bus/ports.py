@@ -215,7 +215,9 @@ class TcpServerPort(_WholeWrites):
     the listener's (a new host)."""
 
     def __init__(self, bind: str, port: int) -> None:
-        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        # an IPv6 address (``::1``, ``::``) listens on IPv6; a name or IPv4 address on IPv4
+        family = socket.AF_INET6 if ":" in bind else socket.AF_INET
+        self.listener = socket.socket(family, socket.SOCK_STREAM)
         try:
             self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self.listener.bind((bind, port))

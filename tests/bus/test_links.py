@@ -296,3 +296,42 @@ def test_the_leak_check_catches_links_and_threads() -> None:
         t.start()
     stop.set()
     t.join()
+
+
+def _ipv6_loopback() -> bool:
+    import socket
+
+    try:
+        with socket.socket(socket.AF_INET6) as s:
+            s.bind(("::1", 0))
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _ipv6_loopback(), reason="no IPv6 loopback (::1) on this machine")
+def test_the_tcp_endpoint_listens_on_ipv6_and_a_host_reaches_it() -> None:
+    """``serve --link tcp://:0 --bind ::1``: the endpoint listens on IPv6, says so in
+    brackets, and a host opening the URL it prints is served."""
+    from bus.scheme import open_robot_end
+
+    end = open_robot_end("tcp://:0", time.monotonic_ns, bind="::1")
+    try:
+        assert end.host_url.startswith("tcp://[::1]:"), end.host_url
+        assert "TCP [::1]:" in end.description
+        robot = FakeRobot()
+
+        def serve() -> None:
+            end.poll(time.monotonic_ns(), robot.bus)
+            robot.isr_all()
+
+        with open_link(end.host_url) as link:
+            link.attach_driver(serve)
+            assert link.identify().units[6].kind == 2
+    finally:
+        end.close()
+
+
+def test_an_ipv6_host_without_brackets_is_one_line() -> None:
+    with pytest.raises(LinkError, match=r"in brackets: tcp://\[::1\]:5555"):
+        open_link("tcp://::1:5555")
