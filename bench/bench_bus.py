@@ -4,6 +4,7 @@ Measures, with ``time.perf_counter``:
 
 * encode + decode rates of the core frame (SETPOINTS, TELEMETRY), of the
   serial (COBS) framing and of the CAN FD layout;
+* serve's look at its port when nothing arrived: a pty, and the TCP endpoint;
 * one whole emulated period on ``emu://``: the host encodes SETPOINTS, four
   FX2 microframes move it, the FX2 gateway checks it, writes six setpoint
   blocks and reads seven telemetry blocks over the parallel bus (fake DPRAMs),
@@ -97,6 +98,43 @@ def codec_rates(seconds: float) -> list[tuple[str, float]]:
     ]
 
 
+def idle_polls(seconds: float) -> list[tuple[str, float]]:
+    """Calls per second of serve's look at its robot port when nothing arrived (its
+    gateway looks every 125 us and at every arrival: ~10 000 looks a second): the
+    master of a pty (``FdPort``, ``FIONREAD``), and the TCP endpoint with a quiet host
+    connected, looking for a newcomer at every poll (``TCP_ACCEPT_EVERY_NS`` 0, as
+    before 2026-12-25) and as shipped."""
+    import os
+    import socket
+
+    from bus.ports import FdPort, TcpServerPort
+
+    master, slave = os.openpty()
+    pty = FdPort(master)
+    server = TcpServerPort("127.0.0.1", 0)
+    host = socket.create_connection(server.address, timeout=2.0)
+    shipped = params.TCP_ACCEPT_EVERY_NS
+    try:
+        t_end = time.monotonic() + 2.0
+        while server.conn is None and time.monotonic() < t_end:
+            server.in_waiting  # noqa: B018 - takes the host in
+        if server.conn is None:
+            raise RuntimeError("the TCP endpoint took no host in within 2 s")
+        out = [("idle look, pty (FdPort)", rate(lambda: pty.in_waiting, seconds))]
+        params.TCP_ACCEPT_EVERY_NS = 0
+        out.append(("idle look, TCP, accept every poll",
+                    rate(lambda: server.in_waiting, seconds)))
+        params.TCP_ACCEPT_EVERY_NS = shipped
+        out.append(("idle look, TCP (TcpServerPort)", rate(lambda: server.in_waiting, seconds)))
+        return out
+    finally:
+        params.TCP_ACCEPT_EVERY_NS = shipped
+        host.close()
+        server.close()
+        pty.close()
+        os.close(slave)
+
+
 def emu_period(seconds: float, block_ports: bool) -> tuple[float, float, float]:
     """Wall us per emulated period: total, host side alone, robot side alone."""
     link = EmuLink()
@@ -139,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"crcmod C extension: {USING_C_EXTENSION}")
     for name, per_s in codec_rates(args.seconds / 4):
         print(f"{name:<36} {per_s:>10,.0f} frames/s  {1e6 / per_s:6.1f} us")
+    for name, per_s in idle_polls(args.seconds / 4):
+        print(f"{name:<36} {per_s:>10,.0f} looks/s   {1e6 / per_s:6.1f} us")
     word_total, _, _ = emu_period(args.seconds, block_ports=False)
     total, host, robot = emu_period(args.seconds, block_ports=True)
     print(f"emu period, word-by-word DPRAM ports   {word_total:6.1f} us")

@@ -39,6 +39,7 @@ import errno
 import fcntl
 import os
 import select
+import socket
 import termios
 import time
 from collections.abc import Callable
@@ -180,6 +181,20 @@ class SerialLink(Link):
         self._raw_fd = self._fd if (type(port).__module__ == "serial.serialposix"
                                     and self._fd is not None
                                     and not os.get_blocking(self._fd)) else None
+        #: The raw descriptor is a TCP socket's (pyserial's ``socket://``, the host end
+        #: of ``tcp://``): a read that finds nothing says so at once (no line
+        #: discipline to wait on) and end-of-file is the robot gone.
+        self._raw_socket = False
+        sock = _tcp_socket_of(port)
+        if sock is not None:
+            # pyserial leaves Nagle on: a request written while the previous one's
+            # acknowledgement is out (the robot delays it up to 40 ms when it has no
+            # reply to carry it) waited for it in the kernel. Against serve over
+            # loopback: 6 of 10 paper runs passed, 7.5 % of serve's batches late.
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if not sock.getblocking():
+                self._raw_fd = sock.fileno()
+                self._raw_socket = True
         # pyserial's socket:// says 1 when anything is waiting, not how much: read a chunk
         self._read_at_least = 1 << 16 if type(port).__module__.endswith("protocol_socket") \
             else 0
@@ -294,6 +309,9 @@ class SerialLink(Link):
             raise LinkError(f"{self.url}: link lost: {exc}{self.LOST_HINT}") from None
         if data:
             return data
+        if self._raw_socket:
+            raise LinkError(f"{self.url}: link lost: the robot closed the connection"
+                            f"{self.LOST_HINT}")
         if ready:
             raise LinkError(f"{self.url}: link lost: the device was ready to read but "
                             f"returned no data (disconnected){self.LOST_HINT}")
@@ -318,6 +336,8 @@ class SerialLink(Link):
         raw = self._raw_fd
         if raw is not None:
             if timeout_ns <= 0:  # the loop's look: never a wait
+                if self._raw_socket:  # nothing waiting reads EAGAIN; 0 bytes is the end
+                    return self._read_raw(raw, True)
                 return self._read_raw(raw) if self._waiting(raw) else None
             data = self._read_raw(raw)
             if data is not None:
@@ -350,6 +370,17 @@ class SerialLink(Link):
 
     def _close(self) -> None:
         self.port.close()
+
+
+def _tcp_socket_of(port: Any) -> socket.socket | None:
+    """The TCP socket under pyserial's ``socket://`` port, None for any other port
+    (a device, a fault wrapper, ``loop://``)."""
+    if not type(port).__module__.endswith("protocol_socket"):
+        return None
+    sock = getattr(port, "_socket", None)  # pyserial 3.x keeps its socket here
+    if not isinstance(sock, socket.socket) or sock.type != socket.SOCK_STREAM:
+        return None
+    return sock
 
 
 #: ``FIONREAD``'s argument and its answer when nothing waits (an int of zero bytes).

@@ -92,6 +92,11 @@ SERIAL_DEFAULT_BAUD = 8_000_000
 #: connects (a half-open connection whose machine vanished); within it the newcomer is
 #: refused (one host at a time). 2000 periods: a running host sends every 0.5 ms.
 TCP_HOST_SILENT_NS = 1_000_000_000
+#: While a host is connected, the endpoint looks for a newcomer (to refuse it, or to
+#: take it in for a silent host) at most this often rather than at every poll: an
+#: ``accept`` that finds nobody costs a system call and an exception, and serve polls
+#: ~10 000 times a second. With no host connected it looks at every poll.
+TCP_ACCEPT_EVERY_NS = 1_000_000
 
 # --- CAN -----------------------------------------------------------------------------
 #: Classic CAN and the CAN FD arbitration phase (ISO 11898-1 maximum).

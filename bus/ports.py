@@ -16,6 +16,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import select
 import socket
 import struct
 import termios
@@ -207,8 +208,9 @@ class TcpServerPort(_WholeWrites):
     poll leaves the host connected, and a reply the host does not drain is dropped
     whole and counted (:class:`_WholeWrites`). While a host is connected and has
     sent something within :data:`bus.params.TCP_HOST_SILENT_NS`, another one is
-    accepted and closed at once (it reads end-of-file; :attr:`refused` counts
-    them) rather than left waiting in the backlog; a host silent for longer is
+    accepted (within :data:`bus.params.TCP_ACCEPT_EVERY_NS`) and closed at once (it
+    reads end-of-file; :attr:`refused` counts them) rather than left waiting in the
+    backlog; a host silent for longer is
     taken for gone (a half-open connection whose machine vanished) and the
     newcomer replaces it. While none is connected nothing arrives and replies are
     dropped. :meth:`fileno` is the descriptor to wait on: the connection's, else
@@ -232,12 +234,21 @@ class TcpServerPort(_WholeWrites):
         #: Hosts that connected while another was served (closed at once).
         self.refused = 0
         self._heard_ns = 0  # wall clock of the newest bytes from the host
+        self._looked_ns = 0  # wall clock of the last look for a newcomer
+        # whether the connection holds bytes (or its end): a look that finds nothing
+        # costs 1.1 us, a recv that finds nothing 2.3 us (an exception)
+        self._readable = select.poll()
         self.dropped_writes = 0
         self.dropped_bytes = 0
         self._rest = b""
         self._buf = bytearray()
 
     def _accept(self) -> None:
+        if self.conn is not None:  # a host served: look for a newcomer now and then
+            now = time.monotonic_ns()
+            if now - self._looked_ns < params.TCP_ACCEPT_EVERY_NS:
+                return
+            self._looked_ns = now
         while True:
             try:
                 conn, _ = self.listener.accept()
@@ -253,6 +264,7 @@ class TcpServerPort(_WholeWrites):
                 self._drop()  # the host went silent long ago: the newcomer takes over
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._readable.register(conn, select.POLLIN)
             self.conn = conn
             self.connections += 1
             self._heard_ns = time.monotonic_ns()
@@ -261,6 +273,7 @@ class TcpServerPort(_WholeWrites):
 
     def _drop(self) -> None:
         if self.conn is not None:
+            self._readable.unregister(self.conn)
             self.conn.close()
             self.conn = None
         self._rest = b""
@@ -274,7 +287,7 @@ class TcpServerPort(_WholeWrites):
                 self.flush_rest()
             # what the gateway has not read yet bounds what is taken in (a flood waits in
             # the kernel and slows its sender: TCP's flow control)
-            if len(self._buf) < TCP_HELD_BYTES:
+            if len(self._buf) < TCP_HELD_BYTES and self._readable.poll(0):
                 try:
                     data = conn.recv(TCP_HELD_BYTES)
                     if data:

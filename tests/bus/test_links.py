@@ -335,3 +335,47 @@ def test_the_tcp_endpoint_listens_on_ipv6_and_a_host_reaches_it() -> None:
 def test_an_ipv6_host_without_brackets_is_one_line() -> None:
     with pytest.raises(LinkError, match=r"in brackets: tcp://\[::1\]:5555"):
         open_link("tcp://::1:5555")
+
+
+def test_the_tcp_host_sends_at_once_and_sees_the_robot_hang_up() -> None:
+    """The host end of ``tcp://`` turns Nagle off (a request written while the last
+    one's acknowledgement is out is sent at once, not held for it) and reads its
+    socket directly: what the robot sent is read in the period's look, and the robot
+    closing the connection is the link lost, in one line."""
+    import socket
+
+    from bus.ports import TcpServerPort
+
+    server = TcpServerPort("127.0.0.1", 0)
+    try:
+        link = open_link(f"tcp://127.0.0.1:{server.address[1]}")
+        assert isinstance(link, SerialLink)
+        try:
+            sock = link.port._socket
+            assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+            assert link._raw_fd == sock.fileno()
+            deadline = time.monotonic() + 5
+            while server.conn is None and time.monotonic() < deadline:
+                server.in_waiting  # noqa: B018 - takes the connection in
+                time.sleep(0.001)
+            assert server.conn is not None
+            assert link._read_unit(0) is None  # nothing sent yet: no wait, no error
+            link._write_unit(b"\x00ping\x00")
+            got = b""
+            while len(got) < 6 and time.monotonic() < deadline:
+                if server.in_waiting:
+                    got += server.read(64)
+            assert got == b"\x00ping\x00"
+            server.write(b"pong")
+            got = b""
+            while len(got) < 4 and time.monotonic() < deadline:
+                got += link._read_unit(0) or b""
+            assert got == b"pong"
+            server._drop()  # the robot hangs up
+            with pytest.raises(LinkError, match="the robot closed the connection"):
+                while time.monotonic() < deadline:
+                    link._read_unit(0)
+        finally:
+            link.close()
+    finally:
+        server.close()

@@ -352,3 +352,47 @@ def test_a_receive_times_out_while_bytes_keep_coming() -> None:
     assert time.monotonic() - t0 < 2.0
     assert link.stats.timeouts == 1
     assert isinstance(link.stats, LinkStats)
+
+
+def test_a_served_tcp_endpoint_looks_for_newcomers_now_and_then(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """While a host is served, a poll looks for a second host only once per
+    ``TCP_ACCEPT_EVERY_NS`` (an empty ``accept`` is a system call and an exception at
+    every one of serve's ~10 000 polls a second); the second is still refused."""
+    from bus import params
+
+    class Counting:
+        def __init__(self, sock: socket.socket) -> None:
+            self.sock, self.accepts = sock, 0
+
+        def accept(self) -> tuple[socket.socket, object]:
+            self.accepts += 1
+            return self.sock.accept()
+
+        def __getattr__(self, name: str) -> object:
+            return getattr(self.sock, name)
+
+    port = TcpServerPort("127.0.0.1", 0)
+    listener = Counting(port.listener)
+    port.listener = listener  # type: ignore[assignment]
+    first = socket.create_connection(port.address, timeout=2.0)
+    second = None
+    try:
+        _poll_until(port, lambda: port.conn is not None)  # no host yet: every poll looks
+        monkeypatch.setattr(params, "TCP_ACCEPT_EVERY_NS", 3_600_000_000_000)
+        port.in_waiting  # noqa: B018 - the first look while served
+        looked = listener.accepts
+        second = socket.create_connection(port.address, timeout=2.0)
+        for _ in range(200):
+            port.in_waiting  # noqa: B018
+        assert listener.accepts == looked and port.refused == 0  # not looked again
+        monkeypatch.setattr(params, "TCP_ACCEPT_EVERY_NS", 0)
+        _poll_until(port, lambda: port.refused > 0)
+        assert port.refused == 1 and port.connections == 1
+        assert _wait_readable(second) == b""
+        _served(port, first)
+    finally:
+        first.close()
+        if second is not None:
+            second.close()
+        port.close()
