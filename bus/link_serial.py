@@ -310,7 +310,7 @@ class SerialLink(Link):
         if data:
             return data
         if self._raw_socket:
-            raise LinkError(f"{self.url}: link lost: the robot closed the connection"
+            raise LinkError(f"{self.url}: link lost: the connection was closed"
                             f"{self.LOST_HINT}")
         if ready:
             raise LinkError(f"{self.url}: link lost: the device was ready to read but "

@@ -372,7 +372,7 @@ def test_the_tcp_host_sends_at_once_and_sees_the_robot_hang_up() -> None:
                 got += link._read_unit(0) or b""
             assert got == b"pong"
             server._drop()  # the robot hangs up
-            with pytest.raises(LinkError, match="the robot closed the connection"):
+            with pytest.raises(LinkError, match="link lost: the connection was closed"):
                 while time.monotonic() < deadline:
                     link._read_unit(0)
         finally:
