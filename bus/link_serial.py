@@ -188,9 +188,9 @@ class SerialLink(Link):
         sock = _tcp_socket_of(port)
         if sock is not None:
             # pyserial leaves Nagle on: a request written while the previous one's
-            # acknowledgement is out (the robot delays it up to 40 ms when it has no
-            # reply to carry it) waited for it in the kernel. Against serve over
-            # loopback: 6 of 10 paper runs passed, 7.5 % of serve's batches late.
+            # acknowledgement was still out (late with its reply, or delayed: Linux
+            # delays one up to 40 ms) waited for it in the kernel. docs/testbench.md,
+            # "The TCP endpoint against the pty", has the runs before and after.
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             if not sock.getblocking():
                 self._raw_fd = sock.fileno()

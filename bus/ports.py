@@ -210,11 +210,10 @@ class TcpServerPort(_WholeWrites):
     sent something within :data:`bus.params.TCP_HOST_SILENT_NS`, another one is
     accepted (within :data:`bus.params.TCP_ACCEPT_EVERY_NS`) and closed at once (it
     reads end-of-file; :attr:`refused` counts them) rather than left waiting in the
-    backlog; a host silent for longer is
-    taken for gone (a half-open connection whose machine vanished) and the
-    newcomer replaces it. While none is connected nothing arrives and replies are
-    dropped. :meth:`fileno` is the descriptor to wait on: the connection's, else
-    the listener's (a new host)."""
+    backlog; a host silent for longer is taken for gone (a half-open connection whose
+    machine vanished) and the newcomer replaces it. While none is connected nothing
+    arrives and replies are dropped. :meth:`fileno` is the descriptor to wait on: the
+    connection's, else the listener's (a new host)."""
 
     def __init__(self, bind: str, port: int) -> None:
         # an IPv6 address (``::1``, ``::``) listens on IPv6; a name or IPv4 address on IPv4
