@@ -337,7 +337,7 @@ class SerialLink(Link):
         if raw is not None:
             if timeout_ns <= 0:  # the loop's look: never a wait
                 if self._raw_socket:  # nothing waiting reads EAGAIN; 0 bytes is the end
-                    return self._read_raw(raw, True)
+                    return self._read_raw(raw)
                 return self._read_raw(raw) if self._waiting(raw) else None
             data = self._read_raw(raw)
             if data is not None:

@@ -36,6 +36,7 @@ wake-up latency (p50/p99/max, histogram) and compute time.
 from __future__ import annotations
 
 import gc
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -505,7 +506,7 @@ def _warm_up(spec: BenchSpec, context: HostContext, angles0: np.ndarray,
     counts = [int(c) & 0xFFFF for c in rad_to_counts(np.asarray(angles0, float))]
     framing = link.endpoint.framing
     robot_end, host_end = Endpoint(framing, "robot"), Endpoint(framing, "host")
-    periods = iter(range(4, 1 << 62))
+    periods = itertools.count(4)  # the trial's period numbers, on from the warm-up's
 
     def image_periods(n: int) -> None:
         for _ in range(n):

@@ -522,18 +522,17 @@ def plan_sweep(scenario_path: str | Path, vary: Sequence[str] = (), *,
         except ScenarioError as exc:
             label = ", ".join(f"{k}={toml_text(x)}" for k, x in values.items())
             problems.setdefault(str(exc), []).append(f"case {case_id} ({label})")
-            if progress is not None:
-                progress(i + 1, len(rows))
-            continue
-        host = data.get("host")
-        controller = controller_source(host.get("controller") if isinstance(host, dict)
-                                       else None)
-        digest = hashlib.sha256(canonical_json({
-            "scenario": data, "duration_s": duration_s, "link": link,
-            "outputs": {"plots": plots, "logs": logs}, "code": version,
-            **({"controller_source": controller} if controller else {})}).encode()).hexdigest()
-        task = CaseTask(case_id, digest, data, source, duration_s, link, plots, logs)
-        cases.append(Case(i, values, int(case_seed_v), task))
+        else:
+            host = data.get("host")
+            controller = controller_source(host.get("controller") if isinstance(host, dict)
+                                           else None)
+            digest = hashlib.sha256(canonical_json({
+                "scenario": data, "duration_s": duration_s, "link": link,
+                "outputs": {"plots": plots, "logs": logs}, "code": version,
+                **({"controller_source": controller} if controller else {}),
+            }).encode()).hexdigest()
+            task = CaseTask(case_id, digest, data, source, duration_s, link, plots, logs)
+            cases.append(Case(i, values, int(case_seed_v), task))
         if progress is not None:
             progress(i + 1, len(rows))
     if problems:
